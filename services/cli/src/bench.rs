@@ -1,0 +1,248 @@
+//! `aorta bench transport`: zenoh round-trip latency and throughput on loopback, as JSON.
+//!
+//! Two topologies, both in this process over real TCP sockets on 127.0.0.1:
+//! * `router` — two client sessions through a router session (how services talk in `aorta up`);
+//! * `peer` — two peer sessions connected directly (no router).
+//!
+//! Latency: A publishes a ping, B's subscriber republishes it as a pong, A waits for it; the
+//! round trip is timed per message. Throughput: A publishes with congestion control `Block` as
+//! fast as it can and B counts arrivals.
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, anyhow};
+use aorta_proto::KeySpace;
+use serde::Serialize;
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+#[derive(clap::Subcommand)]
+pub enum BenchCommand {
+    /// Round-trip latency (median, p99) and throughput for 64 B and 256 KiB payloads.
+    Transport(TransportArgs),
+}
+
+#[derive(clap::Args)]
+pub struct TransportArgs {
+    /// Round trips per payload size for 64 B (256 KiB uses a tenth).
+    #[arg(long, default_value_t = 2000)]
+    iterations: usize,
+    /// Messages per throughput run for 64 B (256 KiB uses a fiftieth).
+    #[arg(long, default_value_t = 50_000)]
+    messages: usize,
+    /// Small counts, for smoke tests.
+    #[arg(long)]
+    quick: bool,
+}
+
+#[derive(Serialize)]
+struct Latency {
+    samples: usize,
+    median_us: f64,
+    p99_us: f64,
+    min_us: f64,
+    max_us: f64,
+}
+
+#[derive(Serialize)]
+struct Throughput {
+    messages: usize,
+    received: u64,
+    seconds: f64,
+    msg_per_s: f64,
+    mib_per_s: f64,
+}
+
+#[derive(Serialize)]
+struct Case {
+    topology: &'static str,
+    payload_bytes: usize,
+    round_trip: Latency,
+    throughput: Throughput,
+}
+
+#[derive(Serialize)]
+struct Report {
+    benchmark: &'static str,
+    zenoh: &'static str,
+    transport: &'static str,
+    cases: Vec<Case>,
+}
+
+pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
+    let BenchCommand::Transport(args) = cmd;
+    aorta_runtime::init_logging("warn,zenoh=error");
+    let rt = crate::services::runtime()?;
+    let report = rt.block_on(transport(args))?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+async fn open(mode: &str, listen: Option<u16>, connect: Option<u16>) -> anyhow::Result<zenoh::Session> {
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| anyhow!("{k}: {e}"));
+    set(&mut c, "mode", format!("\"{mode}\""))?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "listen/endpoints", match listen {
+        Some(p) => format!("[\"tcp/127.0.0.1:{p}\"]"),
+        None => "[]".into(),
+    })?;
+    if let Some(p) = connect {
+        set(&mut c, "connect/endpoints", format!("[\"tcp/127.0.0.1:{p}\"]"))?;
+    }
+    zenoh::open(c).await.map_err(|e| anyhow!("opening a {mode} session: {e}"))
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let idx = ((sorted.len() as f64 - 1.0) * q).round() as usize;
+    sorted[idx.min(sorted.len() - 1)]
+}
+
+async fn measure(
+    topology: &'static str,
+    a: &zenoh::Session,
+    b: &zenoh::Session,
+    keys: &KeySpace,
+    payload_bytes: usize,
+    iterations: usize,
+    messages: usize,
+) -> anyhow::Result<Case> {
+    let ping = keys.bench("ping")?;
+    let pong = keys.bench("pong")?;
+    let flood = keys.bench("flood")?;
+
+    // B echoes pings back as pongs.
+    let echo = b
+        .declare_publisher(pong.clone())
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let _echo_sub = b
+        .declare_subscriber(ping.clone())
+        .callback(move |s| {
+            let _ = echo.put(s.payload().clone()).wait();
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let (tx, rx) = std::sync::mpsc::sync_channel::<()>(16);
+    let _pong_sub = a
+        .declare_subscriber(pong)
+        .callback(move |_| {
+            let _ = tx.try_send(());
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let pinger = a
+        .declare_publisher(ping)
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    tokio::time::sleep(Duration::from_millis(300)).await; // let declarations propagate
+
+    let payload = vec![0xA5u8; payload_bytes];
+    let warmup = (iterations / 10).max(5);
+    let mut rtts = Vec::with_capacity(iterations);
+    // The round trip is timed on a blocking thread so the async runtime's scheduling does not
+    // add to it.
+    let rx = tokio::task::spawn_blocking(move || -> anyhow::Result<(Vec<f64>, std::sync::mpsc::Receiver<()>)> {
+        for i in 0..warmup + iterations {
+            let t0 = Instant::now();
+            pinger.put(payload.clone()).wait().map_err(|e| anyhow!("{e}"))?;
+            rx.recv_timeout(Duration::from_secs(5)).context("pong lost (5 s)")?;
+            if i >= warmup {
+                rtts.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+        Ok((rtts, rx))
+    })
+    .await??;
+    let (mut rtts, _rx) = rx;
+    rtts.sort_by(f64::total_cmp);
+    let round_trip = Latency {
+        samples: rtts.len(),
+        median_us: percentile(&rtts, 0.5),
+        p99_us: percentile(&rtts, 0.99),
+        min_us: rtts.first().copied().unwrap_or(f64::NAN),
+        max_us: rtts.last().copied().unwrap_or(f64::NAN),
+    };
+
+    let received = Arc::new(AtomicU64::new(0));
+    let counter = received.clone();
+    let _flood_sub = b
+        .declare_subscriber(flood.clone())
+        .callback(move |_| {
+            counter.fetch_add(1, Ordering::Relaxed);
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let flooder = a
+        .declare_publisher(flood)
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let payload = zenoh::bytes::ZBytes::from(vec![0x5Au8; payload_bytes]);
+    let t0 = Instant::now();
+    for _ in 0..messages {
+        flooder.put(payload.clone()).await.map_err(|e| anyhow!("{e}"))?;
+    }
+    let give_up = Instant::now() + Duration::from_secs(20);
+    while received.load(Ordering::Relaxed) < messages as u64 && Instant::now() < give_up {
+        tokio::time::sleep(Duration::from_micros(200)).await;
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    let got = received.load(Ordering::Relaxed);
+    let throughput = Throughput {
+        messages,
+        received: got,
+        seconds,
+        msg_per_s: got as f64 / seconds,
+        mib_per_s: got as f64 * payload_bytes as f64 / seconds / (1024.0 * 1024.0),
+    };
+    Ok(Case { topology, payload_bytes, round_trip, throughput })
+}
+
+async fn transport(args: TransportArgs) -> anyhow::Result<Report> {
+    let (iterations, messages) = if args.quick { (50, 500) } else { (args.iterations.max(10), args.messages.max(50)) };
+    let keys = KeySpace::new("bench", "transport")?;
+    let sizes = [64usize, 256 * 1024];
+    let mut cases = Vec::new();
+
+    let port = free_port()?;
+    let router = open("router", Some(port), None).await?;
+    let a = open("client", None, Some(port)).await?;
+    let b = open("client", None, Some(port)).await?;
+    for &size in &sizes {
+        let (it, n) = if size > 1024 { ((iterations / 10).max(10), (messages / 50).max(20)) } else { (iterations, messages) };
+        eprintln!("bench transport: router, {size} B …");
+        cases.push(measure("router", &a, &b, &keys, size, it, n).await?);
+    }
+    for s in [a, b, router] {
+        let _ = s.close().await;
+    }
+
+    let port = free_port()?;
+    let a = open("peer", Some(port), None).await?;
+    let b = open("peer", None, Some(port)).await?;
+    for &size in &sizes {
+        let (it, n) = if size > 1024 { ((iterations / 10).max(10), (messages / 50).max(20)) } else { (iterations, messages) };
+        eprintln!("bench transport: peer-to-peer, {size} B …");
+        cases.push(measure("peer", &a, &b, &keys, size, it, n).await?);
+    }
+    for s in [a, b] {
+        let _ = s.close().await;
+    }
+    Ok(Report { benchmark: "transport", zenoh: "1.10.2", transport: "tcp/127.0.0.1", cases })
+}

@@ -1,0 +1,56 @@
+//! `aorta status`: the services whose liveliness token is visible on the zenoh network.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use aorta_proto::KeySpace;
+use aorta_runtime::{NodeArgs, NodeConfig};
+
+#[derive(clap::Args)]
+pub struct StatusArgs {
+    #[command(flatten)]
+    node: NodeArgs,
+    /// Every site and cell, not only this one.
+    #[arg(long)]
+    all: bool,
+    /// How long to collect answers, ms.
+    #[arg(long, default_value_t = 1000)]
+    timeout_ms: u64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
+    let Some(config) = crate::services::load_config(NodeConfig::default(), &args.node)? else {
+        return Ok(ExitCode::SUCCESS);
+    };
+    aorta_runtime::init_logging("warn,zenoh=error");
+    let rt = crate::services::runtime()?;
+    rt.block_on(async move {
+        let zconfig = config.zenoh_config()?;
+        let session = zenoh::open(zconfig)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("cannot reach the zenoh network at {:?}", config.zenoh.connect))?;
+        let selector = if args.all { KeySpace::alive_everywhere() } else { config.keys().alive_all() };
+        let tokens = aorta_runtime::node::alive_tokens(&session, &selector, Duration::from_millis(args.timeout_ms)).await?;
+        let _ = session.close().await;
+        if args.json {
+            let list: Vec<_> = tokens
+                .iter()
+                .map(|(site, cell, service)| serde_json::json!({"site": site, "cell": cell, "service": service}))
+                .collect();
+            println!("{}", serde_json::to_string_pretty(&list)?);
+        } else if tokens.is_empty() {
+            println!("no live services under {selector}");
+        } else {
+            println!("{:<10} {:<10} SERVICE", "SITE", "CELL");
+            for (site, cell, service) in &tokens {
+                println!("{site:<10} {cell:<10} {service}");
+            }
+        }
+        Ok(ExitCode::SUCCESS)
+    })
+}

@@ -1,0 +1,251 @@
+//! `aorta up`: the whole system in loopback mode.
+//!
+//! Starts `aorta router` on `tcp/127.0.0.1:<port>` and every service as a child process of the
+//! same binary connected to it, waits until every liveliness token `alive/<service>` is seen,
+//! prints the service table, and then supervises: Ctrl-C (or SIGTERM) stops everything within
+//! 2 s; a child that dies stops the rest and makes `aorta up` exit non-zero naming it.
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use aorta_runtime::{NodeConfig, Shutdown};
+use tokio::process::{Child, Command};
+use tokio::sync::mpsc;
+
+use crate::services::Service;
+
+/// How long children get to exit after SIGTERM before SIGKILL.
+const STOP_GRACE: Duration = Duration::from_millis(1500);
+
+#[derive(clap::Args)]
+pub struct UpArgs {
+    /// Router port on 127.0.0.1.
+    #[arg(long, default_value_t = 7447)]
+    port: u16,
+    /// Site name.
+    #[arg(long, default_value = aorta_proto::keys::DEFAULT_SITE)]
+    site: String,
+    /// Cell name.
+    #[arg(long, default_value = aorta_proto::keys::DEFAULT_CELL)]
+    cell: String,
+    /// Seconds to wait for every service's liveliness token.
+    #[arg(long, default_value_t = 10.0)]
+    start_timeout_s: f64,
+    /// Directory for one log file per service.
+    #[arg(long, default_value = ".aorta/logs")]
+    log_dir: PathBuf,
+    /// Log filter passed to every service.
+    #[arg(long, default_value = "info")]
+    log: String,
+    /// Dashboard port announced in the table (the gateway's HTTP port).
+    #[arg(long, default_value_t = 8080)]
+    dashboard_port: u16,
+}
+
+struct Proc {
+    name: &'static str,
+    status: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+fn spawn(exe: &PathBuf, name: &'static str, status: &'static str, args: &[String], log_dir: &std::path::Path) -> anyhow::Result<Proc> {
+    let log = log_dir.join(format!("{name}.log"));
+    let out = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
+    let err = out.try_clone()?;
+    let child = Command::new(exe)
+        .arg(name)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))?;
+    Ok(Proc { name, status, child, log })
+}
+
+fn tail(path: &std::path::Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+fn terminate(p: &Proc) {
+    if let Some(pid) = p.child.id().and_then(|id| rustix::process::Pid::from_raw(id as i32)) {
+        let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+    }
+}
+
+async fn stop_all(procs: &mut [Proc]) {
+    // Services first, router last, so services leave cleanly while it still routes.
+    for p in procs.iter().rev().filter(|p| p.name != "router") {
+        terminate(p);
+    }
+    let deadline = Instant::now() + STOP_GRACE / 2;
+    for p in procs.iter_mut().filter(|p| p.name != "router") {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let _ = tokio::time::timeout(left, p.child.wait()).await;
+    }
+    for p in procs.iter().filter(|p| p.name == "router") {
+        terminate(p);
+    }
+    let deadline = Instant::now() + STOP_GRACE / 2;
+    for p in procs.iter_mut() {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if tokio::time::timeout(left, p.child.wait()).await.is_err() {
+            eprintln!("aorta up: {} did not stop in time; killing it", p.name);
+            let _ = p.child.kill().await;
+        }
+    }
+}
+
+/// First child that has exited, with its status.
+fn exited(procs: &mut [Proc]) -> Option<(usize, std::process::ExitStatus)> {
+    procs
+        .iter_mut()
+        .enumerate()
+        .find_map(|(i, p)| p.child.try_wait().ok().flatten().map(|s| (i, s)))
+}
+
+pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
+    aorta_runtime::init_logging("warn,zenoh=error");
+    let rt = crate::services::runtime()?;
+    rt.block_on(up(args))
+}
+
+async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
+    let started = Instant::now();
+    aorta_proto::KeySpace::new(&args.site, &args.cell)?;
+    if !(args.start_timeout_s.is_finite() && args.start_timeout_s > 0.0) {
+        bail!("--start-timeout-s must be a positive number of seconds");
+    }
+    if let Err(e) = std::net::TcpListener::bind(("127.0.0.1", args.port)) {
+        bail!("cannot use 127.0.0.1:{}: {e} (is another `aorta up` or zenohd running? pick another --port)", args.port);
+    }
+    std::fs::create_dir_all(&args.log_dir).with_context(|| format!("cannot create {}", args.log_dir.display()))?;
+    let exe = std::env::current_exe().context("cannot find the aorta executable")?;
+    let endpoint = format!("tcp/127.0.0.1:{}", args.port);
+    let common = vec![
+        "--site".to_owned(),
+        args.site.clone(),
+        "--cell".to_owned(),
+        args.cell.clone(),
+        "--log".to_owned(),
+        args.log.clone(),
+    ];
+    let shutdown = Shutdown::with_signals().context("cannot install signal handlers")?;
+
+    let mut procs = Vec::new();
+    let mut router_args = common.clone();
+    router_args.extend(["--listen".to_owned(), endpoint.clone()]);
+    procs.push(spawn(&exe, aorta_router::service::NAME, aorta_router::STATUS, &router_args, &args.log_dir)?);
+
+    // Our own observer session: a plain client, no liveliness token of its own.
+    let mut observer = NodeConfig { site: args.site.clone(), cell: args.cell.clone(), ..Default::default() };
+    observer.zenoh.connect = vec![endpoint.clone()];
+    let keys = observer.keys();
+    let zconfig = observer.zenoh_config()?;
+    let deadline = started + Duration::from_secs_f64(args.start_timeout_s);
+    let session = loop {
+        match zenoh::open(zconfig.clone()).await {
+            Ok(s) => break s,
+            Err(e) => {
+                if let Some((i, status)) = exited(&mut procs) {
+                    let p = &procs[i];
+                    bail!("{} failed to start ({status}); last log lines ({}):\n{}", p.name, p.log.display(), tail(&p.log, 15));
+                }
+                if Instant::now() > deadline {
+                    stop_all(&mut procs).await;
+                    bail!("router failed to start: {endpoint} not reachable after {:.1} s ({e}); see {}", args.start_timeout_s, procs[0].log.display());
+                }
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    };
+
+    let (tx, mut alive_rx) = mpsc::unbounded_channel::<(String, bool)>();
+    let _liveliness = session
+        .liveliness()
+        .declare_subscriber(keys.alive_all())
+        .history(true)
+        .callback(move |sample| {
+            if let Some((_, _, service)) = aorta_proto::KeySpace::parse_alive(sample.key_expr().as_str()) {
+                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                let _ = tx.send((service.to_owned(), alive));
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?;
+
+    let mut service_args = common.clone();
+    service_args.extend(["--connect".to_owned(), endpoint.clone()]);
+    for s in Service::ALL {
+        procs.push(spawn(&exe, s.name(), s.status(), &service_args, &args.log_dir)?);
+    }
+
+    let expected: BTreeSet<&str> = procs.iter().map(|p| p.name).collect();
+    let mut alive: BTreeSet<String> = BTreeSet::new();
+    let mut tick = tokio::time::interval(Duration::from_millis(50));
+    while !expected.iter().all(|n| alive.contains(*n)) {
+        tokio::select! {
+            _ = shutdown.wait() => { stop_all(&mut procs).await; return Ok(ExitCode::from(130)); }
+            Some((name, up)) = alive_rx.recv() => { if up { alive.insert(name); } else { alive.remove(&name); } }
+            _ = tick.tick() => {}
+        }
+        if let Some((i, status)) = exited(&mut procs) {
+            let (name, log) = (procs[i].name, procs[i].log.clone());
+            stop_all(&mut procs).await;
+            bail!("{name} failed to start ({status}); last log lines ({}):\n{}", log.display(), tail(&log, 15));
+        }
+        if Instant::now() > deadline {
+            let missing: Vec<&str> = expected.iter().copied().filter(|n| !alive.contains(*n)).collect();
+            stop_all(&mut procs).await;
+            bail!(
+                "not alive after {:.1} s: {} (logs in {})",
+                args.start_timeout_s,
+                missing.join(", "),
+                args.log_dir.display()
+            );
+        }
+    }
+
+    println!("aorta up — loopback, router {endpoint}, prefix {}", keys.prefix());
+    println!("{:<11} {:>7}  {:<6} WHAT", "SERVICE", "PID", "STATE");
+    for p in &procs {
+        println!("{:<11} {:>7}  {:<6} {}", p.name, p.child.id().unwrap_or(0), "alive", p.status);
+    }
+    println!("all {} services alive after {:.2} s; logs in {}", procs.len(), started.elapsed().as_secs_f64(), args.log_dir.display());
+    println!(
+        "dashboard: http://127.0.0.1:{}/  (served once the gateway lands, issue #8)",
+        args.dashboard_port
+    );
+    println!("Ctrl-C stops everything.");
+
+    let code = loop {
+        tokio::select! {
+            _ = shutdown.wait() => break ExitCode::SUCCESS,
+            Some((name, up)) = alive_rx.recv() => {
+                if !up {
+                    eprintln!("aorta up: {name} lost its liveliness token");
+                }
+            }
+            _ = tick.tick() => {
+                if let Some((i, status)) = exited(&mut procs) {
+                    let (name, log) = (procs[i].name, procs[i].log.clone());
+                    eprintln!("aorta up: {name} exited ({status}); stopping everything. Last log lines ({}):\n{}", log.display(), tail(&log, 15));
+                    break ExitCode::FAILURE;
+                }
+            }
+        }
+    };
+    let stopping = Instant::now();
+    drop(_liveliness);
+    let _ = session.close().await;
+    stop_all(&mut procs).await;
+    println!("stopped in {:.2} s", stopping.elapsed().as_secs_f64());
+    Ok(code)
+}

@@ -1,0 +1,112 @@
+//! Message counters per topic, and rate-limited warnings for rejected messages.
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+/// Shortest interval between two warnings about the same key.
+pub const WARN_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Counters for one key expression.
+#[derive(Debug, Default)]
+pub struct TopicCounters {
+    /// Messages decoded, validated and delivered.
+    pub accepted: AtomicU64,
+    /// Messages dropped as malformed, invalid or oversize.
+    pub rejected: AtomicU64,
+    /// Messages dropped because the consumer's queue was full.
+    pub overflowed: AtomicU64,
+    /// Messages published.
+    pub published: AtomicU64,
+    last_warn: Mutex<Option<Instant>>,
+    suppressed: AtomicU64,
+}
+
+impl TopicCounters {
+    /// Snapshot `(accepted, rejected, overflowed, published)`.
+    pub fn snapshot(&self) -> (u64, u64, u64, u64) {
+        (
+            self.accepted.load(Ordering::Relaxed),
+            self.rejected.load(Ordering::Relaxed),
+            self.overflowed.load(Ordering::Relaxed),
+            self.published.load(Ordering::Relaxed),
+        )
+    }
+}
+
+/// Counters of one node, keyed by key expression.
+#[derive(Debug, Default)]
+pub struct NodeStats {
+    topics: Mutex<BTreeMap<String, std::sync::Arc<TopicCounters>>>,
+}
+
+impl NodeStats {
+    /// The counters of `key`, created on first use.
+    pub fn topic(&self, key: &str) -> std::sync::Arc<TopicCounters> {
+        let mut topics = self.topics.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        topics.entry(key.to_owned()).or_default().clone()
+    }
+
+    /// Total rejected messages over all keys.
+    pub fn total_rejected(&self) -> u64 {
+        self.each(|c| c.rejected.load(Ordering::Relaxed))
+    }
+
+    /// Total accepted messages over all keys.
+    pub fn total_accepted(&self) -> u64 {
+        self.each(|c| c.accepted.load(Ordering::Relaxed))
+    }
+
+    fn each(&self, f: impl Fn(&TopicCounters) -> u64) -> u64 {
+        let topics = self.topics.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        topics.values().map(|c| f(c)).sum()
+    }
+
+    /// `(key, accepted, rejected, overflowed, published)` for every key, sorted by key.
+    pub fn report(&self) -> Vec<(String, u64, u64, u64, u64)> {
+        let topics = self.topics.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        topics
+            .iter()
+            .map(|(k, c)| {
+                let (a, r, o, p) = c.snapshot();
+                (k.clone(), a, r, o, p)
+            })
+            .collect()
+    }
+}
+
+/// Counts a rejected message on `key` and logs it, at most once per [`WARN_INTERVAL`] per key
+/// (with the number of rejections suppressed since the last warning).
+pub fn reject(counters: &TopicCounters, key: &str, error: &dyn std::fmt::Display) {
+    counters.rejected.fetch_add(1, Ordering::Relaxed);
+    let now = Instant::now();
+    let mut last = counters.last_warn.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let due = last.is_none_or(|t| now.duration_since(t) >= WARN_INTERVAL);
+    if due {
+        *last = Some(now);
+        let suppressed = counters.suppressed.swap(0, Ordering::Relaxed);
+        let total = counters.rejected.load(Ordering::Relaxed);
+        tracing::warn!(key, total_rejected = total, suppressed, "dropped message: {error}");
+    } else {
+        counters.suppressed.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_every_rejection_but_warns_rarely() {
+        let stats = NodeStats::default();
+        let c = stats.topic("k");
+        for _ in 0..100 {
+            reject(&c, "k", &"bad");
+        }
+        assert_eq!(c.rejected.load(Ordering::Relaxed), 100);
+        assert_eq!(c.suppressed.load(Ordering::Relaxed), 99, "only the first was logged");
+        assert_eq!(stats.total_rejected(), 100);
+        assert!(std::sync::Arc::ptr_eq(&c, &stats.topic("k")));
+    }
+}
