@@ -9,6 +9,7 @@
 //!   nothing malformed reaches a controller.
 
 pub mod keys;
+pub mod samples;
 pub mod validate;
 
 /// Generated protobuf types, package `aorta.v1`.

@@ -1,0 +1,72 @@
+//! The `aorta` command — one binary for every service, the loopback launcher and the tools.
+//!
+//! * `aorta up` — the whole system on 127.0.0.1 (router + every service as child processes).
+//! * `aorta status` — live services as seen from the zenoh network.
+//! * `aorta router|robot|perception|planner|mpc|tracker|gateway|recorder` — one service.
+//! * `aorta bench transport` — zenoh round-trip latency and throughput, as JSON.
+
+mod bench;
+mod services;
+mod status;
+mod up;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "aorta", version, about = "Autonomous robotic ultrasound screening of the abdominal aorta")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the whole system in loopback mode: router and every service on 127.0.0.1.
+    Up(up::UpArgs),
+    /// List the services alive on the zenoh network (liveliness tokens).
+    Status(status::StatusArgs),
+    /// Benchmarks that print JSON.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// The zenoh router (configured from deploy/router/*.json5).
+    Router(aorta_runtime::NodeArgs),
+    /// The screening-robot service.
+    Robot(aorta_runtime::NodeArgs),
+    /// The perception service.
+    Perception(aorta_runtime::NodeArgs),
+    /// The planner (exam) service.
+    Planner(aorta_runtime::NodeArgs),
+    /// The MPC service.
+    Mpc(aorta_runtime::NodeArgs),
+    /// The human tracker service.
+    Tracker(aorta_runtime::NodeArgs),
+    /// The dashboard gateway service.
+    Gateway(aorta_runtime::NodeArgs),
+    /// The MCAP recorder service.
+    Recorder(aorta_runtime::NodeArgs),
+}
+
+/// Parses the command line and runs the command; the `aorta` binary is just this.
+pub fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Up(a) => up::run(a),
+        Command::Status(a) => status::run(a),
+        Command::Bench(b) => bench::run(b),
+        Command::Router(a) => services::run_router(a),
+        Command::Robot(a) => services::run(services::Service::Robot, a),
+        Command::Perception(a) => services::run(services::Service::Perception, a),
+        Command::Planner(a) => services::run(services::Service::Planner, a),
+        Command::Mpc(a) => services::run(services::Service::Mpc, a),
+        Command::Tracker(a) => services::run(services::Service::Tracker, a),
+        Command::Gateway(a) => services::run(services::Service::Gateway, a),
+        Command::Recorder(a) => services::run(services::Service::Recorder, a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("aorta: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
