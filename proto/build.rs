@@ -16,12 +16,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let fds = protox::compile(files, ["."])?;
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
-    std::fs::write(
-        out.join("aorta_descriptor.bin"),
-        prost::Message::encode_to_vec(&fds),
-    )?;
-    prost_build::Config::new()
-        .enable_type_names()
-        .compile_fds(fds)?;
+    std::fs::write(out.join("aorta_descriptor.bin"), prost::Message::encode_to_vec(&fds))?;
+    prost_build::Config::new().enable_type_names().compile_fds(fds)?;
     Ok(())
 }

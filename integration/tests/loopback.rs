@@ -15,10 +15,7 @@ const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
 const ECHO: &str = env!("CARGO_BIN_EXE_aorta-echo");
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("free port")
+    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
 }
 
 /// A child process killed (and reaped) when dropped; output goes to a log file.
@@ -143,7 +140,8 @@ fn pubsub_query_and_liveliness_through_a_real_router() {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let _router = router(port, site, cell, dir.path());
     let _echo = Proc::spawn(ECHO, &["--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "echo");
-    let mut robot = Proc::spawn(AORTA, &["robot", "--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "robot");
+    let mut robot =
+        Proc::spawn(AORTA, &["robot", "--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "robot");
 
     rt().block_on(async {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.expect("tester node");
@@ -172,7 +170,8 @@ fn pubsub_query_and_liveliness_through_a_real_router() {
 
         // Publish / subscribe round trip through the router and the echo process.
         let twist = node.publisher::<v1::TwistCommand>(Topic::TwistCommand).await.expect("publisher");
-        let (_sub, mut states) = node.subscribe_queue::<v1::RobotState>(Topic::RobotState, 256).await.expect("subscriber");
+        let (_sub, mut states) =
+            node.subscribe_queue::<v1::RobotState>(Topic::RobotState, 256).await.expect("subscriber");
         let state = round_trip(&twist, &mut states, 42, Duration::from_secs(10)).await;
         assert_eq!(state.ee_twist, samples::twist_command().twist);
 
@@ -187,10 +186,8 @@ fn pubsub_query_and_liveliness_through_a_real_router() {
         let request = v1::ExamCommand { requested_by: "it-tester".into(), ..samples::exam_command_start() };
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
-            let reply: v1::ExamReply = node
-                .query(Topic::ExamCommand, &request, Duration::from_secs(2))
-                .await
-                .expect("query reply");
+            let reply: v1::ExamReply =
+                node.query(Topic::ExamCommand, &request, Duration::from_secs(2)).await.expect("query reply");
             assert!(reply.accepted);
             assert_eq!(reply.exam_id, "it-tester");
             if reply.message == "rejected=2" {
@@ -232,17 +229,24 @@ fn services_keep_retrying_and_recover_when_the_router_returns() {
     let (site, cell) = ("it", "recover");
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // A service started before the router keeps retrying instead of exiting.
-    let mut early = Proc::spawn(AORTA, &["mpc", "--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "mpc");
+    let mut early =
+        Proc::spawn(AORTA, &["mpc", "--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "mpc");
     std::thread::sleep(Duration::from_millis(800));
     assert!(early.still_running(), "mpc exited without a router:\n{}", early.log_text());
     assert!(early.log_text().contains("router unreachable"), "{}", early.log_text());
 
     let mut r = router(port, site, cell, dir.path());
-    let mut echo = Proc::spawn(ECHO, &["--connect", &endpoint, "--site", site, "--cell", cell, "--set", "zenoh.reconnect_max_ms=500"], dir.path(), "echo");
+    let mut echo = Proc::spawn(
+        ECHO,
+        &["--connect", &endpoint, "--site", site, "--cell", cell, "--set", "zenoh.reconnect_max_ms=500"],
+        dir.path(),
+        "echo",
+    );
     rt().block_on(async {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.expect("tester");
         let twist = node.publisher::<v1::TwistCommand>(Topic::TwistCommand).await.expect("publisher");
-        let (_sub, mut states) = node.subscribe_queue::<v1::RobotState>(Topic::RobotState, 256).await.expect("subscriber");
+        let (_sub, mut states) =
+            node.subscribe_queue::<v1::RobotState>(Topic::RobotState, 256).await.expect("subscriber");
         round_trip(&twist, &mut states, 1, Duration::from_secs(10)).await;
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
@@ -256,7 +260,8 @@ fn services_keep_retrying_and_recover_when_the_router_returns() {
         r.signal(rustix::process::Signal::KILL);
         assert!(r.wait_exit(Duration::from_secs(2)).is_some());
         let link = node.link_watch();
-        eventually(Duration::from_secs(5), "tester to see the link drop", || *link.borrow() == LinkState::Disconnected).await;
+        eventually(Duration::from_secs(5), "tester to see the link drop", || *link.borrow() == LinkState::Disconnected)
+            .await;
 
         let _r2 = router(port, site, cell, dir.path());
         eventually(Duration::from_secs(15), "tester to reconnect", || *link.borrow() == LinkState::Connected).await;

@@ -131,14 +131,8 @@ pub struct KeyError {
 fn check_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
     let ok = !value.is_empty()
         && value.len() <= 64
-        && value
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok {
-        Ok(())
-    } else {
-        Err(KeyError { what, value: value.to_owned() })
-    }
+        && value.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok { Ok(()) } else { Err(KeyError { what, value: value.to_owned() }) }
 }
 
 /// The key expressions of one cell: `aorta/<site>/<cell>/…`.
@@ -164,11 +158,7 @@ impl KeySpace {
     pub fn new(site: &str, cell: &str) -> Result<Self, KeyError> {
         check_chunk("site", site)?;
         check_chunk("cell", cell)?;
-        Ok(Self {
-            prefix: format!("{ROOT}/{site}/{cell}"),
-            site: site.to_owned(),
-            cell: cell.to_owned(),
-        })
+        Ok(Self { prefix: format!("{ROOT}/{site}/{cell}"), site: site.to_owned(), cell: cell.to_owned() })
     }
 
     /// The site name.
@@ -271,10 +261,7 @@ mod tests {
 
     #[test]
     fn parses_liveliness_keys() {
-        assert_eq!(
-            KeySpace::parse_alive("aorta/local/cell0/alive/robot"),
-            Some(("local", "cell0", "robot"))
-        );
+        assert_eq!(KeySpace::parse_alive("aorta/local/cell0/alive/robot"), Some(("local", "cell0", "robot")));
         assert_eq!(KeySpace::parse_alive("aorta/local/cell0/robot/state"), None);
         assert_eq!(KeySpace::parse_alive("aorta/local/cell0/alive/robot/x"), None);
     }

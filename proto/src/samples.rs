@@ -25,10 +25,7 @@ pub fn pose(x: f64, y: f64, z: f64) -> Option<v1::Pose> {
 
 /// A twist.
 pub fn twist(linear: [f64; 3], angular: [f64; 3]) -> Option<v1::Twist> {
-    Some(v1::Twist {
-        linear: vec3(linear[0], linear[1], linear[2]),
-        angular: vec3(angular[0], angular[1], angular[2]),
-    })
+    Some(v1::Twist { linear: vec3(linear[0], linear[1], linear[2]), angular: vec3(angular[0], angular[1], angular[2]) })
 }
 
 /// A 7-joint robot at rest in impedance mode.
@@ -88,7 +85,13 @@ pub fn ultrasound_frame(width: u32, height: u32) -> v1::UltrasoundFrame {
 
 /// A tiny (but structurally valid) JPEG preview.
 pub fn ultrasound_preview() -> v1::UltrasoundPreview {
-    v1::UltrasoundPreview { header: header(1, 1), frame_seq: 1, width: 256, height: 256, jpeg: vec![0xFF, 0xD8, 0xFF, 0xD9] }
+    v1::UltrasoundPreview {
+        header: header(1, 1),
+        frame_seq: 1,
+        width: 256,
+        height: 256,
+        jpeg: vec![0xFF, 0xD8, 0xFF, 0xD9],
+    }
 }
 
 /// A detected, centred 20 mm aorta.

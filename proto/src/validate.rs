@@ -143,11 +143,7 @@ impl fmt::Display for Path<'_> {
 type R = Result<(), ValidationError>;
 
 fn finite(p: Path<'_>, v: f64) -> R {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(ValidationError::NotFinite { field: p.s(), value: v })
-    }
+    if v.is_finite() { Ok(()) } else { Err(ValidationError::NotFinite { field: p.s(), value: v }) }
 }
 
 fn range(p: Path<'_>, v: f64, min: f64, max: f64, unit: &'static str) -> R {
@@ -164,11 +160,7 @@ fn required<'m, T>(p: Path<'_>, v: &'m Option<T>) -> Result<&'m T, ValidationErr
 }
 
 fn max_len(p: Path<'_>, len: usize, max: usize) -> R {
-    if len <= max {
-        Ok(())
-    } else {
-        Err(ValidationError::TooLong { field: p.s(), len, max })
-    }
+    if len <= max { Ok(()) } else { Err(ValidationError::TooLong { field: p.s(), len, max }) }
 }
 
 fn text(p: Path<'_>, s: &str) -> R {
@@ -269,7 +261,9 @@ impl Validate for v1::RobotState {
         for (i, name) in self.joint_names.iter().enumerate() {
             text(p.field("joint_names").at(i), name)?;
         }
-        for (field, values) in [("joint_positions", &self.joint_positions), ("joint_velocities", &self.joint_velocities)] {
+        for (field, values) in
+            [("joint_positions", &self.joint_positions), ("joint_velocities", &self.joint_velocities)]
+        {
             if values.len() != n {
                 return Err(ValidationError::Invalid {
                     field: p.field(field).s(),
@@ -371,7 +365,10 @@ impl Validate for v1::UltrasoundPreview {
         }
         max_len(p.field("jpeg"), self.jpeg.len(), MAX_PREVIEW_BYTES)?;
         if !self.jpeg.starts_with(&[0xFF, 0xD8]) {
-            return Err(ValidationError::Invalid { field: p.field("jpeg").s(), reason: "not a JPEG (no SOI marker)".into() });
+            return Err(ValidationError::Invalid {
+                field: p.field("jpeg").s(),
+                reason: "not a JPEG (no SOI marker)".into(),
+            });
         }
         Ok(())
     }

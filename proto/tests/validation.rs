@@ -3,8 +3,8 @@
 //! the field.
 
 use aorta_proto::{DecodeError, MAX_MESSAGE_BYTES, Validate, ValidationError, decode, encode, samples, v1};
-use prost::Message;
 use proptest::prelude::*;
+use prost::Message;
 
 fn rejected<M: Validate>(m: &M) -> ValidationError {
     m.validate().expect_err("should be rejected")
@@ -107,7 +107,7 @@ fn oversize_payloads_and_lists_are_rejected() {
     assert_names(&rejected(&f), "UltrasoundFrame.width");
 
     let mut h = samples::human_state();
-    h.capsules = vec![h.capsules[0].clone(); 65];
+    h.capsules = vec![h.capsules[0]; 65];
     assert!(matches!(rejected(&h), ValidationError::TooLong { .. }));
 
     let mut c = samples::twist_command();
@@ -213,7 +213,11 @@ fn descriptor_set_names_every_message() {
     let names: Vec<String> = fds
         .file
         .iter()
-        .flat_map(|f| f.message_type.iter().map(move |m| format!("{}.{}", f.package.clone().unwrap_or_default(), m.name.clone().unwrap_or_default())))
+        .flat_map(|f| {
+            f.message_type.iter().map(move |m| {
+                format!("{}.{}", f.package.clone().unwrap_or_default(), m.name.clone().unwrap_or_default())
+            })
+        })
         .collect();
     for t in aorta_proto::Topic::ALL {
         assert!(names.iter().any(|n| n == t.message_type()), "{} missing from the descriptor set", t.message_type());

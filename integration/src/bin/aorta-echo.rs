@@ -72,7 +72,7 @@ async fn serve(config: NodeConfig) -> Result<(), aorta_runtime::RuntimeError> {
             Some(cmd) = twists.recv() => {
                 let mut s = samples::robot_state();
                 s.header = cmd.header.clone();
-                s.ee_twist = cmd.twist.clone();
+                s.ee_twist = cmd.twist;
                 if let Err(e) = state.put(&s).await {
                     tracing::warn!("echo publish: {e}");
                 }

@@ -90,10 +90,14 @@ async fn open(mode: &str, listen: Option<u16>, connect: Option<u16>) -> anyhow::
     let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| anyhow!("{k}: {e}"));
     set(&mut c, "mode", format!("\"{mode}\""))?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(&mut c, "listen/endpoints", match listen {
-        Some(p) => format!("[\"tcp/127.0.0.1:{p}\"]"),
-        None => "[]".into(),
-    })?;
+    set(
+        &mut c,
+        "listen/endpoints",
+        match listen {
+            Some(p) => format!("[\"tcp/127.0.0.1:{p}\"]"),
+            None => "[]".into(),
+        },
+    )?;
     if let Some(p) = connect {
         set(&mut c, "connect/endpoints", format!("[\"tcp/127.0.0.1:{p}\"]"))?;
     }
@@ -187,11 +191,8 @@ async fn measure(
         })
         .await
         .map_err(|e| anyhow!("{e}"))?;
-    let flooder = a
-        .declare_publisher(flood)
-        .congestion_control(CongestionControl::Block)
-        .await
-        .map_err(|e| anyhow!("{e}"))?;
+    let flooder =
+        a.declare_publisher(flood).congestion_control(CongestionControl::Block).await.map_err(|e| anyhow!("{e}"))?;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let payload = zenoh::bytes::ZBytes::from(vec![0x5Au8; payload_bytes]);
     let t0 = Instant::now();
@@ -225,7 +226,8 @@ async fn transport(args: TransportArgs) -> anyhow::Result<Report> {
     let a = open("client", None, Some(port)).await?;
     let b = open("client", None, Some(port)).await?;
     for &size in &sizes {
-        let (it, n) = if size > 1024 { ((iterations / 10).max(10), (messages / 50).max(20)) } else { (iterations, messages) };
+        let (it, n) =
+            if size > 1024 { ((iterations / 10).max(10), (messages / 50).max(20)) } else { (iterations, messages) };
         eprintln!("bench transport: router, {size} B …");
         cases.push(measure("router", &a, &b, &keys, size, it, n).await?);
     }
@@ -237,7 +239,8 @@ async fn transport(args: TransportArgs) -> anyhow::Result<Report> {
     let a = open("peer", Some(port), None).await?;
     let b = open("peer", None, Some(port)).await?;
     for &size in &sizes {
-        let (it, n) = if size > 1024 { ((iterations / 10).max(10), (messages / 50).max(20)) } else { (iterations, messages) };
+        let (it, n) =
+            if size > 1024 { ((iterations / 10).max(10), (messages / 50).max(20)) } else { (iterations, messages) };
         eprintln!("bench transport: peer-to-peer, {size} B …");
         cases.push(measure("peer", &a, &b, &keys, size, it, n).await?);
     }

@@ -76,13 +76,14 @@ pub fn load_config(defaults: NodeConfig, args: &NodeArgs) -> anyhow::Result<Opti
 }
 
 pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")
 }
 
-fn serve(name: &str, config: NodeConfig, body: impl AsyncFnOnce(NodeConfig, Shutdown) -> Result<(), RuntimeError>) -> anyhow::Result<ExitCode> {
+fn serve(
+    name: &str,
+    config: NodeConfig,
+    body: impl AsyncFnOnce(NodeConfig, Shutdown) -> Result<(), RuntimeError>,
+) -> anyhow::Result<ExitCode> {
     aorta_runtime::init_logging(&config.log.level);
     let rt = runtime()?;
     rt.block_on(async move {

@@ -35,7 +35,8 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
             .map_err(|e| anyhow::anyhow!("{e}"))
             .with_context(|| format!("cannot reach the zenoh network at {:?}", config.zenoh.connect))?;
         let selector = if args.all { KeySpace::alive_everywhere() } else { config.keys().alive_all() };
-        let tokens = aorta_runtime::node::alive_tokens(&session, &selector, Duration::from_millis(args.timeout_ms)).await?;
+        let tokens =
+            aorta_runtime::node::alive_tokens(&session, &selector, Duration::from_millis(args.timeout_ms)).await?;
         let _ = session.close().await;
         if args.json {
             let list: Vec<_> = tokens

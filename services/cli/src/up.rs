@@ -52,7 +52,13 @@ struct Proc {
     log: PathBuf,
 }
 
-fn spawn(exe: &PathBuf, name: &'static str, status: &'static str, args: &[String], log_dir: &std::path::Path) -> anyhow::Result<Proc> {
+fn spawn(
+    exe: &PathBuf,
+    name: &'static str,
+    status: &'static str,
+    args: &[String],
+    log_dir: &std::path::Path,
+) -> anyhow::Result<Proc> {
     let log = log_dir.join(format!("{name}.log"));
     let out = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
     let err = out.try_clone()?;
@@ -105,10 +111,7 @@ async fn stop_all(procs: &mut [Proc]) {
 
 /// First child that has exited, with its status.
 fn exited(procs: &mut [Proc]) -> Option<(usize, std::process::ExitStatus)> {
-    procs
-        .iter_mut()
-        .enumerate()
-        .find_map(|(i, p)| p.child.try_wait().ok().flatten().map(|s| (i, s)))
+    procs.iter_mut().enumerate().find_map(|(i, p)| p.child.try_wait().ok().flatten().map(|s| (i, s)))
 }
 
 pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
@@ -156,11 +159,20 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
             Err(e) => {
                 if let Some((i, status)) = exited(&mut procs) {
                     let p = &procs[i];
-                    bail!("{} failed to start ({status}); last log lines ({}):\n{}", p.name, p.log.display(), tail(&p.log, 15));
+                    bail!(
+                        "{} failed to start ({status}); last log lines ({}):\n{}",
+                        p.name,
+                        p.log.display(),
+                        tail(&p.log, 15)
+                    );
                 }
                 if Instant::now() > deadline {
                     stop_all(&mut procs).await;
-                    bail!("router failed to start: {endpoint} not reachable after {:.1} s ({e}); see {}", args.start_timeout_s, procs[0].log.display());
+                    bail!(
+                        "router failed to start: {endpoint} not reachable after {:.1} s ({e}); see {}",
+                        args.start_timeout_s,
+                        procs[0].log.display()
+                    );
                 }
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
@@ -218,11 +230,13 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     for p in &procs {
         println!("{:<11} {:>7}  {:<6} {}", p.name, p.child.id().unwrap_or(0), "alive", p.status);
     }
-    println!("all {} services alive after {:.2} s; logs in {}", procs.len(), started.elapsed().as_secs_f64(), args.log_dir.display());
     println!(
-        "dashboard: http://127.0.0.1:{}/  (served once the gateway lands, issue #8)",
-        args.dashboard_port
+        "all {} services alive after {:.2} s; logs in {}",
+        procs.len(),
+        started.elapsed().as_secs_f64(),
+        args.log_dir.display()
     );
+    println!("dashboard: http://127.0.0.1:{}/  (served once the gateway lands, issue #8)", args.dashboard_port);
     println!("Ctrl-C stops everything.");
 
     let code = loop {

@@ -1,6 +1,6 @@
 //! The `aorta router` process.
 
-use aorta_runtime::{Mode, Node, NoSettings, RuntimeError, ServiceConfig, Shutdown};
+use aorta_runtime::{Mode, NoSettings, Node, RuntimeError, ServiceConfig, Shutdown};
 
 /// Liveliness name of the router (`alive/router`).
 pub const NAME: &str = "router";

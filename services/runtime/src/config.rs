@@ -263,7 +263,8 @@ fn parse_file<S: DeserializeOwned + Default>(path: &Path) -> Result<toml::Table,
     // Deserialising the file alone first gives errors with line numbers and key names.
     toml::from_str::<ServiceConfig<S>>(&text)
         .map_err(|e| ConfigError::File { path: path.to_owned(), message: e.to_string() })?;
-    toml::from_str::<toml::Table>(&text).map_err(|e| ConfigError::File { path: path.to_owned(), message: e.to_string() })
+    toml::from_str::<toml::Table>(&text)
+        .map_err(|e| ConfigError::File { path: path.to_owned(), message: e.to_string() })
 }
 
 fn merge(base: &mut toml::Table, over: toml::Table) {
@@ -331,7 +332,11 @@ where
 {
     /// Builds the effective configuration over `defaults`, reading the file named by `--config`
     /// or `AORTA_CONFIG`, the `AORTA_*` variables in `env`, and the flags in `args`.
-    pub fn load(defaults: Self, args: &NodeArgs, env: impl IntoIterator<Item = (String, String)>) -> Result<Self, ConfigError> {
+    pub fn load(
+        defaults: Self,
+        args: &NodeArgs,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ConfigError> {
         let env: Vec<(String, String)> = env.into_iter().filter(|(k, _)| k.starts_with("AORTA_")).collect();
         let mut table = toml::Table::try_from(&defaults).map_err(|e| ConfigError::Invalid(e.to_string()))?;
 
@@ -445,8 +450,7 @@ where
             (None, None) => zenoh::Config::default(),
         };
         let set = |c: &mut zenoh::Config, key: &str, json: String| {
-            c.insert_json5(key, &json)
-                .map_err(|e| ConfigError::Invalid(format!("zenoh setting {key} = {json}: {e}")))
+            c.insert_json5(key, &json).map_err(|e| ConfigError::Invalid(format!("zenoh setting {key} = {json}: {e}")))
         };
         set(&mut c, "mode", json(&z.mode.as_str()))?;
         set(&mut c, "scouting/multicast/enabled", json(&z.multicast_scouting))?;

@@ -14,7 +14,7 @@ pub mod node;
 pub mod shutdown;
 pub mod stats;
 
-pub use config::{ConfigError, Mode, NodeArgs, NodeConfig, NoSettings, ServiceConfig};
+pub use config::{ConfigError, Mode, NoSettings, NodeArgs, NodeConfig, ServiceConfig};
 pub use node::{LinkState, Node, PendingQuery, QueryError, RuntimeError, TypedPublisher};
 pub use shutdown::Shutdown;
 pub use stats::{NodeStats, TopicCounters};
@@ -27,11 +27,7 @@ pub fn init_logging(filter: &str) {
         .or_else(|_| EnvFilter::try_new(filter))
         .unwrap_or_else(|_| EnvFilter::new("info"));
     // A second call (tests, in-process tools) keeps the first subscriber.
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_target(true)
-        .with_writer(std::io::stderr)
-        .try_init();
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_target(true).with_writer(std::io::stderr).try_init();
 }
 
 /// Wall-clock time in nanoseconds since the Unix epoch, for message headers.

@@ -136,13 +136,7 @@ impl Node {
         };
         let token = session.liveliness().declare_token(token_key).await.map_err(zerr)?;
         let (link_tx, link) = watch::channel(LinkState::Connected);
-        tokio::spawn(monitor_link(
-            service.to_owned(),
-            session.clone(),
-            config.zenoh.mode,
-            link_tx,
-            shutdown.clone(),
-        ));
+        tokio::spawn(monitor_link(service.to_owned(), session.clone(), config.zenoh.mode, link_tx, shutdown.clone()));
         tracing::info!(service, mode = config.zenoh.mode.as_str(), prefix = keys.prefix(), zid = %session.zid(), "node up");
         Ok(Node { service: service.to_owned(), session, keys, stats: Arc::default(), link, shutdown, _token: token })
     }
@@ -371,7 +365,11 @@ pub async fn alive_tokens(
     Ok(out)
 }
 
-async fn alive_services(session: &zenoh::Session, selector: &str, timeout: Duration) -> Result<Vec<String>, RuntimeError> {
+async fn alive_services(
+    session: &zenoh::Session,
+    selector: &str,
+    timeout: Duration,
+) -> Result<Vec<String>, RuntimeError> {
     Ok(alive_tokens(session, selector, timeout).await?.into_iter().map(|(_, _, s)| s).collect())
 }
 
@@ -396,8 +394,20 @@ async fn monitor_link(
         let peers = session.info().peers_zid().await.count();
         let state = match mode {
             Mode::Router => LinkState::Connected,
-            Mode::Client => if routers > 0 { LinkState::Connected } else { LinkState::Disconnected },
-            Mode::Peer => if routers + peers > 0 { LinkState::Connected } else { LinkState::Disconnected },
+            Mode::Client => {
+                if routers > 0 {
+                    LinkState::Connected
+                } else {
+                    LinkState::Disconnected
+                }
+            }
+            Mode::Peer => {
+                if routers + peers > 0 {
+                    LinkState::Connected
+                } else {
+                    LinkState::Disconnected
+                }
+            }
         };
         let previous = tx.send_replace(state);
         if previous != state {
@@ -405,7 +415,9 @@ async fn monitor_link(
                 LinkState::Disconnected => {
                     tracing::warn!(service, state = "disconnected", "lost the zenoh network; reconnecting with backoff")
                 }
-                LinkState::Connected => tracing::info!(service, state = "connected", routers, peers, "zenoh network reachable again"),
+                LinkState::Connected => {
+                    tracing::info!(service, state = "connected", routers, peers, "zenoh network reachable again")
+                }
             }
         }
     }

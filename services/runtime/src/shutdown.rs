@@ -71,10 +71,7 @@ mod tests {
             tokio::spawn(async move { s.wait().await })
         };
         s.trigger();
-        tokio::time::timeout(std::time::Duration::from_secs(1), waiter)
-            .await
-            .expect("waiter woke")
-            .expect("task ok");
+        tokio::time::timeout(std::time::Duration::from_secs(1), waiter).await.expect("waiter woke").expect("task ok");
         assert!(s.is_triggered());
         s.wait().await;
     }
