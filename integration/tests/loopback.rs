@@ -139,7 +139,7 @@ fn pubsub_query_and_liveliness_through_a_real_router() {
     let (site, cell) = ("it", "pubsub");
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let _router = router(port, site, cell, dir.path());
-    let _echo = Proc::spawn(ECHO, &["--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "echo");
+    let mut echo = Proc::spawn(ECHO, &["--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "echo");
     let mut robot =
         Proc::spawn(AORTA, &["robot", "--connect", &endpoint, "--site", site, "--cell", cell], dir.path(), "robot");
 
@@ -218,6 +218,12 @@ fn pubsub_query_and_liveliness_through_a_real_router() {
         eventually(Duration::from_secs(10), "robot token to vanish", || !alive(&events, "robot")).await;
         assert!(robot.wait_exit(Duration::from_secs(1)).is_some());
         assert!(alive(&events, "echo"), "other services unaffected");
+
+        // SIGTERM is a graceful shutdown: exit status 0 and the token is withdrawn.
+        echo.signal(rustix::process::Signal::TERM);
+        let status = echo.wait_exit(Duration::from_secs(3)).expect("echo exits on SIGTERM");
+        assert!(status.success(), "{status}: {}", echo.log_text());
+        eventually(Duration::from_secs(5), "echo token to vanish", || !alive(&events, "echo")).await;
         node.close().await;
     });
 }

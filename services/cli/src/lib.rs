@@ -7,6 +7,7 @@
 
 mod bench;
 mod services;
+mod sim;
 mod status;
 mod up;
 
@@ -25,6 +26,9 @@ enum Command {
     Up(up::UpArgs),
     /// List the services alive on the zenoh network (liveliness tokens).
     Status(status::StatusArgs),
+    /// Virtual patients and simulated ultrasound.
+    #[command(subcommand)]
+    Sim(sim::SimCommand),
     /// Benchmarks that print JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -52,6 +56,7 @@ pub fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Up(a) => up::run(a),
         Command::Status(a) => status::run(a),
+        Command::Sim(c) => sim::run(c),
         Command::Bench(b) => bench::run(b),
         Command::Router(a) => services::run_router(a),
         Command::Robot(a) => services::run(services::Service::Robot, a),

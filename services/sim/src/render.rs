@@ -1,0 +1,516 @@
+//! B-mode image formation.
+//!
+//! For each of the probe's scan lines (a convex array: lines fan out from a virtual apex one
+//! radius behind the face) the renderer marches down the beam and, at each sample:
+//! 1. maps the sample back to the tissue's rest position, so **scatterers are fixed in tissue**
+//!    and speckle moves coherently with the probe;
+//! 2. draws the complex scatterer field there — a unit-variance circular complex Gaussian field on
+//!    a lattice fixed in tissue, averaged over a short lateral sub-aperture — scaled by the
+//!    tissue's diffuse echogenicity, plus the coherent specular reflection of interfaces;
+//! 3. applies the two-way attenuation accumulated so far (`2·α·f·Δz`, dB), reverberation
+//!    below gas, and electronic noise.
+//!
+//! The complex line data is then convolved with the point spread function — axial Gaussian from
+//! the pulse length (∝ 1/f), lateral Gaussian with FWHM ≈ λ·depth/aperture, so lateral speckle
+//! grows with depth — envelope-detected (|·|: fully developed speckle is Rayleigh, SNR 1.91),
+//! time-gain compensated, log compressed to the dynamic range and scan converted to the fan.
+
+use crate::SimError;
+use crate::probe::{ProbePose, ScannerSettings, V3, apply};
+use crate::rng::{SplitMix64, hash3, mix};
+use crate::tissue::{Label, Medium, Scene};
+
+/// Spacing of the scatterer lattice fixed in tissue, mm.
+pub const SCATTERER_SPACING_MM: f64 = 0.45;
+/// Lateral sub-aperture taps (offsets in lattice spacings) and weights.
+const SUB_APERTURE: [(f64, f32); 3] = [(-0.6, 0.25), (0.0, 0.5), (0.6, 0.25)];
+/// Electronic noise amplitude relative to skin echo (≈ −90 dB), before TGC.
+const NOISE_AMPLITUDE: f32 = 3e-5;
+/// Echo amplitude shown at 0 dB (the top of the dynamic range) at zero gain.
+const REFERENCE_AMPLITUDE: f32 = 12.0;
+const GAUSS_TABLE_BITS: u32 = 16;
+/// Largest time-gain compensation a scanner applies, dB (beyond it, deep echoes fade into noise
+/// as on a real machine at high frequency).
+pub const MAX_TGC_DB: f64 = 60.0;
+
+/// One rendered frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// Width, px.
+    pub width: usize,
+    /// Height, px.
+    pub height: usize,
+    /// Isotropic pixel spacing.
+    pub mm_per_px: f64,
+    /// Pixel (column, row) of the probe face centre (probe x = 0, z = 0).
+    pub origin_px: (f64, f64),
+    /// 8-bit B-mode image, row-major.
+    pub pixels: Vec<u8>,
+    /// Ground-truth [`Label`] per pixel, row-major.
+    pub labels: Vec<u8>,
+}
+
+impl Frame {
+    /// The aorta mask (lumen + wall): 255 inside, 0 outside.
+    pub fn aorta_mask(&self) -> Vec<u8> {
+        self.labels
+            .iter()
+            .map(|&l| if l == Label::AortaWall as u8 || l == Label::AortaLumen as u8 { 255 } else { 0 })
+            .collect()
+    }
+
+    /// Pixel of probe-frame point `(x, z)` mm.
+    pub fn px_of(&self, x_mm: f64, z_mm: f64) -> (f64, f64) {
+        (self.origin_px.0 + x_mm / self.mm_per_px, self.origin_px.1 + z_mm / self.mm_per_px)
+    }
+}
+
+/// The true aorta section in a frame's image plane.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Section {
+    /// Whether the centreline crosses the image plane inside the fan.
+    pub visible: bool,
+    /// Centre, px (x = column, y = row).
+    pub center_px: [f64; 2],
+    /// Centre in probe coordinates (lateral x, depth z), mm.
+    pub center_mm: [f64; 2],
+    /// Outer diameter (pulse included): the ellipse's minor axis, mm.
+    pub diameter_mm: f64,
+    /// Ellipse major axis (outer), mm: `diameter / |cos φ|`, φ between plane normal and vessel axis.
+    pub ellipse_major_mm: f64,
+    /// Ellipse minor axis (outer), mm.
+    pub ellipse_minor_mm: f64,
+    /// Angle of the major axis from the image x axis, rad.
+    pub ellipse_angle_rad: f64,
+    /// Pixel spacing, mm.
+    pub mm_per_px: f64,
+    /// Height y of the centreline point cut by the plane, mm (patient frame).
+    pub centerline_y_mm: f64,
+}
+
+struct Geometry {
+    lines: usize,
+    samples: usize,
+    step_mm: f64,
+    dtheta: f64,
+    theta0: f64,
+    radius: f64,
+    width: usize,
+    height: usize,
+    mm_per_px: f64,
+    origin_px: (f64, f64),
+    /// Per output pixel: polar sample (line, sample) top-left index and bilinear weights, or
+    /// `u32::MAX` outside the fan.
+    lut_index: Vec<u32>,
+    lut_weight: Vec<[u8; 2]>,
+    axial_kernel: Vec<f32>,
+    lateral_kernels: Vec<Vec<f32>>,
+    tgc_db: Vec<f32>,
+}
+
+fn gaussian_kernel(sigma: f64) -> Vec<f32> {
+    let sigma = sigma.max(0.35);
+    let half = (2.5 * sigma).ceil() as i32;
+    let mut k: Vec<f32> =
+        (-half..=half).map(|i| (-(f64::from(i) * f64::from(i)) / (2.0 * sigma * sigma)).exp() as f32).collect();
+    // Amplitude PSF normalised to unit energy so speckle brightness does not depend on width.
+    let e: f32 = k.iter().map(|v| v * v).sum::<f32>().sqrt();
+    k.iter_mut().for_each(|v| *v /= e);
+    k
+}
+
+impl Geometry {
+    fn new(s: &ScannerSettings) -> Geometry {
+        let radius = s.radius_mm;
+        let half = s.sector_deg.to_radians() / 2.0;
+        let dtheta = 2.0 * half / s.lines as f64;
+        let width_mm = 2.0 * (radius + s.depth_mm) * half.sin();
+        let z_top = radius * half.cos() - radius;
+        let height_mm = s.depth_mm - z_top;
+        let mm_per_px = (width_mm / s.width_px as f64).max(height_mm / s.height_px as f64);
+        let origin_px = ((s.width_px as f64 - 1.0) / 2.0, -z_top / mm_per_px);
+        let step_mm = (0.75 * mm_per_px).min(1.2 * s.axial_sigma_mm()).max(0.05);
+        let samples = (s.depth_mm / step_mm).ceil() as usize;
+        let mut lut_index = vec![u32::MAX; s.width_px * s.height_px];
+        let mut lut_weight = vec![[0u8; 2]; s.width_px * s.height_px];
+        for i in 0..s.height_px {
+            for j in 0..s.width_px {
+                let x = (j as f64 - origin_px.0) * mm_per_px;
+                let z = (i as f64 - origin_px.1) * mm_per_px;
+                let r = (x * x + (z + radius) * (z + radius)).sqrt();
+                let theta = x.atan2(z + radius);
+                let d = r - radius;
+                if theta.abs() > half || d < 0.0 || d > s.depth_mm {
+                    continue;
+                }
+                let lf = ((theta + half) / dtheta - 0.5).clamp(0.0, (s.lines - 1) as f64);
+                let sf = (d / step_mm - 0.5).clamp(0.0, (samples - 1) as f64);
+                let (l0, s0) = ((lf.floor() as usize).min(s.lines - 2), (sf.floor() as usize).min(samples - 2));
+                lut_index[i * s.width_px + j] = (l0 * samples + s0) as u32;
+                lut_weight[i * s.width_px + j] =
+                    [((lf - l0 as f64) * 255.0).round() as u8, ((sf - s0 as f64) * 255.0).round() as u8];
+            }
+        }
+        let axial_kernel = gaussian_kernel(s.axial_sigma_mm() / step_mm);
+        let lateral_kernels = (0..samples)
+            .map(|k| {
+                let d = (k as f64 + 0.5) * step_mm;
+                gaussian_kernel(s.lateral_sigma_mm(d) / ((radius + d) * dtheta))
+            })
+            .collect();
+        let tgc_db = (0..samples)
+            .map(|k| {
+                let d_cm = (k as f64 + 0.5) * step_mm / 10.0;
+                if s.tgc {
+                    (2.0 * s.attenuation_db_cm_mhz * s.frequency_mhz * d_cm).min(MAX_TGC_DB) as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Geometry {
+            lines: s.lines,
+            samples,
+            step_mm,
+            dtheta,
+            theta0: -half,
+            radius,
+            width: s.width_px,
+            height: s.height_px,
+            mm_per_px,
+            origin_px,
+            lut_index,
+            lut_weight,
+            axial_kernel,
+            lateral_kernels,
+            tgc_db,
+        }
+    }
+
+    fn line_angle(&self, l: usize) -> f64 {
+        self.theta0 + (l as f64 + 0.5) * self.dtheta
+    }
+}
+
+/// The simulator: settings plus every buffer, allocated once and reused frame after frame.
+pub struct Simulator {
+    settings: ScannerSettings,
+    geometry: Geometry,
+    gauss: Vec<[f32; 2]>,
+    iq: Vec<[f32; 2]>,
+    iq_tmp: Vec<[f32; 2]>,
+    polar: Vec<u8>,
+    labels: Vec<u8>,
+    threads: usize,
+}
+
+#[inline]
+fn cadd(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
+    [a[0] + b[0], a[1] + b[1]]
+}
+
+#[inline]
+fn cscale(a: [f32; 2], s: f32) -> [f32; 2] {
+    [a[0] * s, a[1] * s]
+}
+
+fn split_rows<T: Send>(data: &mut [T], row_len: usize, parts: usize) -> Vec<(usize, &mut [T])> {
+    let rows = data.len() / row_len;
+    let per = rows.div_ceil(parts.max(1)).max(1);
+    data.chunks_mut(per * row_len).enumerate().map(|(i, c)| (i * per, c)).collect()
+}
+
+impl Simulator {
+    /// A simulator for `settings` (validated), using every available core.
+    pub fn new(settings: ScannerSettings) -> Result<Simulator, SimError> {
+        settings.validate()?;
+        let geometry = Geometry::new(&settings);
+        let mut rng = SplitMix64::new(0xA0_127A_5EED);
+        let gauss = (0..1usize << GAUSS_TABLE_BITS)
+            .map(|_| {
+                // Circular complex Gaussian with E|g|² = 1.
+                let s = std::f64::consts::FRAC_1_SQRT_2;
+                [(rng.normal() * s) as f32, (rng.normal() * s) as f32]
+            })
+            .collect();
+        let n = geometry.lines * geometry.samples;
+        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(8);
+        Ok(Simulator {
+            settings,
+            geometry,
+            gauss,
+            iq: vec![[0.0; 2]; n],
+            iq_tmp: vec![[0.0; 2]; n],
+            polar: vec![0; n],
+            labels: vec![0; n],
+            threads,
+        })
+    }
+
+    /// Limits the worker threads (1 = single-threaded; results are identical either way).
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
+        self
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &ScannerSettings {
+        &self.settings
+    }
+
+    /// Pixel spacing of the output image, mm.
+    pub fn mm_per_px(&self) -> f64 {
+        self.geometry.mm_per_px
+    }
+
+    /// Renders `patient` under the probe at `pose` pressed with `force_n`, at time `t_s`.
+    pub fn render_patient(&mut self, patient: &crate::Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Frame {
+        let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
+        let face = scene.face_position();
+        let imaging = ProbePose { position_mm: face, rotation: pose.rotation };
+        self.render(&scene, &imaging, t_s)
+    }
+
+    /// Renders any medium with the probe face at `pose` (already indented), at time `t_s`.
+    pub fn render(&mut self, medium: &dyn Medium, pose: &ProbePose, t_s: f64) -> Frame {
+        self.acquire(medium, pose, t_s);
+        self.beamform();
+        self.scan_convert()
+    }
+
+    /// Complex scatterer field at rest position `q` (unit variance everywhere).
+    #[inline]
+    fn field(gauss: &[[f32; 2]], seed: u64, q: V3) -> [f32; 2] {
+        let inv = 1.0 / SCATTERER_SPACING_MM;
+        let (x, y, z) = (q[0] * inv, q[1] * inv, q[2] * inv);
+        let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
+        let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
+        let (ix, iy, iz) = (fx as i32, fy as i32, fz as i32);
+        let mask = (1u64 << GAUSS_TABLE_BITS) - 1;
+        let mut acc = [0.0f32; 2];
+        let mut w2 = 0.0f32;
+        for dz in 0..2 {
+            let wz = if dz == 0 { 1.0 - tz } else { tz };
+            for dy in 0..2 {
+                let wy = if dy == 0 { 1.0 - ty } else { ty };
+                for dx in 0..2 {
+                    let wx = if dx == 0 { 1.0 - tx } else { tx };
+                    let w = wx * wy * wz;
+                    let g = gauss[(hash3(seed, ix + dx, iy + dy, iz + dz) & mask) as usize];
+                    acc = cadd(acc, cscale(g, w));
+                    w2 += w * w;
+                }
+            }
+        }
+        cscale(acc, 1.0 / w2.sqrt())
+    }
+
+    fn acquire(&mut self, medium: &dyn Medium, pose: &ProbePose, t_s: f64) {
+        let g = &self.geometry;
+        let s = &self.settings;
+        let gauss = &self.gauss;
+        let seed = medium.seed();
+        let coupling = medium.coupling();
+        let loss_per_db = (2.0 * s.frequency_mhz * g.step_mm / 10.0) as f32; // two-way, per dB/cm/MHz
+        let ln10_20 = std::f32::consts::LN_10 / 20.0;
+        let noise_seed = mix(t_s.to_bits() ^ 0x0153);
+        let samples = g.samples;
+        let parts = self.threads;
+        let iq_parts = split_rows(&mut self.iq, samples, parts);
+        let mut label_parts = split_rows(&mut self.labels, samples, parts);
+        std::thread::scope(|scope| {
+            for ((first, iq), (_, labels)) in iq_parts.into_iter().zip(label_parts.iter_mut()) {
+                let labels: &mut [u8] = labels;
+                scope.spawn(move || {
+                    for (k, (line, lab)) in iq.chunks_mut(samples).zip(labels.chunks_mut(samples)).enumerate() {
+                        let l = first + k;
+                        let theta = g.line_angle(l);
+                        let (st, ct) = theta.sin_cos();
+                        let beam = apply(&pose.rotation, [st, 0.0, ct]);
+                        let lateral = apply(&pose.rotation, [ct, 0.0, -st]);
+                        let mut amp = coupling;
+                        let mut reverb = 0.0f32;
+                        for (si, (out, lb)) in line.iter_mut().zip(lab.iter_mut()).enumerate() {
+                            let d = (si as f64 + 0.5) * g.step_mm;
+                            let r = g.radius + d;
+                            let p = pose.to_patient([r * st, 0.0, r * ct - g.radius]);
+                            let q = medium.rest(p);
+                            let ts = medium.eval(q, beam);
+                            *lb = ts.label as u8;
+                            let mut speckle = [0.0f32; 2];
+                            if ts.diffuse > 0.0 {
+                                for (off, w) in SUB_APERTURE {
+                                    let o = off * SCATTERER_SPACING_MM;
+                                    let qq = [q[0] + o * lateral[0], q[1] + o * lateral[1], q[2] + o * lateral[2]];
+                                    speckle = cadd(speckle, cscale(Self::field(gauss, seed, qq), w));
+                                }
+                                // The sub-aperture average has variance Σw²; restore unit variance.
+                                speckle = cscale(speckle, ts.diffuse / 0.612_372_4);
+                            }
+                            let echo = [speckle[0] + ts.specular, speckle[1]];
+                            reverb = reverb * 0.985 + ts.reverb;
+                            let hn = hash3(noise_seed, l as i32, si as i32, 7);
+                            let noise = gauss[(hn & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
+                            let hr = hash3(seed ^ 0x2EFE, l as i32, si as i32, 3);
+                            let rev = gauss[(hr & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
+                            let attenuated = cscale(echo, amp);
+                            *out = cadd(
+                                cadd(attenuated, cscale(rev, 0.006 * reverb * coupling)),
+                                cscale(noise, NOISE_AMPLITUDE),
+                            );
+                            amp *= (-ln10_20 * loss_per_db * ts.attenuation).exp();
+                        }
+                    }
+                });
+            }
+        });
+    }
+
+    fn beamform(&mut self) {
+        let g = &self.geometry;
+        let s = &self.settings;
+        let samples = g.samples;
+        let lines = g.lines;
+        let parts = self.threads;
+        // Axial PSF along each line: iq → iq_tmp.
+        let k = &g.axial_kernel;
+        let half = (k.len() / 2) as isize;
+        {
+            let src = &self.iq;
+            let dst_parts = split_rows(&mut self.iq_tmp, samples, parts);
+            std::thread::scope(|scope| {
+                for (first, dst) in dst_parts {
+                    scope.spawn(move || {
+                        for (j, out_line) in dst.chunks_mut(samples).enumerate() {
+                            let line = &src[(first + j) * samples..(first + j + 1) * samples];
+                            for (i, out) in out_line.iter_mut().enumerate() {
+                                let mut acc = [0.0f32; 2];
+                                for (t, w) in k.iter().enumerate() {
+                                    let idx = i as isize + t as isize - half;
+                                    if idx >= 0 && (idx as usize) < samples {
+                                        acc = cadd(acc, cscale(line[idx as usize], *w));
+                                    }
+                                }
+                                *out = acc;
+                            }
+                        }
+                    });
+                }
+            });
+        }
+        // Lateral PSF across lines, envelope, TGC, gain and log compression: iq_tmp → polar.
+        let src = &self.iq_tmp;
+        let dr = s.dynamic_range_db as f32;
+        let gain = s.gain_db as f32;
+        let ref_db = 20.0 * REFERENCE_AMPLITUDE.log10();
+        let polar_parts = split_rows(&mut self.polar, samples, parts);
+        std::thread::scope(|scope| {
+            for (first, dst) in polar_parts {
+                scope.spawn(move || {
+                    for (j, out_line) in dst.chunks_mut(samples).enumerate() {
+                        let l = first + j;
+                        for (i, out) in out_line.iter_mut().enumerate() {
+                            let kl = &g.lateral_kernels[i];
+                            let h = (kl.len() / 2) as isize;
+                            let mut acc = [0.0f32; 2];
+                            for (t, w) in kl.iter().enumerate() {
+                                let li = l as isize + t as isize - h;
+                                if li >= 0 && (li as usize) < lines {
+                                    acc = cadd(acc, cscale(src[li as usize * samples + i], *w));
+                                }
+                            }
+                            let power = acc[0] * acc[0] + acc[1] * acc[1];
+                            let db = 10.0 * power.max(1e-20).log10() - ref_db + gain + g.tgc_db[i];
+                            *out = ((db + dr) / dr * 255.0).clamp(0.0, 255.0) as u8;
+                        }
+                    }
+                });
+            }
+        });
+    }
+
+    fn scan_convert(&self) -> Frame {
+        let g = &self.geometry;
+        let (w, h) = (g.width, g.height);
+        let mut pixels = vec![0u8; w * h];
+        let mut labels = vec![0u8; w * h];
+        let samples = g.samples;
+        let polar = &self.polar;
+        let lab = &self.labels;
+        let parts = self.threads;
+        let pix_parts = split_rows(&mut pixels, w, parts);
+        let mut lab_parts = split_rows(&mut labels, w, parts);
+        std::thread::scope(|scope| {
+            for ((first, px), (_, lb)) in pix_parts.into_iter().zip(lab_parts.iter_mut()) {
+                let lb: &mut [u8] = lb;
+                scope.spawn(move || {
+                    let start = first * w;
+                    for (k, (p, l)) in px.iter_mut().zip(lb.iter_mut()).enumerate() {
+                        let idx = g.lut_index[start + k];
+                        if idx == u32::MAX {
+                            continue;
+                        }
+                        let i = idx as usize;
+                        let [wl, ws] = g.lut_weight[start + k];
+                        let (wl, ws) = (u32::from(wl), u32::from(ws));
+                        let a = u32::from(polar[i]) * (255 - ws) + u32::from(polar[i + 1]) * ws;
+                        let b = u32::from(polar[i + samples]) * (255 - ws) + u32::from(polar[i + samples + 1]) * ws;
+                        *p = ((a * (255 - wl) + b * wl + 32512) / 65025) as u8;
+                        let ni = i + usize::from(wl >= 128) * samples + usize::from(ws >= 128);
+                        *l = lab[ni];
+                    }
+                });
+            }
+        });
+        Frame { width: w, height: h, mm_per_px: g.mm_per_px, origin_px: g.origin_px, pixels, labels }
+    }
+
+    /// The true aorta section cut by the image plane of the probe at `pose` pressed with
+    /// `force_n` at time `t_s` (analytic: a locally straight tube cut by a plane).
+    pub fn section(&self, patient: &crate::Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Section {
+        let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
+        let face = scene.face_position();
+        let (ax, ay, az) = (pose.axis(0), pose.axis(1), pose.axis(2));
+        let dotv = |a: V3, b: V3| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let centre_now = |y: f64| {
+            let c = patient.aorta_center(y);
+            let u = scene.displacement(c);
+            [c[0] + u[0], c[1] + u[1], c[2] + u[2]]
+        };
+        let side =
+            |y: f64| dotv([centre_now(y)[0] - face[0], centre_now(y)[1] - face[1], centre_now(y)[2] - face[2]], ay);
+        let cl = &patient.aorta.centerline_mm;
+        let (mut lo, mut hi) = (cl[0][1], cl[cl.len() - 1][1]);
+        let (slo, shi) = (side(lo), side(hi));
+        let crosses = slo.signum() != shi.signum();
+        if crosses {
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if side(mid).signum() == slo.signum() { lo = mid } else { hi = mid }
+            }
+        }
+        let y = 0.5 * (lo + hi);
+        let c = centre_now(y);
+        let rel = [c[0] - face[0], c[1] - face[1], c[2] - face[2]];
+        let (x_mm, z_mm) = (dotv(rel, ax), dotv(rel, az));
+        let t = patient.aorta_tangent(y);
+        let cos_phi = dotv(t, ay).abs().max(1e-6);
+        let d = 2.0 * scene.aorta_radius(y);
+        let g = &self.geometry;
+        let r = (x_mm * x_mm + (z_mm + g.radius) * (z_mm + g.radius)).sqrt() - g.radius;
+        let theta = x_mm.atan2(z_mm + g.radius);
+        let in_fan = theta.abs() <= -g.theta0 && r >= 0.0 && r <= self.settings.depth_mm;
+        let (tx, tz) = (dotv(t, ax), dotv(t, az));
+        Section {
+            visible: crosses && in_fan,
+            center_px: [g.origin_px.0 + x_mm / g.mm_per_px, g.origin_px.1 + z_mm / g.mm_per_px],
+            center_mm: [x_mm, z_mm],
+            diameter_mm: d,
+            ellipse_major_mm: d / cos_phi,
+            ellipse_minor_mm: d,
+            ellipse_angle_rad: if tx.abs() + tz.abs() < 1e-9 { 0.0 } else { tz.atan2(tx) },
+            mm_per_px: g.mm_per_px,
+            centerline_y_mm: y,
+        }
+    }
+}
