@@ -23,6 +23,76 @@ use zenoh::qos::CongestionControl;
 pub enum BenchCommand {
     /// Round-trip latency (median, p99) and throughput for 64 B and 256 KiB payloads.
     Transport(TransportArgs),
+    /// Simulated B-mode frames: frames/s and single-frame latency at 512×512.
+    Sim(SimArgs),
+}
+
+#[derive(clap::Args)]
+pub struct SimArgs {
+    /// Frames to render (after 5 warm-up frames).
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Serialize)]
+struct SimReport {
+    benchmark: &'static str,
+    width: usize,
+    height: usize,
+    lines: usize,
+    threads: usize,
+    frames: usize,
+    frames_per_s: f64,
+    latency_ms_median: f64,
+    latency_ms_p99: f64,
+}
+
+fn sim_bench(args: SimArgs) -> anyhow::Result<SimReport> {
+    let settings = aorta_sim::ScannerSettings::default();
+    let (width, height, lines) = (settings.width_px, settings.height_px, settings.lines);
+    let threads =
+        args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
+    let mut sim = aorta_sim::Simulator::new(settings)?.with_threads(threads);
+    let patient = aorta_sim::cohort::generate(1, 1).remove(0).patient;
+    let c = patient.aorta_center(0.0);
+    let frames = args.frames.max(10);
+    let mut times = Vec::with_capacity(frames);
+    let mut checksum = 0u64;
+    for k in 0..frames + 5 {
+        // A slow sweep across the aorta with breathing and pulse, as the robot would scan.
+        let t = k as f64 / 30.0;
+        let pose = aorta_sim::ProbePose::from_xyz_rxyz_deg([
+            c[0] + 10.0 * (t * 0.7).sin(),
+            5.0 * t.sin(),
+            0.0,
+            3.0 * t.cos(),
+            0.0,
+            5.0 * (t * 0.3).sin(),
+        ])?;
+        let t0 = Instant::now();
+        let frame = sim.render_patient(&patient, &pose, 10.0, t);
+        if k >= 5 {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        checksum = checksum.wrapping_add(frame.pixels.iter().map(|&p| u64::from(p)).sum::<u64>());
+    }
+    let total_s = times.iter().sum::<f64>() / 1e3;
+    std::hint::black_box(checksum);
+    times.sort_by(f64::total_cmp);
+    Ok(SimReport {
+        benchmark: "sim",
+        width,
+        height,
+        lines,
+        threads,
+        frames,
+        frames_per_s: frames as f64 / total_s,
+        latency_ms_median: percentile(&times, 0.5),
+        latency_ms_p99: percentile(&times, 0.99),
+    })
 }
 
 #[derive(clap::Args)]
@@ -73,7 +143,14 @@ struct Report {
 }
 
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
-    let BenchCommand::Transport(args) = cmd;
+    let args = match cmd {
+        BenchCommand::Transport(args) => args,
+        BenchCommand::Sim(args) => {
+            let report = sim_bench(args)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            return Ok(ExitCode::SUCCESS);
+        }
+    };
     aorta_runtime::init_logging("warn,zenoh=error");
     let rt = crate::services::runtime()?;
     let report = rt.block_on(transport(args))?;

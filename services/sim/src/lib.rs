@@ -24,7 +24,7 @@ pub mod tissue;
 
 pub use patient::Patient;
 pub use probe::{ProbePose, ScannerSettings};
-pub use render::{Frame, Section, Simulator};
+pub use render::{Frame, LineData, Section, Simulator};
 pub use tissue::Label;
 
 /// Errors of the simulator library.

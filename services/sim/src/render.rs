@@ -20,10 +20,15 @@ use crate::probe::{ProbePose, ScannerSettings, V3, apply};
 use crate::rng::{SplitMix64, hash3, mix};
 use crate::tissue::{Label, Medium, Scene};
 
-/// Spacing of the scatterer lattice fixed in tissue, mm.
-pub const SCATTERER_SPACING_MM: f64 = 0.45;
-/// Lateral sub-aperture taps (offsets in lattice spacings) and weights.
-const SUB_APERTURE: [(f64, f32); 3] = [(-0.6, 0.25), (0.0, 0.5), (0.6, 0.25)];
+/// Correlation lengths of the scatterer field fixed in tissue (patient x, y, z), mm.
+///
+/// The field stands for scatterers already blurred by the part of the point spread function
+/// every frame shares: broad across the beam (lateral and elevation, ≈ 1 mm) and narrow along
+/// it (≈ 0.35 mm), as for a probe looking into the abdomen (−z). Sampling it at each scan-line
+/// sample is then the physical "PSF ⊛ scatterers" at that point, so the pattern stays coherent
+/// under sub-millimetre probe motion; the depth- and frequency-dependent part of the PSF is
+/// applied on the line data afterwards.
+pub const SCATTERER_SPACING_MM: [f64; 3] = [1.0, 1.0, 0.35];
 /// Electronic noise amplitude relative to skin echo (≈ −90 dB), before TGC.
 const NOISE_AMPLITUDE: f32 = 3e-5;
 /// Echo amplitude shown at 0 dB (the top of the dynamic range) at zero gain.
@@ -119,6 +124,20 @@ fn gaussian_kernel(sigma: f64) -> Vec<f32> {
     k
 }
 
+/// Autocorrelation of the linearly interpolated lattice field along one axis at a lag of `u`
+/// lattice spacings (the cubic B-spline, normalised to 1 at 0).
+fn field_correlation(u: f64) -> f64 {
+    let u = u.abs();
+    let b = if u < 1.0 {
+        2.0 / 3.0 - u * u + u * u * u / 2.0
+    } else if u < 2.0 {
+        (2.0 - u).powi(3) / 6.0
+    } else {
+        0.0
+    };
+    b * 1.5
+}
+
 impl Geometry {
     fn new(s: &ScannerSettings) -> Geometry {
         let radius = s.radius_mm;
@@ -129,7 +148,7 @@ impl Geometry {
         let height_mm = s.depth_mm - z_top;
         let mm_per_px = (width_mm / s.width_px as f64).max(height_mm / s.height_px as f64);
         let origin_px = ((s.width_px as f64 - 1.0) / 2.0, -z_top / mm_per_px);
-        let step_mm = (0.75 * mm_per_px).min(1.2 * s.axial_sigma_mm()).max(0.05);
+        let step_mm = (0.75 * mm_per_px).min(1.6 * s.axial_sigma_mm()).max(0.05);
         let samples = (s.depth_mm / step_mm).ceil() as usize;
         let mut lut_index = vec![u32::MAX; s.width_px * s.height_px];
         let mut lut_weight = vec![[0u8; 2]; s.width_px * s.height_px];
@@ -155,7 +174,20 @@ impl Geometry {
         let lateral_kernels = (0..samples)
             .map(|k| {
                 let d = (k as f64 + 0.5) * step_mm;
-                gaussian_kernel(s.lateral_sigma_mm(d) / ((radius + d) * dtheta))
+                let spacing = (radius + d) * dtheta;
+                let mut kernel = gaussian_kernel(s.lateral_sigma_mm(d) / spacing);
+                // Neighbouring lines see correlated scatterers where they are closer than the
+                // field's lateral correlation length; divide by the resulting power gain so the
+                // mean echo does not depend on line density (i.e. on depth).
+                let rho = |lag: usize| field_correlation(lag as f64 * spacing / SCATTERER_SPACING_MM[0]);
+                let n = kernel.len();
+                let gain: f64 = (0..n)
+                    .flat_map(|i| (0..n).map(move |j| (i, j)))
+                    .map(|(i, j)| f64::from(kernel[i]) * f64::from(kernel[j]) * rho(i.abs_diff(j)))
+                    .sum();
+                let norm = (1.0 / gain.sqrt()) as f32;
+                kernel.iter_mut().for_each(|v| *v *= norm);
+                kernel
             })
             .collect();
         let tgc_db = (0..samples)
@@ -200,8 +232,37 @@ pub struct Simulator {
     iq: Vec<[f32; 2]>,
     iq_tmp: Vec<[f32; 2]>,
     polar: Vec<u8>,
+    envelope: Vec<f32>,
     labels: Vec<u8>,
     threads: usize,
+}
+
+/// Read-only view of the last frame's beamformed line data (before log compression).
+pub struct LineData<'a> {
+    /// Scan lines.
+    pub lines: usize,
+    /// Samples per line.
+    pub samples: usize,
+    /// Envelope amplitude, line-major (`[line * samples + sample]`), before TGC and gain.
+    pub envelope: &'a [f32],
+    /// Ground-truth [`Label`] per sample, line-major.
+    pub labels: &'a [u8],
+    geometry: &'a Geometry,
+}
+
+impl LineData<'_> {
+    /// Probe-frame position (lateral x, depth z) of sample `s` of line `l`, mm.
+    pub fn position_mm(&self, l: usize, s: usize) -> (f64, f64) {
+        let g = self.geometry;
+        let theta = g.line_angle(l);
+        let r = g.radius + (s as f64 + 0.5) * g.step_mm;
+        (r * theta.sin(), r * theta.cos() - g.radius)
+    }
+
+    /// Depth below the probe face along the line of sample `s`, mm.
+    pub fn depth_mm(&self, s: usize) -> f64 {
+        (s as f64 + 0.5) * self.geometry.step_mm
+    }
 }
 
 #[inline]
@@ -242,6 +303,7 @@ impl Simulator {
             iq: vec![[0.0; 2]; n],
             iq_tmp: vec![[0.0; 2]; n],
             polar: vec![0; n],
+            envelope: vec![0.0; n],
             labels: vec![0; n],
             threads,
         })
@@ -263,6 +325,17 @@ impl Simulator {
         self.geometry.mm_per_px
     }
 
+    /// The last frame's line data, for calibration and tests.
+    pub fn line_data(&self) -> LineData<'_> {
+        LineData {
+            lines: self.geometry.lines,
+            samples: self.geometry.samples,
+            envelope: &self.envelope,
+            labels: &self.labels,
+            geometry: &self.geometry,
+        }
+    }
+
     /// Renders `patient` under the probe at `pose` pressed with `force_n`, at time `t_s`.
     pub fn render_patient(&mut self, patient: &crate::Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Frame {
         let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
@@ -281,8 +354,8 @@ impl Simulator {
     /// Complex scatterer field at rest position `q` (unit variance everywhere).
     #[inline]
     fn field(gauss: &[[f32; 2]], seed: u64, q: V3) -> [f32; 2] {
-        let inv = 1.0 / SCATTERER_SPACING_MM;
-        let (x, y, z) = (q[0] * inv, q[1] * inv, q[2] * inv);
+        let (x, y, z) =
+            (q[0] / SCATTERER_SPACING_MM[0], q[1] / SCATTERER_SPACING_MM[1], q[2] / SCATTERER_SPACING_MM[2]);
         let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
         let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
         let (ix, iy, iz) = (fx as i32, fy as i32, fz as i32);
@@ -327,38 +400,38 @@ impl Simulator {
                         let theta = g.line_angle(l);
                         let (st, ct) = theta.sin_cos();
                         let beam = apply(&pose.rotation, [st, 0.0, ct]);
-                        let lateral = apply(&pose.rotation, [ct, 0.0, -st]);
                         let mut amp = coupling;
                         let mut reverb = 0.0f32;
+                        let (mut last_alpha, mut last_factor) = (f32::NAN, 1.0f32);
                         for (si, (out, lb)) in line.iter_mut().zip(lab.iter_mut()).enumerate() {
                             let d = (si as f64 + 0.5) * g.step_mm;
                             let r = g.radius + d;
                             let p = pose.to_patient([r * st, 0.0, r * ct - g.radius]);
                             let q = medium.rest(p);
-                            let ts = medium.eval(q, beam);
+                            let ts = medium.eval(p, q, beam);
                             *lb = ts.label as u8;
-                            let mut speckle = [0.0f32; 2];
-                            if ts.diffuse > 0.0 {
-                                for (off, w) in SUB_APERTURE {
-                                    let o = off * SCATTERER_SPACING_MM;
-                                    let qq = [q[0] + o * lateral[0], q[1] + o * lateral[1], q[2] + o * lateral[2]];
-                                    speckle = cadd(speckle, cscale(Self::field(gauss, seed, qq), w));
-                                }
-                                // The sub-aperture average has variance Σw²; restore unit variance.
-                                speckle = cscale(speckle, ts.diffuse / 0.612_372_4);
-                            }
+                            let speckle = if ts.diffuse > 0.0 {
+                                cscale(Self::field(gauss, seed, q), ts.diffuse)
+                            } else {
+                                [0.0; 2]
+                            };
                             let echo = [speckle[0] + ts.specular, speckle[1]];
-                            reverb = reverb * 0.985 + ts.reverb;
+                            reverb = reverb * 0.975 + ts.reverb;
                             let hn = hash3(noise_seed, l as i32, si as i32, 7);
                             let noise = gauss[(hn & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
-                            let hr = hash3(seed ^ 0x2EFE, l as i32, si as i32, 3);
-                            let rev = gauss[(hr & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
-                            let attenuated = cscale(echo, amp);
-                            *out = cadd(
-                                cadd(attenuated, cscale(rev, 0.006 * reverb * coupling)),
-                                cscale(noise, NOISE_AMPLITUDE),
-                            );
-                            amp *= (-ln10_20 * loss_per_db * ts.attenuation).exp();
+                            let mut sample = cadd(cscale(echo, amp), cscale(noise, NOISE_AMPLITUDE));
+                            if reverb > 1e-3 {
+                                let hr = hash3(seed ^ 0x2EFE, l as i32, si as i32, 3);
+                                let rev = gauss[(hr & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
+                                sample = cadd(sample, cscale(rev, 0.003 * reverb * coupling));
+                            }
+                            *out = sample;
+                            // Attenuation changes only at tissue boundaries: reuse the factor.
+                            if ts.attenuation != last_alpha {
+                                last_alpha = ts.attenuation;
+                                last_factor = (-ln10_20 * loss_per_db * ts.attenuation).exp();
+                            }
+                            amp *= last_factor;
                         }
                     }
                 });
@@ -404,12 +477,14 @@ impl Simulator {
         let gain = s.gain_db as f32;
         let ref_db = 20.0 * REFERENCE_AMPLITUDE.log10();
         let polar_parts = split_rows(&mut self.polar, samples, parts);
+        let mut env_parts = split_rows(&mut self.envelope, samples, parts);
         std::thread::scope(|scope| {
-            for (first, dst) in polar_parts {
+            for ((first, dst), (_, env)) in polar_parts.into_iter().zip(env_parts.iter_mut()) {
+                let env: &mut [f32] = env;
                 scope.spawn(move || {
-                    for (j, out_line) in dst.chunks_mut(samples).enumerate() {
+                    for (j, (out_line, env_line)) in dst.chunks_mut(samples).zip(env.chunks_mut(samples)).enumerate() {
                         let l = first + j;
-                        for (i, out) in out_line.iter_mut().enumerate() {
+                        for (i, (out, e)) in out_line.iter_mut().zip(env_line.iter_mut()).enumerate() {
                             let kl = &g.lateral_kernels[i];
                             let h = (kl.len() / 2) as isize;
                             let mut acc = [0.0f32; 2];
@@ -420,6 +495,7 @@ impl Simulator {
                                 }
                             }
                             let power = acc[0] * acc[0] + acc[1] * acc[1];
+                            *e = power.sqrt();
                             let db = 10.0 * power.max(1e-20).log10() - ref_db + gain + g.tgc_db[i];
                             *out = ((db + dr) / dr * 255.0).clamp(0.0, 255.0) as u8;
                         }

@@ -68,8 +68,10 @@ pub trait Medium: Sync {
     fn seed(&self) -> u64;
     /// Rest position (where the tissue at `p` sits without probe or breathing), for scatterers.
     fn rest(&self, p: V3) -> V3;
-    /// The tissue at rest position `q`, seen by a beam travelling along unit vector `beam`.
-    fn eval(&self, q: V3, beam: V3) -> TissueSample;
+    /// The tissue at world position `p` (rest position `q`), seen by a beam travelling along
+    /// unit vector `beam`. Soft tissue is looked up at `q`; rigid or pressurised structures
+    /// (aorta, spine) and gas move as bodies, so they are looked up at `p`.
+    fn eval(&self, p: V3, q: V3, beam: V3) -> TissueSample;
     /// Acoustic coupling between probe and skin in [0, 1] (0: probe in the air, black image).
     fn coupling(&self) -> f32;
 }
@@ -157,6 +159,21 @@ pub struct Scene<'p> {
     ivc_width_factor: f64,
     gas: Vec<GasPocket>,
     soft_attenuation: f32,
+    /// Aorta sampled every [`TABLE_STEP_MM`] in y from `table_y0`: centre now (displaced with
+    /// the tissue, as a body), outer radius now, tangent, top of the vertebral body.
+    table: Vec<AortaSlice>,
+    table_y0: f64,
+}
+
+/// Resolution of the per-scene aorta table along y, mm.
+const TABLE_STEP_MM: f64 = 0.5;
+
+#[derive(Clone, Copy)]
+struct AortaSlice {
+    center: V3,
+    radius: f64,
+    tangent: V3,
+    spine_top: f64,
 }
 
 impl<'p> Scene<'p> {
@@ -187,7 +204,7 @@ impl<'p> Scene<'p> {
             .collect();
         let height_above_skin = pose.position_mm[2];
         let coupling = if height_above_skin > 1.0 { 0.0 } else { ((force_n - 0.2) / 1.0).clamp(0.0, 1.0) as f32 };
-        Scene {
+        let mut scene = Scene {
             patient,
             seed: patient.seed,
             skin: layers.skin,
@@ -203,7 +220,34 @@ impl<'p> Scene<'p> {
             ivc_width_factor: 1.0 + 0.35 * (1.0 - squeeze),
             gas,
             soft_attenuation: settings.attenuation_db_cm_mhz as f32,
+            table: Vec::new(),
+            table_y0: 0.0,
+        };
+        let cl = &patient.aorta.centerline_mm;
+        let (y0, y1) = (cl[0][1], cl[cl.len() - 1][1]);
+        let n = ((y1 - y0) / TABLE_STEP_MM).ceil() as usize + 1;
+        scene.table_y0 = y0;
+        scene.table = (0..n)
+            .map(|k| {
+                let y = (y0 + k as f64 * TABLE_STEP_MM).min(y1);
+                let c = patient.aorta_center(y);
+                let u = scene.displacement(c);
+                let rest_d = patient.aorta_diameter(y);
+                AortaSlice {
+                    center: [c[0] + u[0], c[1] + u[1], c[2] + u[2]],
+                    radius: 0.5 * rest_d * scene.pulse,
+                    tangent: patient.aorta_tangent(y),
+                    spine_top: c[2] + u[2] - 0.5 * rest_d - patient.spine_offset_mm,
+                }
+            })
+            .collect();
+        // Gas pockets ride on the tissue displacement as well.
+        for i in 0..scene.gas.len() {
+            let u = scene.displacement(scene.gas[i].center);
+            let c = &mut scene.gas[i].center;
+            *c = [c[0] + u[0], c[1] + u[1], c[2] + u[2]];
         }
+        scene
     }
 
     /// The probe face in the patient frame after indentation and breathing.
@@ -229,6 +273,21 @@ impl<'p> Scene<'p> {
     /// Aorta outer radius at height `y` now (pulse included), mm.
     pub fn aorta_radius(&self, y: f64) -> f64 {
         0.5 * self.patient.aorta_diameter(y) * self.pulse
+    }
+
+    /// The aorta table entry for height `y` (linear interpolation of centre and radius).
+    fn slice(&self, y: f64) -> AortaSlice {
+        let f = ((y - self.table_y0) / TABLE_STEP_MM).clamp(0.0, (self.table.len() - 1) as f64);
+        let k = (f.floor() as usize).min(self.table.len().saturating_sub(2));
+        let t = f - k as f64;
+        let (a, b) = (self.table[k], self.table[(k + 1).min(self.table.len() - 1)]);
+        let lerp = |x: f64, y: f64| x + (y - x) * t;
+        AortaSlice {
+            center: [lerp(a.center[0], b.center[0]), lerp(a.center[1], b.center[1]), lerp(a.center[2], b.center[2])],
+            radius: lerp(a.radius, b.radius),
+            tangent: if t < 0.5 { a.tangent } else { b.tangent },
+            spine_top: lerp(a.spine_top, b.spine_top),
+        }
     }
 
     /// Displacement of the tissue that rests at `q` (indentation along the beam, breathing lift).
@@ -262,7 +321,7 @@ impl Medium for Scene<'_> {
         sub(p, u1)
     }
 
-    fn eval(&self, q: V3, beam: V3) -> TissueSample {
+    fn eval(&self, pw: V3, q: V3, beam: V3) -> TissueSample {
         let depth = -q[2];
         let soft = self.soft_attenuation;
         if depth < 0.0 {
@@ -290,13 +349,14 @@ impl Medium for Scene<'_> {
         }
 
         let p = self.patient;
-        let c = p.aorta_center(q[1]);
-        let t = p.aorta_tangent(q[1]);
-        let rel = sub(q, c);
+        // The pressurised aorta does not deform: it moves as a body with the tissue around it.
+        let slice = self.slice(q[1]);
+        let (c, t) = (slice.center, slice.tangent);
+        let rel = sub(pw, c);
         let along = dot(rel, t);
         let radial = [rel[0] - along * t[0], rel[1] - along * t[1], rel[2] - along * t[2]];
         let dist = norm(radial);
-        let r_out = self.aorta_radius(q[1]);
+        let r_out = slice.radius;
         let r_in = r_out - p.aorta.wall_mm;
         if dist < r_in {
             return TissueSample {
@@ -323,7 +383,7 @@ impl Medium for Scene<'_> {
         let (cx, cz) = (c[0] + ivc.offset_mm[0], c[2] + ivc.offset_mm[1]);
         let a = 0.5 * ivc.width_mm * self.ivc_width_factor;
         let b = 0.5 * ivc.height_mm * self.ivc_height_factor;
-        let (ex, ez) = ((q[0] - cx) / a, (q[2] - cz) / b);
+        let (ex, ez) = ((pw[0] - cx) / a, (pw[2] - cz) / b);
         let e = ex * ex + ez * ez;
         if e < 1.0 {
             let wall = e > 0.85;
@@ -342,11 +402,11 @@ impl Medium for Scene<'_> {
         }
 
         // Vertebral body behind the aorta: bright cortex, then an acoustic shadow.
-        let spine_top = c[2] - 0.5 * p.aorta_diameter(q[1]) - p.spine_offset_mm;
-        let (sx, sz) = (q[0] / 24.0, (q[2] - (spine_top - 16.0)) / 16.0);
+        let spine_top = slice.spine_top;
+        let (sx, sz) = (pw[0] / 24.0, (pw[2] - (spine_top - 16.0)) / 16.0);
         let s = sx * sx + sz * sz;
         if s < 1.0 {
-            let cortex = q[2] > spine_top - 2.0;
+            let cortex = pw[2] > spine_top - 2.0;
             let n = {
                 let (nx, nz) = (sx / 24.0, sz / 16.0);
                 let l = (nx * nx + nz * nz).sqrt().max(1e-9);
@@ -399,9 +459,9 @@ impl Medium for Scene<'_> {
             };
         }
         // Bowel and mesentery: heterogeneous; bright retroperitoneal fat hugs the great vessels.
-        let texture = 0.3 + 0.45 * value_noise(seed ^ 0xB0E1, q, 9.0) + 0.25 * value_noise(seed ^ 0xB0E2, q, 3.0);
+        let texture = 0.3 + 0.7 * value_noise(seed ^ 0xB0E1, q, 6.0);
         let periaortic = (dist - r_out) < 3.0;
-        let psoas = (q[0].abs() - 40.0).abs() < 14.0 && (q[2] - spine_top).abs() < 18.0;
+        let psoas = (pw[0].abs() - 40.0).abs() < 14.0 && (pw[2] - spine_top).abs() < 18.0;
         let diffuse = if periaortic {
             0.45
         } else if psoas {
@@ -437,7 +497,7 @@ impl Medium for Phantom {
         p
     }
 
-    fn eval(&self, _q: V3, _beam: V3) -> TissueSample {
+    fn eval(&self, _p: V3, _q: V3, _beam: V3) -> TissueSample {
         TissueSample {
             diffuse: self.diffuse,
             specular: 0.0,
