@@ -30,10 +30,10 @@ pub enum SimCommand {
         #[arg(long, allow_hyphen_values = true)]
         probe: String,
         /// Contact force, N.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
         force: f64,
         /// Time, s (breathing and pulse phase).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         time: f64,
         /// Scanner settings (JSON; keys of ScannerSettings).
         #[arg(long)]
@@ -102,6 +102,15 @@ fn frame_cmd(
     if !time.is_finite() || time < 0.0 {
         bail!("--time must be a non-negative number of seconds, got {time}");
     }
+    let json_path = sibling(out, ".json");
+    let mask_path = sibling(out, ".mask.png");
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => false,
+    };
+    if same(&json_path, patient) || same(out, patient) || same(&mask_path, patient) {
+        bail!("--out {} would overwrite the patient file {}; choose another name", out.display(), patient.display());
+    }
     let patient = Patient::load(patient)?;
     let pose = ProbePose::parse(probe)?;
     let settings = match settings {
@@ -112,9 +121,7 @@ fn frame_cmd(
     let frame = sim.render_patient(&patient, &pose, force, time);
     let section = sim.section(&patient, &pose, force, time);
     save_png_gray(out, frame.width, frame.height, &frame.pixels)?;
-    let mask_path = sibling(out, ".mask.png");
     save_png_gray(&mask_path, frame.width, frame.height, &frame.aorta_mask())?;
-    let json_path = sibling(out, ".json");
     let json = serde_json::json!({
         "patient": patient.id,
         "width": frame.width,
@@ -194,16 +201,20 @@ fn gallery_cmd(out: &Path) -> anyhow::Result<ExitCode> {
         ),
     ];
     let (tile, label_h, cols) = (400usize, 28usize, 3usize);
+    // The fan is wider than deep: keep only the rows it uses.
+    let probe_sim = Simulator::new(ScannerSettings { width_px: tile, height_px: tile, ..ScannerSettings::default() })?;
+    let fan_rows = ((ScannerSettings::default().depth_mm + 8.0) / probe_sim.mm_per_px()).ceil() as usize;
+    let tile_h = fan_rows.min(tile);
     let rows = cases.len().div_ceil(cols);
-    let mut sheet = Canvas::new(cols * tile, rows * (tile + label_h), 16);
+    let mut sheet = Canvas::new(cols * tile, rows * (tile_h + label_h), 16);
     for (k, (label, patient, probe, force, settings)) in cases.iter().enumerate() {
         let settings = ScannerSettings { width_px: tile, height_px: tile, ..settings.clone() };
         let mut sim = Simulator::new(settings)?;
         let pose = ProbePose::from_xyz_rxyz_deg(*probe)?;
         let frame = sim.render_patient(patient, &pose, *force, 0.0);
-        let (x, y) = ((k % cols) * tile, (k / cols) * (tile + label_h));
+        let (x, y) = ((k % cols) * tile, (k / cols) * (tile_h + label_h));
         sheet.text(x + 8, y + 7, 2, 230, label);
-        sheet.blit(x, y + label_h, frame.width, frame.height, &frame.pixels);
+        sheet.blit(x, y + label_h, frame.width, tile_h, &frame.pixels[..frame.width * tile_h]);
         eprint!("\rgallery {}/{}", k + 1, cases.len());
     }
     eprintln!();

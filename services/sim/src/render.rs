@@ -416,14 +416,14 @@ impl Simulator {
                                 [0.0; 2]
                             };
                             let echo = [speckle[0] + ts.specular, speckle[1]];
-                            reverb = reverb * 0.975 + ts.reverb;
+                            reverb = reverb * 0.975 + ts.reverb * amp;
                             let hn = hash3(noise_seed, l as i32, si as i32, 7);
                             let noise = gauss[(hn & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
                             let mut sample = cadd(cscale(echo, amp), cscale(noise, NOISE_AMPLITUDE));
-                            if reverb > 1e-3 {
+                            if reverb > 1e-5 {
                                 let hr = hash3(seed ^ 0x2EFE, l as i32, si as i32, 3);
                                 let rev = gauss[(hr & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
-                                sample = cadd(sample, cscale(rev, 0.003 * reverb * coupling));
+                                sample = cadd(sample, cscale(rev, 0.05 * reverb));
                             }
                             *out = sample;
                             // Attenuation changes only at tissue boundaries: reuse the factor.

@@ -330,19 +330,18 @@ impl Medium for Scene<'_> {
         let seed = self.seed;
 
         for g in &self.gas {
-            let r = norm(sub(q, g.center));
+            let rel = sub(pw, g.center);
+            let r = norm(rel);
             if r < g.radius {
-                let n = [
-                    (q[0] - g.center[0]) / r.max(1e-9),
-                    (q[1] - g.center[1]) / r.max(1e-9),
-                    (q[2] - g.center[2]) / r.max(1e-9),
-                ];
-                let surface = r > g.radius - 1.0;
+                let n = [rel[0] / r.max(1e-9), rel[1] / r.max(1e-9), rel[2] / r.max(1e-9)];
+                // The gas–tissue interface reflects almost everything (a thick bright arc with
+                // ring-down); the gas behind it passes nothing (the shadow).
+                let shell = r > g.radius - 1.5;
                 return TissueSample {
-                    diffuse: if surface { 1.5 } else { 0.05 },
-                    specular: if surface { specular(6.0, n, beam) + 1.5 } else { 0.0 },
-                    attenuation: 80.0,
-                    reverb: if surface { 0.5 } else { 0.0 },
+                    diffuse: if shell { 2.5 } else { 0.05 },
+                    specular: if shell { specular(12.0, n, beam) + 3.0 } else { 0.0 },
+                    attenuation: if shell { 12.0 } else { 80.0 },
+                    reverb: if shell { 0.5 } else { 0.0 },
                     label: Label::Gas,
                 };
             }
@@ -359,8 +358,29 @@ impl Medium for Scene<'_> {
         let r_out = slice.radius;
         let r_in = r_out - p.aorta.wall_mm;
         if dist < r_in {
+            // Aneurysms carry eccentric mural thrombus: a residual channel of blood hugs the
+            // posterior wall; the rest of the sac is layered, hypoechoic thrombus.
+            let thrombus = (r_in - 11.0).max(0.0) * 0.55;
+            if thrombus > 0.5 {
+                let r_lumen = r_in - thrombus;
+                let shift = r_in - r_lumen - 0.5;
+                let lc = [c[0] - 0.3 * shift, c[1], c[2] - 0.95 * shift];
+                let lr = sub(pw, lc);
+                let lr_along = dot(lr, t);
+                let lr_perp = [lr[0] - lr_along * t[0], lr[1] - lr_along * t[1], lr[2] - lr_along * t[2]];
+                if norm(lr_perp) > r_lumen {
+                    let layers = 0.7 + 0.3 * (std::f64::consts::TAU * dist / 2.5).cos();
+                    return TissueSample {
+                        diffuse: (0.09 * layers) as f32,
+                        specular: 0.0,
+                        attenuation: soft,
+                        reverb: 0.0,
+                        label: Label::AortaLumen,
+                    };
+                }
+            }
             return TissueSample {
-                diffuse: 0.004,
+                diffuse: 0.003,
                 specular: 0.0,
                 attenuation: 0.18,
                 reverb: 0.0,

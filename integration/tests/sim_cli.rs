@@ -1,0 +1,183 @@
+//! `aorta sim …` end to end: the commands, the exact patient schema, clear errors.
+
+use std::process::Command;
+
+const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
+
+/// The schema example of issue #3, verbatim.
+const EXAMPLE: &str = r#"{
+  "schema": "aorta.patient.v1",
+  "id": "P017",
+  "seed": 17,
+  "bmi": 27.5,
+  "layers_mm": {"skin": 2.0, "fat": 28.0, "muscle": 12.0},
+  "aorta": {"centerline_mm": [[2, -80, -72], [0, 0, -70], [-3, 120, -66]],
+            "diameter_mm": [18.0, 21.0, 19.5], "wall_mm": 2.0},
+  "ivc": {"offset_mm": [-25.0, 2.0], "width_mm": 24.0, "height_mm": 15.0},
+  "spine_offset_mm": 20.0,
+  "gas": [{"center_mm": [15, 40, -35], "radius_mm": 9.0}],
+  "breathing": {"amplitude_mm": 6.0, "period_s": 4.2},
+  "pulse": {"amplitude_pct": 4.0, "rate_bpm": 68},
+  "stiffness_n_per_mm": 0.45
+}"#;
+
+fn run(args: &[&str]) -> std::process::Output {
+    Command::new(AORTA).args(args).output().expect("run aorta")
+}
+
+fn is_png(path: &std::path::Path) -> bool {
+    std::fs::read(path).map(|b| b.starts_with(b"\x89PNG\r\n\x1a\n")).unwrap_or(false)
+}
+
+#[test]
+fn cohort_writes_valid_patients_and_a_summary() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("cohort");
+    let o = run(&["sim", "cohort", "--seed", "3", "--n", "12", "--out", out.to_str().expect("utf-8")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let files: Vec<_> = std::fs::read_dir(&out)
+        .expect("dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    assert_eq!(files.len(), 12);
+    for f in &files {
+        aorta_sim::Patient::load(f).unwrap_or_else(|e| panic!("{e}"));
+    }
+    let csv = std::fs::read_to_string(out.join("cohort.csv")).expect("cohort.csv");
+    assert_eq!(csv.lines().count(), 13);
+    assert!(csv.starts_with("id,seed,bmi,"));
+    let again = dir.path().join("again");
+    assert!(
+        run(&["sim", "cohort", "--seed", "3", "--n", "12", "--out", again.to_str().expect("utf-8")]).status.success()
+    );
+    assert_eq!(std::fs::read(out.join("P0007.json")).ok(), std::fs::read(again.join("P0007.json")).ok(), "seeded");
+}
+
+#[test]
+fn frame_writes_image_mask_and_true_section_for_the_documented_schema() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let patient = dir.path().join("P017.json");
+    std::fs::write(&patient, EXAMPLE).expect("write");
+    let out = dir.path().join("frame.png");
+    let o = run(&[
+        "sim",
+        "frame",
+        "--patient",
+        patient.to_str().expect("utf-8"),
+        "--probe",
+        "-2,0,0,0,-5,0",
+        "--force",
+        "10",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(is_png(&out) && is_png(&dir.path().join("frame.mask.png")));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("frame.json")).expect("frame.json"))
+            .expect("json");
+    let s = &meta["section"];
+    assert_eq!(s["visible"], true);
+    assert!((s["diameter_mm"].as_f64().expect("diameter") - 21.0).abs() < 0.05, "{s}");
+    let mm = meta["mm_per_px"].as_f64().expect("mm/px");
+    assert!(mm > 0.1 && mm < 1.0);
+    let c = s["center_px"].as_array().expect("centre");
+    assert!(c[0].as_f64().expect("x") > 0.0 && c[1].as_f64().expect("y") > 0.0);
+}
+
+#[test]
+fn broken_patient_files_and_arguments_are_clear_errors() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bad = dir.path().join("bad.json");
+    std::fs::write(
+        &bad,
+        EXAMPLE.replace("\"diameter_mm\": [18.0, 21.0, 19.5]", "\"diameter_mm\": [18.0, -21.0, 19.5]"),
+    )
+    .expect("w");
+    let out = dir.path().join("f.png");
+    let o = run(&[
+        "sim",
+        "frame",
+        "--patient",
+        bad.to_str().expect("utf-8"),
+        "--probe",
+        "0,0,0,0,0,0",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("$.aorta.diameter_mm[1]") && err.contains("bad.json"), "{err}");
+    assert!(!out.exists(), "nothing written for a bad patient");
+
+    std::fs::write(&bad, EXAMPLE.replace("\"bmi\"", "\"bmii\"")).expect("w");
+    let o = run(&[
+        "sim",
+        "frame",
+        "--patient",
+        bad.to_str().expect("utf-8"),
+        "--probe",
+        "0,0,0,0,0,0",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bmii"));
+
+    let good = dir.path().join("good.json");
+    std::fs::write(&good, EXAMPLE).expect("w");
+    let o = run(&[
+        "sim",
+        "frame",
+        "--patient",
+        good.to_str().expect("utf-8"),
+        "--probe",
+        "0,0,0",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    let clobber = dir.path().join("good.png");
+    let c = run(&[
+        "sim",
+        "frame",
+        "--patient",
+        good.to_str().expect("utf-8"),
+        "--probe",
+        "0,0,0,0,0,0",
+        "--out",
+        clobber.to_str().expect("utf-8"),
+    ]);
+    assert!(!c.status.success() && String::from_utf8_lossy(&c.stderr).contains("overwrite"));
+    aorta_sim::Patient::load(&good).expect("patient file intact");
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("x,y,z,rx,ry,rz"));
+    let o = run(&[
+        "sim",
+        "frame",
+        "--patient",
+        good.to_str().expect("utf-8"),
+        "--probe",
+        "0,0,0,0,0,0",
+        "--force",
+        "-3",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--force"));
+}
+
+#[test]
+fn gallery_renders_a_contact_sheet() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let o = run(&["sim", "gallery", "--out", dir.path().to_str().expect("utf-8")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(is_png(&dir.path().join("gallery.png")));
+}
+
+#[test]
+fn bench_sim_prints_json() {
+    let o = run(&["bench", "sim", "--frames", "10"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["width"], 512);
+    assert!(v["frames_per_s"].as_f64().expect("fps") > 0.0);
+}
