@@ -166,6 +166,43 @@ fn broken_patient_files_and_arguments_are_clear_errors() {
 }
 
 #[test]
+fn frame_takes_scanner_settings_and_rejects_bad_ones() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let patient = dir.path().join("P017.json");
+    std::fs::write(&patient, EXAMPLE).expect("write");
+    let settings = dir.path().join("scanner.json");
+    std::fs::write(&settings, r#"{"frequency_mhz": 6.0, "depth_mm": 120, "width_px": 256, "height_px": 200}"#)
+        .expect("w");
+    let out = dir.path().join("f6.png");
+    let args = |s: &std::path::Path, o: &std::path::Path| {
+        run(&[
+            "sim",
+            "frame",
+            "--patient",
+            patient.to_str().expect("utf-8"),
+            "--probe",
+            "0,0,0,0,0,0",
+            "--settings",
+            s.to_str().expect("utf-8"),
+            "--out",
+            o.to_str().expect("utf-8"),
+        ])
+    };
+    let o = args(&settings, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("f6.json")).expect("json")).expect("json");
+    assert_eq!(meta["width"], 256);
+    assert_eq!(meta["height"], 200);
+    std::fs::write(&settings, r#"{"frequency_mhz": 12.0}"#).expect("w");
+    let o = args(&settings, &out);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("frequency_mhz"));
+    std::fs::write(&settings, r#"{"frequncy_mhz": 3.0}"#).expect("w");
+    let o = args(&settings, &out);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("frequncy_mhz"));
+}
+
+#[test]
 fn gallery_renders_a_contact_sheet() {
     let dir = tempfile::tempdir().expect("tempdir");
     let o = run(&["sim", "gallery", "--out", dir.path().to_str().expect("utf-8")]);

@@ -218,13 +218,10 @@ impl Patient {
         let layers = self.layers();
         for (i, (p, d)) in a.centerline_mm.iter().zip(&a.diameter_mm).enumerate() {
             let top = p[2] + d / 2.0;
-            if top >= -layers.wall_mm() {
+            if top >= -layers.skin {
                 return Err(invalid(
                     format!("$.aorta.centerline_mm[{i}][2]"),
-                    format!(
-                        "aorta top at z = {top:.1} mm is not below the abdominal wall (z < {:.1} mm)",
-                        -layers.wall_mm()
-                    ),
+                    format!("aorta top at z = {top:.1} mm is not under the skin (z < {:.1} mm)", -layers.skin),
                 ));
             }
             if 2.0 * a.wall_mm >= *d {
@@ -383,7 +380,7 @@ mod tests {
         assert!(err(&with(|v| v["aorta"]["diameter_mm"][1] = (-3.0).into())).contains("$.aorta.diameter_mm[1]"));
         assert!(err(&with(|v| v["ivc"]["width_mm"] = 0.0.into())).contains("$.ivc.width_mm"));
         let e = err(&with(|v| v["aorta"]["centerline_mm"][0][2] = 5.0.into()));
-        assert!(e.contains("$.aorta.centerline_mm[0][2]") && e.contains("abdominal wall"), "{e}");
+        assert!(e.contains("$.aorta.centerline_mm[0][2]") && e.contains("under the skin"), "{e}");
         let e = err(&with(|v| v["bmi"] = "fat".into()));
         assert!(e.contains("$.bmi"), "{e}");
         assert!(err("{ not json").contains('$'));

@@ -250,3 +250,30 @@ mod tests {
         ScannerSettings::default().validate().unwrap();
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn pose_rotations_are_proper_orthonormal(rx in -180.0f64..180.0, ry in -180.0f64..180.0, rz in -180.0f64..180.0) {
+            let p = ProbePose::from_xyz_rxyz_deg([1.0, 2.0, 3.0, rx, ry, rz]).unwrap();
+            let (a, b, c) = (p.axis(0), p.axis(1), p.axis(2));
+            let dot = |u: V3, v: V3| u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+            prop_assert!((dot(a, a) - 1.0).abs() < 1e-9 && (dot(b, b) - 1.0).abs() < 1e-9 && (dot(c, c) - 1.0).abs() < 1e-9);
+            prop_assert!(dot(a, b).abs() < 1e-9 && dot(b, c).abs() < 1e-9 && dot(a, c).abs() < 1e-9);
+            // Right-handed: x × y = z.
+            let cross = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+            prop_assert!((cross[0] - c[0]).abs() < 1e-9 && (cross[1] - c[1]).abs() < 1e-9 && (cross[2] - c[2]).abs() < 1e-9);
+        }
+
+        #[test]
+        fn rotation_about_z_keeps_the_beam_vertical(rz in -180.0f64..180.0) {
+            let p = ProbePose::from_xyz_rxyz_deg([0.0, 0.0, 0.0, 0.0, 0.0, rz]).unwrap();
+            let z = p.axis(2);
+            prop_assert!((z[2] + 1.0).abs() < 1e-12);
+        }
+    }
+}

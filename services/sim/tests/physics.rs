@@ -349,3 +349,36 @@ fn breathing_moves_the_wall_and_the_aorta_pulses() {
     let inhale = sim.section(&p, &probe, 10.0, p.breathing.period_s / 2.0).center_mm[1];
     assert!(inhale - exhale > 0.5 * p.breathing.amplitude_mm, "aorta depth {exhale:.1} → {inhale:.1} mm");
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        /// The analytic section of any rotation about the beam has major/minor = 1/cos θ and
+        /// a minor axis equal to the true diameter, wherever the probe sits along the aorta.
+        #[test]
+        fn analytic_section_follows_1_over_cos(theta in -60.0f64..60.0, y in -60.0f64..60.0, force in 1.0f64..25.0) {
+            let sim = Simulator::new(ScannerSettings::default()).unwrap();
+            let p = straight_patient();
+            let probe = pose([0.0, y, 0.0, 0.0, 0.0, theta]);
+            let s = sim.section(&p, &probe, force, 0.0);
+            prop_assert!(s.visible);
+            prop_assert!((s.ellipse_major_mm / s.ellipse_minor_mm * theta.to_radians().cos() - 1.0).abs() < 1e-6);
+            prop_assert!((s.diameter_mm - 20.0).abs() < 1e-9);
+        }
+
+        /// Indentation is monotone in force and the aorta only ever comes closer.
+        #[test]
+        fn more_force_never_moves_the_aorta_away(f1 in 0.5f64..30.0, df in 0.1f64..20.0) {
+            let sim = Simulator::new(ScannerSettings::default()).unwrap();
+            let p = straight_patient();
+            let probe = pose([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            let near = sim.section(&p, &probe, f1 + df, 0.0).center_mm[1];
+            let far = sim.section(&p, &probe, f1, 0.0).center_mm[1];
+            prop_assert!(near < far);
+        }
+    }
+}
