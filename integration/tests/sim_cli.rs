@@ -5,24 +5,21 @@ use std::process::Command;
 const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
 
 /// The schema example of issue #3, verbatim.
-const EXAMPLE: &str = r#"{
-  "schema": "aorta.patient.v1",
-  "id": "P017",
-  "seed": 17,
-  "bmi": 27.5,
-  "layers_mm": {"skin": 2.0, "fat": 28.0, "muscle": 12.0},
-  "aorta": {"centerline_mm": [[2, -80, -72], [0, 0, -70], [-3, 120, -66]],
-            "diameter_mm": [18.0, 21.0, 19.5], "wall_mm": 2.0},
-  "ivc": {"offset_mm": [-25.0, 2.0], "width_mm": 24.0, "height_mm": 15.0},
-  "spine_offset_mm": 20.0,
-  "gas": [{"center_mm": [15, 40, -35], "radius_mm": 9.0}],
-  "breathing": {"amplitude_mm": 6.0, "period_s": 4.2},
-  "pulse": {"amplitude_pct": 4.0, "rate_bpm": 68},
-  "stiffness_n_per_mm": 0.45
-}"#;
+const EXAMPLE: &str = include_str!("../../services/sim/examples/P017.json");
 
 fn run(args: &[&str]) -> std::process::Output {
     Command::new(AORTA).args(args).output().expect("run aorta")
+}
+
+/// `aorta sim frame` on `patient` with the reference probe pose, plus `extra` arguments.
+fn frame(patient: &std::path::Path, out: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    let mut args =
+        vec!["sim", "frame", "--patient", patient.to_str().expect("utf-8"), "--out", out.to_str().expect("utf-8")];
+    if !extra.contains(&"--probe") {
+        args.extend(["--probe", "0,0,0,0,0,0"]);
+    }
+    args.extend(extra);
+    run(&args)
 }
 
 fn is_png(path: &std::path::Path) -> bool {
@@ -90,78 +87,26 @@ fn frame_writes_image_mask_and_true_section_for_the_documented_schema() {
 fn broken_patient_files_and_arguments_are_clear_errors() {
     let dir = tempfile::tempdir().expect("tempdir");
     let bad = dir.path().join("bad.json");
-    std::fs::write(
-        &bad,
-        EXAMPLE.replace("\"diameter_mm\": [18.0, 21.0, 19.5]", "\"diameter_mm\": [18.0, -21.0, 19.5]"),
-    )
-    .expect("w");
+    let negative = EXAMPLE.replace("\"diameter_mm\": [18.0, 21.0, 19.5]", "\"diameter_mm\": [18.0, -21.0, 19.5]");
+    std::fs::write(&bad, negative).expect("w");
     let out = dir.path().join("f.png");
-    let o = run(&[
-        "sim",
-        "frame",
-        "--patient",
-        bad.to_str().expect("utf-8"),
-        "--probe",
-        "0,0,0,0,0,0",
-        "--out",
-        out.to_str().expect("utf-8"),
-    ]);
+    let o = frame(&bad, &out, &[]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("$.aorta.diameter_mm[1]") && err.contains("bad.json"), "{err}");
     assert!(!out.exists(), "nothing written for a bad patient");
 
     std::fs::write(&bad, EXAMPLE.replace("\"bmi\"", "\"bmii\"")).expect("w");
-    let o = run(&[
-        "sim",
-        "frame",
-        "--patient",
-        bad.to_str().expect("utf-8"),
-        "--probe",
-        "0,0,0,0,0,0",
-        "--out",
-        out.to_str().expect("utf-8"),
-    ]);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("bmii"));
+    assert!(String::from_utf8_lossy(&frame(&bad, &out, &[]).stderr).contains("bmii"));
 
     let good = dir.path().join("good.json");
     std::fs::write(&good, EXAMPLE).expect("w");
-    let o = run(&[
-        "sim",
-        "frame",
-        "--patient",
-        good.to_str().expect("utf-8"),
-        "--probe",
-        "0,0,0",
-        "--out",
-        out.to_str().expect("utf-8"),
-    ]);
-    let clobber = dir.path().join("good.png");
-    let c = run(&[
-        "sim",
-        "frame",
-        "--patient",
-        good.to_str().expect("utf-8"),
-        "--probe",
-        "0,0,0,0,0,0",
-        "--out",
-        clobber.to_str().expect("utf-8"),
-    ]);
+    let o = frame(&good, &out, &["--probe", "0,0,0"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("x,y,z,rx,ry,rz"));
+    let c = frame(&good, &dir.path().join("good.png"), &[]);
     assert!(!c.status.success() && String::from_utf8_lossy(&c.stderr).contains("overwrite"));
     aorta_sim::Patient::load(&good).expect("patient file intact");
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("x,y,z,rx,ry,rz"));
-    let o = run(&[
-        "sim",
-        "frame",
-        "--patient",
-        good.to_str().expect("utf-8"),
-        "--probe",
-        "0,0,0,0,0,0",
-        "--force",
-        "-3",
-        "--out",
-        out.to_str().expect("utf-8"),
-    ]);
+    let o = frame(&good, &out, &["--force", "-3"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--force"));
 }
 

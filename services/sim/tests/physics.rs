@@ -7,18 +7,8 @@ use aorta_sim::probe::REFERENCE;
 use aorta_sim::tissue::Phantom;
 use aorta_sim::{Label, Patient, ProbePose, ScannerSettings, Simulator};
 
-const EXAMPLE: &str = r#"{
-  "schema": "aorta.patient.v1", "id": "P017", "seed": 17, "bmi": 27.5,
-  "layers_mm": {"skin": 2.0, "fat": 28.0, "muscle": 12.0},
-  "aorta": {"centerline_mm": [[2, -80, -72], [0, 0, -70], [-3, 120, -66]],
-            "diameter_mm": [18.0, 21.0, 19.5], "wall_mm": 2.0},
-  "ivc": {"offset_mm": [-25.0, 2.0], "width_mm": 24.0, "height_mm": 15.0},
-  "spine_offset_mm": 20.0,
-  "gas": [{"center_mm": [15, 40, -35], "radius_mm": 9.0}],
-  "breathing": {"amplitude_mm": 6.0, "period_s": 4.2},
-  "pulse": {"amplitude_pct": 4.0, "rate_bpm": 68},
-  "stiffness_n_per_mm": 0.45
-}"#;
+/// The schema example of issue #3 (`services/sim/examples/P017.json`).
+const EXAMPLE: &str = include_str!("../examples/P017.json");
 
 fn patient() -> Patient {
     Patient::from_json(EXAMPLE).unwrap()
