@@ -1,0 +1,63 @@
+<?xml version="1.0"?>
+<!-- KUKA LBR Med 14 R820 with an ultrasound probe as a fixed tool.
+     Kinematics from KUKA's published dimensions for the LBR Med 14 R820 (same kinematics as the
+     LBR iiwa 14 R820): base to A2 0.360 m, A2 to A4 0.420 m, A4 to A6 0.400 m, A6 to flange
+     0.126 m; axes A1 z, A2 y, A3 z, A4 -y, A5 z, A6 y, A7 z (zero position: arm straight up).
+     Axis limits A1/A3/A5 ±170°, A2/A4/A6 ±120°, A7 ±175°; speeds from the datasheet.
+     Probe: holder + convex probe, 0.160 m from the flange to the centre of the probe face;
+     the TCP frame `probe_tcp` has z along the central beam (flange z). -->
+<robot name="kuka_lbr_med14_r820_probe">
+  <link name="lbr_link_0"/>
+  <link name="lbr_link_1"/>
+  <link name="lbr_link_2"/>
+  <link name="lbr_link_3"/>
+  <link name="lbr_link_4"/>
+  <link name="lbr_link_5"/>
+  <link name="lbr_link_6"/>
+  <link name="lbr_link_7"/>
+  <link name="lbr_flange"/>
+  <link name="probe_tcp"/>
+  <joint name="lbr_A1" type="revolute">
+    <parent link="lbr_link_0"/><child link="lbr_link_1"/>
+    <origin xyz="0 0 0.1575" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-2.9671" upper="2.9671" effort="320" velocity="1.4835"/>
+  </joint>
+  <joint name="lbr_A2" type="revolute">
+    <parent link="lbr_link_1"/><child link="lbr_link_2"/>
+    <origin xyz="0 0 0.2025" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-2.0944" upper="2.0944" effort="320" velocity="1.4835"/>
+  </joint>
+  <joint name="lbr_A3" type="revolute">
+    <parent link="lbr_link_2"/><child link="lbr_link_3"/>
+    <origin xyz="0 0 0.2045" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-2.9671" upper="2.9671" effort="176" velocity="1.7453"/>
+  </joint>
+  <joint name="lbr_A4" type="revolute">
+    <parent link="lbr_link_3"/><child link="lbr_link_4"/>
+    <origin xyz="0 0 0.2155" rpy="0 0 0"/><axis xyz="0 -1 0"/>
+    <limit lower="-2.0944" upper="2.0944" effort="176" velocity="1.3090"/>
+  </joint>
+  <joint name="lbr_A5" type="revolute">
+    <parent link="lbr_link_4"/><child link="lbr_link_5"/>
+    <origin xyz="0 0 0.1845" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-2.9671" upper="2.9671" effort="110" velocity="2.2689"/>
+  </joint>
+  <joint name="lbr_A6" type="revolute">
+    <parent link="lbr_link_5"/><child link="lbr_link_6"/>
+    <origin xyz="0 0 0.2155" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-2.0944" upper="2.0944" effort="40" velocity="2.3562"/>
+  </joint>
+  <joint name="lbr_A7" type="revolute">
+    <parent link="lbr_link_6"/><child link="lbr_link_7"/>
+    <origin xyz="0 0 0.081" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3.0543" upper="3.0543" effort="40" velocity="2.3562"/>
+  </joint>
+  <joint name="lbr_flange_joint" type="fixed">
+    <parent link="lbr_link_7"/><child link="lbr_flange"/>
+    <origin xyz="0 0 0.045" rpy="0 0 0"/>
+  </joint>
+  <joint name="probe_mount" type="fixed">
+    <parent link="lbr_flange"/><child link="probe_tcp"/>
+    <origin xyz="0 0 0.160" rpy="0 0 0"/>
+  </joint>
+</robot>
