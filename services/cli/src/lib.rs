@@ -6,6 +6,7 @@
 //! * `aorta bench transport` — zenoh round-trip latency and throughput, as JSON.
 
 mod bench;
+mod robot;
 mod services;
 mod sim;
 mod status;
@@ -34,8 +35,8 @@ enum Command {
     Bench(bench::BenchCommand),
     /// The zenoh router (configured from deploy/router/*.json5).
     Router(aorta_runtime::NodeArgs),
-    /// The screening-robot service.
-    Robot(aorta_runtime::NodeArgs),
+    /// The screening-robot service, or a kinematics tool (`aorta robot fk|jacobian`).
+    Robot(RobotArgs),
     /// The perception service.
     Perception(aorta_runtime::NodeArgs),
     /// The planner (exam) service.
@@ -50,6 +51,15 @@ enum Command {
     Recorder(aorta_runtime::NodeArgs),
 }
 
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+struct RobotArgs {
+    #[command(subcommand)]
+    tool: Option<robot::RobotTool>,
+    #[command(flatten)]
+    node: aorta_runtime::NodeArgs,
+}
+
 /// Parses the command line and runs the command; the `aorta` binary is just this.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
@@ -59,7 +69,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Sim(c) => sim::run(c),
         Command::Bench(b) => bench::run(b),
         Command::Router(a) => services::run_router(a),
-        Command::Robot(a) => services::run(services::Service::Robot, a),
+        Command::Robot(RobotArgs { tool: Some(t), .. }) => robot::run(t),
+        Command::Robot(RobotArgs { tool: None, node }) => services::run(services::Service::Robot, node),
         Command::Perception(a) => services::run(services::Service::Perception, a),
         Command::Planner(a) => services::run(services::Service::Planner, a),
         Command::Mpc(a) => services::run(services::Service::Mpc, a),

@@ -123,7 +123,8 @@ fn iso(xyz: [f64; 3], rpy: [f64; 3]) -> Isometry3<f64> {
 impl Chain {
     /// Parses a URDF file and extracts the chain from its root to `tip`.
     pub fn from_urdf_file(path: &Path, tip: &str) -> Result<Chain, KinematicsError> {
-        let text = std::fs::read_to_string(path).map_err(|e| KinematicsError::Urdf(format!("{}: {e}", path.display())))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| KinematicsError::Urdf(format!("{}: {e}", path.display())))?;
         Self::from_urdf_str(&text, tip).map_err(|e| match e {
             KinematicsError::Urdf(m) => KinematicsError::Urdf(format!("{}: {m}", path.display())),
             other => other,
@@ -151,13 +152,18 @@ impl Chain {
                 urdf_rs::JointType::Prismatic => JointKind::Prismatic { lower: j.limit.lower, upper: j.limit.upper },
                 urdf_rs::JointType::Fixed => JointKind::Fixed,
                 ref other => {
-                    return Err(KinematicsError::Unsupported { joint: j.name.clone(), kind: format!("{other:?}").to_lowercase() });
+                    return Err(KinematicsError::Unsupported {
+                        joint: j.name.clone(),
+                        kind: format!("{other:?}").to_lowercase(),
+                    });
                 }
             };
             let xyz = *j.origin.xyz;
             let rpy = *j.origin.rpy;
             let axis = Vector3::from(*j.axis.xyz);
-            if !(xyz.iter().chain(&rpy).all(|v| v.is_finite()) && axis.iter().all(|v| v.is_finite())) || axis.norm() < 1e-9 {
+            if !(xyz.iter().chain(&rpy).all(|v| v.is_finite()) && axis.iter().all(|v| v.is_finite()))
+                || axis.norm() < 1e-9
+            {
                 return Err(KinematicsError::BadJoint(j.name.clone()));
             }
             if let JointKind::Revolute { lower, upper } | JointKind::Prismatic { lower, upper } = kind
@@ -165,7 +171,12 @@ impl Chain {
             {
                 return Err(KinematicsError::BadJoint(j.name.clone()));
             }
-            chain.push(ChainJoint { name: j.name.clone(), kind, origin: iso(xyz, rpy), axis: Unit::new_normalize(axis) });
+            chain.push(ChainJoint {
+                name: j.name.clone(),
+                kind,
+                origin: iso(xyz, rpy),
+                axis: Unit::new_normalize(axis),
+            });
             link = j.parent.link.clone();
         }
         chain.reverse();
@@ -326,9 +337,15 @@ impl IkSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
         let ok = self.max_iterations > 0
-            && [self.position_tolerance_m, self.orientation_tolerance_rad, self.damping, self.max_step, self.singularity_threshold]
-                .iter()
-                .all(|v| v.is_finite() && *v > 0.0)
+            && [
+                self.position_tolerance_m,
+                self.orientation_tolerance_rad,
+                self.damping,
+                self.max_step,
+                self.singularity_threshold,
+            ]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
             && self.nullspace_gain.is_finite()
             && self.nullspace_gain >= 0.0;
         if ok { Ok(()) } else { Err("IK settings must be finite and positive".into()) }
@@ -372,7 +389,12 @@ impl IkSolver {
 
     /// Solves for joint values reaching `target`, starting at `q` (updated in place, always
     /// within the joint limits).
-    pub fn solve(&mut self, chain: &Chain, target: &Isometry3<f64>, q: &mut [f64]) -> Result<IkStatus, KinematicsError> {
+    pub fn solve(
+        &mut self,
+        chain: &Chain,
+        target: &Isometry3<f64>,
+        q: &mut [f64],
+    ) -> Result<IkStatus, KinematicsError> {
         chain.check(q)?;
         let n = chain.dof();
         let limits = chain.limits();
@@ -384,14 +406,21 @@ impl IkSolver {
             *v = v.clamp(limits[k].0, limits[k].1);
         }
         let s = self.settings.clone();
-        let mut status = IkStatus { iterations: 0, position_error_m: f64::INFINITY, orientation_error_rad: f64::INFINITY, converged: false };
+        let mut status = IkStatus {
+            iterations: 0,
+            position_error_m: f64::INFINITY,
+            orientation_error_rad: f64::INFINITY,
+            converged: false,
+        };
         for it in 0..=s.max_iterations {
             let pose = chain.fk_jacobian(q, &mut self.jacobian)?;
             let e = pose_error(target, &pose);
             status.position_error_m = e.fixed_rows::<3>(0).norm();
             status.orientation_error_rad = e.fixed_rows::<3>(3).norm();
             status.iterations = it;
-            if status.position_error_m < s.position_tolerance_m && status.orientation_error_rad < s.orientation_tolerance_rad {
+            if status.position_error_m < s.position_tolerance_m
+                && status.orientation_error_rad < s.orientation_tolerance_rad
+            {
                 status.converged = true;
                 break;
             }
@@ -478,7 +507,10 @@ mod tests {
         let c = Chain::from_urdf_str(PANDA, "probe_tcp").unwrap();
         let e = c.fk(&[0.0; 6]).unwrap_err().to_string();
         assert!(e.contains("expected 7") && e.contains("panda_joint7"), "{e}");
-        assert!(matches!(c.fk(&[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]), Err(KinematicsError::NonFinite { index: 2 })));
+        assert!(matches!(
+            c.fk(&[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]),
+            Err(KinematicsError::NonFinite { index: 2 })
+        ));
         let floating = r#"<robot name="f"><link name="a"/><link name="b"/><joint name="j" type="floating"><parent link="a"/><child link="b"/></joint></robot>"#;
         assert!(matches!(Chain::from_urdf_str(floating, "b"), Err(KinematicsError::Unsupported { .. })));
     }
@@ -556,4 +588,3 @@ mod properties {
         }
     }
 }
-
