@@ -109,6 +109,7 @@ pub struct ChainJoint {
 pub struct Chain {
     joints: Vec<ChainJoint>,
     movable: Vec<usize>,
+    limits: Vec<(f64, f64)>,
     root: String,
     tip: String,
 }
@@ -180,8 +181,10 @@ impl Chain {
             link = j.parent.link.clone();
         }
         chain.reverse();
-        let movable = chain.iter().enumerate().filter(|(_, j)| j.kind.is_movable()).map(|(i, _)| i).collect();
-        Ok(Chain { joints: chain, movable, root: link, tip: tip.to_owned() })
+        let movable: Vec<usize> =
+            chain.iter().enumerate().filter(|(_, j)| j.kind.is_movable()).map(|(i, _)| i).collect();
+        let limits = movable.iter().map(|&i| chain[i].kind.limits()).collect();
+        Ok(Chain { joints: chain, movable, limits, root: link, tip: tip.to_owned() })
     }
 
     /// Number of movable joints.
@@ -205,8 +208,8 @@ impl Chain {
     }
 
     /// Limits of the movable joints, root to tip.
-    pub fn limits(&self) -> Vec<(f64, f64)> {
-        self.movable.iter().map(|&i| self.joints[i].kind.limits()).collect()
+    pub fn limits(&self) -> &[(f64, f64)] {
+        &self.limits
     }
 
     /// Every joint of the chain (fixed ones included), root to tip.

@@ -8,8 +8,10 @@
 //! UDP driver and C shim are not implemented yet, so the `aorta robot` service still only
 //! announces itself.
 
+pub mod control;
 pub mod kinematics;
 pub mod service;
+pub mod world;
 
 /// The Franka Panda + probe URDF shipped with the crate.
 pub const PANDA_URDF: &str = include_str!("../urdf/franka_panda_probe.urdf");

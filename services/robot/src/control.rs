@@ -1,0 +1,999 @@
+//! The robot's control core: Cartesian impedance with tissue contact, command handling, modes and
+//! the safety layer that is enforced here, at the actuator, whatever upstream services send.
+//!
+//! Pure and deterministic: time comes in as an argument (`now_s`), the 1 kHz loop calls
+//! [`Controller::step`]. Translational impedance per axis (semi-implicit Euler):
+//! `m·a = K·(x_eq − x) − D·v + F_contact`, `D = 2ζ·√(K·m)`; the orientation follows the
+//! equilibrium orientation as a critically damped first-order system.
+//!
+//! **Modes, highest precedence first:**
+//! 1. `EStop` — latched by an e-stop command; the arm stops dead (brakes) and every motion command
+//!    is rejected until an explicit reset, which leaves the arm in `Idle` at its current pose.
+//! 2. `Hold` — after a fault: watchdog (no fresh twist for 50 ms while moving), force cap
+//!    exceeded by the environment, unreachable pose or joint limit. Twists stop moving the
+//!    equilibrium. A watchdog hold clears with the next valid twist; every hold clears with a new
+//!    valid impedance target.
+//! 3. `Twist` — a fresh twist arrived within the watchdog period; it moves the equilibrium pose
+//!    (the thesis' controller "replicates the commanded EE twist", §5.1).
+//! 4. `Impedance` — an impedance target is set and no twist is active.
+//! 5. `Idle` — no target: the arm holds its pose with the default stiffness.
+//!
+//! **Safety, each enforced in [`Controller`]:** contact-force cap (default 20 N, never above the
+//! ISO/TS 15066:2016 quasi-static limit for the abdomen, 110 N — Annex A, Table A.2); end-effector
+//! speed cap 0.25 m/s; workspace box (targets outside are rejected, twists and the TCP are
+//! clamped to it); joint limits (the differential IK never leaves them); watchdog; e-stop
+//! latched; NaN, out-of-range, stale and out-of-order commands rejected and counted.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use crate::kinematics::{Chain, IkSettings, IkSolver, KinematicsError};
+
+/// Errors building a controller.
+#[derive(Debug, thiserror::Error)]
+pub enum ControlError {
+    /// A safety limit is invalid.
+    #[error("safety limits: {0}")]
+    Limits(String),
+    /// Kinematics failed (wrong joint count, unreachable home pose …).
+    #[error(transparent)]
+    Kinematics(#[from] KinematicsError),
+    /// The home pose could not be reached.
+    #[error("home pose unreachable: {0}")]
+    Home(String),
+}
+
+/// ISO/TS 15066:2016 Table A.2, abdomen, quasi-static contact: 110 N.
+pub const ISO_TS_15066_ABDOMEN_N: f64 = 110.0;
+
+/// Operating mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// No target: holds where it is with the default stiffness.
+    Idle,
+    /// Following an impedance target.
+    Impedance,
+    /// Following fresh twist commands.
+    Twist,
+    /// Holding the current pose after a fault or a watchdog timeout.
+    Hold,
+    /// Emergency stop, latched.
+    EStop,
+}
+
+/// Safety limits enforced at the actuator.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SafetyLimits {
+    /// Contact-force cap, N (clinical default 20 N; at most [`ISO_TS_15066_ABDOMEN_N`]).
+    pub force_cap_n: f64,
+    /// End-effector speed cap, m/s.
+    pub max_speed_m_s: f64,
+    /// End-effector angular speed cap, rad/s.
+    pub max_angular_speed_rad_s: f64,
+    /// Workspace box (base frame) the TCP and every equilibrium must stay in: min corner, m.
+    pub workspace_min: [f64; 3],
+    /// Max corner, m.
+    pub workspace_max: [f64; 3],
+    /// Twist watchdog, s.
+    pub watchdog_s: f64,
+    /// Commands older than this (stamp vs now) are stale, s.
+    pub max_command_age_s: f64,
+    /// Speed cap towards the patient (along the inward body normal), m/s. The transient force
+    /// of a first contact grows as v·√(k·m) (ISO/TS 15066 transient contact), so the approach is
+    /// slower than the general speed cap.
+    pub max_approach_speed_m_s: f64,
+    /// How fast the equilibrium backs out of the body while the environment pushes harder than
+    /// 1.25 × the force cap, m/s.
+    pub backoff_speed_m_s: f64,
+}
+
+impl Default for SafetyLimits {
+    fn default() -> Self {
+        Self {
+            force_cap_n: 20.0,
+            max_speed_m_s: 0.25,
+            max_angular_speed_rad_s: 1.0,
+            workspace_min: [0.2, -0.5, 0.05],
+            workspace_max: [0.9, 0.5, 0.9],
+            watchdog_s: 0.05,
+            max_command_age_s: 0.1,
+            max_approach_speed_m_s: 0.05,
+            backoff_speed_m_s: 0.02,
+        }
+    }
+}
+
+impl SafetyLimits {
+    /// Checks the limits; errors name the setting.
+    pub fn validate(&self) -> Result<(), ControlError> {
+        if !(self.force_cap_n.is_finite() && self.force_cap_n > 0.0 && self.force_cap_n <= ISO_TS_15066_ABDOMEN_N) {
+            return Err(ControlError::Limits(format!(
+                "force_cap_n = {} must be in (0, {ISO_TS_15066_ABDOMEN_N}] N (ISO/TS 15066 abdomen, quasi-static)",
+                self.force_cap_n
+            )));
+        }
+        for (name, v, max) in [
+            ("max_speed_m_s", self.max_speed_m_s, 0.25),
+            ("max_angular_speed_rad_s", self.max_angular_speed_rad_s, 3.0),
+            ("watchdog_s", self.watchdog_s, 1.0),
+            ("max_command_age_s", self.max_command_age_s, 5.0),
+            ("max_approach_speed_m_s", self.max_approach_speed_m_s, 0.25),
+            ("backoff_speed_m_s", self.backoff_speed_m_s, 0.25),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(ControlError::Limits(format!("{name} = {v} must be in (0, {max}]")));
+            }
+        }
+        for k in 0..3 {
+            if !(self.workspace_min[k].is_finite()
+                && self.workspace_max[k].is_finite()
+                && self.workspace_min[k] < self.workspace_max[k])
+            {
+                return Err(ControlError::Limits(format!(
+                    "workspace axis {}: min {} must be below max {}",
+                    ["x", "y", "z"][k],
+                    self.workspace_min[k],
+                    self.workspace_max[k]
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether `p` (base frame, m) lies in the workspace box.
+    pub fn inside(&self, p: &Vector3<f64>) -> bool {
+        (0..3).all(|k| p[k] >= self.workspace_min[k] && p[k] <= self.workspace_max[k])
+    }
+
+    fn clamp(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::from_fn(|k, _| p[k].clamp(self.workspace_min[k], self.workspace_max[k]))
+    }
+}
+
+/// Impedance parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Impedance {
+    /// Translational stiffness per base axis, N/m.
+    pub stiffness_n_per_m: Vector3<f64>,
+    /// Rotational stiffness, N·m/rad (sets the orientation time constant).
+    pub rotational_stiffness_nm_per_rad: f64,
+    /// Damping ratio ζ.
+    pub damping_ratio: f64,
+}
+
+impl Default for Impedance {
+    fn default() -> Self {
+        Self {
+            stiffness_n_per_m: Vector3::new(1500.0, 1500.0, 800.0),
+            rotational_stiffness_nm_per_rad: 150.0,
+            damping_ratio: 0.9,
+        }
+    }
+}
+
+/// Virtual mass of the Cartesian impedance, kg.
+pub const VIRTUAL_MASS_KG: f64 = 2.0;
+
+/// A command to the robot, as decoded (and wire-validated) from zenoh or UDP.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Command {
+    /// New impedance target.
+    Impedance {
+        /// Equilibrium pose (base frame).
+        pose: Isometry3<f64>,
+        /// Stiffness and damping.
+        impedance: Impedance,
+        /// Requested force cap, N (the lower of this and the configured cap applies).
+        force_cap_n: f64,
+        /// Command stamp, s.
+        stamp_s: f64,
+        /// Sequence number.
+        seq: u64,
+    },
+    /// End-effector twist (base frame, at the TCP).
+    Twist {
+        /// Linear velocity, m/s.
+        linear: Vector3<f64>,
+        /// Angular velocity, rad/s.
+        angular: Vector3<f64>,
+        /// Command stamp, s.
+        stamp_s: f64,
+        /// Sequence number.
+        seq: u64,
+    },
+    /// Engage (true) or reset (false) the e-stop.
+    EStop {
+        /// Engage or reset.
+        engaged: bool,
+    },
+}
+
+/// Why a command was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    /// NaN or infinite value.
+    #[error("non-finite value")]
+    NonFinite,
+    /// A value outside its allowed range.
+    #[error("value out of range")]
+    OutOfRange,
+    /// Older than the allowed command age (or stamped in the future).
+    #[error("stale or future-stamped command")]
+    Stale,
+    /// Sequence number not above the last accepted one.
+    #[error("out-of-order command")]
+    OutOfOrder,
+    /// The e-stop is latched.
+    #[error("e-stop engaged")]
+    EStopLatched,
+    /// The equilibrium lies outside the workspace box.
+    #[error("target outside the workspace")]
+    OutsideWorkspace,
+}
+
+/// Counters of everything the safety layer did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SafetyCounters {
+    /// Commands accepted.
+    pub accepted: u64,
+    /// Commands rejected, by any reason.
+    pub rejected: u64,
+    /// Twists clamped to the speed cap.
+    pub speed_clamps: u64,
+    /// Steps where the spring force was limited to the force cap.
+    pub force_limits: u64,
+    /// Watchdog holds.
+    pub watchdog_holds: u64,
+    /// Steps where the TCP was clamped to the workspace box.
+    pub workspace_clamps: u64,
+    /// Holds because the environment pushed beyond the force cap.
+    pub force_cap_holds: u64,
+    /// IK failures (unreachable or at joint limits).
+    pub ik_failures: u64,
+}
+
+/// Contact between the probe and the patient, as the controller sees it.
+pub trait ContactModel {
+    /// Force the tissue applies to the TCP at `pose` moving with `velocity`, at time `t_s`
+    /// (base frame, N).
+    fn force(&self, pose: &Isometry3<f64>, velocity: &Vector3<f64>, t_s: f64) -> Vector3<f64>;
+    /// Unit normal of the body surface at the contact (base frame), pointing out of the body.
+    fn normal(&self) -> Vector3<f64>;
+}
+
+/// No contact (free space).
+pub struct FreeSpace;
+
+impl ContactModel for FreeSpace {
+    fn force(&self, _: &Isometry3<f64>, _: &Vector3<f64>, _: f64) -> Vector3<f64> {
+        Vector3::zeros()
+    }
+    fn normal(&self) -> Vector3<f64> {
+        Vector3::z()
+    }
+}
+
+/// Fault codes (stable, in `RobotState.faults`).
+pub mod fault {
+    /// No fresh twist within the watchdog period while moving.
+    pub const WATCHDOG: &str = "watchdog";
+    /// The environment pushed harder than 1.25 × the force cap; backing out.
+    pub const FORCE_CAP: &str = "force_cap";
+    /// The TCP reached the workspace box and was clamped to it.
+    pub const WORKSPACE: &str = "workspace";
+    /// The commanded pose needs a joint beyond its limit.
+    pub const JOINT_LIMIT: &str = "joint_limit";
+    /// The commanded pose is out of reach.
+    pub const UNREACHABLE: &str = "unreachable";
+    /// The e-stop is latched.
+    pub const ESTOP: &str = "estop";
+}
+
+/// What a control step produced (kept inside the controller; no allocation per step).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotOutput {
+    /// TCP pose (base frame).
+    pub pose: Isometry3<f64>,
+    /// TCP linear velocity, m/s.
+    pub linear_velocity: Vector3<f64>,
+    /// TCP angular velocity, rad/s.
+    pub angular_velocity: Vector3<f64>,
+    /// Force the tissue applies to the probe, base frame, N.
+    pub contact_force: Vector3<f64>,
+    /// Joint positions, chain order.
+    pub joints: Vec<f64>,
+    /// Joint velocities over the last step.
+    pub joint_velocities: Vec<f64>,
+    /// Mode after the step.
+    pub mode: Mode,
+    /// Active fault codes ([`fault`]).
+    pub faults: Vec<&'static str>,
+    /// Force cap in force, N.
+    pub force_cap_n: f64,
+}
+
+/// Per-command bookkeeping for the ordering rule.
+#[derive(Clone, Copy, Debug, Default)]
+struct LastAccepted {
+    seq: u64,
+    stamp_s: f64,
+    valid: bool,
+}
+
+impl LastAccepted {
+    /// A command is out of order when it is older than the last accepted one, or repeats or
+    /// goes back in sequence without being newer (a restarted publisher starts its sequence
+    /// again, with newer stamps, and is accepted).
+    fn out_of_order(&self, seq: u64, stamp_s: f64) -> bool {
+        self.valid && (stamp_s < self.stamp_s || (seq <= self.seq && stamp_s <= self.stamp_s))
+    }
+}
+
+/// Largest joint change per differential-IK iteration, rad: keeps each DLS iteration local, so a
+/// pose the arm cannot reach smoothly fails (and holds) instead of flipping the arm's configuration.
+const DIFF_IK_MAX_STEP_RAD: f64 = 0.05;
+
+/// The controller: state, limits, kinematics and counters, all allocated once.
+pub struct Controller {
+    limits: SafetyLimits,
+    chain: Chain,
+    ik: IkSolver,
+    q_work: Vec<f64>,
+    equilibrium: Isometry3<f64>,
+    impedance: Impedance,
+    has_target: bool,
+    twist: Option<(Vector3<f64>, Vector3<f64>, f64)>,
+    last_twist: LastAccepted,
+    last_impedance: LastAccepted,
+    counters: SafetyCounters,
+    out: RobotOutput,
+}
+
+impl Controller {
+    /// A controller for `chain` starting at joint values `q0`.
+    pub fn new(limits: SafetyLimits, chain: Chain, q0: Vec<f64>) -> Result<Controller, ControlError> {
+        limits.validate()?;
+        let pose = chain.fk(&q0)?;
+        let n = chain.dof();
+        // Differential IK: one 1 ms step from the previous joints converges in one or two
+        // iterations; the tight tolerances keep sub-micrometre steps from being dropped.
+        let settings = IkSettings {
+            max_iterations: 10,
+            position_tolerance_m: 1e-9,
+            orientation_tolerance_rad: 1e-8,
+            max_step: DIFF_IK_MAX_STEP_RAD,
+            ..Default::default()
+        };
+        let ik = IkSolver::new(settings, n).map_err(ControlError::Limits)?;
+        let force_cap_n = limits.force_cap_n;
+        Ok(Controller {
+            limits,
+            chain,
+            ik,
+            q_work: q0.clone(),
+            equilibrium: pose,
+            impedance: Impedance::default(),
+            has_target: false,
+            twist: None,
+            last_twist: LastAccepted::default(),
+            last_impedance: LastAccepted::default(),
+            counters: SafetyCounters::default(),
+            out: RobotOutput {
+                pose,
+                linear_velocity: Vector3::zeros(),
+                angular_velocity: Vector3::zeros(),
+                contact_force: Vector3::zeros(),
+                joints: q0,
+                joint_velocities: vec![0.0; n],
+                mode: Mode::Idle,
+                faults: Vec::with_capacity(8),
+                force_cap_n,
+            },
+        })
+    }
+
+    /// A controller whose arm starts at `home` (base frame), the joints found by IK from `seed`.
+    pub fn at_home(
+        limits: SafetyLimits,
+        chain: Chain,
+        seed: Vec<f64>,
+        home: &Isometry3<f64>,
+    ) -> Result<Controller, ControlError> {
+        let mut q = seed;
+        let mut ik = IkSolver::new(IkSettings { max_iterations: 500, ..Default::default() }, chain.dof())
+            .map_err(ControlError::Limits)?;
+        let status = ik.solve(&chain, home, &mut q)?;
+        if !status.converged {
+            return Err(ControlError::Home(format!(
+                "IK stopped {:.1} mm / {:.2}° from it after {} iterations",
+                status.position_error_m * 1e3,
+                status.orientation_error_rad.to_degrees(),
+                status.iterations
+            )));
+        }
+        if !limits.inside(&home.translation.vector) {
+            return Err(ControlError::Home("outside the workspace box".into()));
+        }
+        Controller::new(limits, chain, q)
+    }
+
+    /// Current mode.
+    pub fn mode(&self) -> Mode {
+        self.out.mode
+    }
+
+    /// Safety counters.
+    pub fn counters(&self) -> SafetyCounters {
+        self.counters
+    }
+
+    /// The limits enforced.
+    pub fn limits(&self) -> &SafetyLimits {
+        &self.limits
+    }
+
+    /// The output of the last step (or the initial state).
+    pub fn output(&self) -> &RobotOutput {
+        &self.out
+    }
+
+    /// Current equilibrium pose.
+    pub fn equilibrium(&self) -> Isometry3<f64> {
+        self.equilibrium
+    }
+
+    /// The kinematic chain.
+    pub fn chain(&self) -> &Chain {
+        &self.chain
+    }
+
+    fn reject(&mut self, why: Rejection) -> Result<(), Rejection> {
+        self.counters.rejected += 1;
+        Err(why)
+    }
+
+    /// A stamp is fresh when it is at most `max_command_age_s` old and at most 10 ms ahead of
+    /// our clock (clock offset between PCs).
+    fn fresh(&self, stamp_s: f64, now_s: f64) -> bool {
+        stamp_s.is_finite() && stamp_s <= now_s + 0.01 && now_s - stamp_s <= self.limits.max_command_age_s
+    }
+
+    fn set_fault(&mut self, code: &'static str) {
+        if !self.out.faults.contains(&code) {
+            self.out.faults.push(code);
+        }
+    }
+
+    /// Applies one command received at `now_s`. A rejected command changes nothing but the
+    /// counters.
+    pub fn command(&mut self, cmd: Command, now_s: f64) -> Result<(), Rejection> {
+        match cmd {
+            Command::EStop { engaged: true } => {
+                self.out.mode = Mode::EStop;
+                self.twist = None;
+                self.out.faults.clear();
+                self.set_fault(fault::ESTOP);
+                self.stop_dead();
+            }
+            Command::EStop { engaged: false } => {
+                if self.out.mode == Mode::EStop {
+                    self.out.mode = Mode::Idle;
+                    self.has_target = false;
+                    self.out.faults.clear();
+                    self.equilibrium = self.out.pose;
+                    self.impedance = Impedance::default();
+                }
+            }
+            Command::Impedance { pose, impedance, force_cap_n, stamp_s, seq } => {
+                if self.out.mode == Mode::EStop {
+                    return self.reject(Rejection::EStopLatched);
+                }
+                let finite = pose.translation.vector.iter().all(|v| v.is_finite())
+                    && pose.rotation.coords.iter().all(|v| v.is_finite())
+                    && impedance.stiffness_n_per_m.iter().all(|v| v.is_finite())
+                    && impedance.rotational_stiffness_nm_per_rad.is_finite()
+                    && impedance.damping_ratio.is_finite()
+                    && force_cap_n.is_finite()
+                    && stamp_s.is_finite();
+                if !finite {
+                    return self.reject(Rejection::NonFinite);
+                }
+                let in_range = impedance.stiffness_n_per_m.iter().all(|k| (STIFFNESS_RANGE_N_PER_M).contains(k))
+                    && (ROTATIONAL_STIFFNESS_RANGE).contains(&impedance.rotational_stiffness_nm_per_rad)
+                    && (DAMPING_RATIO_RANGE).contains(&impedance.damping_ratio)
+                    && force_cap_n > 0.0
+                    && force_cap_n <= ISO_TS_15066_ABDOMEN_N;
+                if !in_range {
+                    return self.reject(Rejection::OutOfRange);
+                }
+                if !self.fresh(stamp_s, now_s) {
+                    return self.reject(Rejection::Stale);
+                }
+                if self.last_impedance.out_of_order(seq, stamp_s) {
+                    return self.reject(Rejection::OutOfOrder);
+                }
+                if !self.limits.inside(&pose.translation.vector) {
+                    return self.reject(Rejection::OutsideWorkspace);
+                }
+                self.last_impedance = LastAccepted { seq, stamp_s, valid: true };
+                self.equilibrium = pose;
+                self.impedance = impedance;
+                self.out.force_cap_n = force_cap_n.min(self.limits.force_cap_n);
+                self.has_target = true;
+                self.out.faults.clear();
+                if self.out.mode == Mode::Hold {
+                    self.out.mode = Mode::Impedance;
+                }
+            }
+            Command::Twist { linear, angular, stamp_s, seq } => {
+                if self.out.mode == Mode::EStop {
+                    return self.reject(Rejection::EStopLatched);
+                }
+                if !(linear.iter().chain(angular.iter()).all(|v| v.is_finite()) && stamp_s.is_finite()) {
+                    return self.reject(Rejection::NonFinite);
+                }
+                if linear.norm() > MAX_TWIST_LINEAR_M_S || angular.norm() > MAX_TWIST_ANGULAR_RAD_S {
+                    return self.reject(Rejection::OutOfRange);
+                }
+                if !self.fresh(stamp_s, now_s) {
+                    return self.reject(Rejection::Stale);
+                }
+                if self.last_twist.out_of_order(seq, stamp_s) {
+                    return self.reject(Rejection::OutOfOrder);
+                }
+                self.last_twist = LastAccepted { seq, stamp_s, valid: true };
+                let (mut v, mut w) = (linear, angular);
+                if v.norm() > self.limits.max_speed_m_s {
+                    v *= self.limits.max_speed_m_s / v.norm();
+                    self.counters.speed_clamps += 1;
+                }
+                if w.norm() > self.limits.max_angular_speed_rad_s {
+                    w *= self.limits.max_angular_speed_rad_s / w.norm();
+                    self.counters.speed_clamps += 1;
+                }
+                self.twist = Some((v, w, now_s));
+                if self.out.mode == Mode::Hold && self.out.faults.iter().all(|f| *f == fault::WATCHDOG) {
+                    self.out.faults.clear();
+                }
+            }
+        }
+        self.counters.accepted += 1;
+        Ok(())
+    }
+
+    /// Brakes: no motion, equilibrium at the current pose.
+    fn stop_dead(&mut self) {
+        self.equilibrium = self.out.pose;
+        self.out.linear_velocity = Vector3::zeros();
+        self.out.angular_velocity = Vector3::zeros();
+        self.out.joint_velocities.iter_mut().for_each(|v| *v = 0.0);
+    }
+
+    fn hold(&mut self, code: &'static str) {
+        self.set_fault(code);
+        self.twist = None;
+        if self.out.mode != Mode::EStop {
+            self.out.mode = Mode::Hold;
+        }
+    }
+
+    fn arbitrate(&mut self, now_s: f64) {
+        if self.out.mode == Mode::EStop {
+            return;
+        }
+        if let Some((v, w, t)) = self.twist
+            && now_s - t > self.limits.watchdog_s
+        {
+            let moving = v.norm() > 1e-9 || w.norm() > 1e-9;
+            self.twist = None;
+            if moving {
+                self.counters.watchdog_holds += 1;
+                self.hold(fault::WATCHDOG);
+                return;
+            }
+        }
+        let faulted = self.out.faults.iter().any(|f| *f != fault::WORKSPACE);
+        self.out.mode = match (self.twist.is_some(), faulted) {
+            (_, true) => Mode::Hold,
+            (true, false) => Mode::Twist,
+            (false, false) if self.has_target => Mode::Impedance,
+            (false, false) => Mode::Idle,
+        };
+    }
+
+    /// One control period of `dt` s ending at `now_s`, against `contact`: mode arbitration,
+    /// twist integration of the equilibrium, the impedance law with the force cap, the speed cap,
+    /// the workspace clamp and the differential IK.
+    pub fn step(&mut self, now_s: f64, dt: f64, contact: &dyn ContactModel) -> &RobotOutput {
+        let dt = if dt.is_finite() { dt.clamp(1e-5, 0.01) } else { 1e-3 };
+        self.out.faults.retain(|f| *f != fault::WORKSPACE);
+        self.arbitrate(now_s);
+        if self.out.mode == Mode::EStop {
+            self.stop_dead();
+            self.out.contact_force = contact.force(&self.out.pose, &Vector3::zeros(), now_s);
+            return &self.out;
+        }
+        if self.out.mode == Mode::Twist
+            && let Some((v, w, _)) = self.twist
+        {
+            let p = self.limits.clamp(&(self.equilibrium.translation.vector + v * dt));
+            let r = UnitQuaternion::from_scaled_axis(w * dt) * self.equilibrium.rotation;
+            self.equilibrium = Isometry3::from_parts(Translation3::from(p), r);
+        }
+        let n = contact.normal();
+        let f_contact = contact.force(&self.out.pose, &self.out.linear_velocity, now_s);
+        if f_contact.dot(&n) > 1.25 * self.out.force_cap_n {
+            // Something else (breathing, a patient moving) pushes beyond the cap: back out.
+            if !self.out.faults.contains(&fault::FORCE_CAP) {
+                self.counters.force_cap_holds += 1;
+            }
+            self.hold(fault::FORCE_CAP);
+            self.equilibrium.translation.vector += n * self.limits.backoff_speed_m_s * dt;
+        }
+
+        let m = VIRTUAL_MASS_KG;
+        let k = self.impedance.stiffness_n_per_m;
+        let x = self.out.pose.translation.vector;
+        let mut spring = (self.equilibrium.translation.vector - x).component_mul(&k);
+        // Force cap: the spring never pushes into the body harder than the cap.
+        let push = -spring.dot(&n);
+        if push > self.out.force_cap_n {
+            spring += n * (push - self.out.force_cap_n);
+            self.counters.force_limits += 1;
+        }
+        let damping = Vector3::from_fn(|i, _| 2.0 * self.impedance.damping_ratio * (k[i] * m).sqrt());
+        let accel = (spring - damping.component_mul(&self.out.linear_velocity) + f_contact) / m;
+        let mut v = self.out.linear_velocity + accel * dt;
+        if v.norm() > self.limits.max_speed_m_s {
+            v *= self.limits.max_speed_m_s / v.norm();
+            self.counters.speed_clamps += 1;
+        }
+        let inward = -v.dot(&n);
+        if inward > self.limits.max_approach_speed_m_s {
+            v += n * (inward - self.limits.max_approach_speed_m_s);
+            self.counters.speed_clamps += 1;
+        }
+        let mut new_x = x + v * dt;
+        if !self.limits.inside(&new_x) {
+            let clamped = self.limits.clamp(&new_x);
+            for i in 0..3 {
+                if clamped[i] != new_x[i] {
+                    v[i] = 0.0;
+                }
+            }
+            new_x = clamped;
+            self.counters.workspace_clamps += 1;
+            self.set_fault(fault::WORKSPACE);
+        }
+        // Orientation: first order towards the equilibrium, time constant from the rotational
+        // stiffness (τ = √(I/K_rot) with the probe's inertia about the TCP, 0.02 kg·m²).
+        let err = (self.equilibrium.rotation * self.out.pose.rotation.inverse()).scaled_axis();
+        let tau = (PROBE_INERTIA_KG_M2 / self.impedance.rotational_stiffness_nm_per_rad).sqrt();
+        let mut w = err / tau.max(dt);
+        if w.norm() > self.limits.max_angular_speed_rad_s {
+            w *= self.limits.max_angular_speed_rad_s / w.norm();
+        }
+        let new_r = UnitQuaternion::from_scaled_axis(w * dt) * self.out.pose.rotation;
+        let candidate = Isometry3::from_parts(Translation3::from(new_x), new_r);
+
+        // Joint motion by differential IK from the previous joints (never beyond a limit).
+        self.q_work.copy_from_slice(&self.out.joints);
+        let solved = self.ik.solve(&self.chain, &candidate, &mut self.q_work);
+        match solved {
+            Ok(s) if s.position_error_m < 1e-4 && s.orientation_error_rad < 1e-3 => {
+                for (i, qv) in self.q_work.iter().enumerate() {
+                    self.out.joint_velocities[i] = (qv - self.out.joints[i]) / dt;
+                }
+                self.out.joints.copy_from_slice(&self.q_work);
+                self.out.pose = self.chain.fk(&self.out.joints).unwrap_or(candidate);
+                self.out.linear_velocity = v;
+                self.out.angular_velocity = w;
+            }
+            _ => {
+                self.counters.ik_failures += 1;
+                let limits = self.chain.limits();
+                let at_limit =
+                    self.q_work.iter().zip(limits).any(|(q, (lo, hi))| (q - lo).abs() < 1e-6 || (hi - q).abs() < 1e-6);
+                self.stop_dead();
+                self.hold(if at_limit { fault::JOINT_LIMIT } else { fault::UNREACHABLE });
+            }
+        }
+        self.out.contact_force = f_contact;
+        &self.out
+    }
+}
+
+/// Accepted translational stiffness per axis, N/m.
+pub const STIFFNESS_RANGE_N_PER_M: std::ops::RangeInclusive<f64> = 10.0..=5000.0;
+/// Accepted rotational stiffness, N·m/rad.
+pub const ROTATIONAL_STIFFNESS_RANGE: std::ops::RangeInclusive<f64> = 1.0..=500.0;
+/// Accepted damping ratio.
+pub const DAMPING_RATIO_RANGE: std::ops::RangeInclusive<f64> = 0.1..=3.0;
+/// Twists faster than this are malformed (not merely clamped), m/s.
+pub const MAX_TWIST_LINEAR_M_S: f64 = 2.0;
+/// Angular twists faster than this are malformed, rad/s.
+pub const MAX_TWIST_ANGULAR_RAD_S: f64 = 10.0;
+/// Probe + flange inertia about the TCP used for the orientation response, kg·m².
+pub const PROBE_INERTIA_KG_M2: f64 = 0.02;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Rotation3};
+
+    const DT: f64 = 1e-3;
+
+    /// A flat, elastic surface at height `z0_m` (base frame), moving up at `rise_m_s`.
+    struct Wall {
+        z0_m: f64,
+        stiffness_n_per_m: f64,
+        rise_m_s: f64,
+    }
+
+    impl ContactModel for Wall {
+        fn force(&self, pose: &Isometry3<f64>, _: &Vector3<f64>, t_s: f64) -> Vector3<f64> {
+            let depth = self.z0_m + self.rise_m_s * t_s - pose.translation.vector.z;
+            Vector3::z() * (self.stiffness_n_per_m * depth).max(0.0)
+        }
+        fn normal(&self) -> Vector3<f64> {
+            Vector3::z()
+        }
+    }
+
+    fn down(p: [f64; 3]) -> Isometry3<f64> {
+        let r = Matrix3::new(0.0, -1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0);
+        let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+        Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), rot)
+    }
+
+    fn controller(limits: SafetyLimits) -> Controller {
+        let chain = Chain::from_urdf_str(crate::KUKA_URDF, "probe_tcp").unwrap();
+        Controller::at_home(limits, chain, vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0], &down([0.55, 0.0, 0.30])).unwrap()
+    }
+
+    fn impedance(pose: Isometry3<f64>, cap: f64, stamp_s: f64, seq: u64) -> Command {
+        Command::Impedance { pose, impedance: Impedance::default(), force_cap_n: cap, stamp_s, seq }
+    }
+
+    fn twist(v: [f64; 3], stamp_s: f64, seq: u64) -> Command {
+        Command::Twist { linear: Vector3::new(v[0], v[1], v[2]), angular: Vector3::zeros(), stamp_s, seq }
+    }
+
+    /// Steps `c` from `t0` for `seconds`, calling `check` after each step; returns the end time.
+    fn run(
+        c: &mut Controller,
+        t0: f64,
+        seconds: f64,
+        contact: &dyn ContactModel,
+        mut check: impl FnMut(&RobotOutput),
+    ) -> f64 {
+        let steps = (seconds / DT).round() as usize;
+        let mut t = t0;
+        for _ in 0..steps {
+            t += DT;
+            check(c.step(t, DT, contact));
+        }
+        t
+    }
+
+    #[test]
+    fn impedance_reaches_the_equilibrium_in_free_space_within_speed_and_joint_limits() {
+        let mut c = controller(SafetyLimits::default());
+        let target = down([0.60, 0.05, 0.25]);
+        c.command(impedance(target, 20.0, 0.0, 1), 0.0).unwrap();
+        let limits = c.chain().limits().to_vec();
+        let mut top_speed: f64 = 0.0;
+        run(&mut c, 0.0, 2.0, &FreeSpace, |o| {
+            top_speed = top_speed.max(o.linear_velocity.norm());
+            for (q, (lo, hi)) in o.joints.iter().zip(&limits) {
+                assert!(q >= lo && q <= hi);
+            }
+        });
+        let o = c.output();
+        assert_eq!(o.mode, Mode::Impedance);
+        let err = (o.pose.translation.vector - target.translation.vector).norm();
+        assert!(err < 1e-3, "position error {err} m");
+        assert!(o.pose.rotation.angle_to(&target.rotation) < 1e-3);
+        assert!(top_speed <= 0.25 + 1e-9 && top_speed > 0.05, "top speed {top_speed}");
+        // Joint states follow the TCP: FK of the reported joints is the reported pose.
+        let fk = c.chain().fk(&o.joints).unwrap();
+        assert!((fk.translation.vector - o.pose.translation.vector).norm() < 1e-9);
+    }
+
+    #[test]
+    fn contact_force_is_an_output_and_never_exceeds_the_cap() {
+        let wall = Wall { z0_m: 0.29, stiffness_n_per_m: 1000.0, rise_m_s: 0.0 };
+        let mut c = controller(SafetyLimits::default());
+        // Equilibrium 9 cm into the wall: the spring alone would press with 135 N.
+        c.command(impedance(down([0.55, 0.0, 0.20]), 50.0, 0.0, 1), 0.0).unwrap();
+        assert_eq!(c.output().force_cap_n, 20.0, "the configured cap wins over a higher commanded one");
+        let mut peak: f64 = 0.0;
+        run(&mut c, 0.0, 3.0, &wall, |o| peak = peak.max(o.contact_force.z));
+        let f = c.output().contact_force.z;
+        assert!((f - 20.0).abs() < 0.5, "steady contact force {f} N");
+        assert!(peak < 20.0 * 1.25, "peak contact force {peak} N");
+        assert!(c.counters().force_limits > 0);
+        // A lower commanded cap applies.
+        c.command(impedance(down([0.55, 0.0, 0.20]), 8.0, 3.0, 2), 3.0).unwrap();
+        run(&mut c, 3.0, 3.0, &wall, |_| {});
+        let f = c.output().contact_force.z;
+        assert!((f - 8.0).abs() < 0.5, "steady contact force {f} N with an 8 N cap");
+    }
+
+    #[test]
+    fn the_arm_yields_to_a_body_pushing_back_and_holds_when_it_cannot() {
+        // The surface rises at 5 cm/s into the probe (a patient sitting up).
+        let wall = Wall { z0_m: 0.295, stiffness_n_per_m: 4000.0, rise_m_s: 0.05 };
+        let mut c = controller(SafetyLimits::default());
+        c.command(impedance(down([0.55, 0.0, 0.30]), 20.0, 0.0, 1), 0.0).unwrap();
+        let mut peak: f64 = 0.0;
+        run(&mut c, 0.0, 2.0, &wall, |o| peak = peak.max(o.contact_force.z));
+        assert!(peak < 25.0, "the compliant arm gives way: peak {peak} N");
+        assert_eq!(c.mode(), Mode::Impedance);
+        assert!(c.output().pose.translation.vector.z > 0.38, "the arm moved up with the body");
+
+        // Pinned under the top of the workspace box it cannot give way: hold and back out.
+        let limits = SafetyLimits { workspace_max: [0.9, 0.5, 0.32], ..Default::default() };
+        let mut c = controller(limits);
+        c.command(impedance(down([0.55, 0.0, 0.30]), 20.0, 0.0, 1), 0.0).unwrap();
+        let mut held = false;
+        run(&mut c, 0.0, 2.0, &wall, |o| held |= o.mode == Mode::Hold && o.faults.contains(&fault::FORCE_CAP));
+        assert!(held);
+        assert!(c.counters().force_cap_holds >= 1);
+        assert!(c.equilibrium().translation.vector.z > 0.30, "equilibrium moved out of the body");
+    }
+
+    #[test]
+    fn twist_is_clamped_to_the_speed_cap() {
+        let mut c = controller(SafetyLimits::default());
+        let mut t = 0.0;
+        let mut top: f64 = 0.0;
+        for seq in 1..=300 {
+            c.command(twist([1.0, 0.0, 0.0], t, seq), t).unwrap();
+            t = run(&mut c, t, 0.001, &FreeSpace, |o| top = top.max(o.linear_velocity.norm()));
+        }
+        assert_eq!(c.mode(), Mode::Twist);
+        assert!(c.counters().speed_clamps >= 300);
+        assert!(top <= 0.25 + 1e-9, "EE speed {top}");
+        assert!(top > 0.2);
+    }
+
+    #[test]
+    fn workspace_box_rejects_targets_and_clamps_twists() {
+        let limits =
+            SafetyLimits { workspace_min: [0.4, -0.3, 0.2], workspace_max: [0.7, 0.3, 0.5], ..Default::default() };
+        let mut c = controller(limits);
+        assert_eq!(c.command(impedance(down([0.55, 0.0, 0.1]), 20.0, 0.0, 1), 0.0), Err(Rejection::OutsideWorkspace));
+        let mut t = 0.0;
+        let mut min_z: f64 = 1.0;
+        // Downwards the approach-speed cap (0.05 m/s) applies: 3 s cover 0.15 m.
+        for seq in 1..=3000 {
+            c.command(twist([0.0, 0.0, -0.2], t, seq), t).unwrap();
+            t = run(&mut c, t, 0.001, &FreeSpace, |o| min_z = min_z.min(o.pose.translation.vector.z));
+        }
+        assert!(min_z >= 0.2 - 1e-9, "TCP left the box: z = {min_z}");
+        assert!((c.output().pose.translation.vector.z - 0.2).abs() < 2e-3);
+        assert!(c.equilibrium().translation.vector.z >= 0.2);
+    }
+
+    #[test]
+    fn watchdog_holds_after_50_ms_without_a_fresh_twist_while_moving() {
+        let mut c = controller(SafetyLimits::default());
+        c.command(twist([0.05, 0.0, 0.0], 0.0, 1), 0.0).unwrap();
+        let t = run(&mut c, 0.0, 0.049, &FreeSpace, |o| assert_eq!(o.mode, Mode::Twist));
+        let t = run(&mut c, t, 0.003, &FreeSpace, |_| {});
+        assert_eq!(c.mode(), Mode::Hold);
+        assert_eq!(c.output().faults, vec![fault::WATCHDOG]);
+        assert_eq!(c.counters().watchdog_holds, 1);
+        // Holding: the equilibrium no longer moves.
+        let eq = c.equilibrium();
+        let t = run(&mut c, t, 0.5, &FreeSpace, |_| {});
+        assert_eq!(c.equilibrium(), eq);
+        // A fresh twist resumes.
+        c.command(twist([0.05, 0.0, 0.0], t, 2), t).unwrap();
+        run(&mut c, t, 0.01, &FreeSpace, |_| {});
+        assert_eq!(c.mode(), Mode::Twist);
+        assert!(c.output().faults.is_empty());
+    }
+
+    #[test]
+    fn zero_twist_timing_out_is_not_a_fault() {
+        let mut c = controller(SafetyLimits::default());
+        c.command(twist([0.0; 3], 0.0, 1), 0.0).unwrap();
+        run(&mut c, 0.0, 0.2, &FreeSpace, |_| {});
+        assert_eq!(c.mode(), Mode::Idle);
+        assert_eq!(c.counters().watchdog_holds, 0);
+    }
+
+    #[test]
+    fn estop_is_latched_until_reset_and_nothing_moves_meanwhile() {
+        let mut c = controller(SafetyLimits::default());
+        c.command(twist([0.1, 0.0, 0.0], 0.0, 1), 0.0).unwrap();
+        let t = run(&mut c, 0.0, 0.03, &FreeSpace, |_| {});
+        c.command(Command::EStop { engaged: true }, t).unwrap();
+        let frozen = c.output().joints.clone();
+        let mut t = t;
+        for seq in 2..100 {
+            assert_eq!(c.command(twist([0.1, 0.0, 0.0], t, seq), t), Err(Rejection::EStopLatched));
+            t = run(&mut c, t, 0.001, &FreeSpace, |o| {
+                assert_eq!(o.mode, Mode::EStop);
+                assert_eq!(o.linear_velocity, Vector3::zeros());
+            });
+        }
+        assert_eq!(c.command(impedance(down([0.5, 0.0, 0.3]), 20.0, t, 1), t), Err(Rejection::EStopLatched));
+        assert_eq!(c.output().joints, frozen);
+        assert!(c.output().faults.contains(&fault::ESTOP));
+        c.command(Command::EStop { engaged: false }, t).unwrap();
+        run(&mut c, t, 0.01, &FreeSpace, |_| {});
+        assert_eq!(c.mode(), Mode::Idle);
+        c.command(twist([0.1, 0.0, 0.0], t + 0.01, 200), t + 0.01).unwrap();
+        run(&mut c, t + 0.01, 0.01, &FreeSpace, |_| {});
+        assert_eq!(c.mode(), Mode::Twist);
+    }
+
+    #[test]
+    fn malformed_stale_and_out_of_order_commands_are_rejected_and_counted() {
+        let mut c = controller(SafetyLimits::default());
+        let now = 10.0;
+        let home = c.output().pose;
+        let mut nan = home;
+        nan.translation.vector.x = f64::NAN;
+        assert_eq!(c.command(impedance(nan, 20.0, now, 1), now), Err(Rejection::NonFinite));
+        assert_eq!(c.command(twist([f64::INFINITY, 0.0, 0.0], now, 1), now), Err(Rejection::NonFinite));
+        assert_eq!(c.command(impedance(home, 200.0, now, 1), now), Err(Rejection::OutOfRange));
+        let stiff = Impedance { stiffness_n_per_m: Vector3::new(1e6, 1e3, 1e3), ..Default::default() };
+        let cmd = Command::Impedance { pose: home, impedance: stiff, force_cap_n: 20.0, stamp_s: now, seq: 1 };
+        assert_eq!(c.command(cmd, now), Err(Rejection::OutOfRange));
+        assert_eq!(c.command(twist([5.0, 0.0, 0.0], now, 1), now), Err(Rejection::OutOfRange));
+        assert_eq!(c.command(twist([0.01, 0.0, 0.0], now - 0.5, 1), now), Err(Rejection::Stale));
+        assert_eq!(c.command(twist([0.01, 0.0, 0.0], now + 0.5, 1), now), Err(Rejection::Stale));
+        assert_eq!(c.counters().rejected, 7);
+        assert_eq!(c.counters().accepted, 0);
+        assert_eq!(c.mode(), Mode::Idle, "nothing rejected changed the state");
+        assert_eq!(c.equilibrium(), home);
+
+        c.command(twist([0.01, 0.0, 0.0], now, 5), now).unwrap();
+        assert_eq!(c.command(twist([0.01, 0.0, 0.0], now, 5), now), Err(Rejection::OutOfOrder));
+        assert_eq!(c.command(twist([0.01, 0.0, 0.0], now - 0.01, 6), now), Err(Rejection::OutOfOrder));
+        // A restarted publisher (sequence from 0, newer stamps) is accepted.
+        c.command(twist([0.01, 0.0, 0.0], now + 0.005, 0), now + 0.005).unwrap();
+        c.command(impedance(home, 20.0, now, 3), now).unwrap();
+        assert_eq!(c.command(impedance(home, 20.0, now, 2), now), Err(Rejection::OutOfOrder));
+        assert_eq!(c.counters().rejected, 10);
+        assert_eq!(c.counters().accepted, 3);
+    }
+
+    #[test]
+    fn unreachable_targets_hold_without_leaving_the_joint_limits() {
+        let limits =
+            SafetyLimits { workspace_min: [-1.5, -1.5, 0.0], workspace_max: [1.5, 1.5, 1.5], ..Default::default() };
+        let mut c = controller(limits);
+        let lim = c.chain().limits().to_vec();
+        c.command(impedance(down([1.3, 0.0, 0.3]), 20.0, 0.0, 1), 0.0).unwrap();
+        run(&mut c, 0.0, 3.0, &FreeSpace, |o| {
+            for (q, (lo, hi)) in o.joints.iter().zip(&lim) {
+                assert!(q >= lo && q <= hi);
+            }
+        });
+        assert_eq!(c.mode(), Mode::Hold);
+        let f = &c.output().faults;
+        assert!(f.contains(&fault::UNREACHABLE) || f.contains(&fault::JOINT_LIMIT), "{f:?}");
+        assert!(c.counters().ik_failures >= 1);
+        // A reachable target clears the hold.
+        c.command(impedance(down([0.55, 0.0, 0.3]), 20.0, 3.0, 2), 3.0).unwrap();
+        run(&mut c, 3.0, 2.0, &FreeSpace, |_| {});
+        assert_eq!(c.mode(), Mode::Impedance);
+        assert!((c.output().pose.translation.vector - Vector3::new(0.55, 0.0, 0.3)).norm() < 1e-3);
+    }
+
+    #[test]
+    fn limits_are_validated_against_iso_ts_15066() {
+        let e = SafetyLimits { force_cap_n: 150.0, ..Default::default() }.validate().unwrap_err().to_string();
+        assert!(e.contains("force_cap_n") && e.contains("ISO/TS 15066"), "{e}");
+        let e = SafetyLimits { max_speed_m_s: 0.5, ..Default::default() }.validate().unwrap_err().to_string();
+        assert!(e.contains("max_speed_m_s"), "{e}");
+        let e =
+            SafetyLimits { workspace_min: [1.0, 0.0, 0.0], ..Default::default() }.validate().unwrap_err().to_string();
+        assert!(e.contains("workspace axis x"), "{e}");
+        assert!(SafetyLimits::default().validate().is_ok());
+    }
+}

@@ -1,0 +1,194 @@
+//! The simulated world around the robot: where the patient lies, and the contact between the
+//! probe and the abdomen computed from the simulator's tissue model (so the contact force is an
+//! output of the simulation, not an input).
+//!
+//! Patient placement: the navel at `navel_m` in the robot base frame, the patient lying along the
+//! base x axis, head towards +x, anterior up: patient y (cranial) = base +x, patient z (anterior)
+//! = base +z, patient x (left) = base −y.
+
+use aorta_sim::tissue::contact_force_n;
+use aorta_sim::{Patient, ProbePose};
+use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+use crate::control::ContactModel;
+
+/// Tissue damping at the probe contact, N·s/m.
+pub const TISSUE_DAMPING_N_S_PER_M: f64 = 40.0;
+
+/// A patient on the table in front of the robot.
+pub struct PatientWorld {
+    /// The patient.
+    pub patient: Patient,
+    /// Navel in the base frame, m.
+    pub navel_m: Vector3<f64>,
+    patient_to_base: Rotation3<f64>,
+}
+
+impl PatientWorld {
+    /// `patient` with the navel at `navel_m` (base frame).
+    pub fn new(patient: Patient, navel_m: Vector3<f64>) -> PatientWorld {
+        let m = Matrix3::new(0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+        PatientWorld { patient, navel_m, patient_to_base: Rotation3::from_matrix_unchecked(m) }
+    }
+
+    /// A base-frame point in the patient frame, mm.
+    pub fn to_patient_mm(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.patient_to_base.inverse() * (p - self.navel_m) * 1000.0
+    }
+
+    /// A patient-frame point (mm) in the base frame, m.
+    pub fn to_base_m(&self, p_mm: &Vector3<f64>) -> Vector3<f64> {
+        self.patient_to_base * (p_mm / 1000.0) + self.navel_m
+    }
+
+    /// Skin height above the navel at time `t_s` (breathing), mm.
+    pub fn skin_lift_mm(&self, t_s: f64) -> f64 {
+        self.patient.breathing.amplitude_mm * self.patient.breathing_phase(t_s)
+    }
+
+    /// How far the TCP is below the skin, mm (0 when not in contact).
+    pub fn indentation_mm(&self, tcp: &Isometry3<f64>, t_s: f64) -> f64 {
+        let p = self.to_patient_mm(&tcp.translation.vector);
+        (self.skin_lift_mm(t_s) - p.z).max(0.0)
+    }
+
+    /// A probe pose facing into the body, above the patient point `(x, y)` mm, `depth_mm` below
+    /// the resting skin (negative: above it).
+    pub fn probe_pose_above(&self, x_mm: f64, y_mm: f64, depth_mm: f64) -> Isometry3<f64> {
+        // Probe axes in the patient frame: x = patient x, y = −patient y, z (beam) = −patient z.
+        let r_patient = Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0);
+        let r = self.patient_to_base.matrix() * r_patient;
+        let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+        Isometry3::from_parts(self.to_base_m(&Vector3::new(x_mm, y_mm, -depth_mm)).into(), rot)
+    }
+
+    /// The simulator's probe pose for a TCP at `tcp`: the face where it meets the resting skin
+    /// (the simulator adds the indentation from the force itself).
+    pub fn sim_probe_pose(&self, tcp: &Isometry3<f64>, t_s: f64) -> ProbePose {
+        let p = self.to_patient_mm(&tcp.translation.vector);
+        let r = self.patient_to_base.inverse() * tcp.rotation.to_rotation_matrix();
+        let beam = r * Vector3::z();
+        let depth = self.indentation_mm(tcp, t_s);
+        let lift = self.skin_lift_mm(t_s);
+        let face = p - beam * depth - Vector3::new(0.0, 0.0, lift);
+        let m = r.matrix();
+        ProbePose {
+            position_mm: [face.x, face.y, face.z],
+            rotation: [
+                [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+                [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+                [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+            ],
+        }
+    }
+}
+
+impl PatientWorld {
+    /// The elastic part of the contact force (what indents the tissue), N: the force the
+    /// simulator renders the frame with.
+    pub fn indenting_force_n(&self, tcp: &Isometry3<f64>, t_s: f64) -> f64 {
+        let depth = self.indentation_mm(tcp, t_s);
+        if depth <= 0.0 { 0.0 } else { contact_force_n(self.patient.stiffness_n_per_mm, depth) }
+    }
+}
+
+impl ContactModel for PatientWorld {
+    fn force(&self, pose: &Isometry3<f64>, velocity: &Vector3<f64>, t_s: f64) -> Vector3<f64> {
+        let spring = self.indenting_force_n(pose, t_s);
+        if spring <= 0.0 {
+            return Vector3::zeros();
+        }
+        let n = self.normal();
+        let viscous = -TISSUE_DAMPING_N_S_PER_M * velocity.dot(&n);
+        n * (spring + viscous).max(0.0)
+    }
+
+    fn normal(&self) -> Vector3<f64> {
+        self.patient_to_base * Vector3::z()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{Command, Controller, Impedance, Mode, SafetyLimits};
+    use crate::kinematics::Chain;
+    use aorta_sim::tissue::indentation_mm;
+
+    fn world() -> PatientWorld {
+        let patient = Patient::from_json(include_str!("../../sim/examples/P017.json")).unwrap();
+        PatientWorld::new(patient, Vector3::new(0.55, 0.0, 0.25))
+    }
+
+    #[test]
+    fn frames_map_patient_axes_onto_the_base() {
+        let w = world();
+        let cranial = w.to_base_m(&Vector3::new(0.0, 100.0, 0.0));
+        assert!((cranial - Vector3::new(0.65, 0.0, 0.25)).norm() < 1e-12);
+        let left = w.to_base_m(&Vector3::new(100.0, 0.0, 0.0));
+        assert!((left - Vector3::new(0.55, -0.1, 0.25)).norm() < 1e-12);
+        let p = Vector3::new(12.0, -34.0, -56.0);
+        assert!((w.to_patient_mm(&w.to_base_m(&p)) - p).norm() < 1e-9);
+        assert!((w.normal() - Vector3::z()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn probe_above_the_navel_maps_to_the_simulators_reference_pose() {
+        let w = world();
+        let t = 0.0; // end-expiration: the skin at rest
+        let tcp = w.probe_pose_above(10.0, -20.0, 8.0);
+        let pose = w.sim_probe_pose(&tcp, t);
+        assert!((pose.position_mm[0] - 10.0).abs() < 1e-9 && (pose.position_mm[1] + 20.0).abs() < 1e-9);
+        assert!(pose.position_mm[2].abs() < 1e-9, "the face meets the resting skin");
+        for (r, row) in aorta_sim::probe::REFERENCE.iter().enumerate() {
+            for (c, v) in row.iter().enumerate() {
+                assert!((pose.rotation[r][c] - v).abs() < 1e-12);
+            }
+        }
+        assert!((w.indentation_mm(&tcp, t) - 8.0).abs() < 1e-9);
+        // The force and the simulator's indentation law agree.
+        let f = w.indenting_force_n(&tcp, t);
+        assert!((indentation_mm(w.patient.stiffness_n_per_mm, f) - 8.0).abs() < 1e-6);
+        assert_eq!(w.indenting_force_n(&w.probe_pose_above(0.0, 0.0, -5.0), t), 0.0);
+    }
+
+    #[test]
+    fn impedance_into_the_abdomen_settles_at_the_force_cap() {
+        let w = world();
+        let chain = Chain::from_urdf_str(crate::KUKA_URDF, "probe_tcp").unwrap();
+        let home = w.probe_pose_above(0.0, 0.0, -30.0);
+        let seed = vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0];
+        let mut c =
+            Controller::at_home(SafetyLimits { force_cap_n: 15.0, ..Default::default() }, chain, seed, &home).unwrap();
+        // An equilibrium 60 mm under the skin; breathing is frozen by evaluating at t = 0 each step.
+        let target = w.probe_pose_above(0.0, 0.0, 60.0);
+        let cmd = Command::Impedance {
+            pose: target,
+            impedance: Impedance::default(),
+            force_cap_n: 15.0,
+            stamp_s: 0.0,
+            seq: 1,
+        };
+        c.command(cmd, 0.0).unwrap();
+        struct Frozen<'a>(&'a PatientWorld);
+        impl ContactModel for Frozen<'_> {
+            fn force(&self, p: &Isometry3<f64>, v: &Vector3<f64>, _: f64) -> Vector3<f64> {
+                self.0.force(p, v, 0.0)
+            }
+            fn normal(&self) -> Vector3<f64> {
+                self.0.normal()
+            }
+        }
+        let mut peak: f64 = 0.0;
+        for i in 1..=4000 {
+            peak = peak.max(c.step(i as f64 * 1e-3, 1e-3, &Frozen(&w)).contact_force.norm());
+        }
+        let o = c.output();
+        assert_eq!(o.mode, Mode::Impedance);
+        assert!((o.contact_force.norm() - 15.0).abs() < 0.5, "contact {} N", o.contact_force.norm());
+        assert!(peak < 15.0 * 1.25, "peak {peak} N");
+        let depth = w.indentation_mm(&o.pose, 0.0);
+        let expected = indentation_mm(w.patient.stiffness_n_per_mm, 15.0);
+        assert!((depth - expected).abs() < 1.0, "indentation {depth} mm, tissue model says {expected} mm");
+    }
+}
