@@ -2,103 +2,18 @@
 //! test node in this process, and `aorta up`.
 
 use std::io::Read;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use aorta_proto::{KeySpace, Topic, samples, v1};
-use aorta_runtime::{LinkState, Node, NodeConfig, Shutdown};
+use aorta_runtime::{LinkState, Node, Shutdown};
 use prost::Message;
 
-const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
+mod common;
+use common::*;
+
 const ECHO: &str = env!("CARGO_BIN_EXE_aorta-echo");
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
-}
-
-/// A child process killed (and reaped) when dropped; output goes to a log file.
-struct Proc {
-    child: Child,
-    log: PathBuf,
-}
-
-impl Proc {
-    fn spawn(bin: &str, args: &[&str], dir: &Path, name: &str) -> Proc {
-        Self::spawn_env(bin, args, dir, name, &[])
-    }
-
-    fn spawn_env(bin: &str, args: &[&str], dir: &Path, name: &str, env: &[(&str, &str)]) -> Proc {
-        let log = dir.join(format!("{name}.log"));
-        let out = std::fs::File::create(&log).expect("log file");
-        let err = out.try_clone().expect("log file");
-        let child = Command::new(bin)
-            .args(args)
-            .envs(env.iter().copied())
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawn {bin}: {e}"));
-        Proc { child, log }
-    }
-
-    fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    fn signal(&self, sig: rustix::process::Signal) {
-        let pid = rustix::process::Pid::from_raw(self.child.id() as i32).expect("pid");
-        rustix::process::kill_process(pid, sig).expect("signal");
-    }
-
-    fn still_running(&mut self) -> bool {
-        self.child.try_wait().expect("try_wait").is_none()
-    }
-
-    fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
-        let deadline = Instant::now() + timeout;
-        while Instant::now() < deadline {
-            if let Some(s) = self.child.try_wait().expect("try_wait") {
-                return Some(s);
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        None
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn router(port: u16, site: &str, cell: &str, dir: &Path) -> Proc {
-    let listen = format!("tcp/127.0.0.1:{port}");
-    Proc::spawn(AORTA, &["router", "--listen", &listen, "--site", site, "--cell", cell], dir, &format!("router-{port}"))
-}
-
-fn client_config(port: u16, site: &str, cell: &str) -> NodeConfig {
-    let mut c = NodeConfig { site: site.into(), cell: cell.into(), ..Default::default() };
-    c.zenoh.connect = vec![format!("tcp/127.0.0.1:{port}")];
-    c.zenoh.reconnect_max_ms = 500;
-    c
-}
-
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("runtime")
-}
-
-async fn eventually<F: FnMut() -> bool>(timeout: Duration, what: &str, mut f: F) {
-    let deadline = Instant::now() + timeout;
-    while !f() {
-        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
 
 type Events = Arc<Mutex<Vec<(String, bool)>>>;
 
@@ -125,6 +40,7 @@ async fn round_trip(
         assert!(Instant::now() < deadline, "no echo of seq {seq} within {timeout:?}");
         publisher.put(&twist_with_seq(seq)).await.expect("publish");
         if let Ok(Some(s)) = tokio::time::timeout(Duration::from_millis(100), states.recv()).await
+            && s.driver == "echo"
             && s.header.as_ref().is_some_and(|h| h.seq == seq)
         {
             return s;
@@ -197,7 +113,9 @@ fn pubsub_query_and_liveliness_through_a_real_router() {
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
         while let Ok(s) = states.try_recv() {
-            assert_ne!(s.header.map(|h| h.seq), Some(666), "the NaN command reached the service");
+            if s.driver == "echo" {
+                assert_ne!(s.header.map(|h| h.seq), Some(666), "the NaN command reached the service");
+            }
         }
 
         // An invalid request gets an error reply naming the problem; it never reaches the handler.

@@ -44,11 +44,13 @@ pub enum Topic {
     MpcDiagnostics,
     /// `estop` — EStop, on event, any authorised identity → robot and all.
     EStop,
+    /// `robot/diag` — RobotDiagnostics (loop timing, safety counters), 1 Hz, robot → gateway.
+    RobotDiagnostics,
 }
 
 impl Topic {
     /// All topics, in DESIGN §4 order.
-    pub const ALL: [Topic; 14] = [
+    pub const ALL: [Topic; 15] = [
         Topic::RobotState,
         Topic::TwistCommand,
         Topic::ImpedanceTarget,
@@ -63,6 +65,7 @@ impl Topic {
         Topic::SafetyStatus,
         Topic::MpcDiagnostics,
         Topic::EStop,
+        Topic::RobotDiagnostics,
     ];
 
     /// Key suffix after `aorta/<site>/<cell>/`.
@@ -81,6 +84,7 @@ impl Topic {
             Topic::HumanCapsules => "humans/capsules",
             Topic::SafetyStatus => "mpc/safety",
             Topic::MpcDiagnostics => "mpc/diag",
+            Topic::RobotDiagnostics => "robot/diag",
             Topic::EStop => "estop",
         }
     }
@@ -103,6 +107,7 @@ impl Topic {
             Topic::SafetyStatus => "aorta.v1.SafetyStatus",
             Topic::MpcDiagnostics => "aorta.v1.MpcDiagnostics",
             Topic::EStop => "aorta.v1.EStop",
+            Topic::RobotDiagnostics => "aorta.v1.RobotDiagnostics",
         }
     }
 

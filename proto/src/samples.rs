@@ -225,3 +225,19 @@ pub fn mpc_diagnostics() -> v1::MpcDiagnostics {
     };
     v1::MpcDiagnostics { header: header(1, 1), layers: vec![layer(1, 0.05), layer(2, 0.002)], clamp_count: 0 }
 }
+
+/// Robot diagnostics of a healthy 1 kHz sim loop.
+pub fn robot_diagnostics() -> v1::RobotDiagnostics {
+    v1::RobotDiagnostics {
+        header: header(1, 1),
+        driver: "sim".into(),
+        loop_period_nominal_s: 0.001,
+        loop_period_p50_s: 0.001,
+        loop_period_p99_s: 0.0011,
+        loop_period_max_s: 0.0015,
+        commands_accepted: 66,
+        frames_published: 30,
+        frame_render_time_s: 0.007,
+        ..Default::default()
+    }
+}

@@ -564,3 +564,17 @@ impl Validate for v1::MpcDiagnostics {
         Ok(())
     }
 }
+
+impl Validate for v1::RobotDiagnostics {
+    fn validate(&self) -> R {
+        let p = root!("RobotDiagnostics");
+        header(p, &self.header)?;
+        text(p.field("driver"), &self.driver)?;
+        range(p.field("loop_period_nominal_s"), self.loop_period_nominal_s, 0.0, 1.0, " s")?;
+        range(p.field("loop_period_p50_s"), self.loop_period_p50_s, 0.0, 60.0, " s")?;
+        range(p.field("loop_period_p99_s"), self.loop_period_p99_s, 0.0, 60.0, " s")?;
+        range(p.field("loop_period_max_s"), self.loop_period_max_s, 0.0, 60.0, " s")?;
+        range(p.field("frame_render_time_s"), self.frame_render_time_s, 0.0, 60.0, " s")?;
+        Ok(())
+    }
+}

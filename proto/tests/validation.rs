@@ -26,6 +26,7 @@ fn every_sample_is_valid_and_round_trips() {
     rt(samples::twist_command());
     rt(samples::impedance_target());
     rt(samples::estop());
+    rt(samples::robot_diagnostics());
     rt(samples::ultrasound_frame(64, 48));
     rt(samples::ultrasound_preview());
     rt(samples::aorta_measurement());

@@ -73,6 +73,7 @@ async fn serve(config: NodeConfig) -> Result<(), aorta_runtime::RuntimeError> {
                 let mut s = samples::robot_state();
                 s.header = cmd.header.clone();
                 s.ee_twist = cmd.twist;
+                s.driver = "echo".into();
                 if let Err(e) = state.put(&s).await {
                     tracing::warn!("echo publish: {e}");
                 }

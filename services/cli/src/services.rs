@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
-use aorta_runtime::{NodeArgs, NodeConfig, RuntimeError, Shutdown};
+use aorta_runtime::{NodeArgs, NodeConfig, RuntimeError, ServiceConfig, Shutdown};
 
 /// The services `aorta up` starts after the router, in start order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,7 +54,12 @@ impl Service {
 
     async fn serve(self, config: NodeConfig, shutdown: Shutdown) -> Result<(), RuntimeError> {
         match self {
-            Service::Robot => aorta_robot::service::run(config, shutdown).await,
+            Service::Robot => {
+                let ServiceConfig { site, cell, zenoh, log, .. } = config;
+                let config =
+                    ServiceConfig { site, cell, zenoh, log, service: aorta_robot::service::Settings::default() };
+                aorta_robot::service::run(config, shutdown).await
+            }
             Service::Perception => aorta_perception::service::run(config, shutdown).await,
             Service::Planner => aorta_planner::service::run(config, shutdown).await,
             Service::Mpc => aorta_mpc::service::run(config, shutdown).await,
@@ -66,8 +71,11 @@ impl Service {
 }
 
 /// Loads the layered configuration; `Ok(None)` when `--print-config` printed it.
-pub fn load_config(defaults: NodeConfig, args: &NodeArgs) -> anyhow::Result<Option<NodeConfig>> {
-    let config = NodeConfig::load(defaults, args, std::env::vars())?;
+pub fn load_config<S>(defaults: ServiceConfig<S>, args: &NodeArgs) -> anyhow::Result<Option<ServiceConfig<S>>>
+where
+    S: serde::Serialize + serde::de::DeserializeOwned + Default + Clone,
+{
+    let config = ServiceConfig::<S>::load(defaults, args, std::env::vars())?;
     if args.print_config {
         print!("{}", config.to_toml());
         return Ok(None);
@@ -79,10 +87,10 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")
 }
 
-fn serve(
+fn serve<S>(
     name: &str,
-    config: NodeConfig,
-    body: impl AsyncFnOnce(NodeConfig, Shutdown) -> Result<(), RuntimeError>,
+    config: ServiceConfig<S>,
+    body: impl AsyncFnOnce(ServiceConfig<S>, Shutdown) -> Result<(), RuntimeError>,
 ) -> anyhow::Result<ExitCode> {
     aorta_runtime::init_logging(&config.log.level);
     let rt = runtime()?;
@@ -96,6 +104,12 @@ fn serve(
 }
 
 pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
+    if service == Service::Robot {
+        let Some(config) = load_config(ServiceConfig::<aorta_robot::service::Settings>::default(), &args)? else {
+            return Ok(ExitCode::SUCCESS);
+        };
+        return serve(service.name(), config, aorta_robot::service::run);
+    }
     let Some(config) = load_config(NodeConfig::default(), &args)? else {
         return Ok(ExitCode::SUCCESS);
     };

@@ -60,8 +60,9 @@ pub enum Mode {
     EStop,
 }
 
-/// Safety limits enforced at the actuator.
-#[derive(Clone, Debug, PartialEq)]
+/// Safety limits enforced at the actuator (`[service.safety]` in the robot's configuration).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct SafetyLimits {
     /// Contact-force cap, N (clinical default 20 N; at most [`ISO_TS_15066_ABDOMEN_N`]).
     pub force_cap_n: f64,

@@ -3,14 +3,23 @@
 //! * [`kinematics`] — URDF serial chains (KUKA LBR Med 14 R820 and Franka Panda models with the
 //!   probe as a fixed tool ship in `urdf/`): forward kinematics, geometric Jacobian, DLS IK,
 //!   manipulability.
+//! * [`control`] — Cartesian impedance with the force cap, modes and the actuator-side safety
+//!   layer (pure; time is an argument).
+//! * [`world`] — the patient on the table and the probe–abdomen contact from the simulator's
+//!   tissue model.
+//! * [`driver`] — the driver trait, the `sim` driver and loop-period statistics.
+//! * [`wire`] — conversions to and from the `aorta.v1` messages.
+//! * [`service`] — the `aorta robot` process: the 1 kHz loop, `robot/state` at 100 Hz,
+//!   `us/frame` at 30 Hz, `robot/diag` at 1 Hz.
 //!
-//! **Status:** kinematics landed (issue #4); the Cartesian impedance sim driver, safety layer,
-//! UDP driver and C shim are not implemented yet, so the `aorta robot` service still only
-//! announces itself.
+//! **Status (issue #4):** kinematics, impedance control, safety and the `sim` driver landed; the
+//! UDP driver and the iceoryx2 same-host frame path have not.
 
 pub mod control;
+pub mod driver;
 pub mod kinematics;
 pub mod service;
+pub mod wire;
 pub mod world;
 
 /// The Franka Panda + probe URDF shipped with the crate.
@@ -19,4 +28,4 @@ pub const PANDA_URDF: &str = include_str!("../urdf/franka_panda_probe.urdf");
 pub const KUKA_URDF: &str = include_str!("../urdf/kuka_lbr_med14_r820_probe.urdf");
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #4): kinematics only";
+pub const STATUS: &str = "sim driver: 1 kHz impedance loop, robot/state, us/frame (UDP driver not yet)";

@@ -1,14 +1,424 @@
-//! The `aorta robot` process.
+//! The `aorta robot` process: configuration, zenoh wiring and the threads around the pure
+//! [`crate::control`] core.
+//!
+//! * **control thread** — the 1 kHz loop: drains commands, steps the driver, hands a state to
+//!   the publisher every 10 ms, a scan request to the scanner thread every 33 ms and diagnostics
+//!   every second. Sleeps to absolute deadlines, so periods do not drift.
+//! * **scanner thread** (sim driver) — renders `us/frame` from the simulator at the probe pose and
+//!   contact force of the request; a slow render drops frames, never control periods.
+//! * **async side** — zenoh subscribers decode and validate commands (malformed ones are counted
+//!   by the runtime and never reach the loop) and publishers send what the threads produce.
 
-use aorta_runtime::{NoSettings, RuntimeError, ServiceConfig, Shutdown};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use aorta_proto::{Topic, v1};
+use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
+use aorta_sim::{Patient, ScannerSettings, Simulator};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use tokio::sync::mpsc as tmpsc;
+
+use crate::control::{Command, Controller, SafetyLimits};
+use crate::driver::{Driver, LoopStats, SimDriver, home_pose};
+use crate::kinematics::Chain;
+use crate::wire;
+use crate::world::PatientWorld;
 
 /// Liveliness name of this service (`alive/robot`).
 pub const NAME: &str = "robot";
 
-/// Settings of the `[service]` table (none yet).
-pub type Settings = NoSettings;
+/// Which driver runs behind the loop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DriverKind {
+    /// Simulated arm, patient and scanner (default).
+    Sim,
+}
+
+/// Settings of the `[service]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Settings {
+    /// `sim` (the only driver so far).
+    pub driver: DriverKind,
+    /// `kuka` (LBR Med 14 R820), `panda`, or the path of a URDF file.
+    pub model: String,
+    /// Tip link of the chain (the probe TCP).
+    pub tip: String,
+    /// IK seed for the home configuration (empty: the model's default).
+    pub seed_joints: Vec<f64>,
+    /// Home: the TCP this far above the navel, probe facing into the body, mm.
+    pub home_above_skin_mm: f64,
+    /// Patient file (`aorta.patient.v1`); empty: the built-in example patient P017.
+    pub patient: String,
+    /// Where the navel lies in the robot base frame, m.
+    pub navel_m: [f64; 3],
+    /// Control-loop rate, Hz.
+    pub loop_rate_hz: f64,
+    /// `robot/state` rate, Hz.
+    pub state_rate_hz: f64,
+    /// `us/frame` rate (sim driver), Hz.
+    pub frame_rate_hz: f64,
+    /// Scanner threads for the simulator.
+    pub scanner_threads: usize,
+    /// Safety limits enforced in this service.
+    pub safety: SafetyLimits,
+    /// Simulated scanner.
+    pub scanner: ScannerSettings,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            driver: DriverKind::Sim,
+            model: "kuka".into(),
+            tip: "probe_tcp".into(),
+            seed_joints: Vec::new(),
+            home_above_skin_mm: 30.0,
+            patient: String::new(),
+            navel_m: [0.55, 0.0, 0.25],
+            loop_rate_hz: 1000.0,
+            state_rate_hz: 100.0,
+            frame_rate_hz: 30.0,
+            scanner_threads: 2,
+            safety: SafetyLimits::default(),
+            scanner: ScannerSettings::default(),
+        }
+    }
+}
+
+/// The built-in example patient (`services/sim/examples/P017.json`).
+pub const EXAMPLE_PATIENT: &str = include_str!("../../sim/examples/P017.json");
+
+fn invalid(msg: String) -> RuntimeError {
+    RuntimeError::Config(ConfigError::Invalid(msg))
+}
+
+impl Settings {
+    /// Checks the settings; errors name the key.
+    pub fn check(&self) -> Result<(), String> {
+        for (name, v, lo, hi) in [
+            ("service.loop_rate_hz", self.loop_rate_hz, 100.0, 4000.0),
+            ("service.state_rate_hz", self.state_rate_hz, 1.0, 1000.0),
+            ("service.frame_rate_hz", self.frame_rate_hz, 0.0, 100.0),
+            ("service.home_above_skin_mm", self.home_above_skin_mm, 0.0, 300.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(format!("{name} = {v} must be in [{lo}, {hi}]"));
+            }
+        }
+        if self.state_rate_hz > self.loop_rate_hz {
+            return Err("service.state_rate_hz must not exceed service.loop_rate_hz".into());
+        }
+        if !self.navel_m.iter().all(|v| v.is_finite()) {
+            return Err("service.navel_m must be three finite numbers (m)".into());
+        }
+        if self.seed_joints.iter().any(|v| !v.is_finite()) {
+            return Err("service.seed_joints must be finite".into());
+        }
+        self.safety.validate().map_err(|e| format!("service.safety: {e}"))?;
+        self.scanner.validate().map_err(|e| format!("service.scanner: {e}"))?;
+        Ok(())
+    }
+
+    /// The kinematic chain of the configured model.
+    pub fn chain(&self) -> Result<Chain, String> {
+        let chain = match self.model.as_str() {
+            "kuka" => Chain::from_urdf_str(crate::KUKA_URDF, &self.tip),
+            "panda" => Chain::from_urdf_str(crate::PANDA_URDF, &self.tip),
+            path => Chain::from_urdf_file(&PathBuf::from(path), &self.tip),
+        };
+        chain.map_err(|e| format!("service.model = {:?}: {e}", self.model))
+    }
+
+    fn seed(&self, dof: usize) -> Vec<f64> {
+        if !self.seed_joints.is_empty() {
+            return self.seed_joints.clone();
+        }
+        match self.model.as_str() {
+            "panda" => vec![0.0, 0.0, 0.0, -2.0, 0.0, 2.0, 0.785],
+            "kuka" => vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0],
+            _ => vec![0.0; dof],
+        }
+    }
+
+    /// The patient (the file, or the built-in example).
+    pub fn load_patient(&self) -> Result<Patient, String> {
+        if self.patient.is_empty() {
+            Patient::from_json(EXAMPLE_PATIENT).map_err(|e| format!("built-in patient: {e}"))
+        } else {
+            Patient::load(&PathBuf::from(&self.patient)).map_err(|e| format!("service.patient: {e}"))
+        }
+    }
+
+    /// The simulated arm at home over the patient.
+    pub fn sim_driver(&self) -> Result<SimDriver, String> {
+        let chain = self.chain()?;
+        let world = PatientWorld::new(self.load_patient()?, Vector3::from(self.navel_m));
+        let home = home_pose(&world, self.home_above_skin_mm);
+        let seed = self.seed(chain.dof());
+        let controller = Controller::at_home(self.safety.clone(), chain, seed, &home).map_err(|e| e.to_string())?;
+        Ok(SimDriver::new(controller, world))
+    }
+}
+
+/// A scan request from the loop to the scanner thread.
+struct ScanRequest {
+    stamp_ns: u64,
+    seq: u64,
+    t_s: f64,
+    probe: aorta_sim::ProbePose,
+    force_n: f64,
+    tcp: Option<v1::Pose>,
+}
+
+/// What the control thread sends to the async side.
+enum Outbound {
+    State(v1::RobotState),
+    Diagnostics(v1::RobotDiagnostics),
+}
 
 /// Runs the service until `shutdown`.
 pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<(), RuntimeError> {
-    aorta_runtime::run_skeleton(NAME, crate::STATUS, &config, shutdown).await
+    let s = config.service.clone();
+    s.check().map_err(invalid)?;
+    let (driver, scanner): (Box<dyn Driver>, Option<(Simulator, SimDriverView)>) = match s.driver {
+        DriverKind::Sim => {
+            let d = s.sim_driver().map_err(invalid)?;
+            let sim = Simulator::new(s.scanner.clone())
+                .map_err(|e| invalid(format!("service.scanner: {e}")))?
+                .with_threads(s.scanner_threads.max(1));
+            let view = SimDriverView { patient: d.world().patient.clone() };
+            (Box::new(d), Some((sim, view)))
+        }
+    };
+    let node = Node::start(NAME, &config, shutdown.clone()).await?;
+    let state_pub = node.publisher::<v1::RobotState>(Topic::RobotState).await?;
+    let diag_pub = node.publisher::<v1::RobotDiagnostics>(Topic::RobotDiagnostics).await?;
+    let frame_pub = node.publisher::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
+
+    // Commands: bounded queue for motion commands, an unbounded one for e-stops (never dropped).
+    let (cmd_tx, cmd_rx) = mpsc::sync_channel::<Command>(1024);
+    let (estop_tx, estop_rx) = mpsc::channel::<Command>();
+    let tx = cmd_tx.clone();
+    let _twist = node
+        .subscribe(Topic::TwistCommand, move |m: v1::TwistCommand| {
+            if tx.try_send(wire::twist_command(&m)).is_err() {
+                tracing::warn!("command queue full: twist dropped");
+            }
+        })
+        .await?;
+    let _impedance = node
+        .subscribe(Topic::ImpedanceTarget, move |m: v1::ImpedanceTarget| {
+            if cmd_tx.try_send(wire::impedance_command(&m)).is_err() {
+                tracing::warn!("command queue full: impedance target dropped");
+            }
+        })
+        .await?;
+    let _estop = node
+        .subscribe(Topic::EStop, move |m: v1::EStop| {
+            tracing::warn!(engaged = m.engaged, source = %m.source, reason = %m.reason, "e-stop command");
+            let _ = estop_tx.send(wire::estop_command(&m));
+        })
+        .await?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let (out_tx, mut out_rx) = tmpsc::channel::<Outbound>(64);
+    let (frame_tx, mut frame_rx) = tmpsc::channel::<v1::UltrasoundFrame>(2);
+    let (scan_tx, scan_rx) = mpsc::sync_channel::<ScanRequest>(1);
+    let render_time = Arc::new(std::sync::Mutex::new((0.0f64, 0u64)));
+
+    let scanner_thread = match scanner {
+        Some((sim, view)) => {
+            let rt = render_time.clone();
+            Some(
+                std::thread::Builder::new()
+                    .name("robot-scanner".into())
+                    .spawn(move || scanner_loop(sim, view, scan_rx, frame_tx, rt))
+                    .map_err(|e| RuntimeError::Zenoh(format!("cannot start the scanner thread: {e}")))?,
+            )
+        }
+        None => None,
+    };
+    let loop_cfg = LoopConfig {
+        period: Duration::from_secs_f64(1.0 / s.loop_rate_hz),
+        state_every: (s.loop_rate_hz / s.state_rate_hz).round().max(1.0) as u64,
+        frame_period_s: if s.frame_rate_hz > 0.0 { 1.0 / s.frame_rate_hz } else { f64::INFINITY },
+    };
+    let st = stop.clone();
+    let rt = render_time.clone();
+    let control_thread = std::thread::Builder::new()
+        .name("robot-control".into())
+        .spawn(move || control_loop(driver, loop_cfg, cmd_rx, estop_rx, out_tx, scan_tx, st, rt))
+        .map_err(|e| RuntimeError::Zenoh(format!("cannot start the control thread: {e}")))?;
+    tracing::info!(
+        driver = ?s.driver,
+        model = %s.model,
+        loop_hz = s.loop_rate_hz,
+        force_cap_n = s.safety.force_cap_n,
+        "robot ready"
+    );
+
+    loop {
+        tokio::select! {
+            _ = shutdown.wait() => break,
+            Some(o) = out_rx.recv() => {
+                let sent = match &o {
+                    Outbound::State(m) => state_pub.put(m).await,
+                    Outbound::Diagnostics(m) => diag_pub.put(m).await,
+                };
+                if let Err(e) = sent {
+                    tracing::warn!("publish failed: {e}");
+                }
+            }
+            Some(f) = frame_rx.recv() => {
+                if let Err(e) = frame_pub.put(&f).await {
+                    tracing::warn!("frame publish failed: {e}");
+                }
+            }
+            else => break,
+        }
+    }
+    stop.store(true, Ordering::SeqCst);
+    let _ = tokio::task::spawn_blocking(move || {
+        let _ = control_thread.join();
+        if let Some(t) = scanner_thread {
+            let _ = t.join();
+        }
+    })
+    .await;
+    node.close().await;
+    Ok(())
+}
+
+/// What the scanner thread needs of the sim world.
+struct SimDriverView {
+    patient: Patient,
+}
+
+struct LoopConfig {
+    period: Duration,
+    state_every: u64,
+    frame_period_s: f64,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn control_loop(
+    mut driver: Box<dyn Driver>,
+    cfg: LoopConfig,
+    cmd_rx: mpsc::Receiver<Command>,
+    estop_rx: mpsc::Receiver<Command>,
+    out_tx: tmpsc::Sender<Outbound>,
+    scan_tx: mpsc::SyncSender<ScanRequest>,
+    stop: Arc<AtomicBool>,
+    render_time: Arc<std::sync::Mutex<(f64, u64)>>,
+) {
+    let nominal_s = cfg.period.as_secs_f64();
+    let mut stats = LoopStats::new(nominal_s, (1.0 / nominal_s).round() as usize);
+    let start = Instant::now();
+    let mut deadline = start + cfg.period;
+    let mut last = start;
+    let (mut tick, mut state_seq, mut frame_seq, mut diag_seq) = (0u64, 0u64, 0u64, 0u64);
+    let mut next_frame_s = 0.0;
+    let mut next_diag = start + Duration::from_secs(1);
+    let mut frames_requested = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let now = Instant::now();
+        if deadline > now {
+            std::thread::sleep(deadline - now);
+        }
+        let woke = Instant::now();
+        let dt = (woke - last).as_secs_f64();
+        last = woke;
+        deadline += cfg.period;
+        if woke > deadline + cfg.period * 10 {
+            // Far behind (suspended, debugger): restart the schedule instead of bursting.
+            deadline = woke + cfg.period;
+        }
+        stats.record(dt);
+        let stamp_ns = aorta_runtime::now_ns();
+        let now_s = wire::ns_to_s(stamp_ns);
+        for cmd in estop_rx.try_iter().chain(cmd_rx.try_iter()) {
+            if let Err(why) = driver.command(cmd, now_s) {
+                tracing::warn!(counted = driver.counters().rejected, "command rejected: {why}");
+            }
+        }
+        driver.step(now_s, dt);
+        let out = driver.output();
+        tick += 1;
+        if tick.is_multiple_of(cfg.state_every) {
+            state_seq += 1;
+            let m = wire::robot_state(out, driver.joint_names(), stamp_ns, state_seq, driver.name());
+            let _ = out_tx.try_send(Outbound::State(m));
+        }
+        let t_s = (woke - start).as_secs_f64();
+        if t_s >= next_frame_s {
+            next_frame_s += cfg.frame_period_s;
+            if let Some((probe, force_n)) = driver.scan_input(now_s) {
+                frame_seq += 1;
+                let req =
+                    ScanRequest { stamp_ns, seq: frame_seq, t_s: now_s, probe, force_n, tcp: wire::to_pose(&out.pose) };
+                if scan_tx.try_send(req).is_ok() {
+                    frames_requested += 1;
+                }
+            }
+        }
+        if woke >= next_diag {
+            next_diag += Duration::from_secs(1);
+            diag_seq += 1;
+            let p = stats.summary();
+            let (render_s, frames) = render_time.lock().map(|mut g| std::mem::take(&mut *g)).unwrap_or_default();
+            let mut d = v1::RobotDiagnostics {
+                header: Some(v1::Header { stamp_ns, seq: diag_seq, frame_id: "base".into() }),
+                driver: driver.name().into(),
+                loop_period_nominal_s: nominal_s,
+                loop_period_p50_s: p.p50_s,
+                loop_period_p99_s: p.p99_s,
+                loop_period_max_s: p.max_s,
+                loop_overruns: p.overruns,
+                frames_published: frames_requested,
+                frame_render_time_s: if frames > 0 { render_s / frames as f64 } else { 0.0 },
+                ..Default::default()
+            };
+            wire::fill_counters(&mut d, &driver.counters());
+            let _ = out_tx.try_send(Outbound::Diagnostics(d));
+        }
+    }
+}
+
+fn scanner_loop(
+    mut sim: Simulator,
+    view: SimDriverView,
+    rx: mpsc::Receiver<ScanRequest>,
+    tx: tmpsc::Sender<v1::UltrasoundFrame>,
+    render_time: Arc<std::sync::Mutex<(f64, u64)>>,
+) {
+    let settings = sim.settings().clone();
+    while let Ok(req) = rx.recv() {
+        let t0 = Instant::now();
+        let frame = sim.render_patient(&view.patient, &req.probe, req.force_n, req.t_s);
+        if let Ok(mut g) = render_time.lock() {
+            g.0 += t0.elapsed().as_secs_f64();
+            g.1 += 1;
+        }
+        let m = v1::UltrasoundFrame {
+            header: Some(v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() }),
+            width: frame.width as u32,
+            height: frame.height as u32,
+            mm_per_px: frame.mm_per_px,
+            depth_mm: settings.depth_mm,
+            frequency_mhz: settings.frequency_mhz,
+            gain_db: settings.gain_db,
+            dynamic_range_db: settings.dynamic_range_db,
+            probe_pose: req.tcp,
+            pixels: frame.pixels,
+        };
+        if tx.try_send(m).is_err() && tx.is_closed() {
+            break;
+        }
+    }
 }

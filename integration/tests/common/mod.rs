@@ -1,0 +1,96 @@
+//! Helpers shared by the end-to-end tests: child processes with logs, a router, client configs.
+#![allow(dead_code, clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use aorta_runtime::NodeConfig;
+
+pub const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
+}
+
+/// A child process killed (and reaped) when dropped; output goes to a log file.
+pub struct Proc {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    pub fn spawn(bin: &str, args: &[&str], dir: &Path, name: &str) -> Proc {
+        Self::spawn_env(bin, args, dir, name, &[])
+    }
+
+    pub fn spawn_env(bin: &str, args: &[&str], dir: &Path, name: &str, env: &[(&str, &str)]) -> Proc {
+        let log = dir.join(format!("{name}.log"));
+        let out = std::fs::File::create(&log).expect("log file");
+        let err = out.try_clone().expect("log file");
+        let child = Command::new(bin)
+            .args(args)
+            .envs(env.iter().copied())
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {bin}: {e}"));
+        Proc { child, log }
+    }
+
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    pub fn signal(&self, sig: rustix::process::Signal) {
+        let pid = rustix::process::Pid::from_raw(self.child.id() as i32).expect("pid");
+        rustix::process::kill_process(pid, sig).expect("signal");
+    }
+
+    pub fn still_running(&mut self) -> bool {
+        self.child.try_wait().expect("try_wait").is_none()
+    }
+
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(s) = self.child.try_wait().expect("try_wait") {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn router(port: u16, site: &str, cell: &str, dir: &Path) -> Proc {
+    let listen = format!("tcp/127.0.0.1:{port}");
+    Proc::spawn(AORTA, &["router", "--listen", &listen, "--site", site, "--cell", cell], dir, &format!("router-{port}"))
+}
+
+pub fn client_config(port: u16, site: &str, cell: &str) -> NodeConfig {
+    let mut c = NodeConfig { site: site.into(), cell: cell.into(), ..Default::default() };
+    c.zenoh.connect = vec![format!("tcp/127.0.0.1:{port}")];
+    c.zenoh.reconnect_max_ms = 500;
+    c
+}
+
+pub fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("runtime")
+}
+
+pub async fn eventually<F: FnMut() -> bool>(timeout: Duration, what: &str, mut f: F) {
+    let deadline = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}

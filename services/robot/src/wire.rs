@@ -1,0 +1,195 @@
+//! Conversions between the wire messages (`aorta.v1`, already validated by the decoder) and the
+//! controller's types. Stamps are nanoseconds since the Unix epoch on the wire and seconds in the
+//! controller.
+
+use aorta_proto::v1;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+
+use crate::control::{Command, Impedance, Mode, RobotOutput, SafetyCounters};
+
+/// Nanoseconds → seconds.
+pub fn ns_to_s(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+/// Seconds → nanoseconds (negative or non-finite → 0).
+pub fn s_to_ns(s: f64) -> u64 {
+    if s.is_finite() && s > 0.0 { (s * 1e9) as u64 } else { 0 }
+}
+
+fn vector(v: &Option<v1::Vector3>) -> Vector3<f64> {
+    v.as_ref().map_or(Vector3::repeat(f64::NAN), |v| Vector3::new(v.x, v.y, v.z))
+}
+
+fn to_vector(v: &Vector3<f64>) -> Option<v1::Vector3> {
+    Some(v1::Vector3 { x: v.x, y: v.y, z: v.z })
+}
+
+/// A wire pose; a missing part becomes NaN, which the controller rejects.
+pub fn pose(p: &Option<v1::Pose>) -> Isometry3<f64> {
+    let (t, q) = match p {
+        Some(p) => (vector(&p.position), p.orientation.as_ref()),
+        None => (Vector3::repeat(f64::NAN), None),
+    };
+    let q = q.map_or(Quaternion::new(f64::NAN, 0.0, 0.0, 0.0), |q| Quaternion::new(q.w, q.x, q.y, q.z));
+    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::new_unchecked(q))
+}
+
+/// An isometry as a wire pose.
+pub fn to_pose(p: &Isometry3<f64>) -> Option<v1::Pose> {
+    let q = p.rotation;
+    Some(v1::Pose {
+        position: to_vector(&p.translation.vector),
+        orientation: Some(v1::Quaternion { w: q.w, x: q.i, y: q.j, z: q.k }),
+    })
+}
+
+/// `robot/cmd/twist` → [`Command::Twist`].
+pub fn twist_command(m: &v1::TwistCommand) -> Command {
+    let (linear, angular) = match &m.twist {
+        Some(t) => (vector(&t.linear), vector(&t.angular)),
+        None => (Vector3::repeat(f64::NAN), Vector3::repeat(f64::NAN)),
+    };
+    let h = m.header.clone().unwrap_or_default();
+    Command::Twist { linear, angular, stamp_s: ns_to_s(h.stamp_ns), seq: h.seq }
+}
+
+/// `robot/cmd/impedance` → [`Command::Impedance`]. The controller's orientation response has one
+/// rotational stiffness: the mean of the three commanded ones.
+pub fn impedance_command(m: &v1::ImpedanceTarget) -> Command {
+    let h = m.header.clone().unwrap_or_default();
+    let rot = vector(&m.rotational_stiffness_nm_per_rad);
+    Command::Impedance {
+        pose: pose(&m.equilibrium_pose),
+        impedance: Impedance {
+            stiffness_n_per_m: vector(&m.translational_stiffness_n_per_m),
+            rotational_stiffness_nm_per_rad: rot.mean(),
+            damping_ratio: m.damping_ratio,
+        },
+        force_cap_n: m.force_cap_n,
+        stamp_s: ns_to_s(h.stamp_ns),
+        seq: h.seq,
+    }
+}
+
+/// `estop` → [`Command::EStop`].
+pub fn estop_command(m: &v1::EStop) -> Command {
+    Command::EStop { engaged: m.engaged }
+}
+
+/// The wire mode.
+pub fn mode(m: Mode) -> v1::RobotMode {
+    match m {
+        Mode::Idle => v1::RobotMode::Idle,
+        Mode::Impedance => v1::RobotMode::Impedance,
+        Mode::Twist => v1::RobotMode::Twist,
+        Mode::Hold => v1::RobotMode::Hold,
+        Mode::EStop => v1::RobotMode::Estop,
+    }
+}
+
+/// Human-readable text for a fault code.
+pub fn fault_message(code: &str) -> &'static str {
+    match code {
+        "watchdog" => "no fresh twist command within the watchdog period while moving: holding",
+        "force_cap" => "contact force above 1.25 × the force cap: holding and backing out",
+        "workspace" => "the TCP reached the workspace box and is clamped to it",
+        "joint_limit" => "the commanded pose needs a joint beyond its limit: holding",
+        "unreachable" => "the commanded pose is out of reach: holding",
+        "estop" => "emergency stop latched: reset required",
+        "link" => "no state from the external controller",
+        _ => "fault",
+    }
+}
+
+/// A `RobotState` message for `out`.
+pub fn robot_state(out: &RobotOutput, joint_names: &[String], stamp_ns: u64, seq: u64, driver: &str) -> v1::RobotState {
+    v1::RobotState {
+        header: Some(v1::Header { stamp_ns, seq, frame_id: "base".into() }),
+        joint_names: joint_names.to_vec(),
+        joint_positions: out.joints.clone(),
+        joint_velocities: out.joint_velocities.clone(),
+        ee_pose: to_pose(&out.pose),
+        ee_twist: Some(v1::Twist {
+            linear: to_vector(&out.linear_velocity),
+            angular: to_vector(&out.angular_velocity),
+        }),
+        contact_wrench: Some(v1::Wrench { force: to_vector(&out.contact_force), torque: to_vector(&Vector3::zeros()) }),
+        mode: mode(out.mode) as i32,
+        faults: out
+            .faults
+            .iter()
+            .map(|c| v1::RobotFault { code: (*c).to_owned(), message: fault_message(c).to_owned() })
+            .collect(),
+        force_cap_n: out.force_cap_n,
+        driver: driver.to_owned(),
+    }
+}
+
+/// Copies the safety counters into a diagnostics message.
+pub fn fill_counters(d: &mut v1::RobotDiagnostics, c: &SafetyCounters) {
+    d.commands_accepted = c.accepted;
+    d.commands_rejected = c.rejected;
+    d.speed_clamps = c.speed_clamps;
+    d.force_limits = c.force_limits;
+    d.watchdog_holds = c.watchdog_holds;
+    d.workspace_clamps = c.workspace_clamps;
+    d.force_cap_holds = c.force_cap_holds;
+    d.ik_failures = c.ik_failures;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aorta_proto::{Validate, samples};
+
+    #[test]
+    fn twist_and_impedance_commands_carry_stamp_sequence_and_values() {
+        let mut t = samples::twist_command();
+        t.header = Some(v1::Header { stamp_ns: 2_500_000_000, seq: 9, frame_id: "base".into() });
+        let Command::Twist { linear, stamp_s, seq, .. } = twist_command(&t) else { panic!("not a twist") };
+        assert_eq!((linear.x, stamp_s, seq), (0.04, 2.5, 9));
+        let Command::Impedance { pose, impedance, force_cap_n, .. } = impedance_command(&samples::impedance_target())
+        else {
+            panic!("not an impedance target")
+        };
+        assert!((pose.translation.vector - Vector3::new(0.5, 0.0, 0.28)).norm() < 1e-12);
+        assert_eq!(impedance.stiffness_n_per_m, Vector3::new(1000.0, 1000.0, 500.0));
+        assert_eq!(
+            (impedance.rotational_stiffness_nm_per_rad, impedance.damping_ratio, force_cap_n),
+            (100.0, 0.7, 25.0)
+        );
+    }
+
+    #[test]
+    fn missing_parts_become_nan_so_the_controller_rejects_them() {
+        let mut t = samples::twist_command();
+        t.twist = None;
+        let Command::Twist { linear, .. } = twist_command(&t) else { panic!("not a twist") };
+        assert!(linear.x.is_nan());
+        assert!(pose(&None).translation.vector.x.is_nan());
+    }
+
+    #[test]
+    fn robot_state_is_valid_on_the_wire() {
+        let out = RobotOutput {
+            pose: Isometry3::translation(0.5, 0.0, 0.3),
+            linear_velocity: Vector3::new(0.01, 0.0, 0.0),
+            angular_velocity: Vector3::zeros(),
+            contact_force: Vector3::new(0.0, 0.0, 12.0),
+            joints: vec![0.1; 7],
+            joint_velocities: vec![0.0; 7],
+            mode: Mode::Hold,
+            faults: vec!["watchdog"],
+            force_cap_n: 20.0,
+        };
+        let names: Vec<String> = (1..=7).map(|i| format!("j{i}")).collect();
+        let m = robot_state(&out, &names, 5, 6, "sim");
+        m.validate().unwrap();
+        assert_eq!(m.mode, v1::RobotMode::Hold as i32);
+        assert_eq!(m.faults[0].code, "watchdog");
+        // Epoch stamps survive the f64 seconds of the controller to within a microsecond.
+        let ns: u64 = 1_765_000_000_123_456_789;
+        assert!(s_to_ns(ns_to_s(ns)).abs_diff(ns) < 1_000);
+    }
+}
