@@ -25,6 +25,8 @@ pub enum BenchCommand {
     Transport(TransportArgs),
     /// Simulated B-mode frames: frames/s and single-frame latency at 512×512.
     Sim(SimArgs),
+    /// Robot kinematics (FK, Jacobian, IK) and the 1 kHz loop's period jitter under the sim.
+    Robot(crate::robot::RobotBenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -145,6 +147,7 @@ struct Report {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     let args = match cmd {
         BenchCommand::Transport(args) => args,
+        BenchCommand::Robot(args) => return crate::robot::bench(args),
         BenchCommand::Sim(args) => {
             let report = sim_bench(args)?;
             println!("{}", serde_json::to_string_pretty(&report)?);

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use aorta_robot::kinematics::Chain;
+use aorta_robot::service::Settings;
 
 #[derive(clap::Subcommand)]
 pub enum RobotTool {
@@ -62,5 +63,171 @@ pub fn run(tool: RobotTool) -> anyhow::Result<ExitCode> {
         serde_json::json!({ "position": [p.x, p.y, p.z], "quaternion": [r.w, r.i, r.j, r.k] })
     };
     println!("{out}");
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `aorta bench robot` arguments.
+#[derive(clap::Args)]
+pub struct RobotBenchArgs {
+    /// Robot model: kuka or panda.
+    #[arg(long, default_value = "kuka")]
+    model: String,
+    /// Seconds of paced 1 kHz loop for the jitter figures.
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
+    /// Random IK targets.
+    #[arg(long, default_value_t = 200)]
+    ik_targets: usize,
+    /// Scanner threads rendering beside the loop (0: no scanner).
+    #[arg(long, default_value_t = Settings::default().scanner_threads)]
+    scanner_threads: usize,
+}
+
+#[derive(serde::Serialize)]
+struct Percentiles {
+    p50: f64,
+    p99: f64,
+    max: f64,
+}
+
+fn percentiles(mut v: Vec<f64>) -> Percentiles {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| if v.is_empty() { 0.0 } else { v[((v.len() - 1) as f64 * q).round() as usize] };
+    Percentiles { p50: at(0.5), p99: at(0.99), max: at(1.0) }
+}
+
+/// Median over 5 batches of `n` calls of `f`, ns per call.
+fn per_call_ns(n: usize, mut f: impl FnMut(usize)) -> f64 {
+    let mut batches: Vec<f64> = (0..5)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            for i in 0..n {
+                f(i);
+            }
+            t.elapsed().as_secs_f64() * 1e9 / n as f64
+        })
+        .collect();
+    batches.sort_by(f64::total_cmp);
+    batches[2]
+}
+
+/// FK / Jacobian / IK timings and the 1 kHz loop's period jitter under the sim, as JSON.
+pub fn bench(args: RobotBenchArgs) -> anyhow::Result<ExitCode> {
+    use aorta_robot::control::{Command, Impedance};
+    use aorta_robot::driver::{Driver, LoopStats};
+    use aorta_robot::kinematics::{IkSettings, IkSolver};
+    use aorta_robot::service::Pacer;
+
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 600.0) {
+        bail!("--seconds must be in (0, 600]");
+    }
+    let settings =
+        Settings { model: args.model.clone(), scanner_threads: args.scanner_threads.max(1), ..Default::default() };
+    let chain = settings.chain().map_err(anyhow::Error::msg)?;
+    let limits = chain.limits().to_vec();
+    let mut rng = aorta_sim::rng::SplitMix64::new(7);
+    let mut random_q = || -> Vec<f64> { limits.iter().map(|(lo, hi)| lo + (hi - lo) * rng.range(0.1, 0.9)).collect() };
+    let qs: Vec<Vec<f64>> = (0..1024).map(|_| random_q()).collect();
+    let mut sink = 0.0;
+    let fk_ns = per_call_ns(20_000, |i| sink += chain.fk(&qs[i % qs.len()]).map_or(0.0, |t| t.translation.x));
+    let mut jac = nalgebra::DMatrix::zeros(6, chain.dof());
+    let jac_ns = per_call_ns(20_000, |i| {
+        sink += chain.fk_jacobian(&qs[i % qs.len()], &mut jac).map_or(0.0, |t| t.translation.x);
+    });
+
+    let mut ik = IkSolver::new(IkSettings::default(), chain.dof()).map_err(anyhow::Error::msg)?;
+    let seed = qs[0].clone();
+    let (mut ik_us, mut iterations, mut converged) = (Vec::new(), 0usize, 0usize);
+    for q_target in qs.iter().skip(1).take(args.ik_targets) {
+        let target = chain.fk(q_target)?;
+        let mut q = seed.clone();
+        let t = std::time::Instant::now();
+        let status = ik.solve(&chain, &target, &mut q)?;
+        ik_us.push(t.elapsed().as_secs_f64() * 1e6);
+        iterations += status.iterations;
+        converged += usize::from(status.converged);
+    }
+    let targets = ik_us.len().max(1);
+
+    // The paced loop: the sim arm pressing on the example patient, a scanner thread rendering
+    // 30 frames/s beside it as in the service.
+    let mut driver = settings.sim_driver().map_err(anyhow::Error::msg)?;
+    let now_s = aorta_robot::wire::ns_to_s(aorta_runtime::now_ns());
+    let press = driver.world().probe_pose_above(0.0, 0.0, 15.0);
+    driver
+        .command(
+            Command::Impedance {
+                pose: press,
+                impedance: Impedance::default(),
+                force_cap_n: 20.0,
+                stamp_s: now_s,
+                seq: 1,
+            },
+            now_s,
+        )
+        .map_err(|e| anyhow::anyhow!("impedance target: {e}"))?;
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let scanner = {
+        let stop = stop.clone();
+        let scanning = args.scanner_threads > 0;
+        let patient = driver.world().patient.clone();
+        let (probe, force) = driver.scan_input(0.0).context("sim driver has a scanner")?;
+        let mut sim = aorta_sim::Simulator::new(settings.scanner.clone())?.with_threads(settings.scanner_threads);
+        std::thread::spawn(move || {
+            aorta_robot::service::lower_thread_priority();
+            let mut frames = 0u64;
+            let mut pacer = Pacer::new(std::time::Duration::from_secs_f64(1.0 / 30.0));
+            while scanning && !stop.load(Ordering::Relaxed) {
+                pacer.wait();
+                sim.render_patient(&patient, &probe, force, frames as f64 / 30.0);
+                frames += 1;
+            }
+            frames
+        })
+    };
+    let steps = (args.seconds * 1000.0).round() as usize;
+    let mut stats = LoopStats::new(1e-3, steps);
+    let mut step_us = Vec::with_capacity(steps);
+    let mut pacer = Pacer::new(std::time::Duration::from_millis(1));
+    eprintln!("bench robot: {} s of 1 kHz loop with the scanner rendering beside it …", args.seconds);
+    for _ in 0..steps {
+        let (_, dt) = pacer.wait();
+        stats.record(dt);
+        let t = std::time::Instant::now();
+        driver.step(aorta_robot::wire::ns_to_s(aorta_runtime::now_ns()), dt);
+        step_us.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    stop.store(true, Ordering::Relaxed);
+    let frames = scanner.join().map_err(|_| anyhow::anyhow!("scanner thread panicked"))?;
+    let period = stats.summary();
+    let out = driver.output();
+    let report = serde_json::json!({
+        "benchmark": "robot",
+        "model": args.model,
+        "dof": chain.dof(),
+        "fk_ns": fk_ns,
+        "fk_jacobian_ns": jac_ns,
+        "ik": {
+            "targets": ik_us.len(),
+            "converged": converged,
+            "mean_iterations": iterations as f64 / targets as f64,
+            "solve_us": percentiles(ik_us),
+        },
+        "loop_1khz": {
+            "seconds": args.seconds,
+            "periods": period.count,
+            "period_ms": { "p50": period.p50_s * 1e3, "p99": period.p99_s * 1e3, "max": period.max_s * 1e3 },
+            "overruns_over_2ms": period.overruns,
+            "step_us": percentiles(step_us),
+            "frames_rendered_beside": frames,
+            "scanner_threads": args.scanner_threads,
+            "contact_force_n": out.contact_force.norm(),
+            "mode": format!("{:?}", out.mode),
+        },
+        "checksum": sink,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(ExitCode::SUCCESS)
 }

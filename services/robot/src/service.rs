@@ -63,7 +63,8 @@ pub struct Settings {
     pub state_rate_hz: f64,
     /// `us/frame` rate (sim driver), Hz.
     pub frame_rate_hz: f64,
-    /// Scanner threads for the simulator.
+    /// Scanner threads for the simulator (one renders 30 frames/s and leaves the other cores to
+    /// the control loop).
     pub scanner_threads: usize,
     /// Safety limits enforced in this service.
     pub safety: SafetyLimits,
@@ -84,7 +85,7 @@ impl Default for Settings {
             loop_rate_hz: 1000.0,
             state_rate_hz: 100.0,
             frame_rate_hz: 30.0,
-            scanner_threads: 2,
+            scanner_threads: 1,
             safety: SafetyLimits::default(),
             scanner: ScannerSettings::default(),
         }
@@ -300,6 +301,64 @@ struct SimDriverView {
     patient: Patient,
 }
 
+/// Lowers the calling thread's scheduling priority (nice 10), so background work such as frame
+/// rendering yields the CPU to the control loop on small machines. Linux nice values are per
+/// thread and inherited by threads it spawns; elsewhere this does nothing.
+pub fn lower_thread_priority() {
+    #[cfg(target_os = "linux")]
+    if let Err(e) = rustix::process::setpriority_process(Some(rustix::thread::gettid()), 10) {
+        tracing::debug!("cannot lower the scanner thread's priority: {e}");
+    }
+}
+
+/// How long before a deadline [`Pacer`] stops sleeping and spins instead.
+const SPIN_MARGIN: Duration = Duration::from_micros(150);
+
+/// Paces a loop to absolute deadlines (no drift); after a long stall (suspend, debugger) it
+/// restarts the schedule instead of bursting to catch up.
+pub struct Pacer {
+    period: Duration,
+    start: Instant,
+    deadline: Instant,
+    last: Instant,
+}
+
+impl Pacer {
+    /// A pacer with `period`, starting now.
+    pub fn new(period: Duration) -> Pacer {
+        let start = Instant::now();
+        Pacer { period, start, deadline: start + period, last: start }
+    }
+
+    /// When the pacer started.
+    pub fn start(&self) -> Instant {
+        self.start
+    }
+
+    /// Sleeps until the next deadline; returns the wake-up time and the period since the last
+    /// wake-up, s.
+    pub fn wait(&mut self) -> (Instant, f64) {
+        // Sleep to just before the deadline, then spin to it: the kernel's timer slack
+        // (≈ 50–100 µs) would otherwise land every wake-up late. (Yielding instead hands the
+        // core to a busy neighbour for a whole time slice.)
+        let now = Instant::now();
+        if self.deadline > now + SPIN_MARGIN {
+            std::thread::sleep(self.deadline - now - SPIN_MARGIN);
+        }
+        while Instant::now() < self.deadline {
+            std::hint::spin_loop();
+        }
+        let woke = Instant::now();
+        let dt = (woke - self.last).as_secs_f64();
+        self.last = woke;
+        self.deadline += self.period;
+        if woke > self.deadline + self.period * 10 {
+            self.deadline = woke + self.period;
+        }
+        (woke, dt)
+    }
+}
+
 struct LoopConfig {
     period: Duration,
     state_every: u64,
@@ -319,26 +378,14 @@ fn control_loop(
 ) {
     let nominal_s = cfg.period.as_secs_f64();
     let mut stats = LoopStats::new(nominal_s, (1.0 / nominal_s).round() as usize);
-    let start = Instant::now();
-    let mut deadline = start + cfg.period;
-    let mut last = start;
+    let mut pacer = Pacer::new(cfg.period);
+    let start = pacer.start();
     let (mut tick, mut state_seq, mut frame_seq, mut diag_seq) = (0u64, 0u64, 0u64, 0u64);
     let mut next_frame_s = 0.0;
     let mut next_diag = start + Duration::from_secs(1);
     let mut frames_requested = 0u64;
     while !stop.load(Ordering::Relaxed) {
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        }
-        let woke = Instant::now();
-        let dt = (woke - last).as_secs_f64();
-        last = woke;
-        deadline += cfg.period;
-        if woke > deadline + cfg.period * 10 {
-            // Far behind (suspended, debugger): restart the schedule instead of bursting.
-            deadline = woke + cfg.period;
-        }
+        let (woke, dt) = pacer.wait();
         stats.record(dt);
         let stamp_ns = aorta_runtime::now_ns();
         let now_s = wire::ns_to_s(stamp_ns);
@@ -397,6 +444,7 @@ fn scanner_loop(
     tx: tmpsc::Sender<v1::UltrasoundFrame>,
     render_time: Arc<std::sync::Mutex<(f64, u64)>>,
 ) {
+    lower_thread_priority();
     let settings = sim.settings().clone();
     while let Ok(req) = rx.recv() {
         let t0 = Instant::now();
