@@ -394,6 +394,17 @@ where
         Ok(cfg)
     }
 
+    /// A configuration from TOML text alone (missing keys take their defaults), checked; for
+    /// embedders such as the C shim that have no command line. Errors name the key.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Layer {
+            origin: "configuration string",
+            message: e.to_string().trim().to_owned(),
+        })?;
+        cfg.check()?;
+        Ok(cfg)
+    }
+
     /// Checks values that are well-typed but unusable.
     pub fn check(&self) -> Result<(), ConfigError> {
         aorta_proto::KeySpace::new(&self.site, &self.cell).map_err(|e| ConfigError::Invalid(e.to_string()))?;

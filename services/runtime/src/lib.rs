@@ -15,7 +15,7 @@ pub mod shutdown;
 pub mod stats;
 
 pub use config::{ConfigError, Mode, NoSettings, NodeArgs, NodeConfig, ServiceConfig};
-pub use node::{LinkState, Node, PendingQuery, QueryError, RuntimeError, TypedPublisher};
+pub use node::{LinkState, Node, PendingQuery, QueryError, RuntimeError, Subscription, TypedPublisher};
 pub use shutdown::Shutdown;
 pub use stats::{NodeStats, TopicCounters};
 
