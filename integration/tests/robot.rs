@@ -197,3 +197,187 @@ fn robot_configuration_errors_name_the_key() {
         }
     }
 }
+
+/// A fake external controller (what a KUKA Sunrise application would be): receives COMMAND
+/// datagrams, moves its TCP towards the commanded equilibrium (first order, τ = 20 ms, capped at
+/// the commanded speed) and answers with STATE datagrams at 1 kHz. Also sends one corrupted and
+/// one replayed datagram, which the robot must refuse.
+struct FakeController {
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    modes: Arc<Mutex<Vec<u8>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl FakeController {
+    fn start(bind: std::net::SocketAddr, robot: std::net::SocketAddr) -> FakeController {
+        use aorta_robot::control::Measured;
+        use aorta_robot::udp::{StateDatagram, decode_command, encode_state};
+        let socket = std::net::UdpSocket::bind(bind).unwrap();
+        socket.connect(robot).unwrap();
+        socket.set_nonblocking(true).unwrap();
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let modes: Arc<Mutex<Vec<u8>>> = Arc::default();
+        let (st, md) = (stop.clone(), modes.clone());
+        let thread = std::thread::spawn(move || {
+            let mut pose = nalgebra::Isometry3::translation(0.55, 0.0, 0.28);
+            let (mut seq, mut buf, mut out) = (0u64, [0u8; 2048], Vec::new());
+            let mut target: Option<(nalgebra::Isometry3<f64>, f64)> = None;
+            while !st.load(std::sync::atomic::Ordering::Relaxed) {
+                while let Ok(n) = socket.recv(&mut buf) {
+                    if let Ok((_, _, c)) = decode_command(&buf[..n]) {
+                        md.lock().unwrap().push(c.mode);
+                        target = Some((c.equilibrium, c.max_speed_m_s));
+                    }
+                }
+                let mut v = nalgebra::Vector3::zeros();
+                if let Some((eq, vmax)) = target {
+                    v = (eq.translation.vector - pose.translation.vector) / 0.02;
+                    if v.norm() > vmax {
+                        v *= vmax / v.norm().max(1e-12);
+                    }
+                    pose.translation.vector += v * 1e-3;
+                }
+                seq += 1;
+                let measured = Measured {
+                    pose,
+                    linear_velocity: v,
+                    angular_velocity: nalgebra::Vector3::zeros(),
+                    contact_force: nalgebra::Vector3::zeros(),
+                    joints: vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0],
+                    joint_velocities: vec![0.0; 7],
+                };
+                encode_state(
+                    &mut out,
+                    &StateDatagram { seq, stamp_ns: aorta_runtime::now_ns(), mode: 2, fault_bits: 0, measured },
+                );
+                let _ = socket.send(&out);
+                if seq == 500 {
+                    let _ = socket.send(&out); // replayed sequence number
+                    let mut bad = out.clone();
+                    bad[30] ^= 0x10; // corrupted in transit
+                    let _ = socket.send(&bad);
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        });
+        FakeController { stop, modes, thread: Some(thread) }
+    }
+
+    fn halt(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.join().unwrap();
+        }
+    }
+}
+
+impl Drop for FakeController {
+    fn drop(&mut self) {
+        self.halt();
+    }
+}
+
+fn free_udp_addr() -> std::net::SocketAddr {
+    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap()
+}
+
+#[test]
+fn udp_driver_commands_an_external_controller_through_the_safety_layer() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let (site, cell) = ("it", "udp");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (robot_addr, controller_addr) = (free_udp_addr(), free_udp_addr());
+    let _router = router(port, site, cell, dir.path());
+    let bind = format!("service.udp.bind={robot_addr}");
+    let ctl = format!("service.udp.controller={controller_addr}");
+    let mut robot = Proc::spawn(
+        AORTA,
+        &[
+            "robot",
+            "--connect",
+            &endpoint,
+            "--site",
+            site,
+            "--cell",
+            cell,
+            "--set",
+            "service.driver=udp",
+            "--set",
+            &bind,
+            "--set",
+            &ctl,
+        ],
+        dir.path(),
+        "robot-udp",
+    );
+    rt().block_on(async {
+        let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
+        let states: Latest<v1::RobotState> = Arc::default();
+        let diags: Latest<v1::RobotDiagnostics> = Arc::default();
+        let (s, d) = (states.clone(), diags.clone());
+        let _s = node.subscribe(Topic::RobotState, move |m: v1::RobotState| s.lock().unwrap().push(m)).await.unwrap();
+        let _d = node
+            .subscribe(Topic::RobotDiagnostics, move |m: v1::RobotDiagnostics| d.lock().unwrap().push(m))
+            .await
+            .unwrap();
+        // Without a controller the robot holds with a link fault.
+        eventually(Duration::from_secs(20), "udp robot state with a link fault", || {
+            last(&states).is_some_and(|s| s.driver == "udp" && s.faults.iter().any(|f| f.code == "link"))
+        })
+        .await;
+        assert_eq!(last(&states).unwrap().mode, v1::RobotMode::Hold as i32);
+
+        let mut fake = FakeController::start(controller_addr, robot_addr);
+        eventually(Duration::from_secs(3), "link up: IDLE at the controller's pose", || {
+            last(&states).is_some_and(|s| s.mode == v1::RobotMode::Idle as i32 && s.faults.is_empty())
+        })
+        .await;
+        let x0 = x_of(&last(&states).unwrap());
+        assert!((x0 - 0.55).abs() < 1e-6, "the state is the controller's measurement: {x0}");
+
+        let twists = node.publisher::<v1::TwistCommand>(Topic::TwistCommand).await.unwrap();
+        let t0 = Instant::now();
+        let mut seq = 0;
+        while t0.elapsed() < Duration::from_millis(500) {
+            seq += 1;
+            twists.put(&twist(0.1, seq)).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let moved = x_of(&last(&states).unwrap()) - x0;
+        assert!((0.02..0.08).contains(&moved), "the external controller followed: {moved} m");
+        assert!(fake.modes.lock().unwrap().contains(&(v1::RobotMode::Twist as u8)));
+        eventually(Duration::from_millis(500), "watchdog HOLD", || {
+            last(&states).is_some_and(|s| s.mode == v1::RobotMode::Hold as i32)
+        })
+        .await;
+
+        let estops = node.publisher::<v1::EStop>(Topic::EStop).await.unwrap();
+        let e = v1::EStop {
+            header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
+            engaged: true,
+            source: "it".into(),
+            reason: "udp test".into(),
+        };
+        estops.put(&e).await.unwrap();
+        eventually(Duration::from_secs(2), "ESTOP sent to the controller", || {
+            fake.modes.lock().unwrap().last() == Some(&(v1::RobotMode::Estop as u8))
+        })
+        .await;
+
+        eventually(Duration::from_secs(3), "refused datagrams counted", || {
+            last(&diags).is_some_and(|d| d.link_datagrams_rejected >= 2 && d.driver == "udp")
+        })
+        .await;
+
+        // The controller goes silent: the robot reports the lost link.
+        fake.halt();
+        eventually(Duration::from_secs(2), "link fault after the controller stops", || {
+            last(&states).is_some_and(|s| s.faults.iter().any(|f| f.code == "link"))
+        })
+        .await;
+        node.close().await;
+    });
+    robot.signal(rustix::process::Signal::TERM);
+    assert!(robot.wait_exit(Duration::from_secs(5)).is_some_and(|s| s.success()), "{}", robot.log_text());
+}

@@ -287,6 +287,31 @@ pub mod fault {
     pub const UNREACHABLE: &str = "unreachable";
     /// The e-stop is latched.
     pub const ESTOP: &str = "estop";
+    /// An external controller reported a TCP speed above 1.2 × the cap.
+    pub const OVERSPEED: &str = "overspeed";
+    /// No valid state from the external controller within the link timeout.
+    pub const LINK: &str = "link";
+}
+
+/// What an external controller reports, in the controller's types.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Measured {
+    /// TCP pose (base frame).
+    pub pose: Isometry3<f64>,
+    /// TCP linear velocity, m/s.
+    pub linear_velocity: Vector3<f64>,
+    /// TCP angular velocity, rad/s.
+    pub angular_velocity: Vector3<f64>,
+    /// Contact force on the probe (base frame), N.
+    pub contact_force: Vector3<f64>,
+    /// Joint positions.
+    pub joints: Vec<f64>,
+    /// Joint velocities.
+    pub joint_velocities: Vec<f64>,
+}
+
+fn sane_dt(dt: f64) -> f64 {
+    if dt.is_finite() { dt.clamp(1e-5, 0.01) } else { 1e-3 }
 }
 
 /// What a control step produced (kept inside the controller; no allocation per step).
@@ -601,17 +626,16 @@ impl Controller {
         };
     }
 
-    /// One control period of `dt` s ending at `now_s`, against `contact`: mode arbitration,
-    /// twist integration of the equilibrium, the impedance law with the force cap, the speed cap,
-    /// the workspace clamp and the differential IK.
-    pub fn step(&mut self, now_s: f64, dt: f64, contact: &dyn ContactModel) -> &RobotOutput {
-        let dt = if dt.is_finite() { dt.clamp(1e-5, 0.01) } else { 1e-3 };
+    /// The supervisory part of a period, shared by the simulated arm and external controllers:
+    /// mode arbitration and watchdog, twist integration of the equilibrium (clamped to the
+    /// workspace), and the back-off when the environment pushes harder than 1.25 × the cap.
+    /// Returns false under e-stop (nothing may move).
+    fn supervise(&mut self, now_s: f64, dt: f64, f_contact: &Vector3<f64>, n: &Vector3<f64>) -> bool {
         self.out.faults.retain(|f| *f != fault::WORKSPACE);
         self.arbitrate(now_s);
         if self.out.mode == Mode::EStop {
             self.stop_dead();
-            self.out.contact_force = contact.force(&self.out.pose, &Vector3::zeros(), now_s);
-            return &self.out;
+            return false;
         }
         if self.out.mode == Mode::Twist
             && let Some((v, w, _)) = self.twist
@@ -620,15 +644,80 @@ impl Controller {
             let r = UnitQuaternion::from_scaled_axis(w * dt) * self.equilibrium.rotation;
             self.equilibrium = Isometry3::from_parts(Translation3::from(p), r);
         }
-        let n = contact.normal();
-        let f_contact = contact.force(&self.out.pose, &self.out.linear_velocity, now_s);
-        if f_contact.dot(&n) > 1.25 * self.out.force_cap_n {
+        if f_contact.dot(n) > 1.25 * self.out.force_cap_n {
             // Something else (breathing, a patient moving) pushes beyond the cap: back out.
             if !self.out.faults.contains(&fault::FORCE_CAP) {
                 self.counters.force_cap_holds += 1;
             }
             self.hold(fault::FORCE_CAP);
             self.equilibrium.translation.vector += n * self.limits.backoff_speed_m_s * dt;
+        }
+        true
+    }
+
+    /// One period for an arm whose impedance loop runs in an external controller (the UDP
+    /// driver): the same supervision as [`Controller::step`] on the *measured* state, whose
+    /// result — mode and equilibrium — is what the external controller is sent. A measured TCP
+    /// outside the workspace or faster than 1.2 × the speed cap holds the arm where it is.
+    pub fn track(&mut self, now_s: f64, dt: f64, measured: &Measured, body_normal: &Vector3<f64>) -> &RobotOutput {
+        let dt = sane_dt(dt);
+        self.out.pose = measured.pose;
+        self.out.linear_velocity = measured.linear_velocity;
+        self.out.angular_velocity = measured.angular_velocity;
+        self.out.contact_force = measured.contact_force;
+        if measured.joints.len() == self.out.joints.len() {
+            self.out.joints.copy_from_slice(&measured.joints);
+        }
+        if measured.joint_velocities.len() == self.out.joint_velocities.len() {
+            self.out.joint_velocities.copy_from_slice(&measured.joint_velocities);
+        }
+        if !self.supervise(now_s, dt, &measured.contact_force, body_normal) {
+            return &self.out;
+        }
+        if !self.limits.inside(&measured.pose.translation.vector) {
+            self.counters.workspace_clamps += 1;
+            self.equilibrium = Isometry3::from_parts(
+                Translation3::from(self.limits.clamp(&measured.pose.translation.vector)),
+                measured.pose.rotation,
+            );
+            self.set_fault(fault::WORKSPACE);
+        }
+        if measured.linear_velocity.norm() > 1.2 * self.limits.max_speed_m_s {
+            self.counters.speed_clamps += 1;
+            self.equilibrium = measured.pose;
+            self.hold(fault::OVERSPEED);
+        }
+        &self.out
+    }
+
+    /// Marks the link to an external controller lost (hold where it is) or back (after a
+    /// [`Controller::track`] with the first new measurement: the equilibrium restarts there, never
+    /// at a pose from before the loss).
+    pub fn set_link_lost(&mut self, lost: bool) {
+        if lost {
+            self.equilibrium = self.out.pose;
+            self.hold(fault::LINK);
+        } else if self.out.faults.contains(&fault::LINK) {
+            self.equilibrium = self.out.pose;
+            self.out.faults.retain(|f| *f != fault::LINK);
+        }
+    }
+
+    /// The impedance parameters in force.
+    pub fn impedance(&self) -> Impedance {
+        self.impedance
+    }
+
+    /// One control period of `dt` s ending at `now_s`, against `contact`: mode arbitration,
+    /// twist integration of the equilibrium, the impedance law with the force cap, the speed cap,
+    /// the workspace clamp and the differential IK.
+    pub fn step(&mut self, now_s: f64, dt: f64, contact: &dyn ContactModel) -> &RobotOutput {
+        let dt = sane_dt(dt);
+        let n = contact.normal();
+        let f_contact = contact.force(&self.out.pose, &self.out.linear_velocity, now_s);
+        if !self.supervise(now_s, dt, &f_contact, &n) {
+            self.out.contact_force = f_contact;
+            return &self.out;
         }
 
         let m = VIRTUAL_MASS_KG;

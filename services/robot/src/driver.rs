@@ -26,6 +26,10 @@ pub trait Driver: Send {
     fn scan_input(&self, _t_s: f64) -> Option<(aorta_sim::ProbePose, f64)> {
         None
     }
+    /// Counters of the link to an external controller (UDP driver only).
+    fn link_counters(&self) -> Option<crate::udp::LinkCounters> {
+        None
+    }
 }
 
 /// The simulated arm pressing on the virtual patient.

@@ -8,17 +8,19 @@
 //! * [`world`] — the patient on the table and the probe–abdomen contact from the simulator's
 //!   tissue model.
 //! * [`driver`] — the driver trait, the `sim` driver and loop-period statistics.
+//! * [`udp`] — the `udp` driver and its datagram protocol for an external controller.
 //! * [`wire`] — conversions to and from the `aorta.v1` messages.
 //! * [`service`] — the `aorta robot` process: the 1 kHz loop, `robot/state` at 100 Hz,
 //!   `us/frame` at 30 Hz, `robot/diag` at 1 Hz.
 //!
-//! **Status (issue #4):** kinematics, impedance control, safety and the `sim` driver landed; the
-//! UDP driver and the iceoryx2 same-host frame path have not.
+//! **Status (issue #4):** kinematics, impedance control, safety, the `sim` and `udp` drivers
+//! landed; the iceoryx2 same-host frame path has not (frames go over zenoh).
 
 pub mod control;
 pub mod driver;
 pub mod kinematics;
 pub mod service;
+pub mod udp;
 pub mod wire;
 pub mod world;
 
@@ -28,4 +30,4 @@ pub const PANDA_URDF: &str = include_str!("../urdf/franka_panda_probe.urdf");
 pub const KUKA_URDF: &str = include_str!("../urdf/kuka_lbr_med14_r820_probe.urdf");
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "sim driver: 1 kHz impedance loop, robot/state, us/frame (UDP driver not yet)";
+pub const STATUS: &str = "sim | udp driver: 1 kHz impedance loop, robot/state 100 Hz, us/frame 30 Hz over zenoh";

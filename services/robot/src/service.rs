@@ -25,6 +25,7 @@ use tokio::sync::mpsc as tmpsc;
 use crate::control::{Command, Controller, SafetyLimits};
 use crate::driver::{Driver, LoopStats, SimDriver, home_pose};
 use crate::kinematics::Chain;
+use crate::udp::{Transport, UdpDriver, UdpSettings};
 use crate::wire;
 use crate::world::PatientWorld;
 
@@ -37,13 +38,15 @@ pub const NAME: &str = "robot";
 pub enum DriverKind {
     /// Simulated arm, patient and scanner (default).
     Sim,
+    /// External controller over UDP ([`crate::udp`]).
+    Udp,
 }
 
 /// Settings of the `[service]` table.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Settings {
-    /// `sim` (the only driver so far).
+    /// `sim` or `udp`.
     pub driver: DriverKind,
     /// `kuka` (LBR Med 14 R820), `panda`, or the path of a URDF file.
     pub model: String,
@@ -70,6 +73,8 @@ pub struct Settings {
     pub safety: SafetyLimits,
     /// Simulated scanner.
     pub scanner: ScannerSettings,
+    /// UDP driver addresses.
+    pub udp: UdpSettings,
 }
 
 impl Default for Settings {
@@ -88,6 +93,7 @@ impl Default for Settings {
             scanner_threads: 1,
             safety: SafetyLimits::default(),
             scanner: ScannerSettings::default(),
+            udp: UdpSettings::default(),
         }
     }
 }
@@ -167,6 +173,53 @@ impl Settings {
     }
 }
 
+/// A non-blocking UDP socket connected to the external controller (datagrams from any other
+/// address are discarded by the kernel).
+pub struct UdpTransport {
+    socket: std::net::UdpSocket,
+}
+
+impl UdpTransport {
+    /// Binds `settings.bind` and connects to `settings.controller`.
+    pub fn open(settings: &UdpSettings) -> Result<UdpTransport, String> {
+        let socket = std::net::UdpSocket::bind(&settings.bind)
+            .map_err(|e| format!("service.udp.bind = {:?}: {e}", settings.bind))?;
+        socket
+            .connect(&settings.controller)
+            .map_err(|e| format!("service.udp.controller = {:?}: {e}", settings.controller))?;
+        socket.set_nonblocking(true).map_err(|e| format!("UDP socket: {e}"))?;
+        Ok(UdpTransport { socket })
+    }
+}
+
+impl Transport for UdpTransport {
+    fn send(&mut self, datagram: &[u8]) {
+        // Best effort, as UDP: a controller that is not listening yet shows up as a lost link.
+        let _ = self.socket.send(datagram);
+    }
+    fn recv<'a>(&mut self, buf: &'a mut [u8]) -> Option<&'a [u8]> {
+        loop {
+            match self.socket.recv(buf) {
+                Ok(n) => return Some(&buf[..n]),
+                // ICMP "port unreachable" from an earlier send: skip it.
+                Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => continue,
+                Err(_) => return None,
+            }
+        }
+    }
+}
+
+impl Settings {
+    /// The UDP driver with the configured chain and limits (the arm's joints start at the IK seed
+    /// until the controller reports).
+    pub fn udp_driver(&self) -> Result<UdpDriver<UdpTransport>, String> {
+        let chain = self.chain()?;
+        let q0 = self.seed(chain.dof());
+        let controller = Controller::new(self.safety.clone(), chain, q0).map_err(|e| e.to_string())?;
+        Ok(UdpDriver::new(controller, UdpTransport::open(&self.udp)?, Vector3::z()))
+    }
+}
+
 /// A scan request from the loop to the scanner thread.
 struct ScanRequest {
     stamp_ns: u64,
@@ -196,6 +249,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
             let view = SimDriverView { patient: d.world().patient.clone() };
             (Box::new(d), Some((sim, view)))
         }
+        DriverKind::Udp => (Box::new(s.udp_driver().map_err(invalid)?), None),
     };
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let state_pub = node.publisher::<v1::RobotState>(Topic::RobotState).await?;
@@ -384,6 +438,7 @@ fn control_loop(
     let mut next_frame_s = 0.0;
     let mut next_diag = start + Duration::from_secs(1);
     let mut frames_requested = 0u64;
+    let mut d_rejected_logged = 0u64;
     while !stop.load(Ordering::Relaxed) {
         let (woke, dt) = pacer.wait();
         stats.record(dt);
@@ -432,6 +487,18 @@ fn control_loop(
                 ..Default::default()
             };
             wire::fill_counters(&mut d, &driver.counters());
+            if let Some(l) = driver.link_counters() {
+                if l.datagrams_rejected > d_rejected_logged {
+                    tracing::warn!(
+                        total = l.datagrams_rejected,
+                        "refused {} UDP datagram(s) in the last second (CRC, framing or sequence)",
+                        l.datagrams_rejected - d_rejected_logged
+                    );
+                    d_rejected_logged = l.datagrams_rejected;
+                }
+                d.link_datagrams_rejected = l.datagrams_rejected;
+                d.link_losses = l.link_losses;
+            }
             let _ = out_tx.try_send(Outbound::Diagnostics(d));
         }
     }

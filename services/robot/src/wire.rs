@@ -97,7 +97,8 @@ pub fn fault_message(code: &str) -> &'static str {
         "joint_limit" => "the commanded pose needs a joint beyond its limit: holding",
         "unreachable" => "the commanded pose is out of reach: holding",
         "estop" => "emergency stop latched: reset required",
-        "link" => "no state from the external controller",
+        "link" => "no valid state from the external controller within 50 ms: holding",
+        "overspeed" => "the external controller reports a TCP speed above 1.2 × the cap: holding",
         _ => "fault",
     }
 }
