@@ -39,6 +39,11 @@ fn last<M: Clone>(v: &Latest<M>) -> Option<M> {
     v.lock().unwrap().last().cloned()
 }
 
+/// FNV-1a of a frame's pixels.
+fn checksum(px: &[u8]) -> u64 {
+    px.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x100_0000_01b3))
+}
+
 fn x_of(s: &v1::RobotState) -> f64 {
     s.ee_pose.as_ref().and_then(|p| p.position.as_ref()).map_or(f64::NAN, |p| p.x)
 }
@@ -56,6 +61,21 @@ fn sim_robot_publishes_state_frames_diagnostics_and_obeys_the_safety_layer() {
         dir.path(),
         "robot",
     );
+
+    // A same-host consumer of the zero-copy frames (iceoryx2), as perception would be.
+    let shm_frames: Arc<Mutex<Vec<(u64, u32, u32, u64)>>> = Arc::default();
+    let shm_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let shm_thread = {
+        let (frames, stop) = (shm_frames.clone(), shm_stop.clone());
+        let keys = aorta_proto::KeySpace::new(site, cell).unwrap();
+        std::thread::spawn(move || {
+            let sub = aorta_runtime::shm::FrameSubscriber::new(&keys).unwrap();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                sub.drain(|h, px| frames.lock().unwrap().push((h.seq, h.width, h.height, checksum(px)))).unwrap();
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        })
+    };
 
     rt().block_on(async {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
@@ -98,6 +118,22 @@ fn sim_robot_publishes_state_frames_diagnostics_and_obeys_the_safety_layer() {
         let fr = last(&frames).unwrap();
         assert_eq!(fr.pixels.len(), (fr.width * fr.height) as usize);
         assert!(fr.probe_pose.is_some() && fr.mm_per_px > 0.0);
+        // The same frames arrived through shared memory, byte for byte.
+        let zenoh_frames: Vec<(u64, u64)> = frames
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|f| (f.header.as_ref().map_or(0, |h| h.seq), checksum(&f.pixels)))
+            .collect();
+        let shm = shm_frames.lock().unwrap().clone();
+        assert!(shm.len() >= 20, "{} frames through shared memory", shm.len());
+        let matched = shm
+            .iter()
+            .filter(|(seq, w, h, sum)| {
+                *w == fr.width && *h == fr.height && zenoh_frames.iter().any(|(zs, zsum)| zs == seq && zsum == sum)
+            })
+            .count();
+        assert!(matched >= 20, "{matched} of {} shared-memory frames equal their zenoh twin", shm.len());
         let d = last(&diags).unwrap();
         assert_eq!(d.loop_period_nominal_s, 0.001);
         assert!(d.loop_period_p50_s > 0.0009 && d.loop_period_p50_s < 0.002, "{d:?}");
@@ -173,6 +209,8 @@ fn sim_robot_publishes_state_frames_diagnostics_and_obeys_the_safety_layer() {
         .await;
         node.close().await;
     });
+    shm_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    shm_thread.join().unwrap();
     robot.signal(rustix::process::Signal::TERM);
     let status = robot.wait_exit(Duration::from_secs(5)).expect("robot exits on SIGTERM");
     let log = robot.log_text();

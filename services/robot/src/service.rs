@@ -5,7 +5,9 @@
 //!   the publisher every 10 ms, a scan request to the scanner thread every 33 ms and diagnostics
 //!   every second. Sleeps to absolute deadlines, so periods do not drift.
 //! * **scanner thread** (sim driver) — renders `us/frame` from the simulator at the probe pose and
-//!   contact force of the request; a slow render drops frames, never control periods.
+//!   contact force of the request; a slow render drops frames, never control periods. Frames go
+//!   out on zenoh and, zero-copy, in shared memory for a perception on the same host
+//!   ([`aorta_runtime::shm`]).
 //! * **async side** — zenoh subscribers decode and validate commands (malformed ones are counted
 //!   by the runtime and never reach the loop) and publishers send what the threads produce.
 
@@ -16,6 +18,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use aorta_proto::{Topic, v1};
+use aorta_runtime::shm::{FrameHeader, FramePublisher};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
 use aorta_sim::{Patient, ScannerSettings, Simulator};
 use nalgebra::Vector3;
@@ -66,6 +69,8 @@ pub struct Settings {
     pub state_rate_hz: f64,
     /// `us/frame` rate (sim driver), Hz.
     pub frame_rate_hz: f64,
+    /// Also publish frames zero-copy in shared memory (iceoryx2) for a perception on this host.
+    pub shm_frames: bool,
     /// Scanner threads for the simulator (one renders 30 frames/s and leaves the other cores to
     /// the control loop).
     pub scanner_threads: usize,
@@ -90,6 +95,7 @@ impl Default for Settings {
             loop_rate_hz: 1000.0,
             state_rate_hz: 100.0,
             frame_rate_hz: 30.0,
+            shm_frames: true,
             scanner_threads: 1,
             safety: SafetyLimits::default(),
             scanner: ScannerSettings::default(),
@@ -290,10 +296,11 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let scanner_thread = match scanner {
         Some((sim, view)) => {
             let rt = render_time.clone();
+            let shm_keys = s.shm_frames.then(|| config.keys());
             Some(
                 std::thread::Builder::new()
                     .name("robot-scanner".into())
-                    .spawn(move || scanner_loop(sim, view, scan_rx, frame_tx, rt))
+                    .spawn(move || scanner_loop(sim, view, scan_rx, frame_tx, rt, shm_keys))
                     .map_err(|e| RuntimeError::Zenoh(format!("cannot start the scanner thread: {e}")))?,
             )
         }
@@ -510,15 +517,48 @@ fn scanner_loop(
     rx: mpsc::Receiver<ScanRequest>,
     tx: tmpsc::Sender<v1::UltrasoundFrame>,
     render_time: Arc<std::sync::Mutex<(f64, u64)>>,
+    shm_keys: Option<aorta_proto::KeySpace>,
 ) {
     lower_thread_priority();
     let settings = sim.settings().clone();
+    // iceoryx2 ports are not Send: the shared-memory publisher lives in this thread.
+    let shm = shm_keys.and_then(|keys| match FramePublisher::new(&keys) {
+        Ok(p) => {
+            tracing::info!(service = %keys.topic(Topic::UltrasoundFrame), "frames also in shared memory (iceoryx2)");
+            Some(p)
+        }
+        Err(e) => {
+            tracing::warn!("no shared-memory frames, zenoh only: {e}");
+            None
+        }
+    });
     while let Ok(req) = rx.recv() {
         let t0 = Instant::now();
         let frame = sim.render_patient(&view.patient, &req.probe, req.force_n, req.t_s);
         if let Ok(mut g) = render_time.lock() {
             g.0 += t0.elapsed().as_secs_f64();
             g.1 += 1;
+        }
+        if let Some(p) = &shm {
+            let pose = req.tcp.as_ref().map_or([0.0; 7], |p| {
+                let (t, q) = (p.position.unwrap_or_default(), p.orientation.unwrap_or_default());
+                [t.x, t.y, t.z, q.w, q.x, q.y, q.z]
+            });
+            let h = FrameHeader {
+                stamp_ns: req.stamp_ns,
+                seq: req.seq,
+                width: frame.width as u32,
+                height: frame.height as u32,
+                mm_per_px: frame.mm_per_px,
+                depth_mm: settings.depth_mm,
+                frequency_mhz: settings.frequency_mhz,
+                gain_db: settings.gain_db,
+                dynamic_range_db: settings.dynamic_range_db,
+                probe_pose: pose,
+            };
+            if let Err(e) = p.send(&h, &frame.pixels) {
+                tracing::warn!("shared-memory frame {}: {e}", req.seq);
+            }
         }
         let m = v1::UltrasoundFrame {
             header: Some(v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() }),

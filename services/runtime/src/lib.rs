@@ -11,6 +11,7 @@
 
 pub mod config;
 pub mod node;
+pub mod shm;
 pub mod shutdown;
 pub mod stats;
 
