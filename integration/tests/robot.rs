@@ -63,7 +63,7 @@ fn sim_robot_publishes_state_frames_diagnostics_and_obeys_the_safety_layer() {
     );
 
     // A same-host consumer of the zero-copy frames (iceoryx2), as perception would be.
-    let shm_frames: Arc<Mutex<Vec<(u64, u32, u32, u64)>>> = Arc::default();
+    let shm_frames: Latest<(u64, u32, u32, u64)> = Arc::default();
     let shm_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let shm_thread = {
         let (frames, stop) = (shm_frames.clone(), shm_stop.clone());
