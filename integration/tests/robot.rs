@@ -419,3 +419,17 @@ fn udp_driver_commands_an_external_controller_through_the_safety_layer() {
     robot.signal(rustix::process::Signal::TERM);
     assert!(robot.wait_exit(Duration::from_secs(5)).is_some_and(|s| s.success()), "{}", robot.log_text());
 }
+
+#[test]
+fn deploy_robot_configs_load() {
+    for (file, driver) in [("deploy/robot/sim.toml", "sim"), ("deploy/robot/udp.toml", "udp")] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(file);
+        let out = Command::new(AORTA).args(["robot", "--config"]).arg(&path).arg("--print-config").output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{file}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            text.contains(&format!("driver = \"{driver}\"")) && text.contains("force_cap_n = 20.0"),
+            "{file}: {text}"
+        );
+    }
+}
