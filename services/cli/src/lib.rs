@@ -6,6 +6,7 @@
 //! * `aorta bench transport` — zenoh round-trip latency and throughput, as JSON.
 
 mod bench;
+mod perception;
 mod robot;
 mod services;
 mod sim;
@@ -37,8 +38,8 @@ enum Command {
     Router(aorta_runtime::NodeArgs),
     /// The screening-robot service, or a kinematics tool (`aorta robot fk|jacobian`).
     Robot(RobotArgs),
-    /// The perception service.
-    Perception(aorta_runtime::NodeArgs),
+    /// The perception service, or a geometry tool (`aorta perception geometry`).
+    Perception(PerceptionArgs),
     /// The planner (exam) service.
     Planner(aorta_runtime::NodeArgs),
     /// The MPC service.
@@ -60,6 +61,15 @@ struct RobotArgs {
     node: aorta_runtime::NodeArgs,
 }
 
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+struct PerceptionArgs {
+    #[command(subcommand)]
+    tool: Option<perception::PerceptionTool>,
+    #[command(flatten)]
+    node: aorta_runtime::NodeArgs,
+}
+
 /// Parses the command line and runs the command; the `aorta` binary is just this.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
@@ -71,7 +81,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Router(a) => services::run_router(a),
         Command::Robot(RobotArgs { tool: Some(t), .. }) => robot::run(t),
         Command::Robot(RobotArgs { tool: None, node }) => services::run(services::Service::Robot, node),
-        Command::Perception(a) => services::run(services::Service::Perception, a),
+        Command::Perception(PerceptionArgs { tool: Some(t), .. }) => perception::run(t),
+        Command::Perception(PerceptionArgs { tool: None, node }) => services::run(services::Service::Perception, node),
         Command::Planner(a) => services::run(services::Service::Planner, a),
         Command::Mpc(a) => services::run(services::Service::Mpc, a),
         Command::Tracker(a) => services::run(services::Service::Tracker, a),

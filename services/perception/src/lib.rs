@@ -1,10 +1,14 @@
 //! Perception: U-Net aorta segmentation per frame, minimum enclosing circle, ellipse fit, pixel→mm, confidence and latency.
 //!
-//! **Status: skeleton.** This crate's capability lands with issue #5. Until then the
-//! service only joins the zenoh network and declares its liveliness token, so `aorta up` and
-//! `aorta status` can show the whole system; it does not do aorta segmentation and measurement.
+//! * [`geometry`] — largest connected component, exact minimum enclosing circle (Welzl),
+//!   least-squares ellipse of the boundary.
+//!
+//! **Status:** the geometry has landed (issue #5); segmentation (the U-Net), the dataset and
+//! training commands and the real-time service have not, so the service only joins the zenoh
+//! network and declares its liveliness token; it does not segment or measure frames yet.
 
+pub mod geometry;
 pub mod service;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #5)";
+pub const STATUS: &str = "skeleton (issue #5): geometry only, no segmentation";

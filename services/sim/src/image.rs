@@ -18,6 +18,30 @@ pub fn save_png_gray(path: &Path, width: usize, height: usize, pixels: &[u8]) ->
     w.finish().map_err(|e| SimError::Encode(format!("{}: {e}", path.display())))
 }
 
+/// Reads a PNG as 8-bit greyscale (colour images by their luma, 16-bit by their high byte,
+/// alpha dropped): `(width, height, pixels)`.
+pub fn load_png_gray(path: &Path) -> Result<(usize, usize, Vec<u8>), SimError> {
+    let bad = |e: &dyn std::fmt::Display| SimError::Encode(format!("{}: not a readable PNG: {e}", path.display()));
+    let file = std::fs::File::open(path).map_err(|e| SimError::Io { path: path.to_owned(), source: e })?;
+    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    decoder.set_transformations(png::Transformations::normalize_to_color8());
+    let mut reader = decoder.read_info().map_err(|e| bad(&e))?;
+    let size = reader.output_buffer_size().ok_or_else(|| bad(&"image too large"))?;
+    let mut buf = vec![0; size];
+    let info = reader.next_frame(&mut buf).map_err(|e| bad(&e))?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    let channels = info.color_type.samples();
+    let px = buf[..info.buffer_size()].chunks_exact(channels);
+    let gray = match info.color_type {
+        png::ColorType::Grayscale | png::ColorType::GrayscaleAlpha => px.map(|c| c[0]).collect(),
+        png::ColorType::Rgb | png::ColorType::Rgba => {
+            px.map(|c| ((299 * u32::from(c[0]) + 587 * u32::from(c[1]) + 114 * u32::from(c[2])) / 1000) as u8).collect()
+        }
+        png::ColorType::Indexed => return Err(bad(&"palette image was not expanded")),
+    };
+    Ok((w, h, gray))
+}
+
 /// 5×7 bitmap glyphs (rows top to bottom, bit 4 = leftmost column) for labels.
 fn glyph(c: char) -> [u8; 7] {
     match c.to_ascii_uppercase() {
@@ -151,5 +175,17 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
         assert!(save_png_gray(&p, 3, 3, &[0; 8]).is_err());
+    }
+
+    #[test]
+    fn grey_png_round_trips_and_garbage_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.png");
+        let px: Vec<u8> = (0..12 * 7).map(|i| (i * 3) as u8).collect();
+        save_png_gray(&path, 12, 7, &px).unwrap();
+        assert_eq!(load_png_gray(&path).unwrap(), (12, 7, px));
+        std::fs::write(&path, b"not a png").unwrap();
+        let e = load_png_gray(&path).unwrap_err().to_string();
+        assert!(e.contains("not a readable PNG"), "{e}");
     }
 }
