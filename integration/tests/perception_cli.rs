@@ -63,3 +63,57 @@ fn empty_and_corrupt_masks() {
     let (ok, _, err) = geometry(&bad);
     assert!(!ok && err.contains("not a readable PNG") && err.contains("bad.png"), "{err}");
 }
+
+#[test]
+fn dataset_renders_frames_and_masks_split_by_patient() {
+    let dir = tempfile::tempdir().unwrap();
+    let (cohort, data) = (dir.path().join("cohort"), dir.path().join("data"));
+    let ok =
+        Command::new(AORTA).args(["sim", "cohort", "--seed", "5", "--n", "6", "--out"]).arg(&cohort).output().unwrap();
+    assert!(ok.status.success());
+    let out = Command::new(AORTA)
+        .args(["perception", "dataset", "--frames-per-patient", "12", "--size", "128", "--cohort"])
+        .arg(&cohort)
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("72/72 frames (100 %)"), "progress shown");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        summary["frames"]["train"].as_u64().unwrap()
+            + summary["frames"]["val"].as_u64().unwrap()
+            + summary["frames"]["test"].as_u64().unwrap(),
+        72
+    );
+    let manifest = std::fs::read_to_string(data.join("manifest.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = manifest.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 72);
+    // Every patient in exactly one split.
+    let mut split_of = std::collections::HashMap::new();
+    for r in &rows {
+        assert_eq!(*split_of.entry(r[1]).or_insert(r[0]), r[0], "patient {} in two splits", r[1]);
+    }
+    assert!(split_of.values().any(|s| *s == "test") && split_of.values().any(|s| *s == "train"));
+    // Images and masks exist, at the requested size; lifted frames have empty masks.
+    for r in rows.iter().take(12) {
+        let (w, h, img) = aorta_sim::image::load_png_gray(&data.join(r[2])).unwrap();
+        let (_, _, mask) = aorta_sim::image::load_png_gray(&data.join(r[3])).unwrap();
+        assert_eq!((w, h, img.len(), mask.len()), (128, 128, 128 * 128, 128 * 128));
+        assert_eq!(r[5] == "1", mask.iter().any(|&m| m > 0));
+        if r[4] == "lifted" {
+            assert_eq!(r[5], "0");
+        }
+    }
+    assert!(rows.iter().any(|r| r[5] == "0"), "some frames show no aorta");
+    // A second run into the same directory is refused.
+    let again = Command::new(AORTA)
+        .args(["perception", "dataset", "--cohort"])
+        .arg(&cohort)
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("not empty"));
+}

@@ -1,12 +1,14 @@
 //! Perception: U-Net aorta segmentation per frame, minimum enclosing circle, ellipse fit, pixel→mm, confidence and latency.
 //!
+//! * [`dataset`] — frames and masks from the simulator, split by patient.
 //! * [`geometry`] — largest connected component, exact minimum enclosing circle (Welzl),
 //!   least-squares ellipse of the boundary.
 //!
-//! **Status:** the geometry has landed (issue #5); segmentation (the U-Net), the dataset and
-//! training commands and the real-time service have not, so the service only joins the zenoh
+//! **Status:** the geometry and the dataset have landed (issue #5); segmentation (the U-Net),
+//! training, evaluation and the real-time service have not, so the service only joins the zenoh
 //! network and declares its liveliness token; it does not segment or measure frames yet.
 
+pub mod dataset;
 pub mod geometry;
 pub mod service;
 

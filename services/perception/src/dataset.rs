@@ -1,0 +1,378 @@
+//! Training data from the simulator: frames and aorta masks over varied probe poses (on and off
+//! the aorta, oblique, light and hard press, lifted off the skin), scanner settings (frequency,
+//! depth, gain, dynamic range) and breathing/pulse phases, split **by patient** into
+//! train / val / test so no patient's anatomy leaks across splits.
+//!
+//! [`plan`] is pure (specs from a seed); [`write_dataset`] renders and writes the files.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use aorta_sim::{Patient, ProbePose, ScannerSettings, Simulator};
+
+/// Dataset split.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Split {
+    /// Training patients.
+    Train,
+    /// Validation patients (checkpoint selection).
+    Val,
+    /// Held-out test patients.
+    Test,
+}
+
+impl Split {
+    /// Directory name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// Settings of a dataset.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DatasetSettings {
+    /// Frames per patient.
+    pub frames_per_patient: usize,
+    /// Square frame side, px (the network input).
+    pub size_px: usize,
+    /// Seed of the poses and settings.
+    pub seed: u64,
+    /// Fraction of patients for validation.
+    pub val_fraction: f64,
+    /// Fraction of patients for the test split.
+    pub test_fraction: f64,
+}
+
+impl Default for DatasetSettings {
+    fn default() -> Self {
+        Self { frames_per_patient: 40, size_px: 256, seed: 1, val_fraction: 0.15, test_fraction: 0.15 }
+    }
+}
+
+/// Errors while building a dataset.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// A setting is unusable.
+    #[error("{0}")]
+    Settings(String),
+    /// The cohort directory has no patient files.
+    #[error("{0}: no patient files (*.json) in the cohort directory")]
+    EmptyCohort(PathBuf),
+    /// The simulator refused (bad patient file, settings).
+    #[error(transparent)]
+    Sim(#[from] aorta_sim::SimError),
+    /// Writing failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+impl DatasetSettings {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), DatasetError> {
+        if !(1..=10_000).contains(&self.frames_per_patient) {
+            return Err(DatasetError::Settings("frames per patient must be in 1..=10000".into()));
+        }
+        if !(64..=1024).contains(&self.size_px) {
+            return Err(DatasetError::Settings("frame size must be in 64..=1024 px".into()));
+        }
+        let (v, t) = (self.val_fraction, self.test_fraction);
+        if !(v >= 0.0 && t >= 0.0 && v + t < 1.0) {
+            return Err(DatasetError::Settings("val + test fractions must be in [0, 1)".into()));
+        }
+        Ok(())
+    }
+}
+
+/// The split of each of `n` patients (in the given order): a seeded permutation, the first
+/// `test_fraction` to test, the next `val_fraction` to validation (each at least one patient when
+/// the fraction is positive and there are three or more patients), the rest to training.
+pub fn split_patients(n: usize, settings: &DatasetSettings) -> Vec<Split> {
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rng = aorta_sim::rng::SplitMix64::new(settings.seed ^ 0x5157_1175);
+    for i in (1..n).rev() {
+        order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+    }
+    let count = |f: f64| if f > 0.0 && n >= 3 { ((f * n as f64).round() as usize).max(1) } else { 0 };
+    let (n_test, n_val) = (count(settings.test_fraction), count(settings.val_fraction));
+    let mut split = vec![Split::Train; n];
+    for (rank, &p) in order.iter().enumerate() {
+        split[p] = if rank < n_test {
+            Split::Test
+        } else if rank < n_test + n_val {
+            Split::Val
+        } else {
+            Split::Train
+        };
+    }
+    split
+}
+
+/// What kind of view a sample is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum View {
+    /// Probe over the aorta, roughly transverse.
+    OnAorta,
+    /// Probe over the aorta, rotated about the beam or tilted (elliptic section).
+    Oblique,
+    /// Probe beside the aorta (often not in the fan).
+    OffAorta,
+    /// Probe lifted off the skin (no coupling: no aorta visible).
+    Lifted,
+}
+
+impl View {
+    /// Name in the manifest.
+    pub fn name(self) -> &'static str {
+        match self {
+            View::OnAorta => "on",
+            View::Oblique => "oblique",
+            View::OffAorta => "off",
+            View::Lifted => "lifted",
+        }
+    }
+}
+
+/// One frame to render.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SampleSpec {
+    /// Probe pose `x,y,z,rx,ry,rz` (mm, degrees), as `aorta sim frame --probe`.
+    pub probe: [f64; 6],
+    /// Probe force, N.
+    pub force_n: f64,
+    /// Time (breathing and pulse phase), s.
+    pub t_s: f64,
+    /// Scanner settings.
+    pub scanner: ScannerSettings,
+    /// View kind.
+    pub view: View,
+}
+
+/// A probe face this far above the resting skin is not coupled (the simulator's rule), mm.
+pub const LIFT_THRESHOLD_MM: f64 = 1.0;
+
+/// Frequencies, depths, gains and dynamic ranges drawn from (a small set, so simulators are reused).
+const FREQUENCIES_MHZ: [f64; 3] = [2.5, 3.5, 5.0];
+const DEPTHS_MM: [f64; 3] = [120.0, 160.0, 200.0];
+const GAINS_DB: [f64; 3] = [-6.0, 0.0, 6.0];
+const DYNAMIC_RANGES_DB: [f64; 3] = [50.0, 60.0, 70.0];
+
+/// The frames of patient `index` (pure: the same patient, index and settings give the same specs).
+pub fn plan(patient: &Patient, index: usize, settings: &DatasetSettings) -> Vec<SampleSpec> {
+    let mut rng = aorta_sim::rng::SplitMix64::new(settings.seed.wrapping_mul(0x9E37_79B9).wrapping_add(index as u64));
+    let cl = &patient.aorta.centerline_mm;
+    let (y0, y1) = (cl[0][1], cl[cl.len() - 1][1]);
+    (0..settings.frames_per_patient)
+        .map(|_| {
+            let u = rng.uniform();
+            let view = if u < 0.5 {
+                View::OnAorta
+            } else if u < 0.75 {
+                View::Oblique
+            } else if u < 0.92 {
+                View::OffAorta
+            } else {
+                View::Lifted
+            };
+            let y = rng.range(y0 + 10.0, y1 - 10.0);
+            let ax = patient.aorta_center(y)[0];
+            let (x, z, rx, ry, rz) = match view {
+                View::OnAorta => {
+                    (ax + rng.range(-15.0, 15.0), 0.0, rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.range(-8.0, 8.0))
+                }
+                View::Oblique => {
+                    let rz = rng.range(15.0, 40.0) * if rng.chance(0.5) { 1.0 } else { -1.0 };
+                    (ax + rng.range(-12.0, 12.0), 0.0, rng.range(-15.0, 15.0), rng.range(-12.0, 12.0), rz)
+                }
+                View::OffAorta => {
+                    let side = if rng.chance(0.5) { 1.0 } else { -1.0 };
+                    (
+                        ax + side * rng.range(35.0, 90.0),
+                        0.0,
+                        rng.range(-5.0, 5.0),
+                        rng.range(-5.0, 5.0),
+                        rng.range(-10.0, 10.0),
+                    )
+                }
+                View::Lifted => (
+                    ax + rng.range(-10.0, 10.0),
+                    rng.range(LIFT_THRESHOLD_MM + 2.0, 15.0),
+                    0.0,
+                    0.0,
+                    rng.range(-5.0, 5.0),
+                ),
+            };
+            let force_n = if view == View::Lifted { 0.0 } else { rng.range(2.0, 20.0) };
+            let pick = |rng: &mut aorta_sim::rng::SplitMix64, v: &[f64; 3]| v[(rng.next_u64() % 3) as usize];
+            let scanner = ScannerSettings {
+                frequency_mhz: pick(&mut rng, &FREQUENCIES_MHZ),
+                depth_mm: pick(&mut rng, &DEPTHS_MM),
+                gain_db: pick(&mut rng, &GAINS_DB),
+                dynamic_range_db: pick(&mut rng, &DYNAMIC_RANGES_DB),
+                width_px: settings.size_px,
+                height_px: settings.size_px,
+                ..ScannerSettings::default()
+            };
+            SampleSpec { probe: [x, y, z, rx, ry, rz], force_n, t_s: rng.range(0.0, 10.0), scanner, view }
+        })
+        .collect()
+}
+
+/// Whether a bowel-gas pocket lies under the probe (within 40 mm laterally).
+pub fn gas_under_probe(patient: &Patient, probe: &[f64; 6]) -> bool {
+    patient.gas.iter().any(|g| (g.center_mm[0] - probe[0]).hypot(g.center_mm[1] - probe[1]) < 40.0)
+}
+
+/// Counts of a written dataset.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct DatasetSummary {
+    /// Patients per split.
+    pub patients: HashMap<&'static str, usize>,
+    /// Frames per split.
+    pub frames: HashMap<&'static str, usize>,
+    /// Frames with no aorta in the mask.
+    pub frames_without_aorta: usize,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io { path: path.to_owned(), source }
+}
+
+/// The patient files of a cohort directory, sorted by name.
+pub fn cohort_files(cohort: &Path) -> Result<Vec<PathBuf>, DatasetError> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(cohort)
+        .map_err(io(cohort))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(DatasetError::EmptyCohort(cohort.to_owned()));
+    }
+    Ok(files)
+}
+
+/// Renders the dataset of the cohort in `cohort` into `out` (`train/`, `val/`, `test/` with
+/// `<patient>_<k>.png` and `<patient>_<k>.mask.png`, and `manifest.csv`), calling
+/// `progress(done, total)` after each frame.
+pub fn write_dataset(
+    cohort: &Path,
+    out: &Path,
+    settings: &DatasetSettings,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<DatasetSummary, DatasetError> {
+    settings.validate()?;
+    let files = cohort_files(cohort)?;
+    let patients = files.iter().map(|f| Patient::load(f)).collect::<Result<Vec<_>, _>>()?;
+    let splits = split_patients(patients.len(), settings);
+    for s in [Split::Train, Split::Val, Split::Test] {
+        let dir = out.join(s.name());
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    }
+    let manifest_path = out.join("manifest.csv");
+    let mut manifest = std::io::BufWriter::new(std::fs::File::create(&manifest_path).map_err(io(&manifest_path))?);
+    writeln!(
+        manifest,
+        "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,gain_db,dynamic_range_db,t_s"
+    )
+    .map_err(io(&manifest_path))?;
+    let total = patients.len() * settings.frames_per_patient;
+    let mut simulators: HashMap<[u64; 4], Simulator> = HashMap::new();
+    let mut summary = DatasetSummary::default();
+    let mut done = 0;
+    for (i, (patient, split)) in patients.iter().zip(&splits).enumerate() {
+        *summary.patients.entry(split.name()).or_default() += 1;
+        for (k, spec) in plan(patient, i, settings).iter().enumerate() {
+            let s = &spec.scanner;
+            let key =
+                [s.frequency_mhz.to_bits(), s.depth_mm.to_bits(), s.gain_db.to_bits(), s.dynamic_range_db.to_bits()];
+            let sim = match simulators.entry(key) {
+                std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::hash_map::Entry::Vacant(e) => e.insert(Simulator::new(s.clone())?),
+            };
+            let pose = ProbePose::from_xyz_rxyz_deg(spec.probe)?;
+            let frame = sim.render_patient(patient, &pose, spec.force_n, spec.t_s);
+            let section = sim.section(patient, &pose, spec.force_n, spec.t_s);
+            // A probe above the skin has no acoustic coupling: the image shows nothing, so neither
+            // may the target mask.
+            let coupled = spec.probe[2] <= LIFT_THRESHOLD_MM;
+            let mut mask = frame.aorta_mask();
+            if !coupled {
+                mask.iter_mut().for_each(|m| *m = 0);
+            }
+            let visible = mask.iter().any(|&m| m > 0);
+            summary.frames_without_aorta += usize::from(!visible);
+            let name = format!("{}_{k:04}", patient.id);
+            let dir = out.join(split.name());
+            let (img, msk) = (dir.join(format!("{name}.png")), dir.join(format!("{name}.mask.png")));
+            aorta_sim::image::save_png_gray(&img, frame.width, frame.height, &frame.pixels)?;
+            aorta_sim::image::save_png_gray(&msk, frame.width, frame.height, &mask)?;
+            writeln!(
+                manifest,
+                "{},{},{}/{name}.png,{}/{name}.mask.png,{},{},{:.3},{:.3},{:.1},{},{:.2},{},{},{},{},{:.3}",
+                split.name(),
+                patient.id,
+                split.name(),
+                split.name(),
+                spec.view.name(),
+                u8::from(visible),
+                if visible { section.diameter_mm } else { 0.0 },
+                if visible { section.ellipse_major_mm } else { 0.0 },
+                patient.bmi,
+                u8::from(gas_under_probe(patient, &spec.probe)),
+                spec.force_n,
+                s.frequency_mhz,
+                s.depth_mm,
+                s.gain_db,
+                s.dynamic_range_db,
+                spec.t_s,
+            )
+            .map_err(io(&manifest_path))?;
+            *summary.frames.entry(split.name()).or_default() += 1;
+            done += 1;
+            progress(done, total);
+        }
+    }
+    manifest.flush().map_err(io(&manifest_path))?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn patients_split_deterministically_and_disjointly() {
+        let s = DatasetSettings::default();
+        let a = split_patients(20, &s);
+        assert_eq!(a, split_patients(20, &s));
+        let count = |x: Split| a.iter().filter(|&&v| v == x).count();
+        assert_eq!((count(Split::Train), count(Split::Val), count(Split::Test)), (14, 3, 3));
+        assert_ne!(a, split_patients(20, &DatasetSettings { seed: 2, ..s.clone() }));
+        assert_eq!(split_patients(3, &s).iter().filter(|&&v| v == Split::Train).count(), 1);
+        assert!(DatasetSettings { val_fraction: 0.6, test_fraction: 0.5, ..s }.validate().is_err());
+    }
+
+    #[test]
+    fn plan_is_reproducible_and_covers_every_view() {
+        let p = aorta_sim::cohort::generate(4, 1).remove(0).patient;
+        let s = DatasetSettings { frames_per_patient: 200, ..Default::default() };
+        let a = plan(&p, 0, &s);
+        assert_eq!(a, plan(&p, 0, &s));
+        assert_ne!(a, plan(&p, 1, &s));
+        for v in [View::OnAorta, View::Oblique, View::OffAorta, View::Lifted] {
+            assert!(a.iter().filter(|x| x.view == v).count() >= 10, "{v:?}");
+        }
+        assert!(a.iter().all(|x| x.scanner.width_px == 256 && x.scanner.validate().is_ok()));
+        assert!(a.iter().any(|x| x.force_n > 15.0) && a.iter().any(|x| x.force_n > 0.0 && x.force_n < 4.0));
+    }
+}
