@@ -8,32 +8,11 @@ use std::time::{Duration, Instant};
 
 use aorta_proto::{Topic, v1};
 use aorta_runtime::{Node, Shutdown};
-use prost::Message;
 
 mod common;
 use common::*;
 
 type Latest<M> = Arc<Mutex<Vec<M>>>;
-
-fn twist(vx: f64, seq: u64) -> v1::TwistCommand {
-    v1::TwistCommand {
-        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq, frame_id: "base".into() }),
-        twist: Some(v1::Twist {
-            linear: Some(v1::Vector3 { x: vx, y: 0.0, z: 0.0 }),
-            angular: Some(v1::Vector3 { x: 0.0, y: 0.0, z: 0.0 }),
-        }),
-        source: "it".into(),
-    }
-}
-
-fn estop(engaged: bool) -> v1::EStop {
-    v1::EStop {
-        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
-        engaged,
-        source: "it".into(),
-        reason: "test".into(),
-    }
-}
 
 fn last<M: Clone>(v: &Latest<M>) -> Option<M> {
     v.lock().unwrap().last().cloned()
@@ -177,11 +156,7 @@ fn sim_robot_publishes_state_frames_diagnostics_and_obeys_the_safety_layer() {
         .await;
 
         // Malformed input never moves the robot and does not crash it.
-        let key = node.keys().topic(Topic::TwistCommand);
-        node.session().put(key.clone(), vec![0xFFu8, 0xFF, 0xFF, 0x0F]).await.unwrap();
-        let mut nan = twist(0.1, seq + 1);
-        nan.twist.as_mut().and_then(|t| t.linear.as_mut()).unwrap().x = f64::NAN;
-        node.session().put(key, nan.encode_to_vec()).await.unwrap();
+        send_bad_twists(&node, seq + 1).await;
         tokio::time::sleep(Duration::from_millis(200)).await;
         let held = last(&states).unwrap();
         assert_eq!(held.mode, v1::RobotMode::Hold as i32);
@@ -189,7 +164,7 @@ fn sim_robot_publishes_state_frames_diagnostics_and_obeys_the_safety_layer() {
 
         // E-stop: latched; twists are rejected and the arm does not move; reset → IDLE.
         let estops = node.publisher::<v1::EStop>(Topic::EStop).await.unwrap();
-        estops.put(&estop(true)).await.unwrap();
+        estops.put(&estop(true, "test")).await.unwrap();
         eventually(Duration::from_secs(2), "ESTOP", || {
             last(&states).is_some_and(|s| s.mode == v1::RobotMode::Estop as i32)
         })
@@ -203,7 +178,7 @@ fn sim_robot_publishes_state_frames_diagnostics_and_obeys_the_safety_layer() {
         let s = last(&states).unwrap();
         assert_eq!(s.mode, v1::RobotMode::Estop as i32);
         assert_eq!(s.joint_positions, frozen, "nothing moves under e-stop");
-        estops.put(&estop(false)).await.unwrap();
+        estops.put(&estop(false, "test")).await.unwrap();
         eventually(Duration::from_secs(2), "reset to IDLE", || {
             last(&states).is_some_and(|s| s.mode == v1::RobotMode::Idle as i32)
         })
@@ -398,12 +373,7 @@ fn udp_driver_commands_an_external_controller_through_the_safety_layer() {
         .await;
 
         let estops = node.publisher::<v1::EStop>(Topic::EStop).await.unwrap();
-        let e = v1::EStop {
-            header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
-            engaged: true,
-            source: "it".into(),
-            reason: "udp test".into(),
-        };
+        let e = estop(true, "udp test");
         estops.put(&e).await.unwrap();
         eventually(Duration::from_secs(2), "ESTOP sent to the controller", || {
             fake.modes.lock().unwrap().last() == Some(&(v1::RobotMode::Estop as u8))

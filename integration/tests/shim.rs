@@ -10,7 +10,6 @@ use std::time::{Duration, Instant};
 
 use aorta_proto::{Topic, v1};
 use aorta_runtime::{Node, Shutdown};
-use prost::Message;
 
 mod common;
 use common::*;
@@ -44,17 +43,6 @@ fn compile(out: &Path) {
         .status()
         .expect("gcc (the test suite installs it: integration/run-tests)");
     assert!(status.success(), "gcc failed");
-}
-
-fn twist(vx: f64, seq: u64) -> v1::TwistCommand {
-    v1::TwistCommand {
-        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq, frame_id: "base".into() }),
-        twist: Some(v1::Twist {
-            linear: Some(v1::Vector3 { x: vx, y: 0.0, z: 0.0 }),
-            angular: Some(v1::Vector3 { x: 0.0, y: 0.0, z: 0.0 }),
-        }),
-        source: "it".into(),
-    }
 }
 
 #[test]
@@ -123,20 +111,11 @@ fn c_robot_controller_runs_on_the_shim_against_the_rust_services() {
         .await;
 
         // A malformed and a NaN twist never reach the C code; they are counted by the shim.
-        let key = node.keys().topic(Topic::TwistCommand);
-        node.session().put(key.clone(), vec![0xFFu8, 0xFF, 0xFF, 0x0F]).await.unwrap();
-        let mut nan = twist(0.1, seq + 1);
-        nan.twist.as_mut().and_then(|t| t.linear.as_mut()).unwrap().x = f64::NAN;
-        node.session().put(key, nan.encode_to_vec()).await.unwrap();
+        send_bad_twists(&node, seq + 1).await;
 
         // E-stop reaches the controller.
         let estops = node.publisher::<v1::EStop>(Topic::EStop).await.unwrap();
-        let e = v1::EStop {
-            header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
-            engaged: true,
-            source: "it".into(),
-            reason: "shim test".into(),
-        };
+        let e = estop(true, "shim test");
         estops.put(&e).await.unwrap();
         eventually(Duration::from_secs(2), "ESTOP from the C controller", || {
             last().is_some_and(|s| s.mode == v1::RobotMode::Estop as i32)

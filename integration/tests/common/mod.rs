@@ -94,3 +94,38 @@ pub async fn eventually<F: FnMut() -> bool>(timeout: Duration, what: &str, mut f
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
+
+/// A twist command along base x at `vx` m/s, stamped now.
+pub fn twist(vx: f64, seq: u64) -> aorta_proto::v1::TwistCommand {
+    use aorta_proto::v1;
+    v1::TwistCommand {
+        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq, frame_id: "base".into() }),
+        twist: Some(v1::Twist {
+            linear: Some(v1::Vector3 { x: vx, y: 0.0, z: 0.0 }),
+            angular: Some(v1::Vector3 { x: 0.0, y: 0.0, z: 0.0 }),
+        }),
+        source: "it".into(),
+    }
+}
+
+/// An e-stop message (engage or reset) from the tests, stamped now.
+pub fn estop(engaged: bool, reason: &str) -> aorta_proto::v1::EStop {
+    use aorta_proto::v1;
+    v1::EStop {
+        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
+        engaged,
+        source: "it".into(),
+        reason: reason.into(),
+    }
+}
+
+/// Publishes a garbage payload and a NaN twist on `robot/cmd/twist`, bypassing validation, as a
+/// broken or hostile publisher would.
+pub async fn send_bad_twists(node: &aorta_runtime::Node, seq: u64) {
+    use prost::Message;
+    let key = node.keys().topic(aorta_proto::Topic::TwistCommand);
+    node.session().put(key.clone(), vec![0xFFu8, 0xFF, 0xFF, 0x0F]).await.unwrap();
+    let mut nan = twist(0.1, seq);
+    nan.twist.as_mut().and_then(|t| t.linear.as_mut()).unwrap().x = f64::NAN;
+    node.session().put(key, nan.encode_to_vec()).await.unwrap();
+}

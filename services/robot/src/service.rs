@@ -539,27 +539,6 @@ fn scanner_loop(
             g.0 += t0.elapsed().as_secs_f64();
             g.1 += 1;
         }
-        if let Some(p) = &shm {
-            let pose = req.tcp.as_ref().map_or([0.0; 7], |p| {
-                let (t, q) = (p.position.unwrap_or_default(), p.orientation.unwrap_or_default());
-                [t.x, t.y, t.z, q.w, q.x, q.y, q.z]
-            });
-            let h = FrameHeader {
-                stamp_ns: req.stamp_ns,
-                seq: req.seq,
-                width: frame.width as u32,
-                height: frame.height as u32,
-                mm_per_px: frame.mm_per_px,
-                depth_mm: settings.depth_mm,
-                frequency_mhz: settings.frequency_mhz,
-                gain_db: settings.gain_db,
-                dynamic_range_db: settings.dynamic_range_db,
-                probe_pose: pose,
-            };
-            if let Err(e) = p.send(&h, &frame.pixels) {
-                tracing::warn!("shared-memory frame {}: {e}", req.seq);
-            }
-        }
         let m = v1::UltrasoundFrame {
             header: Some(v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() }),
             width: frame.width as u32,
@@ -572,6 +551,11 @@ fn scanner_loop(
             probe_pose: req.tcp,
             pixels: frame.pixels,
         };
+        if let Some(p) = &shm
+            && let Err(e) = p.send(&FrameHeader::of(&m), &m.pixels)
+        {
+            tracing::warn!("shared-memory frame {}: {e}", req.seq);
+        }
         if tx.try_send(m).is_err() && tx.is_closed() {
             break;
         }

@@ -37,6 +37,29 @@ pub struct FrameHeader {
     pub probe_pose: [f64; 7],
 }
 
+impl FrameHeader {
+    /// The header of a wire frame (its metadata; the pixels travel beside it).
+    pub fn of(m: &aorta_proto::v1::UltrasoundFrame) -> FrameHeader {
+        let h = m.header.clone().unwrap_or_default();
+        let pose = m.probe_pose.as_ref().map_or([0.0; 7], |p| {
+            let (t, q) = (p.position.unwrap_or_default(), p.orientation.unwrap_or_default());
+            [t.x, t.y, t.z, q.w, q.x, q.y, q.z]
+        });
+        FrameHeader {
+            stamp_ns: h.stamp_ns,
+            seq: h.seq,
+            width: m.width,
+            height: m.height,
+            mm_per_px: m.mm_per_px,
+            depth_mm: m.depth_mm,
+            frequency_mhz: m.frequency_mhz,
+            gain_db: m.gain_db,
+            dynamic_range_db: m.dynamic_range_db,
+            probe_pose: pose,
+        }
+    }
+}
+
 /// Largest frame the service is sized for, bytes (2048 × 2048, the wire limit).
 pub const MAX_FRAME_BYTES: usize = 2048 * 2048;
 

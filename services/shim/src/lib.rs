@@ -281,6 +281,22 @@ fn keep(s: &Session, sub: Subscription) -> Result<i32, String> {
     Ok(0)
 }
 
+/// Subscribes `session` to `topic`, handing each valid message to `deliver`.
+///
+/// # Safety
+/// `session` is NULL or a live session.
+unsafe fn subscribe<M: aorta_proto::WireMessage>(
+    session: *mut Session,
+    topic: Topic,
+    deliver: impl Fn(M) + Send + Sync + 'static,
+) -> Result<i32, String> {
+    // SAFETY: caller contract.
+    let s = unsafe { session_ref(session) }?;
+    let node = s.node.as_ref().ok_or("session is closed")?;
+    let sub = s.runtime.block_on(node.subscribe(topic, deliver)).map_err(|e| e.to_string())?;
+    keep(s, sub)
+}
+
 /// Subscribes to twist commands; 0 or -1.
 ///
 /// # Safety
@@ -292,24 +308,19 @@ pub unsafe extern "C" fn aorta_subscribe_twist(
     user: *mut c_void,
 ) -> i32 {
     guard(-1, || {
-        // SAFETY: caller contract.
-        let s = unsafe { session_ref(session) }?;
         let cb = callback.ok_or("callback is NULL")?;
-        let node = s.node.as_ref().ok_or("session is closed")?;
         let user = UserData(user);
-        let sub = s
-            .runtime
-            .block_on(node.subscribe(Topic::TwistCommand, move |m: v1::TwistCommand| {
-                let h = m.header.clone().unwrap_or_default();
-                let (linear, angular) =
-                    m.twist.as_ref().map_or(([0.0; 3], [0.0; 3]), |t| (xyz(&t.linear), xyz(&t.angular)));
-                let c = CTwist { stamp_ns: h.stamp_ns, seq: h.seq, linear, angular };
-                let u = user;
-                // SAFETY: the caller registered a callback that accepts this pointer and `user`.
-                let _ = catch_unwind(AssertUnwindSafe(|| unsafe { cb(&c, u.0) }));
-            }))
-            .map_err(|e| e.to_string())?;
-        keep(s, sub)
+        let deliver = move |m: v1::TwistCommand| {
+            let h = m.header.clone().unwrap_or_default();
+            let (linear, angular) =
+                m.twist.as_ref().map_or(([0.0; 3], [0.0; 3]), |t| (xyz(&t.linear), xyz(&t.angular)));
+            let c = CTwist { stamp_ns: h.stamp_ns, seq: h.seq, linear, angular };
+            let u = user;
+            // SAFETY: the caller registered a callback that accepts this pointer and `user`.
+            let _ = catch_unwind(AssertUnwindSafe(|| unsafe { cb(&c, u.0) }));
+        };
+        // SAFETY: forwarded caller contract.
+        unsafe { subscribe(session, Topic::TwistCommand, deliver) }
     })
 }
 
@@ -324,28 +335,23 @@ pub unsafe extern "C" fn aorta_subscribe_estop(
     user: *mut c_void,
 ) -> i32 {
     guard(-1, || {
-        // SAFETY: caller contract.
-        let s = unsafe { session_ref(session) }?;
         let cb = callback.ok_or("callback is NULL")?;
-        let node = s.node.as_ref().ok_or("session is closed")?;
         let user = UserData(user);
-        let sub = s
-            .runtime
-            .block_on(node.subscribe(Topic::EStop, move |m: v1::EStop| {
-                let source = CString::new(m.source.replace('\0', " ")).unwrap_or_default();
-                let reason = CString::new(m.reason.replace('\0', " ")).unwrap_or_default();
-                let c = CEStop {
-                    stamp_ns: m.header.as_ref().map_or(0, |h| h.stamp_ns),
-                    engaged: i32::from(m.engaged),
-                    source: source.as_ptr(),
-                    reason: reason.as_ptr(),
-                };
-                let u = user;
-                // SAFETY: as for twists; the strings live until the callback returns.
-                let _ = catch_unwind(AssertUnwindSafe(|| unsafe { cb(&c, u.0) }));
-            }))
-            .map_err(|e| e.to_string())?;
-        keep(s, sub)
+        let deliver = move |m: v1::EStop| {
+            let source = CString::new(m.source.replace('\0', " ")).unwrap_or_default();
+            let reason = CString::new(m.reason.replace('\0', " ")).unwrap_or_default();
+            let c = CEStop {
+                stamp_ns: m.header.as_ref().map_or(0, |h| h.stamp_ns),
+                engaged: i32::from(m.engaged),
+                source: source.as_ptr(),
+                reason: reason.as_ptr(),
+            };
+            let u = user;
+            // SAFETY: as for twists; the strings live until the callback returns.
+            let _ = catch_unwind(AssertUnwindSafe(|| unsafe { cb(&c, u.0) }));
+        };
+        // SAFETY: forwarded caller contract.
+        unsafe { subscribe(session, Topic::EStop, deliver) }
     })
 }
 
