@@ -410,3 +410,27 @@ fn deploy_robot_configs_load() {
         );
     }
 }
+
+#[test]
+fn robot_and_frame_benchmarks_print_json() {
+    let out = Command::new(AORTA)
+        .args(["bench", "robot", "--seconds", "0.3", "--ik-targets", "5", "--scanner-threads", "0"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["dof"], 7);
+    assert!(r["fk_ns"].as_f64().unwrap() > 0.0 && r["ik"]["targets"] == 5);
+    assert_eq!(r["loop_1khz"]["periods"], 300);
+    assert!(r["loop_1khz"]["period_ms"]["p50"].as_f64().unwrap() > 0.5);
+
+    let out = Command::new(AORTA).args(["bench", "frames", "--frames", "10"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let results = r["results"].as_array().unwrap();
+    assert_eq!(results.len(), 3);
+    for x in results {
+        assert_eq!(x["frames"], 10, "{x}");
+        assert!(x["median_us"].as_f64().unwrap() > 0.0);
+    }
+}

@@ -27,6 +27,145 @@ pub enum BenchCommand {
     Sim(SimArgs),
     /// Robot kinematics (FK, Jacobian, IK) and the 1 kHz loop's period jitter under the sim.
     Robot(crate::robot::RobotBenchArgs),
+    /// One-way latency of a 512×512 ultrasound frame: iceoryx2 shared memory vs zenoh.
+    Frames(FramesArgs),
+}
+
+#[derive(clap::Args)]
+pub struct FramesArgs {
+    /// Frames per transport (after 20 warm-up frames).
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+}
+
+/// One-way latency percentiles, µs.
+#[derive(Serialize)]
+struct OneWay {
+    transport: &'static str,
+    frames: usize,
+    median_us: f64,
+    p99_us: f64,
+    max_us: f64,
+}
+
+fn one_way(transport: &'static str, mut lat_us: Vec<f64>) -> OneWay {
+    lat_us.sort_by(f64::total_cmp);
+    OneWay {
+        transport,
+        frames: lat_us.len(),
+        median_us: percentile(&lat_us, 0.5),
+        p99_us: percentile(&lat_us, 0.99),
+        max_us: lat_us.last().copied().unwrap_or(f64::NAN),
+    }
+}
+
+/// Frames through iceoryx2: a publisher thread writes 512×512 pixels into a loaned sample at
+/// 100 Hz stamped with a shared clock; the subscriber polls and takes the difference.
+fn shm_frames(frames: usize) -> anyhow::Result<Vec<f64>> {
+    use aorta_runtime::shm::{FrameHeader, FramePublisher, FrameSubscriber};
+    let keys = KeySpace::new("bench", &format!("frames{}", std::process::id()))?;
+    let start = Instant::now();
+    let subscriber = FrameSubscriber::new(&keys)?;
+    let k = keys.clone();
+    let total = frames + 20;
+    let publisher = std::thread::spawn(move || -> anyhow::Result<()> {
+        let p = FramePublisher::new(&k)?;
+        let pixels = vec![0x80u8; 512 * 512];
+        std::thread::sleep(Duration::from_millis(100));
+        for seq in 0..total as u64 {
+            let h = FrameHeader {
+                stamp_ns: start.elapsed().as_nanos() as u64,
+                seq,
+                width: 512,
+                height: 512,
+                ..Default::default()
+            };
+            p.send(&h, &pixels)?;
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(())
+    });
+    let mut lat = Vec::with_capacity(total);
+    let give_up = Instant::now() + Duration::from_secs(30);
+    while lat.len() < total && Instant::now() < give_up {
+        subscriber.drain(|h, px| {
+            std::hint::black_box(px[px.len() - 1]);
+            lat.push((start.elapsed().as_nanos() as u64).saturating_sub(h.stamp_ns) as f64 / 1e3);
+        })?;
+        std::hint::spin_loop();
+    }
+    publisher.join().map_err(|_| anyhow!("publisher thread panicked"))??;
+    Ok(lat.split_off(lat.len().min(20)))
+}
+
+/// The same over zenoh between two sessions of this process (`topology` = peer or router).
+async fn zenoh_frames(topology: &'static str, frames: usize) -> anyhow::Result<Vec<f64>> {
+    let keys = KeySpace::new("bench", "frames")?;
+    let key = keys.bench("frame")?;
+    let port = free_port()?;
+    let (router, a, b) = if topology == "router" {
+        let r = open("router", Some(port), None).await?;
+        (Some(r), open("client", None, Some(port)).await?, open("client", None, Some(port)).await?)
+    } else {
+        (None, open("peer", Some(port), None).await?, open("peer", None, Some(port)).await?)
+    };
+    let start = Instant::now();
+    let lat = Arc::new(std::sync::Mutex::new(Vec::with_capacity(frames + 20)));
+    let l = lat.clone();
+    let _sub = b
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            let bytes = s.payload().to_bytes();
+            if bytes.len() >= 8 {
+                let stamp = u64::from_le_bytes(std::array::from_fn(|i| bytes[i]));
+                let now = start.elapsed().as_nanos() as u64;
+                if let Ok(mut v) = l.lock() {
+                    v.push(now.saturating_sub(stamp) as f64 / 1e3);
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let publisher = a
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let mut pixels = vec![0x80u8; 512 * 512 + 8];
+    for _ in 0..frames + 20 {
+        pixels[..8].copy_from_slice(&(start.elapsed().as_nanos() as u64).to_le_bytes());
+        publisher.put(pixels.clone()).await.map_err(|e| anyhow!("{e}"))?;
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut v = lat.lock().map_err(|_| anyhow!("lock"))?.clone();
+    for s in [Some(a), Some(b), router].into_iter().flatten() {
+        let _ = s.close().await;
+    }
+    Ok(v.split_off(v.len().min(20)))
+}
+
+fn frames_bench(args: FramesArgs) -> anyhow::Result<ExitCode> {
+    let n = args.frames.max(10);
+    eprintln!("bench frames: iceoryx2 shared memory …");
+    let shm = one_way("iceoryx2 shared memory (zero-copy)", shm_frames(n)?);
+    aorta_runtime::init_logging("warn,zenoh=error");
+    let rt = crate::services::runtime()?;
+    eprintln!("bench frames: zenoh peer-to-peer …");
+    let peer = one_way("zenoh peer-to-peer, tcp/127.0.0.1", rt.block_on(zenoh_frames("peer", n))?);
+    eprintln!("bench frames: zenoh via the router …");
+    let routed = one_way("zenoh client → router → client, tcp/127.0.0.1", rt.block_on(zenoh_frames("router", n))?);
+    let ratio = peer.median_us / shm.median_us;
+    let report = serde_json::json!({
+        "benchmark": "frames",
+        "frame": "512×512 8-bit (262 144 B), 100 frames/s, one-way publish → receive",
+        "results": [shm, peer, routed],
+        "zenoh_peer_over_shm_median": ratio,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(clap::Args)]
@@ -148,6 +287,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     let args = match cmd {
         BenchCommand::Transport(args) => args,
         BenchCommand::Robot(args) => return crate::robot::bench(args),
+        BenchCommand::Frames(args) => return frames_bench(args),
         BenchCommand::Sim(args) => {
             let report = sim_bench(args)?;
             println!("{}", serde_json::to_string_pretty(&report)?);
