@@ -1075,6 +1075,49 @@ mod tests {
         assert!((c.output().pose.translation.vector - Vector3::new(0.55, 0.0, 0.3)).norm() < 1e-3);
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 24, ..Default::default() })]
+        /// Whatever sequence of twists (fast, slow, late, dropped) and targets arrives, the TCP stays
+        /// in the box, under the speed caps, inside the joint limits, and presses no harder than the cap.
+        #[test]
+        fn safety_invariants_hold_under_arbitrary_commands(
+            cmds in proptest::collection::vec(
+                (0u8..4, -1.5f64..1.5, -1.5f64..1.5, -1.5f64..1.5, 1u64..40),
+                5..40,
+            ),
+        ) {
+            let limits = SafetyLimits { workspace_min: [0.35, -0.3, 0.2], workspace_max: [0.75, 0.3, 0.5], ..Default::default() };
+            let wall = Wall { z0_m: 0.27, stiffness_n_per_m: 800.0, rise_m_s: 0.0 };
+            let mut c = controller(limits.clone());
+            let joint_limits = c.chain().limits().to_vec();
+            let (mut t, mut seq) = (0.0, 0u64);
+            let mut peak_force: f64 = 0.0;
+            for (kind, a, b, z, ms) in cmds {
+                seq += 1;
+                // Rejections are fine; what matters is what the arm does.
+                let _ = match kind {
+                    0 | 1 => c.command(twist([a, b, z], t, seq), t),
+                    2 => c.command(impedance(down([0.55 + a * 0.2, b * 0.2, 0.3 + z * 0.1]), 20.0, t, seq), t),
+                    _ => c.command(Command::EStop { engaged: a > 1.2 }, t),
+                };
+                for _ in 0..ms {
+                    t += DT;
+                    let o = c.step(t, DT, &wall);
+                    let p = o.pose.translation.vector;
+                    proptest::prop_assert!(limits.inside(&p), "TCP left the box: {p:?}");
+                    proptest::prop_assert!(o.linear_velocity.norm() <= limits.max_speed_m_s + 1e-9);
+                    proptest::prop_assert!(-o.linear_velocity.z <= limits.max_approach_speed_m_s + 1e-9);
+                    for (q, (lo, hi)) in o.joints.iter().zip(&joint_limits) {
+                        proptest::prop_assert!(q >= lo && q <= hi);
+                    }
+                    peak_force = peak_force.max(o.contact_force.z);
+                }
+            }
+            // The cap (20 N) plus the transient of a 0.05 m/s approach into 800 N/m.
+            proptest::prop_assert!(peak_force <= 20.0 * 1.25, "peak contact force {peak_force} N");
+        }
+    }
+
     #[test]
     fn limits_are_validated_against_iso_ts_15066() {
         let e = SafetyLimits { force_cap_n: 150.0, ..Default::default() }.validate().unwrap_err().to_string();
