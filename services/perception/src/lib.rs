@@ -1,6 +1,7 @@
 //! Perception: U-Net aorta segmentation per frame, minimum enclosing circle, ellipse fit, pixel→mm, confidence and latency.
 //!
 //! * [`dataset`] — frames and masks from the simulator, split by patient.
+//! * [`model`] — the compact U-Net, BCE + Dice loss, Dice/IoU (burn, `flex` CPU backend).
 //! * [`geometry`] — largest connected component, exact minimum enclosing circle (Welzl),
 //!   least-squares ellipse of the boundary.
 //!
@@ -10,6 +11,7 @@
 
 pub mod dataset;
 pub mod geometry;
+pub mod model;
 pub mod service;
 
 /// What this crate does today, shown by `aorta up`.

@@ -1,0 +1,220 @@
+//! The segmentation network: a compact U-Net (Ronneberger et al. 2015, as in thesis §4.1) with
+//! the loss and metrics used to train it. Written against burn's device-generic API, so the same
+//! code trains on the pure-Rust `flex` CPU backend (the default) or on a GPU backend.
+//!
+//! Input: `[batch, 1, H, W]` grey frames scaled to [0, 1], H and W divisible by 2^depth.
+//! Output: `[batch, 1, H, W]` logits of "aorta (lumen + wall)".
+
+use burn::module::Module;
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::interpolate::{Interpolate2d, Interpolate2dConfig, InterpolateMode};
+use burn::nn::norm::{BatchNorm, BatchNormConfig};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::tensor::{Device, Tensor, activation};
+
+/// Shape of the U-Net.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UNetConfig {
+    /// Channels of the first level; each level below doubles them.
+    pub base_channels: usize,
+    /// Number of down-sampling levels.
+    pub depth: usize,
+}
+
+impl Default for UNetConfig {
+    fn default() -> Self {
+        Self { base_channels: 8, depth: 3 }
+    }
+}
+
+/// Two 3×3 convolutions, each with batch norm and ReLU.
+#[derive(Module, Debug)]
+pub struct ConvBlock {
+    conv1: Conv2d,
+    norm1: BatchNorm,
+    conv2: Conv2d,
+    norm2: BatchNorm,
+}
+
+impl ConvBlock {
+    fn new(input: usize, output: usize, device: &Device) -> ConvBlock {
+        let conv = |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Same).init(device);
+        ConvBlock {
+            conv1: conv(input, output),
+            norm1: BatchNormConfig::new(output).init(device),
+            conv2: conv(output, output),
+            norm2: BatchNormConfig::new(output).init(device),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = activation::relu(self.norm1.forward(self.conv1.forward(x)));
+        activation::relu(self.norm2.forward(self.conv2.forward(x)))
+    }
+}
+
+/// The U-Net: an encoder of [`ConvBlock`]s with 2×2 max pooling, a bottleneck, and a decoder
+/// with nearest-neighbour up-sampling and skip connections, then a 1×1 convolution to logits.
+#[derive(Module, Debug)]
+pub struct UNet {
+    encoder: Vec<ConvBlock>,
+    bottleneck: ConvBlock,
+    decoder: Vec<ConvBlock>,
+    head: Conv2d,
+    pool: MaxPool2d,
+    up: Interpolate2d,
+}
+
+impl UNet {
+    /// A freshly initialised network on `device`.
+    pub fn new(config: UNetConfig, device: &Device) -> UNet {
+        let c = |level: usize| config.base_channels << level;
+        let encoder =
+            (0..config.depth).map(|l| ConvBlock::new(if l == 0 { 1 } else { c(l - 1) }, c(l), device)).collect();
+        let bottom = config.depth.saturating_sub(1);
+        let bottleneck = ConvBlock::new(c(bottom), c(bottom), device);
+        // Decoder level l sees the up-sampled features from below (c(l) or c(bottom) channels)
+        // concatenated with the encoder's skip (c(l)), and outputs the level's width one down.
+        let decoder = (0..config.depth)
+            .rev()
+            .map(|l| ConvBlock::new(2 * c(l), if l == 0 { c(0) } else { c(l - 1) }, device))
+            .collect();
+        UNet {
+            encoder,
+            bottleneck,
+            decoder,
+            head: Conv2dConfig::new([c(0), 1], [1, 1]).init(device),
+            pool: MaxPool2dConfig::new([2, 2]).with_strides([2, 2]).init(),
+            up: Interpolate2dConfig::new()
+                .with_scale_factor(Some([2.0, 2.0]))
+                .with_mode(InterpolateMode::Nearest)
+                .init(),
+        }
+    }
+
+    /// Logits for a batch of frames.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let mut skips = Vec::with_capacity(self.encoder.len());
+        let mut x = x;
+        for block in &self.encoder {
+            let f = block.forward(x);
+            skips.push(f.clone());
+            x = self.pool.forward(f);
+        }
+        let mut x = self.bottleneck.forward(x);
+        for block in &self.decoder {
+            let skip = skips.pop().unwrap_or_else(|| x.clone());
+            x = block.forward(Tensor::cat(vec![self.up.forward(x), skip], 1));
+        }
+        self.head.forward(x)
+    }
+}
+
+/// Binary cross-entropy on logits, in the stable form `max(z, 0) − z·y + ln(1 + e^−|z|)`
+/// (burn's BCE expects integer targets), averaged over every pixel.
+pub fn bce_with_logits(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let positive = logits.clone().clamp_min(0.0);
+    let soft = (logits.clone().abs().neg().exp() + 1.0).log();
+    (positive - logits * target + soft).mean()
+}
+
+/// Soft Dice loss `1 − (2 Σ p·y + 1) / (Σ p + Σ y + 1)` over the whole batch (+1 smooths frames
+/// without an aorta).
+pub fn dice_loss(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let p = activation::sigmoid(logits);
+    let inter = (p.clone() * target.clone()).sum();
+    let total = p.sum() + target.sum();
+    (inter * 2.0 + 1.0).div(total + 1.0).neg() + 1.0
+}
+
+/// The training loss: BCE + Dice (thesis §4.1).
+pub fn segmentation_loss(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    bce_with_logits(logits.clone(), target.clone()) + dice_loss(logits, target)
+}
+
+/// Dice and IoU of binary masks (`prediction` and `truth` as booleans per pixel); both 1 when
+/// both masks are empty.
+pub fn dice_iou(prediction: &[bool], truth: &[bool]) -> (f64, f64) {
+    let (mut inter, mut p, mut t) = (0usize, 0usize, 0usize);
+    for (a, b) in prediction.iter().zip(truth) {
+        inter += usize::from(*a && *b);
+        p += usize::from(*a);
+        t += usize::from(*b);
+    }
+    if p + t == 0 {
+        return (1.0, 1.0);
+    }
+    let union = p + t - inter;
+    (2.0 * inter as f64 / (p + t) as f64, inter as f64 / union as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::tensor::TensorData;
+
+    /// A batch of noisy frames with a dark disc and its mask.
+    fn batch(n: usize, size: usize, seed: u64, device: &Device) -> (Tensor<4>, Tensor<4>) {
+        let mut rng = aorta_sim::rng::SplitMix64::new(seed);
+        let (mut img, mut mask) = (Vec::new(), Vec::new());
+        for _ in 0..n {
+            let (cx, cy, r) =
+                (rng.range(8.0, size as f64 - 8.0), rng.range(8.0, size as f64 - 8.0), rng.range(3.0, 7.0));
+            for i in 0..size * size {
+                let (x, y) = ((i % size) as f64, (i / size) as f64);
+                let inside = (x - cx).hypot(y - cy) <= r;
+                img.push((if inside { 0.1 } else { 0.6 } + 0.2 * rng.uniform()) as f32);
+                mask.push(if inside { 1.0f32 } else { 0.0 });
+            }
+        }
+        let shape = [n, 1, size, size];
+        (
+            Tensor::from_data(TensorData::new(img, shape), device),
+            Tensor::from_data(TensorData::new(mask, shape), device),
+        )
+    }
+
+    #[test]
+    fn output_has_the_input_shape_at_every_depth() {
+        let device = Device::flex();
+        for depth in 1..=3 {
+            let net = UNet::new(UNetConfig { base_channels: 4, depth }, &device);
+            let y = net.forward(Tensor::zeros([2, 1, 32, 32], &device));
+            assert_eq!(y.dims(), [2, 1, 32, 32]);
+        }
+    }
+
+    #[test]
+    fn losses_are_finite_and_small_for_confident_correct_logits() {
+        let device = Device::flex();
+        let (_, mask) = batch(2, 16, 1, &device);
+        let good = mask.clone() * 20.0 - 10.0;
+        let bad = good.clone().neg();
+        let lg = segmentation_loss(good, mask.clone()).into_scalar::<f32>();
+        let lb = segmentation_loss(bad, mask).into_scalar::<f32>();
+        assert!(lg.is_finite() && lg < 0.01, "{lg}");
+        assert!(lb > 5.0, "{lb}");
+        assert_eq!(dice_iou(&[true, true, false], &[true, false, false]), (2.0 / 3.0, 0.5));
+        assert_eq!(dice_iou(&[false; 4], &[false; 4]), (1.0, 1.0));
+    }
+
+    /// The training smoke test: a few Adam steps on synthetic discs lower the loss.
+    #[test]
+    fn a_few_training_steps_lower_the_loss() {
+        let device = Device::flex().autodiff();
+        let mut net = UNet::new(UNetConfig { base_channels: 4, depth: 2 }, &device);
+        let mut optim = AdamConfig::new().init();
+        let (x, y) = batch(4, 32, 7, &device);
+        let mut losses = Vec::new();
+        for _ in 0..25 {
+            let loss = segmentation_loss(net.forward(x.clone()), y.clone());
+            losses.push(loss.clone().into_scalar::<f32>());
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(1e-2, net, grads);
+        }
+        let (first, last) = (losses[0], losses[losses.len() - 1]);
+        assert!(last < 0.7 * first, "loss {first} → {last}: {losses:?}");
+    }
+}
