@@ -373,7 +373,12 @@ pub struct IkStatus {
 pub struct IkSolver {
     settings: IkSettings,
     jacobian: DMatrix<f64>,
-    q: DVector<f64>,
+    /// Joint step.
+    dq: DVector<f64>,
+    /// Null-space preference (towards mid-range).
+    z: DVector<f64>,
+    /// Its task-space component mapped back, `J⁺ J z`.
+    proj: DVector<f64>,
 }
 
 /// Pose error `[p* − p; θ·k]` with θ·k the axis-angle of `R* Rᵀ` (root frame).
@@ -387,7 +392,13 @@ impl IkSolver {
     /// A solver for chains of `dof` joints.
     pub fn new(settings: IkSettings, dof: usize) -> Result<IkSolver, String> {
         settings.validate()?;
-        Ok(IkSolver { settings, jacobian: DMatrix::zeros(6, dof), q: DVector::zeros(dof) })
+        Ok(IkSolver {
+            settings,
+            jacobian: DMatrix::zeros(6, dof),
+            dq: DVector::zeros(dof),
+            z: DVector::zeros(dof),
+            proj: DVector::zeros(dof),
+        })
     }
 
     /// Solves for joint values reaching `target`, starting at `q` (updated in place, always
@@ -401,9 +412,11 @@ impl IkSolver {
         chain.check(q)?;
         let n = chain.dof();
         let limits = chain.limits();
-        if self.q.len() != n {
-            self.q = DVector::zeros(n);
+        if self.dq.len() != n {
             self.jacobian = DMatrix::zeros(6, n);
+            self.dq = DVector::zeros(n);
+            self.z = DVector::zeros(n);
+            self.proj = DVector::zeros(n);
         }
         for (k, v) in q.iter_mut().enumerate() {
             *v = v.clamp(limits[k].0, limits[k].1);
@@ -431,7 +444,8 @@ impl IkSolver {
                 break;
             }
             let j = &self.jacobian;
-            let jjt0: Matrix6<f64> = Matrix6::from_iterator((j * j.transpose()).iter().copied());
+            // J Jᵀ (6×6) without a temporary: the loop runs every control period.
+            let jjt0 = Matrix6::from_fn(|r, c| (0..n).map(|k| j[(r, k)] * j[(c, k)]).sum::<f64>());
             // Damping only near singularities (Nakamura & Hanafusa): λ² = λ₀²(1 − w/w₀)² below
             // the manipulability threshold w₀, so away from them the step and the null-space
             // projection are exact and convergence is fast.
@@ -446,34 +460,36 @@ impl IkSolver {
             };
             let jjt = jjt0 + Matrix6::identity() * lambda2;
             let Some(inv) = jjt.try_inverse() else { break };
-            let y = inv * e;
-            let mut dq = j.transpose() * DVector::from_column_slice(y.as_slice());
+            // dq = Jᵀ (J Jᵀ + λ² I)⁻¹ e
+            self.dq.gemv_tr(1.0, j, &(inv * e), 0.0);
             // The null-space motion is only first-order free of task error; fade it out over the
             // last millimetre so it cannot hold the solution off the target.
             let fade = (status.position_error_m / 1e-3 + status.orientation_error_rad / 1e-2).min(1.0);
             if s.nullspace_gain > 0.0 && fade > 0.0 {
                 // Null-space motion towards mid-range: (I − J⁺J)·k·(q_mid − q), J⁺ the damped inverse.
-                let mut z = DVector::zeros(n);
                 for k in 0..n {
                     let (lo, hi) = limits[k];
-                    if lo.is_finite() && hi.is_finite() && hi > lo {
-                        z[k] = fade * s.nullspace_gain * ((lo + hi) / 2.0 - q[k]) / (hi - lo);
-                    }
+                    self.z[k] = if lo.is_finite() && hi.is_finite() && hi > lo {
+                        fade * s.nullspace_gain * ((lo + hi) / 2.0 - q[k]) / (hi - lo)
+                    } else {
+                        0.0
+                    };
                 }
-                let jz = j * &z;
-                let jz6 = Vector6::from_iterator(jz.iter().copied());
-                let proj = j.transpose() * DVector::from_column_slice((inv * jz6).as_slice());
-                dq += z - proj;
+                let mut jz = Vector6::zeros();
+                jz.gemv(1.0, j, &self.z, 0.0);
+                self.proj.gemv_tr(1.0, j, &(inv * jz), 0.0);
+                self.dq += &self.z;
+                self.dq -= &self.proj;
             }
+            let dq = &mut self.dq;
             let biggest = dq.amax();
             if biggest > s.max_step {
-                dq *= s.max_step / biggest;
+                *dq *= s.max_step / biggest;
             }
             for k in 0..n {
                 q[k] = (q[k] + dq[k]).clamp(limits[k].0, limits[k].1);
             }
         }
-        self.q.copy_from_slice(q);
         Ok(status)
     }
 }
