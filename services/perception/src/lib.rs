@@ -15,4 +15,4 @@ pub mod model;
 pub mod service;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #5): geometry only, no segmentation";
+pub const STATUS: &str = "skeleton (issue #5): geometry, dataset, model; no segmentation yet";
