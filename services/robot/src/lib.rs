@@ -30,4 +30,5 @@ pub const PANDA_URDF: &str = include_str!("../urdf/franka_panda_probe.urdf");
 pub const KUKA_URDF: &str = include_str!("../urdf/kuka_lbr_med14_r820_probe.urdf");
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "sim | udp driver: 1 kHz impedance loop, robot/state 100 Hz, us/frame 30 Hz (zenoh + iceoryx2)";
+pub const STATUS: &str =
+    "sim | udp driver: 1 kHz impedance loop, robot/state 100 Hz, us/frame 30 Hz (zenoh + iceoryx2)";
