@@ -79,8 +79,19 @@ fn pubsub_query_and_liveliness_through_a_real_router() {
             ["router", "echo", "robot"].iter().all(|s| alive(&events, s))
         })
         .await;
-        let listed = node.alive_services(Duration::from_secs(1)).await.expect("liveliness get");
-        for s in ["echo", "robot", "router", "tester"] {
+        // The liveliness query (what `aorta status` does) lists them too. It is asked again while
+        // the answer is incomplete: a query can race the router's view of tokens declared moments
+        // ago on a loaded machine (seen once: an empty answer under a full parallel test run).
+        let expected = ["echo", "robot", "router", "tester"];
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let listed = loop {
+            let listed = node.alive_services(Duration::from_secs(1)).await.expect("liveliness get");
+            if expected.iter().all(|s| listed.iter().any(|l| l == s)) || Instant::now() > deadline {
+                break listed;
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        for s in expected {
             assert!(listed.iter().any(|l| l == s), "{s} missing from {listed:?}");
         }
 

@@ -230,7 +230,7 @@ struct FakeController {
 
 impl FakeController {
     fn start(bind: std::net::SocketAddr, robot: std::net::SocketAddr) -> FakeController {
-        use aorta_robot::control::Measured;
+        use aorta_robot::control::ArmState;
         use aorta_robot::udp::{StateDatagram, decode_command, encode_state};
         let socket = std::net::UdpSocket::bind(bind).unwrap();
         socket.connect(robot).unwrap();
@@ -258,7 +258,7 @@ impl FakeController {
                     pose.translation.vector += v * 1e-3;
                 }
                 seq += 1;
-                let measured = Measured {
+                let measured = ArmState {
                     pose,
                     linear_velocity: v,
                     angular_velocity: nalgebra::Vector3::zeros(),

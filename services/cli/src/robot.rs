@@ -223,7 +223,7 @@ pub fn bench(args: RobotBenchArgs) -> anyhow::Result<ExitCode> {
             "step_us": percentiles(step_us),
             "frames_rendered_beside": frames,
             "scanner_threads": args.scanner_threads,
-            "contact_force_n": out.contact_force.norm(),
+            "contact_force_n": out.arm.contact_force.norm(),
             "mode": format!("{:?}", out.mode),
         },
         "checksum": sink,

@@ -293,18 +293,19 @@ pub mod fault {
     pub const LINK: &str = "link";
 }
 
-/// What an external controller reports, in the controller's types.
+/// The arm's kinematic and contact state: what a control step produces, and what an external
+/// controller reports.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Measured {
+pub struct ArmState {
     /// TCP pose (base frame).
     pub pose: Isometry3<f64>,
     /// TCP linear velocity, m/s.
     pub linear_velocity: Vector3<f64>,
     /// TCP angular velocity, rad/s.
     pub angular_velocity: Vector3<f64>,
-    /// Contact force on the probe (base frame), N.
+    /// Force the tissue applies to the probe (base frame), N.
     pub contact_force: Vector3<f64>,
-    /// Joint positions.
+    /// Joint positions, chain order.
     pub joints: Vec<f64>,
     /// Joint velocities.
     pub joint_velocities: Vec<f64>,
@@ -317,18 +318,8 @@ fn sane_dt(dt: f64) -> f64 {
 /// What a control step produced (kept inside the controller; no allocation per step).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RobotOutput {
-    /// TCP pose (base frame).
-    pub pose: Isometry3<f64>,
-    /// TCP linear velocity, m/s.
-    pub linear_velocity: Vector3<f64>,
-    /// TCP angular velocity, rad/s.
-    pub angular_velocity: Vector3<f64>,
-    /// Force the tissue applies to the probe, base frame, N.
-    pub contact_force: Vector3<f64>,
-    /// Joint positions, chain order.
-    pub joints: Vec<f64>,
-    /// Joint velocities over the last step.
-    pub joint_velocities: Vec<f64>,
+    /// Pose, velocities, contact force and joints.
+    pub arm: ArmState,
     /// Mode after the step.
     pub mode: Mode,
     /// Active fault codes ([`fault`]).
@@ -404,12 +395,14 @@ impl Controller {
             last_impedance: LastAccepted::default(),
             counters: SafetyCounters::default(),
             out: RobotOutput {
-                pose,
-                linear_velocity: Vector3::zeros(),
-                angular_velocity: Vector3::zeros(),
-                contact_force: Vector3::zeros(),
-                joints: q0,
-                joint_velocities: vec![0.0; n],
+                arm: ArmState {
+                    pose,
+                    linear_velocity: Vector3::zeros(),
+                    angular_velocity: Vector3::zeros(),
+                    contact_force: Vector3::zeros(),
+                    joints: q0,
+                    joint_velocities: vec![0.0; n],
+                },
                 mode: Mode::Idle,
                 faults: Vec::with_capacity(8),
                 force_cap_n,
@@ -505,7 +498,7 @@ impl Controller {
                     self.out.mode = Mode::Idle;
                     self.has_target = false;
                     self.out.faults.clear();
-                    self.equilibrium = self.out.pose;
+                    self.equilibrium = self.out.arm.pose;
                     self.impedance = Impedance::default();
                 }
             }
@@ -588,10 +581,10 @@ impl Controller {
 
     /// Brakes: no motion, equilibrium at the current pose.
     fn stop_dead(&mut self) {
-        self.equilibrium = self.out.pose;
-        self.out.linear_velocity = Vector3::zeros();
-        self.out.angular_velocity = Vector3::zeros();
-        self.out.joint_velocities.iter_mut().for_each(|v| *v = 0.0);
+        self.equilibrium = self.out.arm.pose;
+        self.out.arm.linear_velocity = Vector3::zeros();
+        self.out.arm.angular_velocity = Vector3::zeros();
+        self.out.arm.joint_velocities.iter_mut().for_each(|v| *v = 0.0);
     }
 
     fn hold(&mut self, code: &'static str) {
@@ -659,17 +652,17 @@ impl Controller {
     /// driver): the same supervision as [`Controller::step`] on the *measured* state, whose
     /// result — mode and equilibrium — is what the external controller is sent. A measured TCP
     /// outside the workspace or faster than 1.2 × the speed cap holds the arm where it is.
-    pub fn track(&mut self, now_s: f64, dt: f64, measured: &Measured, body_normal: &Vector3<f64>) -> &RobotOutput {
+    pub fn track(&mut self, now_s: f64, dt: f64, measured: &ArmState, body_normal: &Vector3<f64>) -> &RobotOutput {
         let dt = sane_dt(dt);
-        self.out.pose = measured.pose;
-        self.out.linear_velocity = measured.linear_velocity;
-        self.out.angular_velocity = measured.angular_velocity;
-        self.out.contact_force = measured.contact_force;
-        if measured.joints.len() == self.out.joints.len() {
-            self.out.joints.copy_from_slice(&measured.joints);
+        self.out.arm.pose = measured.pose;
+        self.out.arm.linear_velocity = measured.linear_velocity;
+        self.out.arm.angular_velocity = measured.angular_velocity;
+        self.out.arm.contact_force = measured.contact_force;
+        if measured.joints.len() == self.out.arm.joints.len() {
+            self.out.arm.joints.copy_from_slice(&measured.joints);
         }
-        if measured.joint_velocities.len() == self.out.joint_velocities.len() {
-            self.out.joint_velocities.copy_from_slice(&measured.joint_velocities);
+        if measured.joint_velocities.len() == self.out.arm.joint_velocities.len() {
+            self.out.arm.joint_velocities.copy_from_slice(&measured.joint_velocities);
         }
         if !self.supervise(now_s, dt, &measured.contact_force, body_normal) {
             return &self.out;
@@ -695,10 +688,10 @@ impl Controller {
     /// at a pose from before the loss).
     pub fn set_link_lost(&mut self, lost: bool) {
         if lost {
-            self.equilibrium = self.out.pose;
+            self.equilibrium = self.out.arm.pose;
             self.hold(fault::LINK);
         } else if self.out.faults.contains(&fault::LINK) {
-            self.equilibrium = self.out.pose;
+            self.equilibrium = self.out.arm.pose;
             self.out.faults.retain(|f| *f != fault::LINK);
         }
     }
@@ -714,15 +707,15 @@ impl Controller {
     pub fn step(&mut self, now_s: f64, dt: f64, contact: &dyn ContactModel) -> &RobotOutput {
         let dt = sane_dt(dt);
         let n = contact.normal();
-        let f_contact = contact.force(&self.out.pose, &self.out.linear_velocity, now_s);
+        let f_contact = contact.force(&self.out.arm.pose, &self.out.arm.linear_velocity, now_s);
         if !self.supervise(now_s, dt, &f_contact, &n) {
-            self.out.contact_force = f_contact;
+            self.out.arm.contact_force = f_contact;
             return &self.out;
         }
 
         let m = VIRTUAL_MASS_KG;
         let k = self.impedance.stiffness_n_per_m;
-        let x = self.out.pose.translation.vector;
+        let x = self.out.arm.pose.translation.vector;
         let mut spring = (self.equilibrium.translation.vector - x).component_mul(&k);
         // Force cap: the spring never pushes into the body harder than the cap.
         let push = -spring.dot(&n);
@@ -731,8 +724,8 @@ impl Controller {
             self.counters.force_limits += 1;
         }
         let damping = Vector3::from_fn(|i, _| 2.0 * self.impedance.damping_ratio * (k[i] * m).sqrt());
-        let accel = (spring - damping.component_mul(&self.out.linear_velocity) + f_contact) / m;
-        let mut v = self.out.linear_velocity + accel * dt;
+        let accel = (spring - damping.component_mul(&self.out.arm.linear_velocity) + f_contact) / m;
+        let mut v = self.out.arm.linear_velocity + accel * dt;
         if v.norm() > self.limits.max_speed_m_s {
             v *= self.limits.max_speed_m_s / v.norm();
             self.counters.speed_clamps += 1;
@@ -756,27 +749,27 @@ impl Controller {
         }
         // Orientation: first order towards the equilibrium, time constant from the rotational
         // stiffness (τ = √(I/K_rot) with the probe's inertia about the TCP, 0.02 kg·m²).
-        let err = (self.equilibrium.rotation * self.out.pose.rotation.inverse()).scaled_axis();
+        let err = (self.equilibrium.rotation * self.out.arm.pose.rotation.inverse()).scaled_axis();
         let tau = (PROBE_INERTIA_KG_M2 / self.impedance.rotational_stiffness_nm_per_rad).sqrt();
         let mut w = err / tau.max(dt);
         if w.norm() > self.limits.max_angular_speed_rad_s {
             w *= self.limits.max_angular_speed_rad_s / w.norm();
         }
-        let new_r = UnitQuaternion::from_scaled_axis(w * dt) * self.out.pose.rotation;
+        let new_r = UnitQuaternion::from_scaled_axis(w * dt) * self.out.arm.pose.rotation;
         let candidate = Isometry3::from_parts(Translation3::from(new_x), new_r);
 
         // Joint motion by differential IK from the previous joints (never beyond a limit).
-        self.q_work.copy_from_slice(&self.out.joints);
+        self.q_work.copy_from_slice(&self.out.arm.joints);
         let solved = self.ik.solve(&self.chain, &candidate, &mut self.q_work);
         match solved {
             Ok(s) if s.position_error_m < 1e-4 && s.orientation_error_rad < 1e-3 => {
                 for (i, qv) in self.q_work.iter().enumerate() {
-                    self.out.joint_velocities[i] = (qv - self.out.joints[i]) / dt;
+                    self.out.arm.joint_velocities[i] = (qv - self.out.arm.joints[i]) / dt;
                 }
-                self.out.joints.copy_from_slice(&self.q_work);
-                self.out.pose = self.chain.fk(&self.out.joints).unwrap_or(candidate);
-                self.out.linear_velocity = v;
-                self.out.angular_velocity = w;
+                self.out.arm.joints.copy_from_slice(&self.q_work);
+                self.out.arm.pose = self.chain.fk(&self.out.arm.joints).unwrap_or(candidate);
+                self.out.arm.linear_velocity = v;
+                self.out.arm.angular_velocity = w;
             }
             _ => {
                 self.counters.ik_failures += 1;
@@ -787,7 +780,7 @@ impl Controller {
                 self.hold(if at_limit { fault::JOINT_LIMIT } else { fault::UNREACHABLE });
             }
         }
-        self.out.contact_force = f_contact;
+        self.out.arm.contact_force = f_contact;
         &self.out
     }
 }
@@ -873,20 +866,20 @@ mod tests {
         let limits = c.chain().limits().to_vec();
         let mut top_speed: f64 = 0.0;
         run(&mut c, 0.0, 2.0, &FreeSpace, |o| {
-            top_speed = top_speed.max(o.linear_velocity.norm());
-            for (q, (lo, hi)) in o.joints.iter().zip(&limits) {
+            top_speed = top_speed.max(o.arm.linear_velocity.norm());
+            for (q, (lo, hi)) in o.arm.joints.iter().zip(&limits) {
                 assert!(q >= lo && q <= hi);
             }
         });
         let o = c.output();
         assert_eq!(o.mode, Mode::Impedance);
-        let err = (o.pose.translation.vector - target.translation.vector).norm();
+        let err = (o.arm.pose.translation.vector - target.translation.vector).norm();
         assert!(err < 1e-3, "position error {err} m");
-        assert!(o.pose.rotation.angle_to(&target.rotation) < 1e-3);
+        assert!(o.arm.pose.rotation.angle_to(&target.rotation) < 1e-3);
         assert!(top_speed <= 0.25 + 1e-9 && top_speed > 0.05, "top speed {top_speed}");
         // Joint states follow the TCP: FK of the reported joints is the reported pose.
-        let fk = c.chain().fk(&o.joints).unwrap();
-        assert!((fk.translation.vector - o.pose.translation.vector).norm() < 1e-9);
+        let fk = c.chain().fk(&o.arm.joints).unwrap();
+        assert!((fk.translation.vector - o.arm.pose.translation.vector).norm() < 1e-9);
     }
 
     #[test]
@@ -897,15 +890,15 @@ mod tests {
         c.command(impedance(down([0.55, 0.0, 0.20]), 50.0, 0.0, 1), 0.0).unwrap();
         assert_eq!(c.output().force_cap_n, 20.0, "the configured cap wins over a higher commanded one");
         let mut peak: f64 = 0.0;
-        run(&mut c, 0.0, 3.0, &wall, |o| peak = peak.max(o.contact_force.z));
-        let f = c.output().contact_force.z;
+        run(&mut c, 0.0, 3.0, &wall, |o| peak = peak.max(o.arm.contact_force.z));
+        let f = c.output().arm.contact_force.z;
         assert!((f - 20.0).abs() < 0.5, "steady contact force {f} N");
         assert!(peak < 20.0 * 1.25, "peak contact force {peak} N");
         assert!(c.counters().force_limits > 0);
         // A lower commanded cap applies.
         c.command(impedance(down([0.55, 0.0, 0.20]), 8.0, 3.0, 2), 3.0).unwrap();
         run(&mut c, 3.0, 3.0, &wall, |_| {});
-        let f = c.output().contact_force.z;
+        let f = c.output().arm.contact_force.z;
         assert!((f - 8.0).abs() < 0.5, "steady contact force {f} N with an 8 N cap");
     }
 
@@ -916,10 +909,10 @@ mod tests {
         let mut c = controller(SafetyLimits::default());
         c.command(impedance(down([0.55, 0.0, 0.30]), 20.0, 0.0, 1), 0.0).unwrap();
         let mut peak: f64 = 0.0;
-        run(&mut c, 0.0, 2.0, &wall, |o| peak = peak.max(o.contact_force.z));
+        run(&mut c, 0.0, 2.0, &wall, |o| peak = peak.max(o.arm.contact_force.z));
         assert!(peak < 25.0, "the compliant arm gives way: peak {peak} N");
         assert_eq!(c.mode(), Mode::Impedance);
-        assert!(c.output().pose.translation.vector.z > 0.38, "the arm moved up with the body");
+        assert!(c.output().arm.pose.translation.vector.z > 0.38, "the arm moved up with the body");
 
         // Pinned under the top of the workspace box it cannot give way: hold and back out.
         let limits = SafetyLimits { workspace_max: [0.9, 0.5, 0.32], ..Default::default() };
@@ -939,7 +932,7 @@ mod tests {
         let mut top: f64 = 0.0;
         for seq in 1..=300 {
             c.command(twist([1.0, 0.0, 0.0], t, seq), t).unwrap();
-            t = run(&mut c, t, 0.001, &FreeSpace, |o| top = top.max(o.linear_velocity.norm()));
+            t = run(&mut c, t, 0.001, &FreeSpace, |o| top = top.max(o.arm.linear_velocity.norm()));
         }
         assert_eq!(c.mode(), Mode::Twist);
         assert!(c.counters().speed_clamps >= 300);
@@ -958,10 +951,10 @@ mod tests {
         // Downwards the approach-speed cap (0.05 m/s) applies: 3 s cover 0.15 m.
         for seq in 1..=3000 {
             c.command(twist([0.0, 0.0, -0.2], t, seq), t).unwrap();
-            t = run(&mut c, t, 0.001, &FreeSpace, |o| min_z = min_z.min(o.pose.translation.vector.z));
+            t = run(&mut c, t, 0.001, &FreeSpace, |o| min_z = min_z.min(o.arm.pose.translation.vector.z));
         }
         assert!(min_z >= 0.2 - 1e-9, "TCP left the box: z = {min_z}");
-        assert!((c.output().pose.translation.vector.z - 0.2).abs() < 2e-3);
+        assert!((c.output().arm.pose.translation.vector.z - 0.2).abs() < 2e-3);
         assert!(c.equilibrium().translation.vector.z >= 0.2);
     }
 
@@ -1000,17 +993,17 @@ mod tests {
         c.command(twist([0.1, 0.0, 0.0], 0.0, 1), 0.0).unwrap();
         let t = run(&mut c, 0.0, 0.03, &FreeSpace, |_| {});
         c.command(Command::EStop { engaged: true }, t).unwrap();
-        let frozen = c.output().joints.clone();
+        let frozen = c.output().arm.joints.clone();
         let mut t = t;
         for seq in 2..100 {
             assert_eq!(c.command(twist([0.1, 0.0, 0.0], t, seq), t), Err(Rejection::EStopLatched));
             t = run(&mut c, t, 0.001, &FreeSpace, |o| {
                 assert_eq!(o.mode, Mode::EStop);
-                assert_eq!(o.linear_velocity, Vector3::zeros());
+                assert_eq!(o.arm.linear_velocity, Vector3::zeros());
             });
         }
         assert_eq!(c.command(impedance(down([0.5, 0.0, 0.3]), 20.0, t, 1), t), Err(Rejection::EStopLatched));
-        assert_eq!(c.output().joints, frozen);
+        assert_eq!(c.output().arm.joints, frozen);
         assert!(c.output().faults.contains(&fault::ESTOP));
         c.command(Command::EStop { engaged: false }, t).unwrap();
         run(&mut c, t, 0.01, &FreeSpace, |_| {});
@@ -1024,7 +1017,7 @@ mod tests {
     fn malformed_stale_and_out_of_order_commands_are_rejected_and_counted() {
         let mut c = controller(SafetyLimits::default());
         let now = 10.0;
-        let home = c.output().pose;
+        let home = c.output().arm.pose;
         let mut nan = home;
         nan.translation.vector.x = f64::NAN;
         assert_eq!(c.command(impedance(nan, 20.0, now, 1), now), Err(Rejection::NonFinite));
@@ -1060,7 +1053,7 @@ mod tests {
         let lim = c.chain().limits().to_vec();
         c.command(impedance(down([1.3, 0.0, 0.3]), 20.0, 0.0, 1), 0.0).unwrap();
         run(&mut c, 0.0, 3.0, &FreeSpace, |o| {
-            for (q, (lo, hi)) in o.joints.iter().zip(&lim) {
+            for (q, (lo, hi)) in o.arm.joints.iter().zip(&lim) {
                 assert!(q >= lo && q <= hi);
             }
         });
@@ -1072,7 +1065,7 @@ mod tests {
         c.command(impedance(down([0.55, 0.0, 0.3]), 20.0, 3.0, 2), 3.0).unwrap();
         run(&mut c, 3.0, 2.0, &FreeSpace, |_| {});
         assert_eq!(c.mode(), Mode::Impedance);
-        assert!((c.output().pose.translation.vector - Vector3::new(0.55, 0.0, 0.3)).norm() < 1e-3);
+        assert!((c.output().arm.pose.translation.vector - Vector3::new(0.55, 0.0, 0.3)).norm() < 1e-3);
     }
 
     proptest::proptest! {
@@ -1103,14 +1096,14 @@ mod tests {
                 for _ in 0..ms {
                     t += DT;
                     let o = c.step(t, DT, &wall);
-                    let p = o.pose.translation.vector;
+                    let p = o.arm.pose.translation.vector;
                     proptest::prop_assert!(limits.inside(&p), "TCP left the box: {p:?}");
-                    proptest::prop_assert!(o.linear_velocity.norm() <= limits.max_speed_m_s + 1e-9);
-                    proptest::prop_assert!(-o.linear_velocity.z <= limits.max_approach_speed_m_s + 1e-9);
-                    for (q, (lo, hi)) in o.joints.iter().zip(&joint_limits) {
+                    proptest::prop_assert!(o.arm.linear_velocity.norm() <= limits.max_speed_m_s + 1e-9);
+                    proptest::prop_assert!(-o.arm.linear_velocity.z <= limits.max_approach_speed_m_s + 1e-9);
+                    for (q, (lo, hi)) in o.arm.joints.iter().zip(&joint_limits) {
                         proptest::prop_assert!(q >= lo && q <= hi);
                     }
-                    peak_force = peak_force.max(o.contact_force.z);
+                    peak_force = peak_force.max(o.arm.contact_force.z);
                 }
             }
             // The cap (20 N) plus the transient of a 0.05 m/s approach into 800 N/m.

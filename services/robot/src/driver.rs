@@ -77,7 +77,7 @@ impl Driver for SimDriver {
         &self.joint_names
     }
     fn scan_input(&self, t_s: f64) -> Option<(aorta_sim::ProbePose, f64)> {
-        let tcp = self.controller.output().pose;
+        let tcp = self.controller.output().arm.pose;
         Some((self.world.sim_probe_pose(&tcp, t_s), self.world.indenting_force_n(&tcp, t_s)))
     }
 }

@@ -469,8 +469,14 @@ fn control_loop(
             next_frame_s += cfg.frame_period_s;
             if let Some((probe, force_n)) = driver.scan_input(now_s) {
                 frame_seq += 1;
-                let req =
-                    ScanRequest { stamp_ns, seq: frame_seq, t_s: now_s, probe, force_n, tcp: wire::to_pose(&out.pose) };
+                let req = ScanRequest {
+                    stamp_ns,
+                    seq: frame_seq,
+                    t_s: now_s,
+                    probe,
+                    force_n,
+                    tcp: wire::to_pose(&out.arm.pose),
+                };
                 if scan_tx.try_send(req).is_ok() {
                     frames_requested += 1;
                 }

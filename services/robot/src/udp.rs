@@ -37,7 +37,7 @@
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::control::{Command, Controller, Measured, Mode, Rejection, RobotOutput, SafetyCounters};
+use crate::control::{ArmState, Command, Controller, Mode, Rejection, RobotOutput, SafetyCounters};
 use crate::driver::Driver;
 
 /// Magic bytes at the start of every datagram.
@@ -111,7 +111,7 @@ pub struct StateDatagram {
     /// Controller's fault bits.
     pub fault_bits: u16,
     /// The measured state.
-    pub measured: Measured,
+    pub measured: ArmState,
 }
 
 /// A COMMAND datagram's content.
@@ -253,7 +253,7 @@ pub fn decode_state(d: &[u8]) -> Result<StateDatagram, DatagramError> {
         stamp_ns,
         mode: p[1],
         fault_bits: u16::from_le_bytes([p[2], p[3]]),
-        measured: Measured { pose, linear_velocity, angular_velocity, contact_force, joints, joint_velocities },
+        measured: ArmState { pose, linear_velocity, angular_velocity, contact_force, joints, joint_velocities },
     })
 }
 
@@ -451,8 +451,8 @@ mod tests {
     use crate::kinematics::Chain;
     use std::collections::VecDeque;
 
-    fn measured(x: f64) -> Measured {
-        Measured {
+    fn measured(x: f64) -> ArmState {
+        ArmState {
             pose: Isometry3::translation(x, 0.0, 0.3),
             linear_velocity: Vector3::zeros(),
             angular_velocity: Vector3::zeros(),
@@ -551,7 +551,7 @@ mod tests {
         d.step(1.001, 1e-3);
         assert_eq!(d.link_counters().states_accepted, 1);
         assert_eq!(d.link_counters().datagrams_rejected, 2);
-        assert!((d.output().pose.translation.x - 0.5).abs() < 1e-12);
+        assert!((d.output().arm.pose.translation.x - 0.5).abs() < 1e-12);
         assert!(!d.output().faults.contains(&"link"));
 
         // Twists move the equilibrium sent to the controller.

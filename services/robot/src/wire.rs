@@ -108,14 +108,17 @@ pub fn robot_state(out: &RobotOutput, joint_names: &[String], stamp_ns: u64, seq
     v1::RobotState {
         header: Some(v1::Header { stamp_ns, seq, frame_id: "base".into() }),
         joint_names: joint_names.to_vec(),
-        joint_positions: out.joints.clone(),
-        joint_velocities: out.joint_velocities.clone(),
-        ee_pose: to_pose(&out.pose),
+        joint_positions: out.arm.joints.clone(),
+        joint_velocities: out.arm.joint_velocities.clone(),
+        ee_pose: to_pose(&out.arm.pose),
         ee_twist: Some(v1::Twist {
-            linear: to_vector(&out.linear_velocity),
-            angular: to_vector(&out.angular_velocity),
+            linear: to_vector(&out.arm.linear_velocity),
+            angular: to_vector(&out.arm.angular_velocity),
         }),
-        contact_wrench: Some(v1::Wrench { force: to_vector(&out.contact_force), torque: to_vector(&Vector3::zeros()) }),
+        contact_wrench: Some(v1::Wrench {
+            force: to_vector(&out.arm.contact_force),
+            torque: to_vector(&Vector3::zeros()),
+        }),
         mode: mode(out.mode) as i32,
         faults: out
             .faults
@@ -174,12 +177,14 @@ mod tests {
     #[test]
     fn robot_state_is_valid_on_the_wire() {
         let out = RobotOutput {
-            pose: Isometry3::translation(0.5, 0.0, 0.3),
-            linear_velocity: Vector3::new(0.01, 0.0, 0.0),
-            angular_velocity: Vector3::zeros(),
-            contact_force: Vector3::new(0.0, 0.0, 12.0),
-            joints: vec![0.1; 7],
-            joint_velocities: vec![0.0; 7],
+            arm: crate::control::ArmState {
+                pose: Isometry3::translation(0.5, 0.0, 0.3),
+                linear_velocity: Vector3::new(0.01, 0.0, 0.0),
+                angular_velocity: Vector3::zeros(),
+                contact_force: Vector3::new(0.0, 0.0, 12.0),
+                joints: vec![0.1; 7],
+                joint_velocities: vec![0.0; 7],
+            },
             mode: Mode::Hold,
             faults: vec!["watchdog"],
             force_cap_n: 20.0,

@@ -181,13 +181,13 @@ mod tests {
         }
         let mut peak: f64 = 0.0;
         for i in 1..=4000 {
-            peak = peak.max(c.step(i as f64 * 1e-3, 1e-3, &Frozen(&w)).contact_force.norm());
+            peak = peak.max(c.step(i as f64 * 1e-3, 1e-3, &Frozen(&w)).arm.contact_force.norm());
         }
         let o = c.output();
         assert_eq!(o.mode, Mode::Impedance);
-        assert!((o.contact_force.norm() - 15.0).abs() < 0.5, "contact {} N", o.contact_force.norm());
+        assert!((o.arm.contact_force.norm() - 15.0).abs() < 0.5, "contact {} N", o.arm.contact_force.norm());
         assert!(peak < 15.0 * 1.25, "peak {peak} N");
-        let depth = w.indentation_mm(&o.pose, 0.0);
+        let depth = w.indentation_mm(&o.arm.pose, 0.0);
         let expected = indentation_mm(w.patient.stiffness_n_per_mm, 15.0);
         assert!((depth - expected).abs() < 1.0, "indentation {depth} mm, tissue model says {expected} mm");
     }
