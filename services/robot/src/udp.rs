@@ -31,6 +31,10 @@
 //! f64s: equilibrium pose `x y z qw qx qy qz`, translational stiffness `kx ky kz` (N/m),
 //! rotational stiffness (N·m/rad), damping ratio, force cap (N), speed cap (m/s).
 //!
+//! The service sends COMMAND datagrams, one per period, only after the first valid STATE: before
+//! it knows where the arm is it has no pose to command. During a link loss it keeps sending HOLD
+//! at the last measured pose.
+//!
 //! A receiver drops (and counts) datagrams with a wrong magic, version, type, length or CRC, and
 //! those whose sequence number is not above the last accepted one.
 
@@ -413,6 +417,10 @@ impl<T: Transport> Driver for UdpDriver<T> {
         if self.link_lost {
             self.controller.set_link_lost(true);
         }
+        if self.last_state_s.is_none() {
+            // No measurement yet, so no pose to command: the controller holds on its own.
+            return;
+        }
         let out = self.controller.output();
         let limits = self.controller.limits();
         let imp = self.controller.impedance();
@@ -542,8 +550,7 @@ mod tests {
         d.step(1.0, 1e-3);
         assert_eq!(d.output().mode, Mode::Hold);
         assert!(d.output().faults.contains(&"link"));
-        let (_, _, c) = decode_command(d.transport.sent.last().unwrap()).unwrap();
-        assert_eq!(c.mode, crate::wire::mode(Mode::Hold) as u8);
+        assert!(d.transport.sent.is_empty(), "no command before the controller has reported a pose");
 
         d.transport.inbox.push_back(state(1, 0.5));
         d.transport.inbox.push_back(state(1, 0.9)); // repeated sequence number: refused
@@ -567,7 +574,7 @@ mod tests {
         }
         assert_eq!(d.output().mode, Mode::Twist);
         let (seq, _, c) = decode_command(d.transport.sent.last().unwrap()).unwrap();
-        assert_eq!(seq, 22, "one command per period");
+        assert_eq!(seq, 21, "one command per period since the first state");
         assert!((c.equilibrium.translation.x - (0.5 + 0.1 * 0.02)).abs() < 2e-4, "{}", c.equilibrium.translation.x);
         assert_eq!(c.force_cap_n, 20.0);
 
