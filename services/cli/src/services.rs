@@ -60,7 +60,11 @@ impl Service {
                     ServiceConfig { site, cell, zenoh, log, service: aorta_robot::service::Settings::default() };
                 aorta_robot::service::run(config, shutdown).await
             }
-            Service::Perception => aorta_perception::service::run(config, shutdown).await,
+            Service::Perception => {
+                let ServiceConfig { site, cell, zenoh, log, .. } = config;
+                let service = aorta_perception::service::Settings::default();
+                aorta_perception::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
+            }
             Service::Planner => aorta_planner::service::run(config, shutdown).await,
             Service::Mpc => aorta_mpc::service::run(config, shutdown).await,
             Service::Tracker => aorta_tracker::service::run(config, shutdown).await,
@@ -109,6 +113,13 @@ pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         };
         return serve(service.name(), config, aorta_robot::service::run);
+    }
+    if service == Service::Perception {
+        let defaults = ServiceConfig::<aorta_perception::service::Settings>::default();
+        let Some(config) = load_config(defaults, &args)? else {
+            return Ok(ExitCode::SUCCESS);
+        };
+        return serve(service.name(), config, aorta_perception::service::run);
     }
     let Some(config) = load_config(NodeConfig::default(), &args)? else {
         return Ok(ExitCode::SUCCESS);

@@ -196,7 +196,12 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     let mut service_args = common.clone();
     service_args.extend(["--connect".to_owned(), endpoint.clone()]);
     for s in Service::ALL {
-        procs.push(spawn(&exe, s.name(), s.status(), &service_args, &args.log_dir)?);
+        let mut own = service_args.clone();
+        if s == Service::Perception {
+            // Same host as the robot: frames through shared memory, zero-copy.
+            own.extend(["--set".to_owned(), "service.frames=shm".to_owned()]);
+        }
+        procs.push(spawn(&exe, s.name(), s.status(), &own, &args.log_dir)?);
     }
 
     let expected: BTreeSet<&str> = procs.iter().map(|p| p.name).collect();

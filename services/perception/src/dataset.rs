@@ -282,7 +282,7 @@ pub fn write_dataset(
     let mut manifest = std::io::BufWriter::new(std::fs::File::create(&manifest_path).map_err(io(&manifest_path))?);
     writeln!(
         manifest,
-        "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,gain_db,dynamic_range_db,t_s"
+        "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,gain_db,dynamic_range_db,t_s,mm_per_px"
     )
     .map_err(io(&manifest_path))?;
     let total = patients.len() * settings.frames_per_patient;
@@ -318,7 +318,7 @@ pub fn write_dataset(
             aorta_sim::image::save_png_gray(&msk, frame.width, frame.height, &mask)?;
             writeln!(
                 manifest,
-                "{},{},{}/{name}.png,{}/{name}.mask.png,{},{},{:.3},{:.3},{:.1},{},{:.2},{},{},{},{},{:.3}",
+                "{},{},{}/{name}.png,{}/{name}.mask.png,{},{},{:.3},{:.3},{:.1},{},{:.2},{},{},{},{},{:.3},{:.6}",
                 split.name(),
                 patient.id,
                 split.name(),
@@ -335,6 +335,7 @@ pub fn write_dataset(
                 s.gain_db,
                 s.dynamic_range_db,
                 spec.t_s,
+                frame.mm_per_px,
             )
             .map_err(io(&manifest_path))?;
             *summary.frames.entry(split.name()).or_default() += 1;

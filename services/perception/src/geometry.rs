@@ -152,6 +152,31 @@ pub fn boundary_points(region: &[usize], width: usize, height: usize) -> Vec<Poi
     out
 }
 
+/// Centres of the region's pixels that touch the outside (4-neighbourhood; image borders count
+/// as outside). They include every vertex of the region's convex hull, so their minimum
+/// enclosing circle is that of all the region's pixel centres (DESIGN §6).
+pub fn edge_pixel_centres(region: &[usize], width: usize, height: usize) -> Vec<Point> {
+    let mut inside = vec![false; width * height];
+    for &i in region {
+        inside[i] = true;
+    }
+    region
+        .iter()
+        .filter(|&&i| {
+            let (x, y) = (i % width, i / width);
+            x == 0
+                || y == 0
+                || x + 1 == width
+                || y + 1 == height
+                || !inside[i - 1]
+                || !inside[i + 1]
+                || !inside[i - width]
+                || !inside[i + width]
+        })
+        .map(|&i| [(i % width) as f64, (i / width) as f64])
+        .collect()
+}
+
 /// A deterministic permutation (Welzl's expected-linear time needs a random order; a fixed seed
 /// keeps results reproducible).
 fn shuffled(points: &[Point]) -> Vec<Point> {
@@ -297,7 +322,7 @@ pub fn fit_ellipse(points: &[Point]) -> Result<Ellipse, GeometryError> {
 /// Everything measured on one mask.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MaskGeometry {
-    /// Minimum enclosing circle of the largest component (`None`: empty mask).
+    /// Minimum enclosing circle of the largest component's pixel centres (`None`: empty mask).
     pub mec: Option<Circle>,
     /// Least-squares ellipse of its boundary (`None`: empty or degenerate).
     pub ellipse: Option<Ellipse>,
@@ -310,7 +335,7 @@ pub fn measure(mask: &[u8], width: usize, height: usize, threshold: u8) -> Resul
     let region = largest_component(mask, width, height, threshold)?;
     let boundary = boundary_points(&region, width, height);
     Ok(MaskGeometry {
-        mec: min_enclosing_circle(&boundary),
+        mec: min_enclosing_circle(&edge_pixel_centres(&region, width, height)),
         ellipse: fit_ellipse(&boundary).ok(),
         area_px: region.len(),
     })

@@ -1,18 +1,27 @@
 //! Perception: U-Net aorta segmentation per frame, minimum enclosing circle, ellipse fit, pixel→mm, confidence and latency.
 //!
 //! * [`dataset`] — frames and masks from the simulator, split by patient.
+//! * [`augment`] — training augmentation (brightness/contrast, flip, scale, rotation).
 //! * [`model`] — the compact U-Net, BCE + Dice loss, Dice/IoU (burn, `flex` CPU backend).
+//! * [`train`] — the training loop, checkpoints, history and training curve.
+//! * [`segment`] — inference from a model directory and the measurement of a frame.
+//! * [`eval`] — Dice / IoU / false detections on held-out patients.
 //! * [`geometry`] — largest connected component, exact minimum enclosing circle (Welzl),
 //!   least-squares ellipse of the boundary.
-//!
-//! **Status:** the geometry and the dataset have landed (issue #5); segmentation (the U-Net),
-//! training, evaluation and the real-time service have not, so the service only joins the zenoh
-//! network and declares its liveliness token; it does not segment or measure frames yet.
+//! * [`overlay`] — the `us/preview` picture and the training curve.
+//! * [`pipeline`] — frame in → measurement + preview out, time as an argument.
+//! * [`service`] — the `aorta perception` process (zenoh / iceoryx2 wiring only).
 
+pub mod augment;
 pub mod dataset;
+pub mod eval;
 pub mod geometry;
 pub mod model;
+pub mod overlay;
+pub mod pipeline;
+pub mod segment;
 pub mod service;
+pub mod train;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #5): geometry, dataset, model; no segmentation yet";
+pub const STATUS: &str = "U-Net segmentation of us/frame → perception/aorta + us/preview (10 Hz)";

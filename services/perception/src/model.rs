@@ -2,60 +2,118 @@
 //! the loss and metrics used to train it. Written against burn's device-generic API, so the same
 //! code trains on the pure-Rust `flex` CPU backend (the default) or on a GPU backend.
 //!
-//! Input: `[batch, 1, H, W]` grey frames scaled to [0, 1], H and W divisible by 2^depth.
+//! Real time on two CPU cores needs roughly a tenth of the FLOPs of a textbook U-Net at 256×256,
+//! so the network works at a quarter of the resolution without losing pixels: a lossless
+//! space-to-depth *stem* folds each f×f block of the frame into f² channels, the U-Net runs at
+//! (H/f)×(W/f), and a pixel-shuffle *head* (depth-to-space, Shi et al. 2016) turns f² output
+//! channels back into full-resolution logits, so boundaries stay at pixel precision. There is
+//! no batch norm (nothing to fold for inference); the input is standardised instead.
+//!
+//! Input: `[batch, 1, H, W]` grey frames scaled to [0, 1], H and W divisible by f·2^depth.
 //! Output: `[batch, 1, H, W]` logits of "aorta (lumen + wall)".
 
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::interpolate::{Interpolate2d, Interpolate2dConfig, InterpolateMode};
-use burn::nn::norm::{BatchNorm, BatchNormConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::tensor::{Device, Tensor, activation};
 
 /// Shape of the U-Net.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct UNetConfig {
     /// Channels of the first level; each level below doubles them.
     pub base_channels: usize,
     /// Number of down-sampling levels.
     pub depth: usize,
+    /// Space-to-depth factor f of the stem and pixel-shuffle head (1 = plain U-Net).
+    pub stem_factor: usize,
 }
 
 impl Default for UNetConfig {
+    /// The shipped architecture (`--arch compact`).
     fn default() -> Self {
-        Self { base_channels: 8, depth: 3 }
+        Self::compact()
     }
 }
 
-/// Two 3×3 convolutions, each with batch norm and ReLU.
+impl UNetConfig {
+    /// `compact`: 16 channels at 64×64 for a 256×256 frame, three levels (≈ 0.1 GMAC per frame).
+    pub fn compact() -> Self {
+        Self { base_channels: 16, depth: 3, stem_factor: 4 }
+    }
+
+    /// `wide`: 16 channels at 128×128, four levels (≈ 4× the compute of `compact`).
+    pub fn wide() -> Self {
+        Self { base_channels: 16, depth: 4, stem_factor: 2 }
+    }
+
+    /// The named architecture (`compact` or `wide`).
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "compact" => Some(Self::compact()),
+            "wide" => Some(Self::wide()),
+            _ => None,
+        }
+    }
+
+    /// Frame sides must be a multiple of this.
+    pub fn size_multiple(&self) -> usize {
+        self.stem_factor << self.depth
+    }
+
+    /// Checks the shape.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(1..=64).contains(&self.base_channels) {
+            return Err(format!("base_channels {} outside 1..=64", self.base_channels));
+        }
+        if !(1..=5).contains(&self.depth) {
+            return Err(format!("depth {} outside 1..=5", self.depth));
+        }
+        if !(1..=8).contains(&self.stem_factor) {
+            return Err(format!("stem_factor {} outside 1..=8", self.stem_factor));
+        }
+        Ok(())
+    }
+
+    /// Multiply–accumulates of one forward pass on a `side`×`side` frame (convolutions only).
+    pub fn macs(&self, side: usize) -> u64 {
+        let c = |l: usize| (self.base_channels << l) as u64;
+        let px = |l: usize| ((side / self.stem_factor) >> l).pow(2) as u64;
+        let block = |i: u64, o: u64| 9 * (i * o + o * o);
+        let f2 = (self.stem_factor * self.stem_factor) as u64;
+        let bottom = self.depth - 1;
+        let mut total = 0;
+        for l in 0..self.depth {
+            let input = if l == 0 { f2 } else { c(l - 1) };
+            total += px(l) * block(input, c(l));
+            total += px(l) * block(2 * c(l), if l == 0 { c(0) } else { c(l - 1) });
+        }
+        total + px(self.depth) * block(c(bottom), c(bottom)) + px(0) * c(0) * f2
+    }
+}
+
+/// Two 3×3 convolutions, each followed by ReLU.
 #[derive(Module, Debug)]
 pub struct ConvBlock {
     conv1: Conv2d,
-    norm1: BatchNorm,
     conv2: Conv2d,
-    norm2: BatchNorm,
 }
 
 impl ConvBlock {
     fn new(input: usize, output: usize, device: &Device) -> ConvBlock {
         let conv = |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Same).init(device);
-        ConvBlock {
-            conv1: conv(input, output),
-            norm1: BatchNormConfig::new(output).init(device),
-            conv2: conv(output, output),
-            norm2: BatchNormConfig::new(output).init(device),
-        }
+        ConvBlock { conv1: conv(input, output), conv2: conv(output, output) }
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = activation::relu(self.norm1.forward(self.conv1.forward(x)));
-        activation::relu(self.norm2.forward(self.conv2.forward(x)))
+        activation::relu(self.conv2.forward(activation::relu(self.conv1.forward(x))))
     }
 }
 
-/// The U-Net: an encoder of [`ConvBlock`]s with 2×2 max pooling, a bottleneck, and a decoder
-/// with nearest-neighbour up-sampling and skip connections, then a 1×1 convolution to logits.
+/// The U-Net: a space-to-depth stem, an encoder of [`ConvBlock`]s with 2×2 max pooling, a
+/// bottleneck, a decoder with nearest-neighbour up-sampling and skip connections, a 1×1
+/// convolution to f² logit channels and a depth-to-space head.
 #[derive(Module, Debug)]
 pub struct UNet {
     encoder: Vec<ConvBlock>,
@@ -64,18 +122,21 @@ pub struct UNet {
     head: Conv2d,
     pool: MaxPool2d,
     up: Interpolate2d,
+    stem_factor: usize,
 }
 
 impl UNet {
-    /// A freshly initialised network on `device`.
+    /// A freshly initialised network on `device` (`config` must be valid, see
+    /// [`UNetConfig::validate`]).
     pub fn new(config: UNetConfig, device: &Device) -> UNet {
         let c = |level: usize| config.base_channels << level;
+        let f2 = config.stem_factor * config.stem_factor;
         let encoder =
-            (0..config.depth).map(|l| ConvBlock::new(if l == 0 { 1 } else { c(l - 1) }, c(l), device)).collect();
+            (0..config.depth).map(|l| ConvBlock::new(if l == 0 { f2 } else { c(l - 1) }, c(l), device)).collect();
         let bottom = config.depth.saturating_sub(1);
         let bottleneck = ConvBlock::new(c(bottom), c(bottom), device);
-        // Decoder level l sees the up-sampled features from below (c(l) or c(bottom) channels)
-        // concatenated with the encoder's skip (c(l)), and outputs the level's width one down.
+        // Decoder level l sees the up-sampled features from below (c(l) channels) concatenated
+        // with the encoder's skip (c(l)), and outputs the level's width one down.
         let decoder = (0..config.depth)
             .rev()
             .map(|l| ConvBlock::new(2 * c(l), if l == 0 { c(0) } else { c(l - 1) }, device))
@@ -84,19 +145,21 @@ impl UNet {
             encoder,
             bottleneck,
             decoder,
-            head: Conv2dConfig::new([c(0), 1], [1, 1]).init(device),
+            head: Conv2dConfig::new([c(0), f2], [1, 1]).init(device),
             pool: MaxPool2dConfig::new([2, 2]).with_strides([2, 2]).init(),
             up: Interpolate2dConfig::new()
                 .with_scale_factor(Some([2.0, 2.0]))
                 .with_mode(InterpolateMode::Nearest)
                 .init(),
+            stem_factor: config.stem_factor,
         }
     }
 
-    /// Logits for a batch of frames.
+    /// Logits for a batch of frames in [0, 1].
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut skips = Vec::with_capacity(self.encoder.len());
-        let mut x = x;
+        // Standardise: frames are mostly mid-grey speckle on black.
+        let mut x = space_to_depth((x - 0.35) * 4.0, self.stem_factor);
         for block in &self.encoder {
             let f = block.forward(x);
             skips.push(f.clone());
@@ -107,8 +170,27 @@ impl UNet {
             let skip = skips.pop().unwrap_or_else(|| x.clone());
             x = block.forward(Tensor::cat(vec![self.up.forward(x), skip], 1));
         }
-        self.head.forward(x)
+        depth_to_space(self.head.forward(x), self.stem_factor)
     }
+}
+
+/// `[B, C, H, W]` → `[B, C·f², H/f, W/f]`: each f×f block becomes f² channels (lossless).
+pub fn space_to_depth(x: Tensor<4>, f: usize) -> Tensor<4> {
+    if f == 1 {
+        return x;
+    }
+    let [b, c, h, w] = x.dims();
+    x.reshape([b, c, h / f, f, w / f, f]).permute([0, 1, 3, 5, 2, 4]).reshape([b, c * f * f, h / f, w / f])
+}
+
+/// `[B, C·f², h, w]` → `[B, C, h·f, w·f]`, the inverse of [`space_to_depth`].
+pub fn depth_to_space(x: Tensor<4>, f: usize) -> Tensor<4> {
+    if f == 1 {
+        return x;
+    }
+    let [b, cf, h, w] = x.dims();
+    let c = cf / (f * f);
+    x.reshape([b, c, f, f, h, w]).permute([0, 1, 4, 2, 5, 3]).reshape([b, c, h * f, w * f])
 }
 
 /// Binary cross-entropy on logits, in the stable form `max(z, 0) − z·y + ln(1 + e^−|z|)`
@@ -180,10 +262,35 @@ mod tests {
     fn output_has_the_input_shape_at_every_depth() {
         let device = Device::flex();
         for depth in 1..=3 {
-            let net = UNet::new(UNetConfig { base_channels: 4, depth }, &device);
-            let y = net.forward(Tensor::zeros([2, 1, 32, 32], &device));
-            assert_eq!(y.dims(), [2, 1, 32, 32]);
+            for stem_factor in [1, 2, 4] {
+                let net = UNet::new(UNetConfig { base_channels: 4, depth, stem_factor }, &device);
+                let y = net.forward(Tensor::zeros([2, 1, 32, 32], &device));
+                assert_eq!(y.dims(), [2, 1, 32, 32]);
+            }
         }
+    }
+
+    #[test]
+    fn depth_to_space_inverts_space_to_depth() {
+        let device = Device::flex();
+        let data: Vec<f32> = (0..2 * 16 * 8).map(|i| i as f32).collect();
+        let x = Tensor::<4>::from_data(TensorData::new(data.clone(), [2, 1, 16, 8]), &device);
+        let folded = space_to_depth(x, 4);
+        assert_eq!(folded.dims(), [2, 16, 4, 2]);
+        // Channel k of block (0, 0) holds pixel (k / 4, k % 4).
+        let v: Vec<f32> = folded.clone().to_data().try_to_vec::<f32>().unwrap_or_default();
+        assert_eq!(v[5 * 8], data[8 + 1]);
+        let back: Vec<f32> = depth_to_space(folded, 4).to_data().try_to_vec::<f32>().unwrap_or_default();
+        assert_eq!(back, data);
+    }
+
+    #[test]
+    fn compact_is_about_a_tenth_of_a_gigamac() {
+        let macs = UNetConfig::compact().macs(256);
+        assert!((60_000_000..200_000_000).contains(&macs), "{macs}");
+        assert!(UNetConfig::wide().macs(256) > 3 * macs);
+        assert_eq!(UNetConfig::compact().size_multiple(), 32);
+        assert!(UNetConfig { base_channels: 0, ..UNetConfig::compact() }.validate().is_err());
     }
 
     #[test]
@@ -205,7 +312,7 @@ mod tests {
     fn a_few_training_steps_lower_the_loss() {
         let device = Device::flex().autodiff();
         device.seed(11);
-        let mut net = UNet::new(UNetConfig { base_channels: 4, depth: 2 }, &device);
+        let mut net = UNet::new(UNetConfig { base_channels: 4, depth: 2, stem_factor: 2 }, &device);
         let mut optim = AdamConfig::new().init();
         let (x, y) = batch(4, 32, 7, &device);
         let mut losses = Vec::new();

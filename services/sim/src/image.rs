@@ -43,7 +43,7 @@ pub fn load_png_gray(path: &Path) -> Result<(usize, usize, Vec<u8>), SimError> {
 }
 
 /// 5×7 bitmap glyphs (rows top to bottom, bit 4 = leftmost column) for labels.
-fn glyph(c: char) -> [u8; 7] {
+pub fn glyph(c: char) -> [u8; 7] {
     match c.to_ascii_uppercase() {
         'A' => [0x0E, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
         'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E],

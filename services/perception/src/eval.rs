@@ -1,0 +1,204 @@
+//! Evaluation on held-out frames: Dice and IoU of the post-processed mask (the detected
+//! component, what the service measures) against the simulator's truth, overall, per condition
+//! and on the hardest tenth; false detections on frames without an aorta; diameter errors.
+//!
+//! Dice and IoU are means over frames whose truth shows an aorta (a missed aorta scores 0).
+//! The **hardest tenth** is the tenth of those frames with the highest difficulty
+//! `(BMI − 18)/12 + [gas under the probe] + [oblique view] + (major/minor − 1)`, fixed from
+//! the manifest before anything is predicted (not the frames the model did worst on).
+
+use std::collections::BTreeMap;
+
+use crate::model::dice_iou;
+use crate::segment::{PerceptionError, Segmenter};
+use crate::train::{ManifestRow, Sample};
+
+/// Dice / IoU over a group of frames with an aorta.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct GroupMetrics {
+    /// Mean Dice.
+    pub dice: f64,
+    /// Mean IoU.
+    pub iou: f64,
+    /// Frames.
+    pub n: usize,
+}
+
+/// Diameter error statistics, mm.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct DiameterError {
+    /// Median absolute error.
+    pub median_abs_mm: f64,
+    /// 95th percentile absolute error.
+    pub p95_abs_mm: f64,
+    /// Mean signed error (measured − true).
+    pub bias_mm: f64,
+    /// Frames.
+    pub n: usize,
+}
+
+/// `aorta perception eval` output.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct EvalReport {
+    /// Mean Dice over frames with an aorta.
+    pub dice: f64,
+    /// Mean IoU over frames with an aorta.
+    pub iou: f64,
+    /// Frames with an aorta.
+    pub n: usize,
+    /// Fraction of frames with an aorta where none was detected.
+    pub missed_detection_rate: f64,
+    /// Fraction of frames without an aorta where one was detected.
+    pub false_detection_rate: f64,
+    /// Frames without an aorta.
+    pub n_without_aorta: usize,
+    /// The hardest tenth of frames with an aorta (see the module docs).
+    pub hardest_tenth: GroupMetrics,
+    /// Ellipse minor axis vs the true diameter, detected frames.
+    pub diameter_minor_error: DiameterError,
+    /// Minimum-enclosing-circle diameter vs the true diameter, detected `on` views.
+    pub diameter_mec_error_on_views: DiameterError,
+    /// Per condition: `view=…`, `gas`, `bmi<25`, `bmi 25–30`, `bmi≥30`, `frequency=…`, `depth=…`.
+    pub by_condition: BTreeMap<String, GroupMetrics>,
+}
+
+/// The difficulty score of a frame (module docs).
+pub fn difficulty(row: &ManifestRow) -> f64 {
+    let elongation = if row.diameter_mm > 0.0 { row.ellipse_major_mm / row.diameter_mm - 1.0 } else { 0.0 };
+    (row.bmi - 18.0) / 12.0 + f64::from(u8::from(row.gas)) + f64::from(u8::from(row.view == "oblique")) + elongation
+}
+
+fn conditions(row: &ManifestRow) -> Vec<String> {
+    let mut c = vec![
+        format!("view={}", row.view),
+        format!("frequency={}", row.frequency_mhz),
+        format!("depth={}", row.depth_mm),
+    ];
+    c.push(
+        if row.bmi < 25.0 {
+            "bmi<25"
+        } else if row.bmi < 30.0 {
+            "bmi 25-30"
+        } else {
+            "bmi>=30"
+        }
+        .into(),
+    );
+    if row.gas {
+        c.push("gas".into());
+    }
+    c
+}
+
+fn group(scores: &[(f64, f64)]) -> GroupMetrics {
+    let n = scores.len();
+    let mean = |f: fn(&(f64, f64)) -> f64| if n == 0 { 0.0 } else { scores.iter().map(f).sum::<f64>() / n as f64 };
+    GroupMetrics { dice: mean(|s| s.0), iou: mean(|s| s.1), n }
+}
+
+fn diameter_error(mut errors: Vec<f64>) -> DiameterError {
+    let n = errors.len();
+    if n == 0 {
+        return DiameterError::default();
+    }
+    let bias = errors.iter().sum::<f64>() / n as f64;
+    errors.iter_mut().for_each(|e| *e = e.abs());
+    errors.sort_by(f64::total_cmp);
+    let at = |q: f64| errors[((n - 1) as f64 * q).round() as usize];
+    DiameterError { median_abs_mm: at(0.5), p95_abs_mm: at(0.95), bias_mm: bias, n }
+}
+
+/// Evaluates `segmenter` on `samples` (their side must be the model's input size).
+pub fn evaluate(segmenter: &mut Segmenter, samples: &[Sample]) -> Result<EvalReport, PerceptionError> {
+    let n_in = segmenter.info().input_size;
+    let mut scores: Vec<(f64, f64, f64)> = Vec::new(); // (difficulty, dice, iou)
+    let mut by: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    let (mut missed, mut false_detections, mut without) = (0usize, 0usize, 0usize);
+    let (mut minor_err, mut mec_err) = (Vec::new(), Vec::new());
+    let mut predicted = vec![false; n_in * n_in];
+    for s in samples {
+        if s.size != n_in {
+            return Err(PerceptionError::Frame(format!("{}: side {} but the model takes {n_in}", s.row.file, s.size)));
+        }
+        let m = segmenter.measure(&s.image, s.size, s.size, s.row.mm_per_px)?;
+        if !s.row.aorta_visible {
+            without += 1;
+            false_detections += usize::from(m.detected);
+            continue;
+        }
+        predicted.iter_mut().for_each(|p| *p = false);
+        for &i in segmenter.last_component() {
+            predicted[i] = true;
+        }
+        let truth: Vec<bool> = s.mask.iter().map(|&v| v >= 128).collect();
+        let (dice, iou) = dice_iou(&predicted, &truth);
+        missed += usize::from(!m.detected);
+        if m.detected {
+            minor_err.push(m.diameter_minor_mm - s.row.diameter_mm);
+            if s.row.view == "on" {
+                mec_err.push(m.diameter_mm - s.row.diameter_mm);
+            }
+        }
+        scores.push((difficulty(&s.row), dice, iou));
+        for c in conditions(&s.row) {
+            by.entry(c).or_default().push((dice, iou));
+        }
+    }
+    let all: Vec<(f64, f64)> = scores.iter().map(|s| (s.1, s.2)).collect();
+    let overall = group(&all);
+    scores.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let tenth: Vec<(f64, f64)> = scores.iter().take(scores.len().div_ceil(10)).map(|s| (s.1, s.2)).collect();
+    let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    Ok(EvalReport {
+        dice: overall.dice,
+        iou: overall.iou,
+        n: overall.n,
+        missed_detection_rate: ratio(missed, overall.n),
+        false_detection_rate: ratio(false_detections, without),
+        n_without_aorta: without,
+        hardest_tenth: group(&tenth),
+        diameter_minor_error: diameter_error(minor_err),
+        diameter_mec_error_on_views: diameter_error(mec_err),
+        by_condition: by.into_iter().map(|(k, v)| (k, group(&v))).collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(view: &str, bmi: f64, gas: bool, minor: f64, major: f64) -> ManifestRow {
+        ManifestRow {
+            split: "test".into(),
+            patient: "P".into(),
+            file: "f.png".into(),
+            mask: "f.mask.png".into(),
+            view: view.into(),
+            aorta_visible: minor > 0.0,
+            diameter_mm: minor,
+            ellipse_major_mm: major,
+            bmi,
+            gas,
+            force_n: 5.0,
+            frequency_mhz: 3.5,
+            depth_mm: 160.0,
+            mm_per_px: 0.6,
+        }
+    }
+
+    #[test]
+    fn difficulty_ranks_obese_gassy_oblique_frames_hardest() {
+        let easy = difficulty(&row("on", 20.0, false, 20.0, 20.0));
+        let hard = difficulty(&row("oblique", 38.0, true, 20.0, 28.0));
+        assert!(hard > easy + 3.0, "{easy} {hard}");
+        assert!(conditions(&row("on", 31.0, true, 20.0, 20.0)).contains(&"bmi>=30".to_string()));
+    }
+
+    #[test]
+    fn diameter_errors_are_robust_statistics() {
+        let e = diameter_error(vec![1.0, -1.0, 0.5, -0.5, 10.0]);
+        assert_eq!((e.median_abs_mm, e.p95_abs_mm, e.n), (1.0, 10.0, 5));
+        assert!((e.bias_mm - 2.0).abs() < 1e-12);
+        assert_eq!(diameter_error(vec![]), DiameterError::default());
+    }
+}
