@@ -117,3 +117,114 @@ fn dataset_renders_frames_and_masks_split_by_patient() {
         .unwrap();
     assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("not empty"));
 }
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(AORTA).args(args).output().unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+/// Train → eval → infer through the command line: a one-epoch run on a tiny 64×64 dataset
+/// writes a complete model directory that eval and infer accept; the shipped model, evaluated
+/// on freshly simulated held-out patients, segments well.
+#[test]
+fn train_eval_and_infer_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).display().to_string();
+    let (ok, _, err) = run(&["sim", "cohort", "--seed", "11", "--n", "7", "--out", &p("cohort")]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = run(&[
+        "perception",
+        "dataset",
+        "--cohort",
+        &p("cohort"),
+        "--frames-per-patient",
+        "6",
+        "--size",
+        "64",
+        "--out",
+        &p("small"),
+    ]);
+    assert!(ok, "{err}");
+    let (ok, out, err) = run(&["perception", "train", "--data", &p("small"), "--out", &p("model"), "--epochs", "1"]);
+    assert!(ok, "{err}");
+    assert!(err.contains("epoch   1/1"), "progress: {err}");
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["best_epoch"], 1);
+    for f in ["weights.bpk", "model.json", "history.csv", "training_curve.png", "checkpoints/epoch_001.bpk"] {
+        assert!(dir.path().join("model").join(f).is_file(), "{f} missing");
+    }
+    let history = std::fs::read_to_string(dir.path().join("model/history.csv")).unwrap();
+    assert_eq!(history.lines().count(), 2, "{history}");
+    // Refuses to overwrite a model, names bad arguments.
+    let (ok, _, err) = run(&["perception", "train", "--data", &p("small"), "--out", &p("model")]);
+    assert!(!ok && err.contains("not empty"), "{err}");
+    let (ok, _, err) = run(&["perception", "train", "--data", &p("small"), "--out", &p("m2"), "--arch", "huge"]);
+    assert!(!ok && err.contains("--arch"), "{err}");
+    let (ok, _, err) = run(&["perception", "eval", "--data", &p("small"), "--model", &p("model"), "--split", "nope"]);
+    assert!(!ok && err.contains("--split"), "{err}");
+    let (ok, _, err) = run(&["perception", "eval", "--data", &p("small"), "--model", &p("cohort")]);
+    assert!(!ok && err.contains("model.json"), "{err}");
+
+    let (ok, out, err) = run(&["perception", "eval", "--data", &p("small"), "--model", &p("model"), "--split", "val"]);
+    assert!(ok, "{err}");
+    let e: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for k in ["dice", "iou", "n", "false_detection_rate", "hardest_tenth", "by_condition"] {
+        assert!(!e[k].is_null(), "{k} missing in {e}");
+    }
+
+    // The shipped model on 256×256 frames of patients it never saw.
+    let (ok, _, err) = run(&[
+        "perception",
+        "dataset",
+        "--cohort",
+        &p("cohort"),
+        "--frames-per-patient",
+        "8",
+        "--seed",
+        "99",
+        "--out",
+        &p("full"),
+    ]);
+    assert!(ok, "{err}");
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../services/perception/models/aorta-unet")
+        .display()
+        .to_string();
+    let (ok, out, err) = run(&["perception", "eval", "--data", &p("full"), "--model", &shipped, "--split", "train"]);
+    assert!(ok, "{err}");
+    let e: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(e["n"].as_u64().unwrap() >= 15, "{e}");
+    assert!(e["dice"].as_f64().unwrap() > 0.85 && e["iou"].as_f64().unwrap() > 0.78, "{e}");
+
+    // Infer one frame: JSON AortaMeasurement, the mask and the preview.
+    let manifest = std::fs::read_to_string(dir.path().join("full/manifest.csv")).unwrap();
+    let row: Vec<&str> = manifest.lines().skip(1).find(|l| l.contains(",on,1,")).unwrap().split(',').collect();
+    let (frame, truth_mm, mm_per_px) = (dir.path().join("full").join(row[2]), row[6], row[16]);
+    let (ok, out, err) = run(&[
+        "perception",
+        "infer",
+        "--image",
+        &frame.display().to_string(),
+        "--model",
+        &shipped,
+        "--mm-per-px",
+        mm_per_px,
+        "--out",
+        &p("mask.png"),
+        "--preview",
+        &p("preview.jpg"),
+    ]);
+    assert!(ok, "{err}");
+    let m: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(m["detected"], true, "{m}");
+    let truth: f64 = truth_mm.parse().unwrap();
+    assert!((m["diameter_minor_mm"].as_f64().unwrap() - truth).abs() < 3.0, "{m} vs {truth}");
+    for k in ["center_px", "offset_mm", "diameter_mm", "confidence", "latency_ms"] {
+        assert!(!m[k].is_null(), "{k} missing in {m}");
+    }
+    let (g_ok, g, _) = geometry(&dir.path().join("mask.png"));
+    assert!(g_ok && g["area_px"].as_u64().unwrap() > 50, "{g}");
+    assert_eq!(&std::fs::read(dir.path().join("preview.jpg")).unwrap()[..2], &[0xFF, 0xD8]);
+    let (ok, _, err) = run(&["perception", "infer", "--image", &p("cohort"), "--model", &shipped]);
+    assert!(!ok && err.contains("--image"), "{err}");
+}

@@ -29,6 +29,9 @@ pub enum BenchCommand {
     Robot(crate::robot::RobotBenchArgs),
     /// One-way latency of a 512×512 ultrasound frame: iceoryx2 shared memory vs zenoh.
     Frames(FramesArgs),
+    /// Segmentation latency and frames/s at 256×256 (batch 1), the whole measurement, the
+    /// running service end to end (frame stamp → perception/aorta), frame transports.
+    Perception(crate::perception::PerceptionBenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -148,7 +151,13 @@ async fn zenoh_frames(topology: &'static str, frames: usize) -> anyhow::Result<V
 }
 
 fn frames_bench(args: FramesArgs) -> anyhow::Result<ExitCode> {
-    let n = args.frames.max(10);
+    println!("{}", serde_json::to_string_pretty(&frames_report(args.frames)?)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One-way latency of 512×512 frames over iceoryx2, zenoh peer and zenoh via a router (JSON).
+pub fn frames_report(frames: usize) -> anyhow::Result<serde_json::Value> {
+    let n = frames.max(10);
     eprintln!("bench frames: iceoryx2 shared memory …");
     let shm = one_way("iceoryx2 shared memory (zero-copy)", shm_frames(n)?);
     aorta_runtime::init_logging("warn,zenoh=error");
@@ -158,14 +167,12 @@ fn frames_bench(args: FramesArgs) -> anyhow::Result<ExitCode> {
     eprintln!("bench frames: zenoh via the router …");
     let routed = one_way("zenoh client → router → client, tcp/127.0.0.1", rt.block_on(zenoh_frames("router", n))?);
     let ratio = peer.median_us / shm.median_us;
-    let report = serde_json::json!({
+    Ok(serde_json::json!({
         "benchmark": "frames",
         "frame": "512×512 8-bit (262 144 B), 100 frames/s, one-way publish → receive",
         "results": [shm, peer, routed],
         "zenoh_peer_over_shm_median": ratio,
-    });
-    println!("{}", serde_json::to_string_pretty(&report)?);
-    Ok(ExitCode::SUCCESS)
+    }))
 }
 
 #[derive(clap::Args)]
@@ -288,6 +295,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Transport(args) => args,
         BenchCommand::Robot(args) => return crate::robot::bench(args),
         BenchCommand::Frames(args) => return frames_bench(args),
+        BenchCommand::Perception(args) => return crate::perception::bench(args),
         BenchCommand::Sim(args) => {
             let report = sim_bench(args)?;
             println!("{}", serde_json::to_string_pretty(&report)?);

@@ -63,6 +63,18 @@ pub struct EvalArgs {
     /// Split to evaluate.
     #[arg(long, default_value = "test")]
     split: String,
+    /// Post-processing: smallest detected area, mm² (tune on `--split val`).
+    #[arg(long, default_value_t = aorta_perception::segment::PostSettings::default().min_area_mm2)]
+    min_area_mm2: f64,
+    /// Post-processing: smallest mean probability of a detection (tune on `--split val`).
+    #[arg(long, default_value_t = aorta_perception::segment::PostSettings::default().min_confidence)]
+    min_confidence: f64,
+    /// Post-processing: smallest ellipse minor/major ratio of a detection (tune on `--split val`).
+    #[arg(long, default_value_t = aorta_perception::segment::PostSettings::default().min_axis_ratio)]
+    min_axis_ratio: f64,
+    /// Inference engine: tract or burn.
+    #[arg(long, default_value = "tract")]
+    engine: String,
 }
 
 #[derive(clap::Args)]
@@ -79,6 +91,12 @@ pub struct InferArgs {
     /// Mask PNG to write (the detected component, at the frame's size).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// JPEG of the frame with the overlay (as on `us/preview`) to write.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+    /// Inference engine: tract or burn.
+    #[arg(long, default_value = "tract")]
+    engine: String,
 }
 
 #[derive(clap::Args)]
@@ -172,6 +190,15 @@ fn dataset(args: DatasetArgs) -> anyhow::Result<ExitCode> {
 
 fn empty_or_absent(dir: &std::path::Path) -> bool {
     !dir.exists() || std::fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false)
+}
+
+fn engine_by_name(name: &str) -> anyhow::Result<aorta_perception::engine::EngineKind> {
+    use aorta_perception::engine::EngineKind;
+    match name {
+        "tract" => Ok(EngineKind::Tract),
+        "burn" => Ok(EngineKind::Burn),
+        other => anyhow::bail!("--engine {other:?}: expected tract or burn"),
+    }
 }
 
 fn split_by_name(name: &str) -> anyhow::Result<aorta_perception::dataset::Split> {
@@ -269,7 +296,14 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
 fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
     use aorta_perception::segment::{PostSettings, Segmenter};
     let split = split_by_name(&args.split)?;
-    let mut seg = Segmenter::load(&args.model, PostSettings::default())?;
+    let post = PostSettings {
+        min_area_mm2: args.min_area_mm2,
+        min_confidence: args.min_confidence,
+        min_axis_ratio: args.min_axis_ratio,
+        ..Default::default()
+    };
+    post.validate().map_err(anyhow::Error::msg)?;
+    let mut seg = Segmenter::load(&args.model, post)?.with_engine(engine_by_name(&args.engine)?)?;
     let samples = aorta_perception::train::load_split(&args.data, split).context("--data")?;
     eprintln!("eval: {} {} frames", samples.len(), args.split);
     let report = aorta_perception::eval::evaluate(&mut seg, &samples)?;
@@ -279,7 +313,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
 
 fn infer(args: InferArgs) -> anyhow::Result<ExitCode> {
     use aorta_perception::segment::{PostSettings, Segmenter};
-    let mut seg = Segmenter::load(&args.model, PostSettings::default())?;
+    let mut seg = Segmenter::load(&args.model, PostSettings::default())?.with_engine(engine_by_name(&args.engine)?)?;
     let (w, h, px) = aorta_sim::image::load_png_gray(&args.image).context("--image")?;
     let start = std::time::Instant::now();
     let m = seg.measure(&px, w, h, args.mm_per_px).context("--image")?;
@@ -293,6 +327,11 @@ fn infer(args: InferArgs) -> anyhow::Result<ExitCode> {
         // Nearest-neighbour back to the frame's size.
         let mask: Vec<u8> = (0..w * h).map(|i| small[(i / w) * n / h * n + (i % w) * n / w]).collect();
         aorta_sim::image::save_png_gray(out, w, h, &mask).context("--out")?;
+    }
+    if let Some(path) = &args.preview {
+        let jpeg =
+            aorta_perception::overlay::preview(&px, w, h, args.mm_per_px, &m).jpeg(90).map_err(anyhow::Error::msg)?;
+        std::fs::write(path, jpeg).with_context(|| format!("--preview {}", path.display()))?;
     }
     let out = serde_json::json!({
         "detected": m.detected,
@@ -309,4 +348,267 @@ fn infer(args: InferArgs) -> anyhow::Result<ExitCode> {
     });
     println!("{out}");
     Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args)]
+pub struct PerceptionBenchArgs {
+    /// Model directory (default: the built-in model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Timed iterations per in-process measurement (after 10 warm-up runs).
+    #[arg(long, default_value_t = 200)]
+    iterations: usize,
+    /// Seconds of frames at 30 Hz per transport for the end-to-end run (0: skip it).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+}
+
+/// Latency statistics of a set of timings, ms.
+fn latency(name: &str, mut ms: Vec<f64>) -> serde_json::Value {
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| ms.get(((ms.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(f64::NAN);
+    let mean = ms.iter().sum::<f64>() / ms.len().max(1) as f64;
+    serde_json::json!({
+        "what": name, "n": ms.len(), "p50_ms": at(0.5), "p99_ms": at(0.99), "max_ms": ms.last(),
+        "mean_ms": mean, "frames_per_s": 1e3 / mean,
+    })
+}
+
+fn time_ms(iterations: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<Vec<f64>> {
+    for _ in 0..10 {
+        f()?;
+    }
+    let mut out = Vec::with_capacity(iterations);
+    for _ in 0..iterations.max(1) {
+        let t = std::time::Instant::now();
+        f()?;
+        out.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(out)
+}
+
+/// The example patient's aorta in a 512×512 frame: pixels and spacing.
+fn example_frame() -> anyhow::Result<(Vec<u8>, f64)> {
+    use aorta_sim::{Patient, ProbePose, ScannerSettings, Simulator};
+    let patient = Patient::from_json(aorta_robot::service::EXAMPLE_PATIENT)?;
+    let mut sim = Simulator::new(ScannerSettings::default())?;
+    let y = patient.aorta.centerline_mm[0][1] + 60.0;
+    let pose = ProbePose::from_xyz_rxyz_deg([patient.aorta_center(y)[0], y, 0.0, 0.0, 0.0, 0.0])?;
+    let frame = sim.render_patient(&patient, &pose, 8.0, 0.0);
+    Ok((frame.pixels, frame.mm_per_px))
+}
+
+pub fn bench(args: PerceptionBenchArgs) -> anyhow::Result<ExitCode> {
+    use aorta_perception::engine::{Engine, EngineKind};
+    use aorta_perception::segment::{PostSettings, Segmenter, resample_into};
+    if !(args.seconds.is_finite() && (0.0..=600.0).contains(&args.seconds)) {
+        anyhow::bail!("--seconds must be in [0, 600]");
+    }
+    let load = || match &args.model {
+        Some(m) => Segmenter::load(m, PostSettings::default()),
+        None => Segmenter::builtin(PostSettings::default()),
+    };
+    let mut seg = load()?;
+    let info = seg.info().clone();
+    let n = info.input_size;
+    let (frame, mm_per_px) = example_frame()?;
+    let mut small = vec![0f32; n * n];
+    resample_into(&frame, 512, 512, n, &mut small);
+    let mut small_u8: Vec<u8> = small.iter().map(|v| (v * 255.0).round() as u8).collect();
+    let threads = std::thread::available_parallelism().map(|t| t.get()).unwrap_or(1);
+    eprintln!("bench perception: {:?}, {n}×{n}, {threads} cores", info.unet);
+
+    let mut engines = serde_json::Map::new();
+    let mut p50 = Vec::new();
+    for kind in [EngineKind::Tract, EngineKind::Burn] {
+        let name = match kind {
+            EngineKind::Burn => "burn",
+            EngineKind::Tract => "tract",
+        };
+        eprintln!("bench perception: {name} …");
+        let engine = Engine::new(kind, seg.net(), n)?;
+        let forward = time_ms(args.iterations, || {
+            engine.logits(&small, n)?;
+            Ok(())
+        })?;
+        seg = seg.with_engine(kind)?;
+        let measure_small = time_ms(args.iterations, || {
+            small_u8[0] ^= 1;
+            seg.measure(&small_u8, n, n, mm_per_px * 512.0 / n as f64)?;
+            Ok(())
+        })?;
+        let measure_512 = time_ms(args.iterations, || {
+            seg.measure(&frame, 512, 512, mm_per_px)?;
+            Ok(())
+        })?;
+        let forward = latency(&format!("U-Net forward, batch 1, {n}×{n}"), forward);
+        p50.push((name, forward["p50_ms"].as_f64().unwrap_or(f64::NAN)));
+        engines.insert(
+            name.into(),
+            serde_json::json!({
+                "network_forward_batch1": forward,
+                "measurement_256": latency("resample + U-Net + threshold + component + circle + ellipse, 256×256 frame", measure_small),
+                "measurement_512": latency("the same from a 512×512 frame", measure_512),
+            }),
+        );
+    }
+    let faster = p50.iter().min_by(|a, b| a.1.total_cmp(&b.1)).map_or("burn", |e| e.0);
+    let m = seg.measure(&frame, 512, 512, mm_per_px)?;
+    let preview = time_ms(args.iterations.min(100), || {
+        let p = aorta_perception::overlay::preview(&frame, 512, 512, mm_per_px, &m);
+        p.jpeg(80).map_err(anyhow::Error::msg)?;
+        Ok(())
+    })?;
+    let end_to_end = if args.seconds > 0.0 {
+        eprintln!("bench perception: running service end to end ({} s per transport) …", args.seconds);
+        let rt = crate::services::runtime()?;
+        let zenoh = rt.block_on(service_latency(&args, &frame, mm_per_px, "zenoh"))?;
+        let shm = rt.block_on(service_latency(&args, &frame, mm_per_px, "shm"))?;
+        serde_json::json!([zenoh, shm])
+    } else {
+        serde_json::Value::Null
+    };
+    eprintln!("bench perception: frame transports …");
+    let transports = crate::bench::frames_report(300)?;
+    let report = serde_json::json!({
+        "benchmark": "perception",
+        "model": info.arch,
+        "unet": info.unet,
+        "mmac_per_frame": info.unet.macs(n) as f64 / 1e6,
+        "input": format!("{n}×{n}"),
+        "cores": threads,
+        "engines": {
+            "burn": "burn 0.22.1 flex (rayon + simd), multi-threaded",
+            "tract": "tract-core 0.23.10, optimised plan, one thread",
+        },
+        "by_engine": engines,
+        "faster_engine": faster,
+        "preview_jpeg_512": latency("overlay + JPEG (quality 80), 512×512", preview),
+        "service_end_to_end": end_to_end,
+        "transport_512": transports,
+        "detected": m.detected,
+        "diameter_mm": m.diameter_mm,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `aorta router` + `aorta perception` (frames from `transport`) as child processes, feeds
+/// 512×512 frames at 30 Hz and times frame stamp → `perception/aorta` received.
+async fn service_latency(
+    args: &PerceptionBenchArgs,
+    frame: &[u8],
+    mm_per_px: f64,
+    transport: &str,
+) -> anyhow::Result<serde_json::Value> {
+    use aorta_proto::{Topic, v1};
+    use std::sync::{Arc, Mutex};
+    let exe = std::env::current_exe().context("cannot find the aorta executable")?;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let cell = format!("bench{}{transport}", std::process::id());
+    let logs = tempfile::tempdir()?;
+    let spawn = |args: &[&str], name: &str| -> anyhow::Result<std::process::Child> {
+        let log = std::fs::File::create(logs.path().join(format!("{name}.log")))?;
+        Ok(std::process::Command::new(&exe)
+            .args(args)
+            .stdin(std::process::Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()?)
+    };
+    let frames_arg = format!("service.frames={transport}");
+    let mut children = vec![spawn(&["router", "--listen", &endpoint, "--cell", &cell], "router")?];
+    let mut perception = vec!["perception", "--connect", &endpoint, "--cell", &cell, "--set", &frames_arg];
+    let model_arg;
+    if let Some(m) = &args.model {
+        model_arg = format!("service.model={}", m.display());
+        perception.extend(["--set", &model_arg]);
+    }
+    children.push(spawn(&perception, "perception")?);
+    let result = async {
+        let mut config = aorta_runtime::NodeConfig { cell: cell.clone(), ..Default::default() };
+        config.zenoh.connect = vec![endpoint.clone()];
+        let node = aorta_runtime::Node::start("bench", &config, aorta_runtime::Shutdown::new()).await?;
+        let received: Arc<Mutex<Vec<(u64, u64, f64)>>> = Arc::default();
+        let r = received.clone();
+        let _sub = node
+            .subscribe(Topic::AortaMeasurement, move |m: v1::AortaMeasurement| {
+                let stamp = m.header.map_or(0, |h| h.stamp_ns);
+                if let Ok(mut v) = r.lock() {
+                    v.push((stamp, aorta_runtime::now_ns(), m.latency_ms));
+                }
+            })
+            .await?;
+        let publisher = node.publisher::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
+        let shm = if transport == "shm" {
+            Some(aorta_runtime::shm::FramePublisher::new(&node.keys().clone())?)
+        } else {
+            None
+        };
+        let mut seq = 0u64;
+        let send = async |seq: u64| -> anyhow::Result<()> {
+            let stamp_ns = aorta_runtime::now_ns();
+            match &shm {
+                Some(p) => {
+                    let h = aorta_runtime::shm::FrameHeader {
+                        stamp_ns,
+                        seq,
+                        width: 512,
+                        height: 512,
+                        mm_per_px,
+                        ..Default::default()
+                    };
+                    p.send(&h, frame)?;
+                }
+                None => {
+                    let mut f = aorta_proto::samples::ultrasound_frame(512, 512);
+                    f.header = Some(v1::Header { stamp_ns, seq, frame_id: "image".into() });
+                    f.mm_per_px = mm_per_px;
+                    f.pixels = frame.to_vec();
+                    publisher.put(&f).await?;
+                }
+            }
+            Ok(())
+        };
+        // Until the service answers (model load, connection), then the timed run.
+        let start = std::time::Instant::now();
+        while received.lock().map(|v| v.is_empty()).unwrap_or(true) {
+            if start.elapsed() > std::time::Duration::from_secs(60) {
+                anyhow::bail!("perception ({transport}) did not answer within 60 s; logs in {}", logs.path().display());
+            }
+            seq += 1;
+            send(seq).await?;
+            tokio::time::sleep(std::time::Duration::from_millis(33)).await;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        if let Ok(mut v) = received.lock() {
+            v.clear();
+        }
+        let mut tick = tokio::time::interval(std::time::Duration::from_secs_f64(1.0 / 30.0));
+        // A scanner that falls behind drops frames; it never sends a burst to catch up.
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let frames = (args.seconds * 30.0).round() as u64;
+        for _ in 0..frames {
+            tick.tick().await;
+            seq += 1;
+            send(seq).await?;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        let got = received.lock().map(|v| v.clone()).unwrap_or_default();
+        node.close().await;
+        let ms: Vec<f64> = got.iter().map(|(s, r, _)| r.saturating_sub(*s) as f64 / 1e6).collect();
+        let inside: Vec<f64> = got.iter().map(|g| g.2).collect();
+        let mut stats = latency(&format!("frame stamp → perception/aorta received, frames via {transport}"), ms);
+        stats["in_service"] = latency("frame stamp → measured (AortaMeasurement.latency_ms)", inside);
+        stats["frames_sent"] = frames.into();
+        stats["measurements"] = got.len().into();
+        Ok(stats)
+    }
+    .await;
+    for c in &mut children {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    result
 }

@@ -4,6 +4,7 @@
 //! * [`augment`] — training augmentation (brightness/contrast, flip, scale, rotation).
 //! * [`model`] — the compact U-Net, BCE + Dice loss, Dice/IoU (burn, `flex` CPU backend).
 //! * [`train`] — the training loop, checkpoints, history and training curve.
+//! * [`engine`] — the same weights on burn or tract (chosen by `aorta bench perception`).
 //! * [`segment`] — inference from a model directory and the measurement of a frame.
 //! * [`eval`] — Dice / IoU / false detections on held-out patients.
 //! * [`geometry`] — largest connected component, exact minimum enclosing circle (Welzl),
@@ -14,6 +15,7 @@
 
 pub mod augment;
 pub mod dataset;
+pub mod engine;
 pub mod eval;
 pub mod geometry;
 pub mod model;

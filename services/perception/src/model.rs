@@ -96,8 +96,8 @@ impl UNetConfig {
 /// Two 3×3 convolutions, each followed by ReLU.
 #[derive(Module, Debug)]
 pub struct ConvBlock {
-    conv1: Conv2d,
-    conv2: Conv2d,
+    pub(crate) conv1: Conv2d,
+    pub(crate) conv2: Conv2d,
 }
 
 impl ConvBlock {
@@ -116,13 +116,13 @@ impl ConvBlock {
 /// convolution to f² logit channels and a depth-to-space head.
 #[derive(Module, Debug)]
 pub struct UNet {
-    encoder: Vec<ConvBlock>,
-    bottleneck: ConvBlock,
-    decoder: Vec<ConvBlock>,
-    head: Conv2d,
+    pub(crate) encoder: Vec<ConvBlock>,
+    pub(crate) bottleneck: ConvBlock,
+    pub(crate) decoder: Vec<ConvBlock>,
+    pub(crate) head: Conv2d,
     pool: MaxPool2d,
     up: Interpolate2d,
-    stem_factor: usize,
+    pub(crate) stem_factor: usize,
 }
 
 impl UNet {

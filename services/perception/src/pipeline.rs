@@ -6,7 +6,7 @@
 use aorta_proto::v1;
 
 use crate::overlay;
-use crate::segment::{PerceptionError, Segmenter};
+use crate::segment::{Measurement, PerceptionError, Segmenter};
 
 /// Settings of the pipeline.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -59,8 +59,9 @@ pub struct FrameIn<'a> {
 pub struct Output {
     /// The measurement (published for every processed frame).
     pub measurement: v1::AortaMeasurement,
-    /// The preview, when due.
-    pub preview: Option<v1::UltrasoundPreview>,
+    /// A preview is due: render it with [`Pipeline::preview`] after publishing the measurement
+    /// (the JPEG takes a few ms that the measurement should not wait for).
+    pub preview_due: bool,
 }
 
 /// Counters of the pipeline.
@@ -80,16 +81,24 @@ pub struct PipelineCounters {
 pub struct Pipeline {
     segmenter: Segmenter,
     settings: PipelineSettings,
-    last_preview_ns: Option<u64>,
+    next_preview_ns: Option<u64>,
     seq: u64,
     counters: PipelineCounters,
+    last: Option<(Measurement, Option<v1::Header>)>,
 }
 
 impl Pipeline {
     /// A pipeline around a loaded segmenter.
     pub fn new(segmenter: Segmenter, settings: PipelineSettings) -> Result<Pipeline, PerceptionError> {
         settings.validate().map_err(PerceptionError::Frame)?;
-        Ok(Pipeline { segmenter, settings, last_preview_ns: None, seq: 0, counters: PipelineCounters::default() })
+        Ok(Pipeline {
+            segmenter,
+            settings,
+            next_preview_ns: None,
+            seq: 0,
+            counters: PipelineCounters::default(),
+            last: None,
+        })
     }
 
     /// The counters so far.
@@ -115,7 +124,7 @@ impl Pipeline {
         let point = |p: [f64; 2]| Some(v1::Point2 { x: p[0], y: p[1] });
         let latency_ms = done_ns.saturating_sub(frame.stamp_ns) as f64 / 1e6;
         let measurement = v1::AortaMeasurement {
-            header: Some(header.clone()),
+            header: Some(header),
             frame_seq: frame.seq,
             detected: m.detected,
             center_px: point(m.center_px),
@@ -128,24 +137,36 @@ impl Pipeline {
             confidence: m.confidence.clamp(0.0, 1.0),
             latency_ms: latency_ms.min(60_000.0),
         };
+        // Previews on a fixed grid of the interval, with a tenth of it as slack: frames at 30 Hz
+        // land just before or after each 100 ms mark, and without slack every fourth frame
+        // (7.5 Hz) would be the first one past it.
         let interval_ns = (self.settings.preview_interval_ms * 1e6) as u64;
-        let due = self.last_preview_ns.is_none_or(|t| done_ns.saturating_sub(t) >= interval_ns);
-        let preview = if due {
-            let picture = overlay::preview(frame.pixels, frame.width, frame.height, frame.mm_per_px, &m);
-            let jpeg = picture.jpeg(self.settings.preview_quality).map_err(PerceptionError::Frame)?;
-            self.last_preview_ns = Some(done_ns);
-            self.counters.previews += 1;
-            Some(v1::UltrasoundPreview {
-                header: Some(header),
-                frame_seq: frame.seq,
-                width: frame.width as u32,
-                height: frame.height as u32,
-                jpeg,
-            })
-        } else {
-            None
-        };
-        Ok(Output { measurement, preview })
+        let preview_due = self.next_preview_ns.is_none_or(|t| done_ns + interval_ns / 10 >= t);
+        if preview_due {
+            // Fell behind (no frames for a while): restart the grid from now.
+            let next = match self.next_preview_ns {
+                Some(t) if done_ns <= t + interval_ns => t + interval_ns,
+                _ => done_ns + interval_ns,
+            };
+            self.next_preview_ns = Some(next);
+        }
+        self.last = Some((m, measurement.header.clone()));
+        Ok(Output { measurement, preview_due })
+    }
+
+    /// The preview of `frame` (the one last given to [`Pipeline::process`]) with its overlay.
+    pub fn preview(&mut self, frame: &FrameIn) -> Result<v1::UltrasoundPreview, PerceptionError> {
+        let (m, header) = self.last.clone().ok_or_else(|| PerceptionError::Frame("no frame measured yet".into()))?;
+        let picture = overlay::preview(frame.pixels, frame.width, frame.height, frame.mm_per_px, &m);
+        let jpeg = picture.jpeg(self.settings.preview_quality).map_err(PerceptionError::Frame)?;
+        self.counters.previews += 1;
+        Ok(v1::UltrasoundPreview {
+            header,
+            frame_seq: frame.seq,
+            width: frame.width as u32,
+            height: frame.height as u32,
+            jpeg,
+        })
     }
 }
 
@@ -171,8 +192,8 @@ mod tests {
             out.measurement.validate().unwrap();
             assert_eq!(out.measurement.frame_seq, k);
             assert!((out.measurement.latency_ms - 5.0).abs() < 1e-9);
-            if let Some(pv) = out.preview {
-                pv.validate().unwrap();
+            if out.preview_due {
+                p.preview(&f).unwrap().validate().unwrap();
                 previews += 1;
             }
         }

@@ -11,7 +11,9 @@ use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 use burn::store::ModuleRecord;
-use burn::tensor::{Device, Tensor, TensorData, activation};
+use burn::tensor::Device;
+
+use crate::engine::{Engine, EngineKind};
 
 use crate::geometry::{self, GeometryError};
 use crate::model::{UNet, UNetConfig};
@@ -23,10 +25,10 @@ pub const WEIGHTS_FILE: &str = "weights.bpk";
 /// File name of the description in a model directory.
 pub const INFO_FILE: &str = "model.json";
 
-/// `models/aorta-unet/model.json`, built in.
-const BUILTIN_INFO: &str = include_str!("../../../models/aorta-unet/model.json");
-/// `models/aorta-unet/weights.bpk`, built in.
-const BUILTIN_WEIGHTS: &[u8] = include_bytes!("../../../models/aorta-unet/weights.bpk");
+/// `services/perception/models/aorta-unet/model.json`, built in.
+const BUILTIN_INFO: &str = include_str!("../models/aorta-unet/model.json");
+/// `services/perception/models/aorta-unet/weights.bpk`, built in.
+const BUILTIN_WEIGHTS: &[u8] = include_bytes!("../models/aorta-unet/weights.bpk");
 
 /// Errors of inference.
 #[derive(Debug, thiserror::Error)]
@@ -70,11 +72,18 @@ pub struct PostSettings {
     pub threshold: f32,
     /// Smallest component area that counts as a detection, mm² (a 10 mm aorta is ≈ 80 mm²).
     pub min_area_mm2: f64,
+    /// Smallest mean probability over the component that counts as a detection.
+    pub min_confidence: f64,
+    /// Smallest ellipse minor/major ratio that counts as a detection (0: off). An aorta cut up
+    /// to 40° off transverse is ≥ 0.75, but aortas clipped by the sector's edge are flatter:
+    /// 0.6 removed the one validation false detection (an IVC at the edge) and lowered the
+    /// validation Dice from 0.957 to 0.926 through missed clipped aortas, so it is off.
+    pub min_axis_ratio: f64,
 }
 
 impl Default for PostSettings {
     fn default() -> Self {
-        Self { threshold: 0.5, min_area_mm2: 20.0 }
+        Self { threshold: 0.5, min_area_mm2: 20.0, min_confidence: 0.5, min_axis_ratio: 0.0 }
     }
 }
 
@@ -86,6 +95,12 @@ impl PostSettings {
         }
         if !(self.min_area_mm2.is_finite() && self.min_area_mm2 >= 0.0) {
             return Err(format!("min_area_mm2 {} must be ≥ 0", self.min_area_mm2));
+        }
+        if !(0.0..=1.0).contains(&self.min_confidence) {
+            return Err(format!("min_confidence {} outside [0, 1]", self.min_confidence));
+        }
+        if !(0.0..=1.0).contains(&self.min_axis_ratio) {
+            return Err(format!("min_axis_ratio {} outside [0, 1]", self.min_axis_ratio));
         }
         Ok(())
     }
@@ -119,11 +134,11 @@ pub struct Measurement {
 /// A loaded network with its input buffers, reused frame after frame.
 pub struct Segmenter {
     net: UNet,
+    engine: Engine,
     info: ModelInfo,
-    device: Device,
     post: PostSettings,
     input: Vec<f32>,
-    probabilities: Vec<f32>,
+    logits: Vec<f32>,
     mask: Vec<u8>,
     component: Vec<usize>,
 }
@@ -139,9 +154,9 @@ impl Segmenter {
         Segmenter::from_parts(&text, weights, &info_path, &weights_path, post)
     }
 
-    /// The model shipped in the repository (`models/aorta-unet`), built into the binary.
+    /// The model shipped in the repository (`services/perception/models/aorta-unet`), built into the binary.
     pub fn builtin(post: PostSettings) -> Result<Segmenter, PerceptionError> {
-        let dir = Path::new("models/aorta-unet (built in)");
+        let dir = Path::new("services/perception/models/aorta-unet (built in)");
         Segmenter::from_parts(
             BUILTIN_INFO,
             BUILTIN_WEIGHTS.to_vec(),
@@ -190,16 +205,23 @@ impl Segmenter {
     pub fn new(net: UNet, info: ModelInfo, device: Device, post: PostSettings) -> Result<Segmenter, PerceptionError> {
         post.validate().map_err(PerceptionError::Frame)?;
         let n = info.input_size * info.input_size;
+        let engine = Engine::Burn(Box::new(net.clone()), device);
         Ok(Segmenter {
             net,
+            engine,
             info,
-            device,
             post,
             input: vec![0.0; n],
-            probabilities: vec![0.0; n],
+            logits: vec![0.0; n],
             mask: vec![0; n],
             component: Vec::new(),
         })
+    }
+
+    /// Runs the network on `kind` from now on (the weights stay the same).
+    pub fn with_engine(mut self, kind: EngineKind) -> Result<Segmenter, PerceptionError> {
+        self.engine = Engine::new(kind, &self.net, self.info.input_size)?;
+        Ok(self)
     }
 
     /// The model's description.
@@ -212,23 +234,18 @@ impl Segmenter {
         &self.net
     }
 
-    /// Aorta probabilities at the network resolution for a `width`×`height` frame (resampled
-    /// bilinearly to the input size).
-    pub fn probabilities(&mut self, pixels: &[u8], width: usize, height: usize) -> Result<&[f32], PerceptionError> {
+    /// Aorta logits (log-odds) at the network resolution for a `width`×`height` frame
+    /// (resampled bilinearly to the input size).
+    pub fn logits(&mut self, pixels: &[u8], width: usize, height: usize) -> Result<&[f32], PerceptionError> {
         check_frame(pixels, width, height)?;
         let n = self.info.input_size;
         resample_into(pixels, width, height, n, &mut self.input);
-        let x = Tensor::<4>::from_data(TensorData::new(self.input.clone(), [1, 1, n, n]), &self.device);
-        let p = activation::sigmoid(self.net.forward(x));
-        let values: Vec<f32> = p
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| PerceptionError::Frame(format!("network output unreadable: {e:?}")))?;
-        if values.len() != n * n || values.iter().any(|v| !v.is_finite()) {
-            return Err(PerceptionError::Frame("network output is not a finite probability map".into()));
+        let logits = self.engine.logits(&self.input, n)?;
+        if logits.len() != n * n || logits.iter().any(|v| v.is_nan()) {
+            return Err(PerceptionError::Frame("network output is not a finite logit map".into()));
         }
-        self.probabilities.copy_from_slice(&values);
-        Ok(&self.probabilities)
+        self.logits.copy_from_slice(&logits);
+        Ok(&self.logits)
     }
 
     /// Segments and measures one frame of spacing `mm_per_px`.
@@ -242,10 +259,14 @@ impl Segmenter {
         if !(mm_per_px.is_finite() && mm_per_px > 0.0 && mm_per_px < 10.0) {
             return Err(PerceptionError::Frame(format!("mm_per_px {mm_per_px} is not a spacing in (0, 10) mm")));
         }
-        self.probabilities(pixels, width, height)?;
+        self.logits(pixels, width, height)?;
         let n = self.info.input_size;
-        for (m, p) in self.mask.iter_mut().zip(&self.probabilities) {
-            *m = if *p >= self.post.threshold { 255 } else { 0 };
+        // p ≥ t ⇔ z ≥ ln(t / (1 − t)); σ is evaluated only over the detected component (65 k
+        // exponentials a frame cost 8 ms here).
+        let t = f64::from(self.post.threshold);
+        let z_threshold = (t / (1.0 - t)).ln() as f32;
+        for (m, z) in self.mask.iter_mut().zip(&self.logits) {
+            *m = if *z >= z_threshold { 255 } else { 0 };
         }
         self.component.clear();
         let region = geometry::largest_component(&self.mask, n, n, 128)?;
@@ -258,10 +279,17 @@ impl Segmenter {
         let Some(mec) = geometry::min_enclosing_circle(&geometry::edge_pixel_centres(&region, n, n)) else {
             return Ok(m);
         };
-        if area_px * mm_per_px * mm_per_px < self.post.min_area_mm2 {
+        let sigmoid = |z: f32| 1.0 / (1.0 + (-f64::from(z)).exp());
+        let confidence = region.iter().map(|&i| sigmoid(self.logits[i])).sum::<f64>() / region.len() as f64;
+        if area_px * mm_per_px * mm_per_px < self.post.min_area_mm2 || confidence < self.post.min_confidence {
+            return Ok(m);
+        }
+        let ellipse = geometry::fit_ellipse(&boundary).ok();
+        if ellipse.is_some_and(|e| e.minor < self.post.min_axis_ratio * e.major) {
             return Ok(m);
         }
         m.detected = true;
+        m.confidence = confidence;
         m.center_px = [to_frame(mec.cx), to_frame(mec.cy)];
         m.center_mm = [m.center_px[0] * mm_per_px, m.center_px[1] * mm_per_px];
         let centre = [(width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0];
@@ -269,7 +297,7 @@ impl Segmenter {
         // A pixel covers ±½ px around its centre, so the circle through the outermost centres
         // under-reads the diameter by one pixel.
         m.diameter_mm = (2.0 * mec.r + 1.0) * scale * mm_per_px;
-        if let Ok(e) = geometry::fit_ellipse(&boundary) {
+        if let Some(e) = ellipse {
             m.ellipse_major_mm = e.major * scale * mm_per_px;
             m.diameter_minor_mm = e.minor * scale * mm_per_px;
             m.ellipse_angle_rad = e.angle_deg.to_radians();
@@ -277,7 +305,6 @@ impl Segmenter {
             m.diameter_minor_mm = m.diameter_mm;
             m.ellipse_major_mm = m.diameter_mm;
         }
-        m.confidence = region.iter().map(|&i| f64::from(self.probabilities[i])).sum::<f64>() / region.len() as f64;
         self.component = region;
         Ok(m)
     }

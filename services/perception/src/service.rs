@@ -18,6 +18,7 @@ use aorta_runtime::shm::FrameSubscriber;
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
 use tokio::sync::mpsc;
 
+use crate::engine::EngineKind;
 use crate::pipeline::{FrameIn, Output, Pipeline, PipelineSettings};
 use crate::segment::{PostSettings, Segmenter};
 
@@ -39,10 +40,12 @@ pub enum FrameSource {
 #[serde(deny_unknown_fields, default)]
 pub struct Settings {
     /// Model directory (`weights.bpk` + `model.json`); empty: the model built into the binary
-    /// (`models/aorta-unet`).
+    /// (`services/perception/models/aorta-unet`).
     pub model: String,
     /// `zenoh` or `shm`.
     pub frames: FrameSource,
+    /// Inference engine for the weights: `tract` or `burn` (measured by `aorta bench perception`).
+    pub engine: EngineKind,
     /// How often to retry a model that failed to load, s.
     pub model_retry_s: f64,
     /// Threshold and minimum detected area.
@@ -56,6 +59,7 @@ impl Default for Settings {
         Self {
             model: String::new(),
             frames: FrameSource::Zenoh,
+            engine: EngineKind::default(),
             model_retry_s: 5.0,
             post: PostSettings::default(),
             pipeline: PipelineSettings::default(),
@@ -74,11 +78,12 @@ impl Settings {
     }
 
     fn load_model(&self) -> Result<Segmenter, crate::segment::PerceptionError> {
-        if self.model.is_empty() {
-            Segmenter::builtin(self.post)
+        let segmenter = if self.model.is_empty() {
+            Segmenter::builtin(self.post)?
         } else {
-            Segmenter::load(&PathBuf::from(&self.model), self.post)
-        }
+            Segmenter::load(&PathBuf::from(&self.model), self.post)?
+        };
+        segmenter.with_engine(self.engine)
     }
 }
 
@@ -87,6 +92,12 @@ impl Settings {
 struct LatestFrame {
     slot: Mutex<Option<v1::UltrasoundFrame>>,
     ready: Condvar,
+}
+
+/// What the worker hands to the async side to publish.
+enum Outbound {
+    Measurement(v1::AortaMeasurement),
+    Preview(v1::UltrasoundPreview),
 }
 
 /// Counters of the worker, logged every 10 s.
@@ -132,7 +143,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
 
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(Mutex::new(WorkerCounters::default()));
-    let (out_tx, mut out_rx) = mpsc::channel::<Output>(4);
+    let (out_tx, mut out_rx) = mpsc::channel::<Outbound>(8);
     let worker = {
         let (stop, counters, keys, s) = (stop.clone(), counters.clone(), config.keys(), s.clone());
         std::thread::Builder::new()
@@ -140,7 +151,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
             .spawn(move || worker(s, keys, latest, superseded, stop, counters, out_tx))
             .map_err(|e| RuntimeError::Zenoh(format!("cannot start the worker thread: {e}")))?
     };
-    tracing::info!(frames = ?s.frames, model = %if s.model.is_empty() { "built-in" } else { &s.model }, "perception ready");
+    tracing::info!(frames = ?s.frames, engine = ?s.engine, model = %if s.model.is_empty() { "built-in" } else { &s.model }, "perception ready");
 
     let mut report = tokio::time::interval(Duration::from_secs(10));
     report.tick().await;
@@ -148,13 +159,12 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         tokio::select! {
             _ = shutdown.wait() => break,
             Some(out) = out_rx.recv() => {
-                if let Err(e) = measurement_pub.put(&out.measurement).await {
-                    tracing::warn!("perception/aorta publish failed: {e}");
-                }
-                if let Some(p) = &out.preview
-                    && let Err(e) = preview_pub.put(p).await
-                {
-                    tracing::warn!("us/preview publish failed: {e}");
+                let sent = match &out {
+                    Outbound::Measurement(m) => measurement_pub.put(m).await,
+                    Outbound::Preview(p) => preview_pub.put(p).await,
+                };
+                if let Err(e) = sent {
+                    tracing::warn!("publish failed: {e}");
                 }
             }
             _ = report.tick() => {
@@ -184,7 +194,7 @@ fn worker(
     superseded: Arc<std::sync::atomic::AtomicU64>,
     stop: Arc<AtomicBool>,
     counters: Arc<Mutex<WorkerCounters>>,
-    out: mpsc::Sender<Output>,
+    out: mpsc::Sender<Outbound>,
 ) {
     let bump = |f: &dyn Fn(&mut WorkerCounters)| {
         if let Ok(mut c) = counters.lock() {
@@ -263,14 +273,24 @@ fn worker(
             pixels: &frame.pixels,
         };
         match p.process(&input, &mut aorta_runtime::now_ns) {
-            Ok(o) => {
-                let detected = o.measurement.detected;
+            Ok(Output { measurement, preview_due }) => {
+                let detected = measurement.detected;
                 bump(&|c| {
                     c.processed += 1;
                     c.detected += u64::from(detected);
                 });
-                if out.try_send(o).is_err() {
+                if out.try_send(Outbound::Measurement(measurement)).is_err() {
                     bump(&|c| c.dropped_outputs += 1);
+                }
+                if preview_due {
+                    match p.preview(&input) {
+                        Ok(pv) => {
+                            if out.try_send(Outbound::Preview(pv)).is_err() {
+                                bump(&|c| c.dropped_outputs += 1);
+                            }
+                        }
+                        Err(e) => tracing::warn!("preview failed: {e}"),
+                    }
                 }
             }
             Err(e) => {
