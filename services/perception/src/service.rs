@@ -327,3 +327,22 @@ fn newest_shm(sub: &FrameSubscriber) -> Result<(Option<v1::UltrasoundFrame>, u64
     })?;
     Ok((newest, n.saturating_sub(1) as u64))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_defaults_pass_and_bad_values_name_their_key() {
+        assert!(Settings::default().check().is_ok());
+        let bad = |s: Settings| s.check().unwrap_err();
+        assert!(bad(Settings { model_retry_s: 0.0, ..Settings::default() }).contains("service.model_retry_s"));
+        let post = PostSettings { threshold: f32::NAN, ..PostSettings::default() };
+        assert!(bad(Settings { post, ..Settings::default() }).contains("service.post"));
+        let pipeline = PipelineSettings { preview_interval_ms: 1.0, ..PipelineSettings::default() };
+        assert!(bad(Settings { pipeline, ..Settings::default() }).contains("service.pipeline"));
+        let parsed: Settings = toml::from_str("frames = \"shm\"\nengine = \"burn\"").unwrap();
+        assert_eq!((parsed.frames, parsed.engine), (FrameSource::Shm, EngineKind::Burn));
+        assert!(toml::from_str::<Settings>("frame = \"shm\"").is_err());
+    }
+}
