@@ -64,14 +64,8 @@ fn zenoh_frames_are_measured_previews_come_at_10_hz_and_bad_frames_are_survived(
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let (site, cell) = ("it", "perc-zenoh");
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     let _router = router(port, site, cell, dir.path());
-    let mut perception = Proc::spawn(
-        AORTA,
-        &["perception", "--connect", &endpoint, "--site", site, "--cell", cell],
-        dir.path(),
-        "perception",
-    );
+    let mut perception = service("perception", port, site, cell, &[], dir.path());
     let (pixels, mm_per_px, truth) = frame_over_the_aorta();
     rt().block_on(async {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
@@ -148,30 +142,11 @@ fn shared_memory_frames_are_measured_and_a_missing_model_recovers_when_it_appear
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let (site, cell) = ("it", &*format!("perc-shm-{}", std::process::id()));
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     let _router = router(port, site, cell, dir.path());
     let model_dir = dir.path().join("model");
     let model_arg = format!("service.model={}", model_dir.display());
-    let mut perception = Proc::spawn(
-        AORTA,
-        &[
-            "perception",
-            "--connect",
-            &endpoint,
-            "--site",
-            site,
-            "--cell",
-            cell,
-            "--set",
-            "service.frames=shm",
-            "--set",
-            &model_arg,
-            "--set",
-            "service.model_retry_s=0.5",
-        ],
-        dir.path(),
-        "perception",
-    );
+    let extra = ["--set", "service.frames=shm", "--set", &model_arg, "--set", "service.model_retry_s=0.5"];
+    let mut perception = service("perception", port, site, cell, &extra, dir.path());
     let (pixels, mm_per_px, truth) = frame_over_the_aorta();
     let keys = aorta_proto::KeySpace::new(site, cell).unwrap();
     rt().block_on(async {

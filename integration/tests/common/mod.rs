@@ -76,6 +76,14 @@ pub fn router(port: u16, site: &str, cell: &str, dir: &Path) -> Proc {
     Proc::spawn(AORTA, &["router", "--listen", &listen, "--site", site, "--cell", cell], dir, &format!("router-{port}"))
 }
 
+/// `aorta <service>` connected to the router on `port`, in `site`/`cell`, with `extra` flags.
+pub fn service(name: &str, port: u16, site: &str, cell: &str, extra: &[&str], dir: &Path) -> Proc {
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut args = vec![name, "--connect", &endpoint, "--site", site, "--cell", cell];
+    args.extend_from_slice(extra);
+    Proc::spawn(AORTA, &args, dir, name)
+}
+
 pub fn client_config(port: u16, site: &str, cell: &str) -> NodeConfig {
     let mut c = NodeConfig { site: site.into(), cell: cell.into(), ..Default::default() };
     c.zenoh.connect = vec![format!("tcp/127.0.0.1:{port}")];

@@ -244,7 +244,7 @@ impl Segmenter {
         if logits.len() != n * n || logits.iter().any(|v| v.is_nan()) {
             return Err(PerceptionError::Frame("network output is not a finite logit map".into()));
         }
-        self.logits.copy_from_slice(&logits);
+        self.logits = logits;
         Ok(&self.logits)
     }
 
