@@ -1,10 +1,37 @@
-//! MPC: DS-based modulation and dual-layer MPC around the closest human capsule, ISO/TS 15066 speed and separation monitoring.
+//! MPC: DS modulation around moving human capsules and the dual-layer MPC of thesis chapter 5,
+//! formulated exactly as in DESIGN §8, with ISO/TS 15066 speed and separation monitoring.
 //!
-//! **Status: skeleton.** This crate's capability lands with issue #7. Until then the
-//! service only joins the zenoh network and declares its liveliness token, so `aorta up` and
-//! `aorta status` can show the whole system; it does not do the human-aware motion controller.
+//! * [`geometry`] — capsules, closest points between their axes, `n`, `p1`, `d`, Γ.
+//! * [`modulation`] — `M = λ_t I + (λ_n − λ_t) n nᵀ` (eq. 13–18), moving and several obstacles.
+//! * [`problem`] — prediction, cost J(u), constraints, exact Jacobians by forward-mode AD ([`dual`]).
+//! * [`alm`] — layer 1, MBAL with Newton; [`sqp`] — layer 2, SQP with clarabel cones.
+//! * [`ssm`] — v_max from the protective separation distance.
+//!
+//! Decisions DESIGN §8 leaves open, written down here:
+//! * The speed constraints are second-order cones in SQP (exact) and `1 − ‖x‖²/v_max² ≥ 0` in
+//!   MBAL (smooth, same feasible set).
+//! * The Hessian is Gauss–Newton (J is a sum of squares); a regularisation of 1e-8 keeps the
+//!   subproblems strictly convex where the modulation's normal eigenvalue vanishes.
+//! * When the two capsule axes touch (ℓ = 0) the normal falls back to the direction between the
+//!   frames' origins, then +z; Γ is 0 there and M uses Γ = 1.
+//! * The obstacle's linear velocity is used at the closest point (its rotation moves only its
+//!   capsule's pose along the horizon).
+//! * A timeout never starts an iteration that the previous one's duration says cannot finish;
+//!   the best feasible iterate (lowest cost) is returned, else the least infeasible one, with a
+//!   status that says which.
+//! * The library reads no clock: solvers take a [`solver::Clock`].
 
+pub mod alm;
+#[cfg(test)]
+mod checks;
+pub mod dual;
+pub mod geometry;
+pub mod modulation;
+pub mod problem;
 pub mod service;
+pub mod solver;
+pub mod sqp;
+pub mod ssm;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #7)";
+pub const STATUS: &str = "library (solvers, modulation, SSM); service wiring pending (issue #7)";

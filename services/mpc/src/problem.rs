@@ -1,0 +1,529 @@
+//! The MPC problem of DESIGN §8: prediction model, cost J(u), the speed constraints, and their
+//! exact derivatives.
+//!
+//! Derivatives come from forward-mode AD ([`Dual`]) of one step of the prediction with respect
+//! to its state `(p_e, q_e)` and input `u_i` — the local Jacobians `A_i, B_i, C_i, D_i` — which
+//! are then chained along the horizon (condensing) into the Jacobians of every predicted
+//! velocity and position with respect to the whole input sequence.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::dual::{Dual, Scalar};
+use crate::geometry::{
+    Capsule, Quat, V3, add, capsule_contact, cross, cst3, normalised, qexp, qmul, qnormalise, scale, sub, val3,
+};
+use crate::modulation::ModulationMatrix;
+
+/// Inputs per step: `(u_v, u_ω)`.
+pub const NU: usize = 6;
+/// Predicted state per step that the inputs change: `(p_e, q_e)`.
+pub const NX: usize = 7;
+
+/// Cost weights of J(u) (DESIGN §8).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Weights {
+    /// Velocity tracking weight w_v.
+    pub w_v: f64,
+    /// Position tracking weight w_p.
+    pub w_p: f64,
+    /// Angular velocity weight w_ω (small: the thesis' eq. 20 has no rotational term).
+    pub w_w: f64,
+}
+
+impl Default for Weights {
+    fn default() -> Self {
+        Self { w_v: 1.0, w_p: 10.0, w_w: 0.01 }
+    }
+}
+
+/// Current end-effector and obstacle state (world frame, SI units, quaternions `[w,x,y,z]`).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MpcState {
+    /// EE position, m.
+    pub p_ee: [f64; 3],
+    /// EE orientation.
+    pub q_ee: [f64; 4],
+    /// EE linear velocity, m/s (does not enter the prediction, DESIGN §8).
+    pub v_ee: [f64; 3],
+    /// EE angular velocity, rad/s.
+    pub w_ee: [f64; 3],
+    /// Obstacle frame position, m.
+    pub p_obs: [f64; 3],
+    /// Obstacle orientation.
+    pub q_obs: [f64; 4],
+    /// Obstacle linear velocity, m/s (constant over the horizon).
+    pub v_obs: [f64; 3],
+    /// Obstacle angular velocity, rad/s (constant over the horizon).
+    pub w_obs: [f64; 3],
+}
+
+/// Reference trajectory: row i−1 is the reference for step i (i = 1…ph).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reference {
+    /// Linear velocity references, m/s.
+    pub v: Vec<[f64; 3]>,
+    /// Position references, m.
+    pub p: Vec<[f64; 3]>,
+    /// Angular velocity references, rad/s.
+    pub w: Vec<[f64; 3]>,
+}
+
+/// Invalid problem data; the message names the field.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ProblemError {
+    /// A field is out of range, not finite or of the wrong length.
+    #[error("invalid MPC problem: {0}")]
+    Invalid(String),
+}
+
+/// One MPC problem (DESIGN §8).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MpcProblem {
+    /// Sample time T, s.
+    pub sample_time_s: f64,
+    /// Prediction horizon ph (steps).
+    pub horizon: usize,
+    /// Speed limit v_max, m/s (output and input bound).
+    pub v_max: f64,
+    /// Cost weights.
+    pub weights: Weights,
+    /// Current state.
+    pub state: MpcState,
+    /// Robot capsule in the EE frame.
+    pub robot_capsule: Capsule,
+    /// Obstacle capsule in the obstacle frame.
+    pub obstacle_capsule: Capsule,
+    /// Reference, ph rows each.
+    pub reference: Reference,
+    /// Constrain ‖v_e,i‖ at every step, not only the first.
+    pub constrain_all_steps: bool,
+}
+
+fn finite(name: &str, v: &[f64]) -> Result<(), ProblemError> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(ProblemError::Invalid(format!("{name}[{i}] is not a finite number"))),
+        None => Ok(()),
+    }
+}
+
+impl MpcProblem {
+    /// Checks every field and normalises the quaternions.
+    pub fn validated(mut self) -> Result<Self, ProblemError> {
+        let bad = |m: String| Err(ProblemError::Invalid(m));
+        if !(self.sample_time_s.is_finite() && self.sample_time_s > 0.0 && self.sample_time_s <= 1.0) {
+            return bad(format!("T must be in (0, 1] s, got {}", self.sample_time_s));
+        }
+        if !(1..=200).contains(&self.horizon) {
+            return bad(format!("ph must be in 1..=200, got {}", self.horizon));
+        }
+        if !(self.v_max.is_finite() && self.v_max > 0.0 && self.v_max <= 2.0) {
+            return bad(format!("v_max must be in (0, 2] m/s, got {}", self.v_max));
+        }
+        let w = self.weights;
+        for (name, v) in [("weights.w_v", w.w_v), ("weights.w_p", w.w_p), ("weights.w_w", w.w_w)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} must be ≥ 0, got {v}"));
+            }
+        }
+        if w.w_w <= 0.0 {
+            return bad("weights.w_w must be > 0 (otherwise u_ω is undetermined)".into());
+        }
+        let s = &mut self.state;
+        for (name, v) in [
+            ("state.p_ee", &s.p_ee[..]),
+            ("state.v_ee", &s.v_ee[..]),
+            ("state.w_ee", &s.w_ee[..]),
+            ("state.p_obs", &s.p_obs[..]),
+            ("state.v_obs", &s.v_obs[..]),
+            ("state.w_obs", &s.w_obs[..]),
+        ] {
+            finite(name, v)?;
+        }
+        finite("state.q_ee", &s.q_ee)?;
+        finite("state.q_obs", &s.q_obs)?;
+        s.q_ee = normalised(s.q_ee).ok_or_else(|| ProblemError::Invalid("state.q_ee has zero norm".into()))?;
+        s.q_obs = normalised(s.q_obs).ok_or_else(|| ProblemError::Invalid("state.q_obs has zero norm".into()))?;
+        self.robot_capsule.validate("robot_capsule").map_err(ProblemError::Invalid)?;
+        self.obstacle_capsule.validate("obstacle_capsule").map_err(ProblemError::Invalid)?;
+        let ph = self.horizon;
+        for (name, rows) in
+            [("reference.v", &self.reference.v), ("reference.p", &self.reference.p), ("reference.w", &self.reference.w)]
+        {
+            if rows.len() != ph {
+                return bad(format!("{name} has {} rows, ph is {ph}", rows.len()));
+            }
+            for (i, r) in rows.iter().enumerate() {
+                finite(&format!("{name}[{i}]"), r)?;
+            }
+        }
+        Ok(self)
+    }
+
+    /// Number of decision variables, 6·ph.
+    pub fn n_vars(&self) -> usize {
+        NU * self.horizon
+    }
+
+    /// Steps whose output speed is constrained (indices i−1 of v_e,i).
+    pub fn output_steps(&self) -> usize {
+        if self.constrain_all_steps { self.horizon } else { 1 }
+    }
+
+    /// `u` with every `u_v,i` scaled into the input bound (warm starts, DESIGN §8).
+    pub fn clip_to_input_bound(&self, u: &mut [f64]) {
+        for i in 0..self.horizon {
+            let n = crate::geometry::norm([u[NU * i], u[NU * i + 1], u[NU * i + 2]]);
+            if n > self.v_max {
+                for k in 0..3 {
+                    u[NU * i + k] *= self.v_max / n;
+                }
+            }
+        }
+    }
+
+    /// The default initial guess: the reference velocities, clipped to the input bound.
+    pub fn reference_guess(&self) -> Vec<f64> {
+        let mut u = Vec::with_capacity(self.n_vars());
+        for i in 0..self.horizon {
+            u.extend_from_slice(&self.reference.v[i]);
+            u.extend_from_slice(&self.reference.w[i]);
+        }
+        self.clip_to_input_bound(&mut u);
+        u
+    }
+}
+
+/// The obstacle along the horizon (it does not depend on u).
+#[derive(Clone, Debug, Default)]
+struct ObstacleTrack {
+    p: Vec<[f64; 3]>,
+    q: Vec<[f64; 4]>,
+}
+
+/// One step of the prediction (DESIGN §8) from `(p, q)` with input `u`, obstacle at `(p_o, q_o)`:
+/// returns `(v_{i+1}, p_{i+1}, q_{i+1})` (ω_{i+1} = u_ω).
+#[allow(clippy::too_many_arguments)]
+fn step<S: Scalar>(
+    problem: &MpcProblem,
+    p: V3<S>,
+    q: Quat<S>,
+    u: &[S; NU],
+    p_o: [f64; 3],
+    q_o: [f64; 4],
+) -> (V3<S>, V3<S>, Quat<S>) {
+    let contact = capsule_contact(&problem.robot_capsule, p, q, &problem.obstacle_capsule, cst3(p_o), q_o.map(S::cst));
+    let m = ModulationMatrix::new(contact.normal, contact.gamma, 1.0);
+    let u_v = [u[0], u[1], u[2]];
+    let u_w = [u[3], u[4], u[5]];
+    let v = add(m.modulate(u_v, cst3(problem.state.v_obs)), cross(u_w, sub(p, contact.p1)));
+    let t = problem.sample_time_s;
+    let p_next = add(p, scale(v, S::cst(t)));
+    let q_next = qnormalise(qmul(qexp(u_w, t), q));
+    (v, p_next, q_next)
+}
+
+/// Prediction workspace for one problem size: rollout, cost, constraints and Jacobians,
+/// allocated once and reused per solve.
+#[derive(Clone, Debug)]
+pub struct Prediction {
+    horizon: usize,
+    obstacle: ObstacleTrack,
+    /// States x_i = (p_e,i, q_e,i), i = 0…ph.
+    pub x: Vec<[f64; NX]>,
+    /// Predicted v_e,i (row i−1), m/s.
+    pub v: Vec<[f64; 3]>,
+    /// Predicted ω_e,i (row i−1), rad/s.
+    pub w: Vec<[f64; 3]>,
+    /// ∂v_e,i/∂u, 3ph × 6ph (rows 3(i−1)…).
+    pub jv: DMatrix<f64>,
+    /// ∂p_e,i/∂u, 3ph × 6ph.
+    pub jp: DMatrix<f64>,
+    sens: DMatrix<f64>,
+    sens_next: DMatrix<f64>,
+    /// Gradient of J.
+    pub grad: DVector<f64>,
+    /// Gauss–Newton Hessian of J: 2·Σ w·JᵀJ.
+    pub hess: DMatrix<f64>,
+    wj: DMatrix<f64>,
+}
+
+impl Prediction {
+    /// A workspace for horizon `ph`.
+    pub fn new(ph: usize) -> Self {
+        let n = NU * ph;
+        Self {
+            horizon: ph,
+            obstacle: ObstacleTrack::default(),
+            x: vec![[0.0; NX]; ph + 1],
+            v: vec![[0.0; 3]; ph],
+            w: vec![[0.0; 3]; ph],
+            jv: DMatrix::zeros(3 * ph, n),
+            jp: DMatrix::zeros(3 * ph, n),
+            sens: DMatrix::zeros(NX, n),
+            sens_next: DMatrix::zeros(NX, n),
+            grad: DVector::zeros(n),
+            hess: DMatrix::zeros(n, n),
+            wj: DMatrix::zeros(3 * ph, n),
+        }
+    }
+
+    /// Horizon this workspace is sized for.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    fn prepare(&mut self, problem: &MpcProblem) {
+        let s = &problem.state;
+        let t = problem.sample_time_s;
+        self.obstacle.p.clear();
+        self.obstacle.q.clear();
+        let (mut p, mut q) = (s.p_obs, s.q_obs);
+        let dq = qexp(s.w_obs, t);
+        for _ in 0..problem.horizon {
+            self.obstacle.p.push(p);
+            self.obstacle.q.push(q);
+            p = add(p, scale(s.v_obs, t));
+            q = qnormalise(qmul(dq, q));
+        }
+        let mut x0 = [0.0; NX];
+        x0[..3].copy_from_slice(&s.p_ee);
+        x0[3..].copy_from_slice(&s.q_ee);
+        self.x[0] = x0;
+    }
+
+    /// Rolls the prediction out for inputs `u` (6·ph) and returns J(u).
+    pub fn rollout(&mut self, problem: &MpcProblem, u: &[f64]) -> f64 {
+        self.prepare(problem);
+        for i in 0..problem.horizon {
+            let xi = self.x[i];
+            let ui: [f64; NU] = std::array::from_fn(|k| u[NU * i + k]);
+            let (v, p, q) = step(
+                problem,
+                [xi[0], xi[1], xi[2]],
+                [xi[3], xi[4], xi[5], xi[6]],
+                &ui,
+                self.obstacle.p[i],
+                self.obstacle.q[i],
+            );
+            self.v[i] = v;
+            self.w[i] = [ui[3], ui[4], ui[5]];
+            self.x[i + 1] = [p[0], p[1], p[2], q[0], q[1], q[2], q[3]];
+        }
+        self.cost(problem)
+    }
+
+    /// J of the last rollout (DESIGN §8).
+    pub fn cost(&self, problem: &MpcProblem) -> f64 {
+        let w = problem.weights;
+        let r = &problem.reference;
+        let sq = |a: [f64; 3], b: [f64; 3]| {
+            let d = sub(a, b);
+            d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        };
+        (0..problem.horizon)
+            .map(|i| {
+                let p = [self.x[i + 1][0], self.x[i + 1][1], self.x[i + 1][2]];
+                w.w_v * sq(self.v[i], r.v[i]) + w.w_p * sq(p, r.p[i]) + w.w_w * sq(self.w[i], r.w[i])
+            })
+            .sum()
+    }
+
+    /// Predicted positions (steps 1…ph).
+    pub fn positions(&self) -> Vec<[f64; 3]> {
+        self.x[1..].iter().map(|x| [x[0], x[1], x[2]]).collect()
+    }
+
+    /// Largest violation of the speed constraints (m/s, floored at 0): ‖u_v,i‖ − v_max over all
+    /// steps and ‖v_e,i‖ − v_max over the constrained ones (DESIGN §8 conventions).
+    pub fn max_violation(&self, problem: &MpcProblem, u: &[f64]) -> f64 {
+        let input = (0..problem.horizon).map(|i| crate::geometry::norm([u[NU * i], u[NU * i + 1], u[NU * i + 2]]));
+        let output = self.v[..problem.output_steps()].iter().map(|v| crate::geometry::norm(*v));
+        input.chain(output).map(|n| n - problem.v_max).fold(0.0, f64::max)
+    }
+
+    /// Rollout plus the Jacobians `jv`, `jp`, the gradient and the Gauss–Newton Hessian of J at `u`.
+    /// Returns J(u).
+    pub fn linearise(&mut self, problem: &MpcProblem, u: &[f64]) -> f64 {
+        let cost = self.rollout(problem, u);
+        let ph = problem.horizon;
+        self.sens.fill(0.0);
+        self.jv.fill(0.0);
+        self.jp.fill(0.0);
+        for i in 0..ph {
+            // Local Jacobians by one dual evaluation: 7 state + 6 input directions.
+            let xi = self.x[i];
+            let xd: [Dual<13>; NX] = std::array::from_fn(|k| Dual::var(xi[k], k));
+            let ud: [Dual<13>; NU] = std::array::from_fn(|k| Dual::var(u[NU * i + k], NX + k));
+            let (v, p, q) = step(
+                problem,
+                [xd[0], xd[1], xd[2]],
+                [xd[3], xd[4], xd[5], xd[6]],
+                &ud,
+                self.obstacle.p[i],
+                self.obstacle.q[i],
+            );
+            let next = [p[0], p[1], p[2], q[0], q[1], q[2], q[3]];
+            let cols = NU * (i + 1);
+            // v_{i+1} = C S_i + D E_i ; x_{i+1} = A S_i + B E_i.
+            for (r, out) in v.iter().enumerate() {
+                for c in 0..NU * i {
+                    let mut acc = 0.0;
+                    for k in 0..NX {
+                        acc += out.d[k] * self.sens[(k, c)];
+                    }
+                    self.jv[(3 * i + r, c)] = acc;
+                }
+                for k in 0..NU {
+                    self.jv[(3 * i + r, NU * i + k)] = out.d[NX + k];
+                }
+            }
+            for (r, out) in next.iter().enumerate() {
+                for c in 0..NU * i {
+                    let mut acc = 0.0;
+                    for k in 0..NX {
+                        acc += out.d[k] * self.sens[(k, c)];
+                    }
+                    self.sens_next[(r, c)] = acc;
+                }
+                for k in 0..NU {
+                    self.sens_next[(r, NU * i + k)] = out.d[NX + k];
+                }
+            }
+            for r in 0..NX {
+                for c in 0..cols {
+                    self.sens[(r, c)] = self.sens_next[(r, c)];
+                }
+            }
+            for r in 0..3 {
+                for c in 0..cols {
+                    self.jp[(3 * i + r, c)] = self.sens[(r, c)];
+                }
+            }
+        }
+        self.gradient_and_hessian(problem);
+        cost
+    }
+
+    fn gradient_and_hessian(&mut self, problem: &MpcProblem) {
+        let w = problem.weights;
+        let r = &problem.reference;
+        let ph = problem.horizon;
+        let rv = DVector::from_iterator(3 * ph, (0..ph).flat_map(|i| val3(sub(self.v[i], r.v[i]))));
+        let rp = DVector::from_iterator(
+            3 * ph,
+            (0..ph).flat_map(|i| sub([self.x[i + 1][0], self.x[i + 1][1], self.x[i + 1][2]], r.p[i])),
+        );
+        self.grad.gemv_tr(2.0 * w.w_v, &self.jv, &rv, 0.0);
+        self.grad.gemv_tr(2.0 * w.w_p, &self.jp, &rp, 1.0);
+        for i in 0..ph {
+            for k in 0..3 {
+                self.grad[NU * i + 3 + k] += 2.0 * w.w_w * (self.w[i][k] - r.w[i][k]);
+            }
+        }
+        self.wj.copy_from(&self.jv);
+        self.wj *= 2.0 * w.w_v;
+        self.hess.gemm_tr(1.0, &self.wj, &self.jv, 0.0);
+        self.wj.copy_from(&self.jp);
+        self.wj *= 2.0 * w.w_p;
+        self.hess.gemm_tr(1.0, &self.wj, &self.jp, 1.0);
+        for i in 0..ph {
+            for k in 0..3 {
+                self.hess[(NU * i + 3 + k, NU * i + 3 + k)] += 2.0 * w.w_w;
+            }
+        }
+    }
+}
+
+/// The modulation quantities of `aorta mpc modulate` for the current state.
+pub fn contact_now(problem: &MpcProblem) -> crate::geometry::CapsuleContact<f64> {
+    let s = &problem.state;
+    capsule_contact(&problem.robot_capsule, s.p_ee, s.q_ee, &problem.obstacle_capsule, s.p_obs, s.q_obs)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// The thesis-like problem of the example, obstacle 0.2 m ahead and approaching.
+    pub fn example(ph: usize) -> MpcProblem {
+        let t = 0.05;
+        let v = [0.04, 0.0, 0.0];
+        MpcProblem {
+            sample_time_s: t,
+            horizon: ph,
+            v_max: 0.25,
+            weights: Weights::default(),
+            state: MpcState {
+                p_ee: [0.5, 0.0, 0.3],
+                q_ee: [1.0, 0.0, 0.0, 0.0],
+                v_ee: v,
+                w_ee: [0.0; 3],
+                p_obs: [0.7, 0.05, 0.3],
+                q_obs: [1.0, 0.0, 0.0, 0.0],
+                v_obs: [-0.2, 0.0, 0.0],
+                w_obs: [0.0, 0.0, 0.3],
+            },
+            robot_capsule: Capsule { a: [0.0; 3], b: [0.0, 0.0, 0.12], radius: 0.04 },
+            obstacle_capsule: Capsule { a: [0.0, -0.05, 0.0], b: [0.0, 0.05, 0.0], radius: 0.05 },
+            reference: Reference {
+                v: vec![v; ph],
+                p: (1..=ph).map(|i| [0.5 + 0.04 * t * i as f64, 0.0, 0.3]).collect(),
+                w: vec![[0.0; 3]; ph],
+            },
+            constrain_all_steps: false,
+        }
+        .validated()
+        .unwrap()
+    }
+
+    #[test]
+    fn jacobians_match_central_differences() {
+        let problem = example(6);
+        let mut pred = Prediction::new(6);
+        let mut u = problem.reference_guess();
+        for (k, x) in u.iter_mut().enumerate() {
+            *x += 0.03 * ((k * 7 % 11) as f64 / 11.0 - 0.5);
+        }
+        pred.linearise(&problem, &u);
+        let (jv, jp, grad) = (pred.jv.clone(), pred.jp.clone(), pred.grad.clone());
+        let h = 1e-6;
+        let mut worst: f64 = 0.0;
+        for c in 0..u.len() {
+            let mut up = u.clone();
+            up[c] += h;
+            let jp_cost = pred.rollout(&problem, &up);
+            let (vp, pp) = (pred.v.clone(), pred.positions());
+            let mut um = u.clone();
+            um[c] -= h;
+            let jm_cost = pred.rollout(&problem, &um);
+            let (vm, pm) = (pred.v.clone(), pred.positions());
+            for i in 0..6 {
+                for r in 0..3 {
+                    worst = worst.max((jv[(3 * i + r, c)] - (vp[i][r] - vm[i][r]) / (2.0 * h)).abs());
+                    worst = worst.max((jp[(3 * i + r, c)] - (pp[i][r] - pm[i][r]) / (2.0 * h)).abs());
+                }
+            }
+            worst = worst.max((grad[c] - (jp_cost - jm_cost) / (2.0 * h)).abs());
+        }
+        assert!(worst < 1e-6, "worst |AD − FD| = {worst}");
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let mut p = example(3);
+        p.reference.v.pop();
+        assert!(p.validated().unwrap_err().to_string().contains("reference.v has 2 rows"));
+        let mut p = example(3);
+        p.state.p_obs[1] = f64::NAN;
+        assert!(p.validated().unwrap_err().to_string().contains("state.p_obs[1]"));
+        let mut p = example(3);
+        p.obstacle_capsule.radius = 0.0;
+        assert!(p.validated().unwrap_err().to_string().contains("obstacle_capsule.radius"));
+        let mut p = example(3);
+        p.state.q_ee = [0.0; 4];
+        assert!(p.validated().unwrap_err().to_string().contains("q_ee"));
+    }
+}
