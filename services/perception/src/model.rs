@@ -2,8 +2,9 @@
 //! the loss and metrics used to train it. Written against burn's device-generic API, so the same
 //! code trains on the pure-Rust `flex` CPU backend (the default) or on a GPU backend.
 //!
-//! Real time on two CPU cores needs roughly a tenth of the FLOPs of a textbook U-Net at 256×256,
-//! so the network works at a quarter of the resolution without losing pixels: a lossless
+//! Real time on two CPU cores needs far fewer FLOPs than a textbook U-Net at 256×256, and on
+//! this CPU a convolution's cost follows its pixel count more than its channels, so the network
+//! works at an eighth of the resolution without losing pixels: a lossless
 //! space-to-depth *stem* folds each f×f block of the frame into f² channels, the U-Net runs at
 //! (H/f)×(W/f), and a pixel-shuffle *head* (depth-to-space, Shi et al. 2016) turns f² output
 //! channels back into full-resolution logits, so boundaries stay at pixel precision. There is
@@ -38,9 +39,9 @@ impl Default for UNetConfig {
 }
 
 impl UNetConfig {
-    /// `compact`: 16 channels at 64×64 for a 256×256 frame, three levels (≈ 0.1 GMAC per frame).
+    /// `compact`: 24 channels at 32×32 for a 256×256 frame (8×8 stem), three levels.
     pub fn compact() -> Self {
-        Self { base_channels: 16, depth: 3, stem_factor: 4 }
+        Self { base_channels: 24, depth: 3, stem_factor: 8 }
     }
 
     /// `wide`: 16 channels at 128×128, four levels (≈ 4× the compute of `compact`).
@@ -285,11 +286,11 @@ mod tests {
     }
 
     #[test]
-    fn compact_is_about_a_tenth_of_a_gigamac() {
+    fn compact_stays_under_a_tenth_of_a_gigamac() {
         let macs = UNetConfig::compact().macs(256);
-        assert!((60_000_000..200_000_000).contains(&macs), "{macs}");
+        assert!((50_000_000..100_000_000).contains(&macs), "{macs}");
         assert!(UNetConfig::wide().macs(256) > 3 * macs);
-        assert_eq!(UNetConfig::compact().size_multiple(), 32);
+        assert_eq!(UNetConfig::compact().size_multiple(), 64);
         assert!(UNetConfig { base_channels: 0, ..UNetConfig::compact() }.validate().is_err());
     }
 
