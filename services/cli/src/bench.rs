@@ -32,6 +32,8 @@ pub enum BenchCommand {
     /// Segmentation latency and frames/s at 256×256 (batch 1), the whole measurement, the
     /// running service end to end (frame stamp → perception/aorta), frame transports.
     Perception(crate::perception::PerceptionBenchArgs),
+    /// MPC solve times (mean, p99) of layer 1 (MBAL) and layer 2 (SQP) at ph 1, 10, 50.
+    Mpc(crate::mpc::MpcBenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -296,6 +298,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Robot(args) => return crate::robot::bench(args),
         BenchCommand::Frames(args) => return frames_bench(args),
         BenchCommand::Perception(args) => return crate::perception::bench(args),
+        BenchCommand::Mpc(args) => return crate::mpc::bench(args),
         BenchCommand::Sim(args) => {
             let report = sim_bench(args)?;
             println!("{}", serde_json::to_string_pretty(&report)?);

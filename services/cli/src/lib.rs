@@ -6,6 +6,7 @@
 //! * `aorta bench transport` — zenoh round-trip latency and throughput, as JSON.
 
 mod bench;
+mod mpc;
 mod perception;
 mod robot;
 mod services;
@@ -42,8 +43,8 @@ enum Command {
     Perception(PerceptionArgs),
     /// The planner (exam) service.
     Planner(aorta_runtime::NodeArgs),
-    /// The MPC service.
-    Mpc(aorta_runtime::NodeArgs),
+    /// The MPC service, or a solver tool (`aorta mpc solve|modulate`).
+    Mpc(MpcArgs),
     /// The human tracker service.
     Tracker(aorta_runtime::NodeArgs),
     /// The dashboard gateway service.
@@ -70,6 +71,15 @@ struct PerceptionArgs {
     node: aorta_runtime::NodeArgs,
 }
 
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+struct MpcArgs {
+    #[command(subcommand)]
+    tool: Option<mpc::MpcTool>,
+    #[command(flatten)]
+    node: aorta_runtime::NodeArgs,
+}
+
 /// Parses the command line and runs the command; the `aorta` binary is just this.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
@@ -84,7 +94,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Perception(PerceptionArgs { tool: Some(t), .. }) => perception::run(t),
         Command::Perception(PerceptionArgs { tool: None, node }) => services::run(services::Service::Perception, node),
         Command::Planner(a) => services::run(services::Service::Planner, a),
-        Command::Mpc(a) => services::run(services::Service::Mpc, a),
+        Command::Mpc(MpcArgs { tool: Some(t), .. }) => mpc::run(t),
+        Command::Mpc(MpcArgs { tool: None, node }) => services::run(services::Service::Mpc, node),
         Command::Tracker(a) => services::run(services::Service::Tracker, a),
         Command::Gateway(a) => services::run(services::Service::Gateway, a),
         Command::Recorder(a) => services::run(services::Service::Recorder, a),

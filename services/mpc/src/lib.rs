@@ -28,6 +28,8 @@ pub mod dual;
 pub mod geometry;
 pub mod modulation;
 pub mod problem;
+pub mod request;
+pub mod scenario;
 pub mod service;
 pub mod solver;
 pub mod sqp;
