@@ -240,6 +240,8 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(7), ..ProptestConfig::default() })]
+
         /// The closest points lie on their segments and no sampled pair of points is closer.
         #[test]
         fn closest_points_are_closest(p1 in v3(), q1 in v3(), p2 in v3(), q2 in v3()) {

@@ -294,20 +294,17 @@ impl Prediction {
         self.x[0] = x0;
     }
 
+    /// Step `i` of the prediction from state `x` = (p_e, q_e) with input `u`.
+    fn step_at<S: Scalar>(&self, problem: &MpcProblem, i: usize, x: &[S; NX], u: &[S; NU]) -> (V3<S>, V3<S>, Quat<S>) {
+        step(problem, [x[0], x[1], x[2]], [x[3], x[4], x[5], x[6]], u, self.obstacle.p[i], self.obstacle.q[i])
+    }
+
     /// Rolls the prediction out for inputs `u` (6·ph) and returns J(u).
     pub fn rollout(&mut self, problem: &MpcProblem, u: &[f64]) -> f64 {
         self.prepare(problem);
         for i in 0..problem.horizon {
-            let xi = self.x[i];
             let ui: [f64; NU] = std::array::from_fn(|k| u[NU * i + k]);
-            let (v, p, q) = step(
-                problem,
-                [xi[0], xi[1], xi[2]],
-                [xi[3], xi[4], xi[5], xi[6]],
-                &ui,
-                self.obstacle.p[i],
-                self.obstacle.q[i],
-            );
+            let (v, p, q) = self.step_at(problem, i, &self.x[i], &ui);
             self.v[i] = v;
             self.w[i] = [ui[3], ui[4], ui[5]];
             self.x[i + 1] = [p[0], p[1], p[2], q[0], q[1], q[2], q[3]];
@@ -357,14 +354,7 @@ impl Prediction {
             let xi = self.x[i];
             let xd: [Dual<13>; NX] = std::array::from_fn(|k| Dual::var(xi[k], k));
             let ud: [Dual<13>; NU] = std::array::from_fn(|k| Dual::var(u[NU * i + k], NX + k));
-            let (v, p, q) = step(
-                problem,
-                [xd[0], xd[1], xd[2]],
-                [xd[3], xd[4], xd[5], xd[6]],
-                &ud,
-                self.obstacle.p[i],
-                self.obstacle.q[i],
-            );
+            let (v, p, q) = self.step_at(problem, i, &xd, &ud);
             let next = [p[0], p[1], p[2], q[0], q[1], q[2], q[3]];
             let cols = NU * (i + 1);
             // v_{i+1} = C S_i + D E_i ; x_{i+1} = A S_i + B E_i.

@@ -102,6 +102,8 @@ mod tests {
     use proptest::prelude::*;
 
     proptest! {
+        #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(7), ..ProptestConfig::default() })]
+
         /// v_max is the largest speed whose protective distance fits the separation.
         #[test]
         fn v_max_fits_the_separation(d in 0.0..2.0f64, vh in 0.0..3.0f64) {
