@@ -6,13 +6,15 @@
 //! constraints, so the MBAL function reduces to
 //! `F(u, ν, k) = J(u) − (1/k) Σ_j ν_j ln(k·c_j(u) + 1)` (eq. MBAL), minimised over u for fixed
 //! ν and k (eq. 25), then `ν_j ← ν_j / (k·c_j + 1)` (eq. 26), k growing while the violation
-//! does not shrink. The inner Newton step uses the Gauss–Newton Hessian of J and the exact
-//! Hessian of the barrier terms where `x_j` is affine in u (inputs, v_e,1), Gauss–Newton
-//! otherwise; both are positive semidefinite, so the step is a descent direction.
+//! does not shrink. The inner Newton step uses the Gauss–Newton Hessian of J and of the
+//! barrier terms (exact where `x_j` is affine in u: the inputs and v_e,1), all positive
+//! semidefinite, so the step is a descent direction; it is computed stage-wise by the Riccati
+//! recursion ([`crate::riccati`]) and the gradient by the adjoint, never as dense matrices.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{Matrix3, Matrix6, Vector3};
 
-use crate::problem::{MpcProblem, NU, Prediction};
+use crate::problem::{MpcProblem, NU, Prediction, StageGradients};
+use crate::riccati::{Riccati, StageWeights};
 use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, SolverSettings, finish};
 
 /// MBAL parameters.
@@ -45,9 +47,13 @@ pub struct Mbal {
     settings: SolverSettings,
     mbal: MbalSettings,
     pred: Prediction,
-    newton: DMatrix<f64>,
-    rhs: DVector<f64>,
+    riccati: Riccati,
+    weights: StageWeights,
+    g: StageGradients,
+    grad: Vec<f64>,
+    step: Vec<f64>,
     nu: Vec<f64>,
+    coefficients: Vec<(f64, f64)>,
     trial: Vec<f64>,
 }
 
@@ -73,9 +79,13 @@ impl Mbal {
             settings,
             mbal,
             pred: Prediction::new(1),
-            newton: DMatrix::zeros(0, 0),
-            rhs: DVector::zeros(0),
+            riccati: Riccati::new(1),
+            weights: StageWeights::zeros(1),
+            g: StageGradients::zeros(1),
+            grad: Vec::new(),
+            step: Vec::new(),
             nu: Vec::new(),
+            coefficients: Vec::new(),
             trial: Vec::new(),
         }
     }
@@ -93,49 +103,40 @@ impl Mbal {
         Some(f)
     }
 
-    /// ∇F (into `rhs`, negated) and the Newton matrix at the linearisation in `pred`.
-    fn newton_system(&mut self, problem: &MpcProblem, u: &[f64], c: &[f64], k: f64) {
-        let n = problem.n_vars();
+    /// Stage derivatives of J plus `Σ_j ψ_j` where ψ_j has gradient `a_j·x_j` and Hessian
+    /// `a_j I + b_j x_j x_jᵀ` in x_j; with `hessian` also the Newton weights.
+    fn stage_terms(&mut self, problem: &MpcProblem, u: &[f64], coefficients: &[(f64, f64)], hessian: bool) {
         let ph = problem.horizon;
-        let v2 = problem.v_max * problem.v_max;
-        self.newton.copy_from(&self.pred.hess);
-        let mut grad = self.pred.grad.clone();
-        for (j, (&cj, &nu)) in c.iter().zip(&self.nu).enumerate() {
-            let arg = k * cj + 1.0;
-            let x = constraint_vector(problem, &self.pred, u, j);
-            // ∇c_j = −(2/v²)·J_xᵀx ; barrier gradient −(ν/arg)∇c_j.
-            let a = 2.0 * nu / (v2 * arg);
-            let b = nu * k / (arg * arg);
+        let w = problem.weights;
+        self.g.clone_from(&self.pred.cost_gradients);
+        if hessian {
+            self.weights.p = 2.0 * w.w_p;
+            for i in 0..ph {
+                self.weights.v[i] = Matrix3::identity() * (2.0 * w.w_v);
+                let mut wu = Matrix6::identity() * NEWTON_REGULARISATION;
+                for k in 3..6 {
+                    wu[(k, k)] += 2.0 * w.w_w;
+                }
+                self.weights.u[i] = wu;
+            }
+        }
+        for (j, &(a, b)) in coefficients.iter().enumerate().take(ph + problem.output_steps()) {
+            let x = Vector3::from(constraint_vector(problem, &self.pred, u, j));
+            let h = Matrix3::identity() * a + x * x.transpose() * b;
             if j < ph {
-                let base = NU * j;
-                for r in 0..3 {
-                    grad[base + r] += a * x[r];
-                    self.newton[(base + r, base + r)] += a;
-                    for s in 0..3 {
-                        self.newton[(base + r, base + s)] += b * (2.0 / v2) * (2.0 / v2) * x[r] * x[s];
-                    }
+                let mut gu = self.g.u[j].fixed_rows_mut::<3>(0);
+                gu += x * a;
+                if hessian {
+                    let mut wu = self.weights.u[j].fixed_view_mut::<3, 3>(0, 0);
+                    wu += h;
                 }
             } else {
-                let step = j - ph;
-                let cols = NU * (step + 1);
-                let rows = 3 * step..3 * step + 3;
-                let mut gc = vec![0.0; cols];
-                for (col, g) in gc.iter_mut().enumerate() {
-                    *g = rows.clone().zip(x).map(|(r, xr)| self.pred.jv[(r, col)] * xr).sum::<f64>();
-                }
-                for col in 0..cols {
-                    grad[col] += a * gc[col];
-                    for row in 0..cols {
-                        let jtj: f64 = rows.clone().map(|r| self.pred.jv[(r, row)] * self.pred.jv[(r, col)]).sum();
-                        self.newton[(row, col)] += a * jtj + b * (2.0 / v2) * (2.0 / v2) * gc[row] * gc[col];
-                    }
+                self.g.v[j - ph] += x * a;
+                if hessian {
+                    self.weights.v[j - ph] += h;
                 }
             }
         }
-        for i in 0..n {
-            self.newton[(i, i)] += NEWTON_REGULARISATION;
-        }
-        self.rhs.copy_from(&grad);
     }
 
     /// Solves `problem` from `initial` (clipped to the input bound; `None`: the reference).
@@ -143,10 +144,11 @@ impl Mbal {
         let n = problem.n_vars();
         if self.pred.horizon() != problem.horizon {
             self.pred = Prediction::new(problem.horizon);
-        }
-        if self.newton.nrows() != n {
-            self.newton = DMatrix::zeros(n, n);
-            self.rhs = DVector::zeros(n);
+            self.riccati = Riccati::new(problem.horizon);
+            self.weights = StageWeights::zeros(problem.horizon);
+            self.g = StageGradients::zeros(problem.horizon);
+            self.grad = vec![0.0; n];
+            self.step = vec![0.0; n];
         }
         let mut u = match initial {
             Some(w) if w.len() == n => w.to_vec(),
@@ -188,26 +190,30 @@ impl Mbal {
                 let cost = self.pred.linearise(problem, &u);
                 constraints(problem, &self.pred, &u, &mut c);
                 let Some(f0) = self.merit(cost, &c, k) else { break };
-                self.newton_system(problem, &u, &c, k);
-                let grad_inf = self.rhs.amax();
+                let v2 = problem.v_max * problem.v_max;
+                let mut coefficients = std::mem::take(&mut self.coefficients);
+                coefficients.clear();
+                coefficients.extend(c.iter().zip(&self.nu).map(|(cj, nu)| {
+                    let arg = k * cj + 1.0;
+                    (2.0 * nu / (v2 * arg), nu * k * 4.0 / (v2 * v2 * arg * arg))
+                }));
+                self.stage_terms(problem, &u, &coefficients, true);
+                self.coefficients = coefficients;
+                self.pred.adjoint(&self.g, &mut self.grad);
+                let grad_inf = self.grad.iter().fold(0.0f64, |m, x| m.max(x.abs()));
                 if grad_inf <= 0.1 * s.stationarity_tol {
                     break;
                 }
-                let matrix = std::mem::replace(&mut self.newton, DMatrix::zeros(0, 0));
-                let Some(chol) = matrix.cholesky() else {
+                if !self.riccati.solve(&self.pred.stages, &self.weights, &self.g, &mut self.step) {
                     status = SolveStatus::SubproblemFailed;
                     break 'outer;
-                };
-                let mut step = self.rhs.clone();
-                chol.solve_mut(&mut step);
-                self.newton = chol.unpack();
-                // Newton direction −H⁻¹∇F; slope ∇Fᵀd = −∇FᵀH⁻¹∇F.
-                let slope = -self.rhs.dot(&step);
+                }
+                let slope: f64 = self.grad.iter().zip(&self.step).map(|(g, d)| g * d).sum();
                 let mut alpha = 1.0;
                 let mut accepted = false;
                 for _ in 0..30 {
                     self.trial.clear();
-                    self.trial.extend(u.iter().zip(step.iter()).map(|(x, d)| x - alpha * d));
+                    self.trial.extend(u.iter().zip(&self.step).map(|(x, d)| x + alpha * d));
                     let ct = self.pred.rollout(problem, &self.trial);
                     constraints(problem, &self.pred, &self.trial, &mut c);
                     if let Some(f) = self.merit(ct, &c, k)
@@ -224,7 +230,7 @@ impl Mbal {
                     break;
                 }
                 std::mem::swap(&mut u, &mut self.trial);
-                if alpha * step.amax() <= 1e-12 {
+                if alpha * self.step.iter().fold(0.0f64, |m, x| m.max(x.abs())) <= 1e-12 {
                     break;
                 }
             }
@@ -265,24 +271,15 @@ impl Mbal {
 
     /// ‖∇J − Σ ν_j ∇c_j‖∞ and max|ν_j c_j| (with the linearisation in `pred` at `u`).
     fn residuals(&mut self, problem: &MpcProblem, u: &[f64], c: &[f64]) -> KktResiduals {
-        let ph = problem.horizon;
         let v2 = problem.v_max * problem.v_max;
-        let mut r = self.pred.grad.clone();
-        for (j, &nu) in self.nu.iter().enumerate() {
-            let x = constraint_vector(problem, &self.pred, u, j);
-            let a = 2.0 * nu / v2;
-            if j < ph {
-                for k in 0..3 {
-                    r[NU * j + k] += a * x[k];
-                }
-            } else {
-                let step = j - ph;
-                for col in 0..NU * (step + 1) {
-                    r[col] += a * (0..3).map(|k| self.pred.jv[(3 * step + k, col)] * x[k]).sum::<f64>();
-                }
-            }
-        }
+        let mut coefficients = std::mem::take(&mut self.coefficients);
+        coefficients.clear();
+        coefficients.extend(self.nu.iter().map(|nu| (2.0 * nu / v2, 0.0)));
+        self.stage_terms(problem, u, &coefficients, false);
+        self.coefficients = coefficients;
+        self.pred.adjoint(&self.g, &mut self.grad);
+        let stationarity = self.grad.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let complementarity = self.nu.iter().zip(c).map(|(nu, cj)| (nu * cj).abs()).fold(0.0, f64::max);
-        KktResiduals { stationarity: r.amax(), complementarity, primal: 0.0 }
+        KktResiduals { stationarity, complementarity, primal: 0.0 }
     }
 }

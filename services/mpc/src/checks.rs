@@ -18,7 +18,7 @@ fn both(problem: &MpcProblem) -> (Solution, Solution) {
 fn no_better_feasible_neighbour(problem: &MpcProblem, s: &Solution, seed: u64) -> Result<(), String> {
     let mut pred = Prediction::new(problem.horizon);
     let base = pred.linearise(problem, &s.u);
-    let grad: Vec<f64> = pred.grad.iter().copied().collect();
+    let grad = pred.grad.to_vec();
     let mut state = seed | 1;
     let mut rand = || {
         state ^= state << 13;

@@ -29,6 +29,7 @@ pub mod geometry;
 pub mod modulation;
 pub mod problem;
 pub mod request;
+pub mod riccati;
 pub mod scenario;
 pub mod service;
 pub mod solver;

@@ -6,11 +6,11 @@
 //! are then chained along the horizon (condensing) into the Jacobians of every predicted
 //! velocity and position with respect to the whole input sequence.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{SMatrix, SVector, Vector3, Vector6};
 
 use crate::dual::{Dual, Scalar};
 use crate::geometry::{
-    Capsule, Quat, V3, add, capsule_contact, cross, cst3, normalised, qexp, qmul, qnormalise, scale, sub, val3,
+    Capsule, Quat, V3, add, capsule_contact, cross, cst3, normalised, qexp, qmul, qnormalise, scale, sub,
 };
 use crate::modulation::ModulationMatrix;
 
@@ -225,8 +225,41 @@ fn step<S: Scalar>(
     (v, p_next, q_next)
 }
 
-/// Prediction workspace for one problem size: rollout, cost, constraints and Jacobians,
-/// allocated once and reused per solve.
+/// Local Jacobians of prediction step i at the rollout: `x_{i+1} = F(x_i, u_i)` and
+/// `v_e,i+1 = G(x_i, u_i)` with x = (p_e, q_e) (7) and u = (u_v, u_ω) (6).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageJacobian {
+    /// ∂x_{i+1}/∂x_i.
+    pub a: SMatrix<f64, NX, NX>,
+    /// ∂x_{i+1}/∂u_i.
+    pub b: SMatrix<f64, NX, NU>,
+    /// ∂v_{i+1}/∂x_i.
+    pub c: SMatrix<f64, 3, NX>,
+    /// ∂v_{i+1}/∂u_i.
+    pub d: SMatrix<f64, 3, NU>,
+}
+
+/// First derivatives of a stage-wise function `Σ_i φ_i(v_{i+1}, p_{i+1}, u_i)`: what the
+/// adjoint turns into a gradient with respect to u.
+#[derive(Clone, Debug, Default)]
+pub struct StageGradients {
+    /// ∂φ_i/∂v_{i+1}.
+    pub v: Vec<Vector3<f64>>,
+    /// ∂φ_i/∂p_{i+1}.
+    pub p: Vec<Vector3<f64>>,
+    /// ∂φ_i/∂u_i (direct).
+    pub u: Vec<Vector6<f64>>,
+}
+
+impl StageGradients {
+    /// Zeros for horizon `ph`.
+    pub fn zeros(ph: usize) -> Self {
+        Self { v: vec![Vector3::zeros(); ph], p: vec![Vector3::zeros(); ph], u: vec![Vector6::zeros(); ph] }
+    }
+}
+
+/// Prediction workspace for one problem size: rollout, cost, constraints and the local
+/// Jacobians, allocated once and reused per solve.
 #[derive(Clone, Debug)]
 pub struct Prediction {
     horizon: usize,
@@ -237,36 +270,26 @@ pub struct Prediction {
     pub v: Vec<[f64; 3]>,
     /// Predicted ω_e,i (row i−1), rad/s.
     pub w: Vec<[f64; 3]>,
-    /// ∂v_e,i/∂u, 3ph × 6ph (rows 3(i−1)…).
-    pub jv: DMatrix<f64>,
-    /// ∂p_e,i/∂u, 3ph × 6ph.
-    pub jp: DMatrix<f64>,
-    sens: DMatrix<f64>,
-    sens_next: DMatrix<f64>,
-    /// Gradient of J.
-    pub grad: DVector<f64>,
-    /// Gauss–Newton Hessian of J: 2·Σ w·JᵀJ.
-    pub hess: DMatrix<f64>,
-    wj: DMatrix<f64>,
+    /// Local Jacobians of each step (after [`Prediction::linearise`]).
+    pub stages: Vec<StageJacobian>,
+    /// ∇J (after [`Prediction::linearise`]).
+    pub grad: Vec<f64>,
+    /// ∂J/∂(v, p, u) per stage (after [`Prediction::linearise`]).
+    pub cost_gradients: StageGradients,
 }
 
 impl Prediction {
     /// A workspace for horizon `ph`.
     pub fn new(ph: usize) -> Self {
-        let n = NU * ph;
         Self {
             horizon: ph,
             obstacle: ObstacleTrack::default(),
             x: vec![[0.0; NX]; ph + 1],
             v: vec![[0.0; 3]; ph],
             w: vec![[0.0; 3]; ph],
-            jv: DMatrix::zeros(3 * ph, n),
-            jp: DMatrix::zeros(3 * ph, n),
-            sens: DMatrix::zeros(NX, n),
-            sens_next: DMatrix::zeros(NX, n),
-            grad: DVector::zeros(n),
-            hess: DMatrix::zeros(n, n),
-            wj: DMatrix::zeros(3 * ph, n),
+            stages: vec![StageJacobian::default(); ph],
+            grad: vec![0.0; NU * ph],
+            cost_gradients: StageGradients::zeros(ph),
         }
     }
 
@@ -341,88 +364,66 @@ impl Prediction {
         input.chain(output).map(|n| n - problem.v_max).fold(0.0, f64::max)
     }
 
-    /// Rollout plus the Jacobians `jv`, `jp`, the gradient and the Gauss–Newton Hessian of J at `u`.
-    /// Returns J(u).
+    /// Rollout, the local Jacobians of every step (one `Dual<13>` evaluation each: 7 state and
+    /// 6 input directions) and ∇J by the adjoint. Returns J(u).
     pub fn linearise(&mut self, problem: &MpcProblem, u: &[f64]) -> f64 {
         let cost = self.rollout(problem, u);
-        let ph = problem.horizon;
-        self.sens.fill(0.0);
-        self.jv.fill(0.0);
-        self.jp.fill(0.0);
-        for i in 0..ph {
-            // Local Jacobians by one dual evaluation: 7 state + 6 input directions.
+        for i in 0..problem.horizon {
             let xi = self.x[i];
             let xd: [Dual<13>; NX] = std::array::from_fn(|k| Dual::var(xi[k], k));
             let ud: [Dual<13>; NU] = std::array::from_fn(|k| Dual::var(u[NU * i + k], NX + k));
             let (v, p, q) = self.step_at(problem, i, &xd, &ud);
             let next = [p[0], p[1], p[2], q[0], q[1], q[2], q[3]];
-            let cols = NU * (i + 1);
-            // v_{i+1} = C S_i + D E_i ; x_{i+1} = A S_i + B E_i.
+            let st = &mut self.stages[i];
             for (r, out) in v.iter().enumerate() {
-                for c in 0..NU * i {
-                    let mut acc = 0.0;
-                    for k in 0..NX {
-                        acc += out.d[k] * self.sens[(k, c)];
-                    }
-                    self.jv[(3 * i + r, c)] = acc;
+                for k in 0..NX {
+                    st.c[(r, k)] = out.d[k];
                 }
                 for k in 0..NU {
-                    self.jv[(3 * i + r, NU * i + k)] = out.d[NX + k];
+                    st.d[(r, k)] = out.d[NX + k];
                 }
             }
             for (r, out) in next.iter().enumerate() {
-                for c in 0..NU * i {
-                    let mut acc = 0.0;
-                    for k in 0..NX {
-                        acc += out.d[k] * self.sens[(k, c)];
-                    }
-                    self.sens_next[(r, c)] = acc;
+                for k in 0..NX {
+                    st.a[(r, k)] = out.d[k];
                 }
                 for k in 0..NU {
-                    self.sens_next[(r, NU * i + k)] = out.d[NX + k];
-                }
-            }
-            for r in 0..NX {
-                for c in 0..cols {
-                    self.sens[(r, c)] = self.sens_next[(r, c)];
-                }
-            }
-            for r in 0..3 {
-                for c in 0..cols {
-                    self.jp[(3 * i + r, c)] = self.sens[(r, c)];
+                    st.b[(r, k)] = out.d[NX + k];
                 }
             }
         }
-        self.gradient_and_hessian(problem);
+        let w = problem.weights;
+        let r = &problem.reference;
+        for i in 0..problem.horizon {
+            let g = &mut self.cost_gradients;
+            g.v[i] = Vector3::from(sub(self.v[i], r.v[i])) * (2.0 * w.w_v);
+            g.p[i] = Vector3::from(sub([self.x[i + 1][0], self.x[i + 1][1], self.x[i + 1][2]], r.p[i])) * (2.0 * w.w_p);
+            let dw = sub(self.w[i], r.w[i]);
+            g.u[i] = Vector6::new(0.0, 0.0, 0.0, dw[0], dw[1], dw[2]) * (2.0 * w.w_w);
+        }
+        let mut grad = std::mem::take(&mut self.grad);
+        self.adjoint(&self.cost_gradients, &mut grad);
+        self.grad = grad;
         cost
     }
 
-    fn gradient_and_hessian(&mut self, problem: &MpcProblem) {
-        let w = problem.weights;
-        let r = &problem.reference;
-        let ph = problem.horizon;
-        let rv = DVector::from_iterator(3 * ph, (0..ph).flat_map(|i| val3(sub(self.v[i], r.v[i]))));
-        let rp = DVector::from_iterator(
-            3 * ph,
-            (0..ph).flat_map(|i| sub([self.x[i + 1][0], self.x[i + 1][1], self.x[i + 1][2]], r.p[i])),
-        );
-        self.grad.gemv_tr(2.0 * w.w_v, &self.jv, &rv, 0.0);
-        self.grad.gemv_tr(2.0 * w.w_p, &self.jp, &rp, 1.0);
-        for i in 0..ph {
-            for k in 0..3 {
-                self.grad[NU * i + 3 + k] += 2.0 * w.w_w * (self.w[i][k] - r.w[i][k]);
+    /// ∂/∂u of `Σ_i φ_i(v_{i+1}, p_{i+1}, u_i)` from its stage derivatives `g`, by the adjoint
+    /// (reverse) sweep through the stored local Jacobians: with μ_{i+1} = ∂/∂x_{i+1},
+    /// `∂/∂u_i = g_u,i + Dᵢᵀ g_v,i + Bᵢᵀ μ_{i+1}` and `μ_i = Cᵢᵀ g_v,i + Aᵢᵀ μ_{i+1} + [g_p,i−1; 0]`.
+    pub fn adjoint(&self, g: &StageGradients, out: &mut [f64]) {
+        let ph = self.horizon;
+        let mut mu = SVector::<f64, NX>::zeros();
+        mu.fixed_rows_mut::<3>(0).copy_from(&g.p[ph - 1]);
+        for i in (0..ph).rev() {
+            let st = &self.stages[i];
+            let du = g.u[i] + st.d.transpose() * g.v[i] + st.b.transpose() * mu;
+            out[NU * i..NU * i + NU].copy_from_slice(du.as_slice());
+            let mut next = st.c.transpose() * g.v[i] + st.a.transpose() * mu;
+            if i > 0 {
+                let mut head = next.fixed_rows_mut::<3>(0);
+                head += g.p[i - 1];
             }
-        }
-        self.wj.copy_from(&self.jv);
-        self.wj *= 2.0 * w.w_v;
-        self.hess.gemm_tr(1.0, &self.wj, &self.jv, 0.0);
-        self.wj.copy_from(&self.jp);
-        self.wj *= 2.0 * w.w_p;
-        self.hess.gemm_tr(1.0, &self.wj, &self.jp, 1.0);
-        for i in 0..ph {
-            for k in 0..3 {
-                self.hess[(NU * i + 3 + k, NU * i + 3 + k)] += 2.0 * w.w_w;
-            }
+            mu = next;
         }
     }
 }
@@ -470,7 +471,7 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn jacobians_match_central_differences() {
+    fn adjoint_gradients_match_central_differences() {
         let problem = example(6);
         let mut pred = Prediction::new(6);
         let mut u = problem.reference_guess();
@@ -478,25 +479,41 @@ pub(crate) mod tests {
             *x += 0.03 * ((k * 7 % 11) as f64 / 11.0 - 0.5);
         }
         pred.linearise(&problem, &u);
-        let (jv, jp, grad) = (pred.jv.clone(), pred.jp.clone(), pred.grad.clone());
+        // A stage function Σ a_i·v_{i+1} + b_i·p_{i+1} + c_i·u_i with fixed weights exercises
+        // every local Jacobian through the adjoint.
+        let mut g = StageGradients::zeros(6);
+        for i in 0..6 {
+            let f = |k: usize| ((i * 13 + k * 5) % 7) as f64 / 7.0 - 0.4;
+            g.v[i] = Vector3::new(f(0), f(1), f(2));
+            g.p[i] = Vector3::new(f(3), f(4), f(5));
+            g.u[i] = Vector6::new(f(6), f(7), f(8), f(9), f(10), f(11));
+        }
+        let mut linear = vec![0.0; u.len()];
+        pred.adjoint(&g, &mut linear);
+        let grad = pred.grad.clone();
+        let value = |pred: &mut Prediction, u: &[f64]| {
+            let cost = pred.rollout(&problem, u);
+            let p = pred.positions();
+            let s: f64 = (0..6)
+                .map(|i| {
+                    g.v[i].dot(&Vector3::from(pred.v[i]))
+                        + g.p[i].dot(&Vector3::from(p[i]))
+                        + g.u[i].dot(&Vector6::from_column_slice(&u[NU * i..NU * i + NU]))
+                })
+                .sum();
+            (cost, s)
+        };
         let h = 1e-6;
         let mut worst: f64 = 0.0;
         for c in 0..u.len() {
             let mut up = u.clone();
             up[c] += h;
-            let jp_cost = pred.rollout(&problem, &up);
-            let (vp, pp) = (pred.v.clone(), pred.positions());
+            let (cp, sp) = value(&mut pred, &up);
             let mut um = u.clone();
             um[c] -= h;
-            let jm_cost = pred.rollout(&problem, &um);
-            let (vm, pm) = (pred.v.clone(), pred.positions());
-            for i in 0..6 {
-                for r in 0..3 {
-                    worst = worst.max((jv[(3 * i + r, c)] - (vp[i][r] - vm[i][r]) / (2.0 * h)).abs());
-                    worst = worst.max((jp[(3 * i + r, c)] - (pp[i][r] - pm[i][r]) / (2.0 * h)).abs());
-                }
-            }
-            worst = worst.max((grad[c] - (jp_cost - jm_cost) / (2.0 * h)).abs());
+            let (cm, sm) = value(&mut pred, &um);
+            worst = worst.max((grad[c] - (cp - cm) / (2.0 * h)).abs());
+            worst = worst.max((linear[c] - (sp - sm) / (2.0 * h)).abs());
         }
         assert!(worst < 1e-6, "worst |AD − FD| = {worst}");
     }

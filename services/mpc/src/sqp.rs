@@ -1,22 +1,25 @@
 //! Layer 2: sequential quadratic programming (thesis §5.4.4) with second-order-cone
 //! subproblems solved by clarabel.
 //!
-//! At the iterate `u` the subproblem in the step `d` is
-//! `min ½ dᵀ(H + δI)d + ∇Jᵀd` s.t. `‖u_v,i + d_v,i‖ ≤ v_max` (every i) and
-//! `‖v_e,j + J_v,j d‖ ≤ v_max` (the constrained steps), with H the Gauss–Newton Hessian of J.
+//! At the iterate `u` the subproblem is the Gauss–Newton model of J in the steps of the inputs
+//! *and* the predicted states (`δx_{i+1} = Aᵢδx_i + Bᵢδu_i` as equality rows, the local Jacobians
+//! of [`crate::problem::StageJacobian`]), so its matrices stay block-sparse at any horizon:
+//! `min ½ zᵀPz + qᵀz` s.t. the dynamics, `‖u_v,i + δu_v,i‖ ≤ v_max` (every i) and
+//! `‖v_e,j + C_jδx_j + D_jδu_j‖ ≤ v_max + σ` (the constrained steps), σ ≥ 0.
 //! The input cones are exact and so is the first output cone (v_e,1 is affine in u_0, DESIGN §8),
 //! so with the default constraint set every full step is feasible; an ℓ1 merit function with
-//! backtracking handles the rest. The output cones are elastic (`≤ v_max + σ`, σ ≥ 0 at a
-//! price of [`ELASTIC_PENALTY`] per m/s): when an obstacle pushes faster than v_max no input
-//! meets the limit, and the subproblem then finds the least violation instead of failing. The clarabel workspace is built once per problem size and
-//! its data overwritten in place for every subproblem.
+//! backtracking handles the rest. The output cones are elastic (σ at a price of
+//! [`ELASTIC_PENALTY`] per m/s): when an obstacle pushes faster than v_max no input meets the
+//! limit, and the subproblem then finds the least violation instead of failing. The clarabel
+//! workspace is built once per problem size and its data overwritten in place for every
+//! subproblem.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 
-use crate::problem::{MpcProblem, NU, Prediction};
+use crate::problem::{MpcProblem, NU, NX, Prediction, StageGradients, StageJacobian};
 use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, SolverSettings, finish};
 
 /// Regularisation δ added to the Hessian's diagonal (keeps the subproblem strictly convex
@@ -42,6 +45,8 @@ pub struct Sqp {
     settings: SolverSettings,
     pred: Prediction,
     sub: Option<Subproblem>,
+    g: StageGradients,
+    grad: Vec<f64>,
     trial: Vec<f64>,
 }
 
@@ -55,97 +60,231 @@ fn qp_settings() -> DefaultSettings<f64> {
         .unwrap_or_default()
 }
 
-impl Subproblem {
-    /// The sparsity patterns (dense upper-triangular P; A as the cones need it) for ph, outputs.
-    fn new(ph: usize, outputs: usize) -> Result<Self, String> {
-        let n = NU * ph;
-        // Variables: d (n), then the elastic σ.
-        let mut colptr = vec![0];
-        let mut rowval = Vec::new();
-        for j in 0..=n {
-            rowval.extend(0..=j);
-            colptr.push(rowval.len());
-        }
-        let p_vals = vec![0.0; rowval.len()];
-        let p = CscMatrix::new(n + 1, n + 1, colptr, rowval, p_vals.clone());
-        let m = 4 * (ph + outputs) + 1;
-        let mut colptr = vec![0];
-        let mut rowval = Vec::new();
-        for c in 0..n {
-            let (step, k) = (c / NU, c % NU);
-            if k < 3 {
-                rowval.push(4 * step + 1 + k);
+/// Variable layout: δu_0…δu_{N−1}, then δx_1…δx_N, then σ.
+struct Layout {
+    n: usize,
+    outputs: usize,
+}
+
+impl Layout {
+    fn u(&self, i: usize) -> usize {
+        NU * i
+    }
+    fn x(&self, i: usize) -> usize {
+        NU * self.n + NX * (i - 1)
+    }
+    fn sigma(&self) -> usize {
+        (NU + NX) * self.n
+    }
+    fn vars(&self) -> usize {
+        self.sigma() + 1
+    }
+    fn dynamics_row(&self, i: usize) -> usize {
+        NX * i
+    }
+    fn input_row(&self, i: usize) -> usize {
+        NX * self.n + 4 * i
+    }
+    fn output_row(&self, j: usize) -> usize {
+        (NX + 4) * self.n + 4 * j
+    }
+    fn sigma_row(&self) -> usize {
+        (NX + 4) * self.n + 4 * self.outputs
+    }
+    fn rows(&self) -> usize {
+        self.sigma_row() + 1
+    }
+}
+
+/// Visits the nonzeros of P (upper triangle) and A column by column, rows ascending: the
+/// same order builds the pattern and fills the values.
+trait Sink {
+    fn p(&mut self, row: usize, value: f64);
+    fn a(&mut self, row: usize, value: f64);
+    fn end_column(&mut self);
+}
+
+/// The Gauss–Newton weights of J per stage.
+struct Weights2 {
+    wv: f64,
+    wp: f64,
+    ww: f64,
+}
+
+fn visit(l: &Layout, stages: Option<&[StageJacobian]>, w: &Weights2, sink: &mut impl Sink) {
+    let n = l.n;
+    let st = |i: usize| stages.map(|s| s[i]).unwrap_or_default();
+    // δu_i columns.
+    for i in 0..n {
+        let s = st(i);
+        let r = s.d.transpose() * s.d * w.wv;
+        for k in 0..NU {
+            for row in 0..=k {
+                let mut v = r[(row, k)];
+                if row == k {
+                    v += HESSIAN_REGULARISATION + if k >= 3 { w.ww } else { 0.0 };
+                }
+                sink.p(l.u(i) + row, v);
             }
-            for j in step..outputs {
-                for r in 0..3 {
-                    rowval.push(4 * (ph + j) + 1 + r);
+            for row in 0..NX {
+                sink.a(l.dynamics_row(i) + row, -s.b[(row, k)]);
+            }
+            if k < 3 {
+                sink.a(l.input_row(i) + 1 + k, -1.0);
+            }
+            if i < l.outputs {
+                for row in 0..3 {
+                    sink.a(l.output_row(i) + 1 + row, -s.d[(row, k)]);
                 }
             }
-            colptr.push(rowval.len());
+            sink.end_column();
         }
-        // σ: in each output cone's first row, and σ ≥ 0 in the last row.
-        for j in 0..outputs {
-            rowval.push(4 * (ph + j));
+    }
+    // δx_i columns, i = 1…N.
+    for i in 1..=n {
+        let s = if i < n { st(i) } else { StageJacobian::default() };
+        let cross = s.d.transpose() * s.c * w.wv;
+        let q = s.c.transpose() * s.c * w.wv;
+        for k in 0..NX {
+            if i < n {
+                for row in 0..NU {
+                    sink.p(l.u(i) + row, cross[(row, k)]);
+                }
+            }
+            for row in 0..=k {
+                let mut v = q[(row, k)];
+                if row == k {
+                    v += HESSIAN_REGULARISATION + if k < 3 { w.wp } else { 0.0 };
+                }
+                sink.p(l.x(i) + row, v);
+            }
+            sink.a(l.dynamics_row(i - 1) + k, 1.0);
+            if i < n {
+                for row in 0..NX {
+                    sink.a(l.dynamics_row(i) + row, -s.a[(row, k)]);
+                }
+                if i < l.outputs {
+                    for row in 0..3 {
+                        sink.a(l.output_row(i) + 1 + row, -s.c[(row, k)]);
+                    }
+                }
+            }
+            sink.end_column();
         }
-        rowval.push(m - 1);
-        colptr.push(rowval.len());
-        let a_vals = vec![0.0; rowval.len()];
-        let a = CscMatrix::new(m, n + 1, colptr, rowval, a_vals.clone());
-        let q = vec![0.0; n + 1];
+    }
+    // σ.
+    sink.p(l.sigma(), HESSIAN_REGULARISATION);
+    for j in 0..l.outputs {
+        sink.a(l.output_row(j), -1.0);
+    }
+    sink.a(l.sigma_row(), -1.0);
+    sink.end_column();
+}
+
+#[derive(Default)]
+struct Pattern {
+    p_col: Vec<usize>,
+    p_row: Vec<usize>,
+    p_val: Vec<f64>,
+    a_col: Vec<usize>,
+    a_row: Vec<usize>,
+    a_val: Vec<f64>,
+}
+
+impl Sink for Pattern {
+    fn p(&mut self, row: usize, value: f64) {
+        self.p_row.push(row);
+        self.p_val.push(value);
+    }
+    fn a(&mut self, row: usize, value: f64) {
+        self.a_row.push(row);
+        self.a_val.push(value);
+    }
+    fn end_column(&mut self) {
+        self.p_col.push(self.p_row.len());
+        self.a_col.push(self.a_row.len());
+    }
+}
+
+struct Values<'a> {
+    p: &'a mut [f64],
+    a: &'a mut [f64],
+    ip: usize,
+    ia: usize,
+}
+
+impl Sink for Values<'_> {
+    fn p(&mut self, _row: usize, value: f64) {
+        self.p[self.ip] = value;
+        self.ip += 1;
+    }
+    fn a(&mut self, _row: usize, value: f64) {
+        self.a[self.ia] = value;
+        self.ia += 1;
+    }
+    fn end_column(&mut self) {}
+}
+
+fn weights(problem: &MpcProblem) -> Weights2 {
+    let w = problem.weights;
+    Weights2 { wv: 2.0 * w.w_v, wp: 2.0 * w.w_p, ww: 2.0 * w.w_w }
+}
+
+impl Subproblem {
+    /// The sparsity patterns for horizon `ph` and `outputs` constrained output steps.
+    fn new(problem: &MpcProblem) -> Result<Self, String> {
+        let (ph, outputs) = (problem.horizon, problem.output_steps());
+        let l = Layout { n: ph, outputs };
+        let mut pat = Pattern { p_col: vec![0], a_col: vec![0], ..Pattern::default() };
+        visit(&l, None, &weights(problem), &mut pat);
+        let (m, nv) = (l.rows(), l.vars());
+        let p = CscMatrix::new(nv, nv, pat.p_col, pat.p_row, pat.p_val.clone());
+        let a = CscMatrix::new(m, nv, pat.a_col, pat.a_row, pat.a_val.clone());
+        let q = vec![0.0; nv];
         let b = vec![0.0; m];
-        let mut cones = vec![SupportedConeT::SecondOrderConeT(4); ph + outputs];
+        let mut cones = vec![SupportedConeT::ZeroConeT(NX * ph)];
+        cones.extend(std::iter::repeat_n(SupportedConeT::SecondOrderConeT(4), ph + outputs));
         cones.push(SupportedConeT::NonnegativeConeT(1));
         let solver =
             DefaultSolver::new(&p, &q, &a, &b, &cones, qp_settings()).map_err(|e| format!("clarabel setup: {e}"))?;
-        Ok(Self { horizon: ph, outputs, solver, p_vals, a_vals, q, b })
+        Ok(Self { horizon: ph, outputs, solver, p_vals: pat.p_val, a_vals: pat.a_val, q, b })
     }
 
-    /// Fills the data for the linearisation in `pred` at `u` and solves; returns `(d, z, iterations)`.
+    /// Fills the data for the linearisation in `pred` at `u` and solves; returns `(δu, z, iterations)`.
     fn solve(
         &mut self,
         problem: &MpcProblem,
         pred: &Prediction,
         u: &[f64],
     ) -> Result<(Vec<f64>, Vec<f64>, u32), String> {
-        let (ph, outputs) = (self.horizon, self.outputs);
-        let n = NU * ph;
-        let mut idx = 0;
-        for j in 0..n {
-            for i in 0..=j {
-                self.p_vals[idx] = pred.hess[(i, j)] + if i == j { HESSIAN_REGULARISATION } else { 0.0 };
-                idx += 1;
+        let l = Layout { n: self.horizon, outputs: self.outputs };
+        let mut values = Values { p: &mut self.p_vals, a: &mut self.a_vals, ip: 0, ia: 0 };
+        visit(&l, Some(&pred.stages), &weights(problem), &mut values);
+        let g = &pred.cost_gradients;
+        self.q.fill(0.0);
+        for i in 0..l.n {
+            let st = &pred.stages[i];
+            let r = st.d.transpose() * g.v[i] + g.u[i];
+            self.q[l.u(i)..l.u(i) + NU].copy_from_slice(r.as_slice());
+            if i >= 1 {
+                let qx = st.c.transpose() * g.v[i];
+                self.q[l.x(i)..l.x(i) + NX].copy_from_slice(qx.as_slice());
             }
         }
-        for i in 0..=n {
-            self.p_vals[idx] = if i == n { HESSIAN_REGULARISATION } else { 0.0 };
-            idx += 1;
-        }
-        let mut idx = 0;
-        for c in 0..n {
-            let (step, k) = (c / NU, c % NU);
-            if k < 3 {
-                self.a_vals[idx] = -1.0;
-                idx += 1;
-            }
-            for j in step..outputs {
-                for r in 0..3 {
-                    self.a_vals[idx] = -pred.jv[(3 * j + r, c)];
-                    idx += 1;
-                }
+        for i in 1..=l.n {
+            for k in 0..3 {
+                self.q[l.x(i) + k] += g.p[i - 1][k];
             }
         }
-        for _ in 0..=outputs {
-            self.a_vals[idx] = -1.0;
-            idx += 1;
+        self.q[l.sigma()] = ELASTIC_PENALTY;
+        self.b.fill(0.0);
+        for i in 0..l.n {
+            let row = l.input_row(i);
+            self.b[row] = problem.v_max;
+            self.b[row + 1..row + 4].copy_from_slice(&u[NU * i..NU * i + 3]);
         }
-        self.q[..n].copy_from_slice(pred.grad.as_slice());
-        self.q[n] = ELASTIC_PENALTY;
-        for i in 0..ph {
-            self.b[4 * i] = problem.v_max;
-            self.b[4 * i + 1..4 * i + 4].copy_from_slice(&u[NU * i..NU * i + 3]);
-        }
-        for j in 0..outputs {
-            let row = 4 * (ph + j);
+        for j in 0..l.outputs {
+            let row = l.output_row(j);
             self.b[row] = problem.v_max;
             self.b[row + 1..row + 4].copy_from_slice(&pred.v[j]);
         }
@@ -158,7 +297,7 @@ impl Subproblem {
         let sol = &s.solution;
         match sol.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                Ok((sol.x[..n].to_vec(), sol.z.clone(), sol.iterations))
+                Ok((sol.x[..NU * l.n].to_vec(), sol.z.clone(), sol.iterations))
             }
             other => Err(format!("clarabel: {other:?}")),
         }
@@ -168,7 +307,14 @@ impl Subproblem {
 impl Sqp {
     /// A solver; `settings` must be valid ([`SolverSettings::validate`]).
     pub fn new(settings: SolverSettings) -> Self {
-        Self { settings, pred: Prediction::new(1), sub: None, trial: Vec::new() }
+        Self {
+            settings,
+            pred: Prediction::new(1),
+            sub: None,
+            g: StageGradients::zeros(1),
+            grad: Vec::new(),
+            trial: Vec::new(),
+        }
     }
 
     /// Solves `problem` from `initial` (6·ph values, clipped to the input bound; `None`: the
@@ -178,9 +324,11 @@ impl Sqp {
         let outputs = problem.output_steps();
         if self.pred.horizon() != ph {
             self.pred = Prediction::new(ph);
+            self.g = StageGradients::zeros(ph);
+            self.grad = vec![0.0; problem.n_vars()];
         }
         if self.sub.as_ref().is_none_or(|s| s.horizon != ph || s.outputs != outputs) {
-            self.sub = Subproblem::new(ph, outputs).ok();
+            self.sub = Subproblem::new(problem).ok();
         }
         let mut u = match initial {
             Some(w) if w.len() == problem.n_vars() => w.to_vec(),
@@ -226,7 +374,7 @@ impl Sqp {
             last_qp_s = clock.elapsed_s() - t0;
             iterations += 1;
             inner += qp_iterations as usize;
-            kkt = stationarity(&self.pred, sub, &z);
+            kkt = stationarity(&self.pred, sub, &z, &mut self.g, &mut self.grad);
             let step_inf = d.iter().fold(0.0f64, |m, x| m.max(x.abs()));
             if kkt.stationarity <= s.stationarity_tol && violation <= tol {
                 status = SolveStatus::Converged;
@@ -236,7 +384,7 @@ impl Sqp {
             let z_max = z.iter().fold(0.0f64, |m, x| m.max(x.abs()));
             penalty = penalty.max(2.0 * z_max);
             let merit = cost + penalty * violation;
-            let slope = self.pred.grad.as_slice().iter().zip(&d).map(|(g, x)| g * x).sum::<f64>() - penalty * violation;
+            let slope = self.pred.grad.iter().zip(&d).map(|(g, x)| g * x).sum::<f64>() - penalty * violation;
             let mut alpha = 1.0;
             let mut accepted = false;
             for _ in 0..20 {
@@ -268,29 +416,35 @@ impl Sqp {
     }
 }
 
-/// ‖∇J + Aᵀz‖∞ and max|s∘z| of the last subproblem at d = 0 (the NLP's KKT residuals).
-fn stationarity(pred: &Prediction, sub: &Subproblem, z: &[f64]) -> KktResiduals {
-    let (ph, outputs) = (sub.horizon, sub.outputs);
-    let n = NU * ph;
-    let mut r = pred.grad.clone();
-    for c in 0..n {
-        let (step, k) = (c / NU, c % NU);
-        let mut acc = 0.0;
-        if k < 3 {
-            acc -= z[4 * step + 1 + k];
+/// The NLP's KKT residuals from the last subproblem's multipliers: ‖∇_u L‖∞ by the adjoint with
+/// the cone multipliers on u_v,i and v_e,j, and max |sᵀz| per cone.
+fn stationarity(
+    pred: &Prediction,
+    sub: &Subproblem,
+    z: &[f64],
+    g: &mut StageGradients,
+    out: &mut [f64],
+) -> KktResiduals {
+    let l = Layout { n: sub.horizon, outputs: sub.outputs };
+    g.clone_from(&pred.cost_gradients);
+    for i in 0..l.n {
+        let row = l.input_row(i);
+        for k in 0..3 {
+            g.u[i][k] -= z[row + 1 + k];
         }
-        for j in step..outputs {
-            for rr in 0..3 {
-                acc -= pred.jv[(3 * j + rr, c)] * z[4 * (ph + j) + 1 + rr];
-            }
-        }
-        r[c] += acc;
     }
+    for j in 0..l.outputs {
+        let row = l.output_row(j);
+        for k in 0..3 {
+            g.v[j][k] -= z[row + 1 + k];
+        }
+    }
+    pred.adjoint(g, out);
     let s = &sub.solver.solution.s;
-    let complementarity = s
-        .chunks(4)
-        .zip(z.chunks(4))
-        .map(|(s, z)| s.iter().zip(z).map(|(a, b)| a * b).sum::<f64>().abs())
-        .fold(0.0, f64::max);
-    KktResiduals { stationarity: r.amax(), complementarity, primal: 0.0 }
+    let cone = |a: usize, len: usize| s[a..a + len].iter().zip(&z[a..a + len]).map(|(x, y)| x * y).sum::<f64>().abs();
+    let mut complementarity = cone(l.sigma_row(), 1);
+    for i in 0..l.n + l.outputs {
+        complementarity = complementarity.max(cone(l.input_row(i), 4));
+    }
+    KktResiduals { stationarity: out.iter().fold(0.0f64, |m, x| m.max(x.abs())), complementarity, primal: 0.0 }
 }
