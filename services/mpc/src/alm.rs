@@ -142,7 +142,7 @@ impl Mbal {
     /// Solves `problem` from `initial` (clipped to the input bound; `None`: the reference).
     pub fn solve(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> Solution {
         let n = problem.n_vars();
-        if self.pred.horizon() != problem.horizon {
+        if self.pred.horizon() != problem.horizon || self.grad.len() != n {
             self.pred = Prediction::new(problem.horizon);
             self.riccati = Riccati::new(problem.horizon);
             self.weights = StageWeights::zeros(problem.horizon);

@@ -153,3 +153,17 @@ fn timeouts_return_the_best_feasible_iterate_and_say_so() {
     assert_eq!(a.status, crate::solver::SolveStatus::TimeoutBestFeasible);
     assert!(a.max_violation <= 1e-9);
 }
+
+#[test]
+fn one_solver_serves_every_horizon_in_turn() {
+    let mut sqp = Sqp::new(SolverSettings::default());
+    let mut mbal = Mbal::new(SolverSettings::default(), MbalSettings::default());
+    for ph in [1, 5, 1, 12, 3] {
+        let problem = example(ph);
+        let s = sqp.solve(&problem, None, &NoClock);
+        let a = mbal.solve(&problem, None, &NoClock);
+        assert_eq!(s.u.len(), 6 * ph);
+        assert!(s.converged() && a.converged(), "ph {ph}: {:?} {:?}", s.status, a.status);
+        assert!((s.cost - a.cost).abs() <= 0.005 * s.cost.max(a.cost) + 1e-7);
+    }
+}

@@ -26,9 +26,24 @@ use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, Sol
 /// where the modulation's normal eigenvalue vanishes).
 const HESSIAN_REGULARISATION: f64 = 1e-8;
 
+/// Relative decrease of the quadratic model below which SQP stops.
+pub const MODEL_DECREASE_TOL: f64 = 1e-10;
+
 /// Price of one m/s of output-speed violation in the subproblem (far above the multipliers of
 /// feasible problems, so it is an exact penalty there).
 pub const ELASTIC_PENALTY: f64 = 1e3;
+
+/// One subproblem's answer.
+struct QpStep {
+    /// δu.
+    du: Vec<f64>,
+    /// Cone multipliers.
+    z: Vec<f64>,
+    /// Interior-point iterations.
+    iterations: u32,
+    /// Decrease of the quadratic model, −(∇Jᵀd + ½dᵀHd) (≥ 0).
+    model_decrease: f64,
+}
 
 struct Subproblem {
     horizon: usize,
@@ -56,6 +71,9 @@ fn qp_settings() -> DefaultSettings<f64> {
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
         .max_iter(60)
+        // Measured: a third faster per subproblem and the same answers (the KKT systems of
+        // these small, well-scaled QPs do not need refinement).
+        .iterative_refinement_enable(false)
         .build()
         .unwrap_or_default()
 }
@@ -250,13 +268,8 @@ impl Subproblem {
         Ok(Self { horizon: ph, outputs, solver, p_vals: pat.p_val, a_vals: pat.a_val, q, b })
     }
 
-    /// Fills the data for the linearisation in `pred` at `u` and solves; returns `(δu, z, iterations)`.
-    fn solve(
-        &mut self,
-        problem: &MpcProblem,
-        pred: &Prediction,
-        u: &[f64],
-    ) -> Result<(Vec<f64>, Vec<f64>, u32), String> {
+    /// Fills the data for the linearisation in `pred` at `u` and solves.
+    fn solve(&mut self, problem: &MpcProblem, pred: &Prediction, u: &[f64]) -> Result<QpStep, String> {
         let l = Layout { n: self.horizon, outputs: self.outputs };
         let mut values = Values { p: &mut self.p_vals, a: &mut self.a_vals, ip: 0, ia: 0 };
         visit(&l, Some(&pred.stages), &weights(problem), &mut values);
@@ -296,9 +309,12 @@ impl Subproblem {
         s.solve();
         let sol = &s.solution;
         match sol.status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                Ok((sol.x[..NU * l.n].to_vec(), sol.z.clone(), sol.iterations))
-            }
+            SolverStatus::Solved | SolverStatus::AlmostSolved => Ok(QpStep {
+                du: sol.x[..NU * l.n].to_vec(),
+                z: sol.z.clone(),
+                iterations: sol.iterations,
+                model_decrease: -sol.obj_val,
+            }),
             other => Err(format!("clarabel: {other:?}")),
         }
     }
@@ -322,7 +338,7 @@ impl Sqp {
     pub fn solve(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> Solution {
         let ph = problem.horizon;
         let outputs = problem.output_steps();
-        if self.pred.horizon() != ph {
+        if self.pred.horizon() != ph || self.grad.len() != problem.n_vars() {
             self.pred = Prediction::new(ph);
             self.g = StageGradients::zeros(ph);
             self.grad = vec![0.0; problem.n_vars()];
@@ -364,19 +380,25 @@ impl Sqp {
                 break;
             };
             let t0 = clock.elapsed_s();
-            let (d, z, qp_iterations) = match sub.solve(problem, &self.pred, &u) {
-                Ok(r) => r,
-                Err(_) => {
-                    status = SolveStatus::SubproblemFailed;
-                    break;
-                }
-            };
+            let QpStep { du: d, z, iterations: qp_iterations, model_decrease } =
+                match sub.solve(problem, &self.pred, &u) {
+                    Ok(r) => r,
+                    Err(_) => {
+                        status = SolveStatus::SubproblemFailed;
+                        break;
+                    }
+                };
             last_qp_s = clock.elapsed_s() - t0;
             iterations += 1;
             inner += qp_iterations as usize;
             kkt = stationarity(&self.pred, sub, &z, &mut self.g, &mut self.grad);
             let step_inf = d.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-            if kkt.stationarity <= s.stationarity_tol && violation <= tol {
+            // Converged: KKT to tolerance, or the model promises no relative cost decrease
+            // beyond MODEL_DECREASE_TOL (Gauss–Newton steps then only wander along directions
+            // the cost does not see, e.g. u_ω under its small weight).
+            if violation <= tol
+                && (kkt.stationarity <= s.stationarity_tol || model_decrease <= MODEL_DECREASE_TOL * (1.0 + cost.abs()))
+            {
                 status = SolveStatus::Converged;
                 break;
             }
