@@ -33,7 +33,11 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
     let de = &mut serde_json::Deserializer::from_str(&text);
     serde_path_to_error::deserialize(de).map_err(|e| {
         let field = e.path().to_string();
-        anyhow::anyhow!("{}: field `{field}`: {}", path.display(), e.into_inner())
+        if field == "." {
+            anyhow::anyhow!("{}: {}", path.display(), e.into_inner())
+        } else {
+            anyhow::anyhow!("{}: field `{field}`: {}", path.display(), e.into_inner())
+        }
     })
 }
 
