@@ -27,7 +27,7 @@ use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, Sol
 const HESSIAN_REGULARISATION: f64 = 1e-8;
 
 /// Relative decrease of the quadratic model below which SQP stops.
-pub const MODEL_DECREASE_TOL: f64 = 1e-10;
+pub const MODEL_DECREASE_TOL: f64 = 1e-8;
 
 /// Price of one m/s of output-speed violation in the subproblem (far above the multipliers of
 /// feasible problems, so it is an exact penalty there).
