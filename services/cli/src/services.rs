@@ -67,7 +67,11 @@ impl Service {
             }
             Service::Planner => aorta_planner::service::run(config, shutdown).await,
             Service::Mpc => aorta_mpc::service::run(config, shutdown).await,
-            Service::Tracker => aorta_tracker::service::run(config, shutdown).await,
+            Service::Tracker => {
+                let ServiceConfig { site, cell, zenoh, log, .. } = config;
+                let service = aorta_tracker::service::Settings::default();
+                aorta_tracker::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
+            }
             Service::Gateway => aorta_gateway::service::run(config, shutdown).await,
             Service::Recorder => aorta_recorder::service::run(config, shutdown).await,
         }
@@ -120,6 +124,13 @@ pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         };
         return serve(service.name(), config, aorta_perception::service::run);
+    }
+    if service == Service::Tracker {
+        let defaults = ServiceConfig::<aorta_tracker::service::Settings>::default();
+        let Some(config) = load_config(defaults, &args)? else {
+            return Ok(ExitCode::SUCCESS);
+        };
+        return serve(service.name(), config, aorta_tracker::service::run);
     }
     let Some(config) = load_config(NodeConfig::default(), &args)? else {
         return Ok(ExitCode::SUCCESS);

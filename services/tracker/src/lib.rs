@@ -1,10 +1,9 @@
-//! Tracker: human capsules (scripted virtual obstacles, replay from file).
-//!
-//! **Status: skeleton.** This crate's capability lands with issue #7. Until then the
-//! service only joins the zenoh network and declares its liveliness token, so `aorta up` and
-//! `aorta status` can show the whole system; it does not do human tracking.
+//! Tracker: the humans around the robot as capsules (`humans/capsules`), from a scenario file —
+//! the thesis' virtual sphere on a line, a scripted person reaching over the bed, or a replay
+//! of recorded tracks ([`scenario`]). A camera-based tracker would publish the same message.
 
+pub mod scenario;
 pub mod service;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #7)";
+pub const STATUS: &str = "scenario tracks (sphere, scripted human, replay)";
