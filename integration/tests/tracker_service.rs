@@ -31,7 +31,7 @@ fn the_sphere_and_the_reaching_human_are_published_at_their_rate() {
         let g = got.clone();
         let _sub =
             node.subscribe(Topic::HumanCapsules, move |m: v1::HumanState| g.lock().unwrap().push(m)).await.unwrap();
-        // The sphere: one capsule moving at −0.12 m/s along x, about 66 messages a second.
+        // The sphere: one capsule moving at −0.25 m/s along x, about 66 messages a second.
         {
             let _tracker = service("tracker", port, "it", "trk", &["--set", &sphere], dir.path());
             eventually(Duration::from_secs(20), "sphere messages", || got.lock().unwrap().len() >= 40).await;
@@ -43,9 +43,9 @@ fn the_sphere_and_the_reaching_human_are_published_at_their_rate() {
             let rate = (msgs.len() - 1) as f64 / dt;
             assert!((40.0..80.0).contains(&rate), "rate {rate} Hz");
             let moved = position(&first.capsules[0])[0] - position(&last.capsules[0])[0];
-            assert!((moved / dt - 0.12).abs() < 0.02, "speed {} m/s", moved / dt);
+            assert!((moved / dt - 0.25).abs() < 0.03, "speed {} m/s", moved / dt);
             let v = last.capsules[0].velocity.as_ref().and_then(|t| t.linear.as_ref()).unwrap();
-            assert!((v.x + 0.12).abs() < 1e-6);
+            assert!((v.x + 0.25).abs() < 1e-6);
         }
         got.lock().unwrap().clear();
         // The scripted person: eight body capsules, the right hand moving.

@@ -26,6 +26,10 @@ pub enum MpcTool {
         #[arg(long)]
         input: PathBuf,
     },
+    /// The thesis' virtual-obstacle experiment in simulated time: DIR/metrics.json
+    /// {"c_rms","e_rms_v","e_rms_p","dt_l1_mean_s","dt_l2_mean_s","dt_l2_p99_s","min_distance_m",
+    /// "max_speed_mps","speed_violations","collisions","l2_timeouts",..} and DIR/trace.csv.
+    Experiment(ExperimentArgs),
 }
 
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
@@ -59,6 +63,7 @@ pub fn run(tool: MpcTool) -> anyhow::Result<ExitCode> {
             let request: ModulateRequest = read_json(&input)?;
             request.evaluate().with_context(|| input.display().to_string())?
         }
+        MpcTool::Experiment(args) => return experiment(args),
     };
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(ExitCode::SUCCESS)
@@ -141,5 +146,125 @@ pub fn bench(args: MpcBenchArgs) -> anyhow::Result<ExitCode> {
         "results": rows,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args)]
+pub struct ExperimentArgs {
+    /// `virtual-obstacle` (the thesis' sphere, §5.5.1).
+    #[arg(long)]
+    scenario: String,
+    /// Controller: ds, l1, l2 or dual.
+    #[arg(long, value_enum)]
+    mode: ExperimentMode,
+    /// Layer 1 horizon.
+    #[arg(long, default_value_t = 10)]
+    ph1: usize,
+    /// Layer 2 horizon.
+    #[arg(long, default_value_t = 10)]
+    ph2: usize,
+    /// Trials; trial k > 0 shifts the sphere's start by a seeded ±1 cm across the line.
+    #[arg(long, default_value_t = 1)]
+    trials: usize,
+    /// Seed of the trial offsets.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory (metrics.json, trace.csv).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ExperimentMode {
+    Ds,
+    L1,
+    L2,
+    Dual,
+}
+
+/// `aorta mpc experiment`: the thesis scenario in simulated time; metrics of all trials
+/// together (RMS over every sample, worst distance and speed, summed counts).
+pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
+    use aorta_mpc::experiment::{ExperimentSettings, Mode, run};
+    use aorta_mpc::scenario::VirtualObstacle;
+    if args.scenario != "virtual-obstacle" {
+        anyhow::bail!(
+            "--scenario {:?}: only \"virtual-obstacle\" is available (the hand scenario is not wired yet)",
+            args.scenario
+        );
+    }
+    if !(1..=200).contains(&args.ph1) || !(1..=200).contains(&args.ph2) {
+        anyhow::bail!("--ph1 and --ph2 must be in 1..=200");
+    }
+    if !(1..=100).contains(&args.trials) {
+        anyhow::bail!("--trials must be in 1..=100");
+    }
+    let mode = match args.mode {
+        ExperimentMode::Ds => Mode::Ds,
+        ExperimentMode::L1 => Mode::L1,
+        ExperimentMode::L2 => Mode::L2,
+        ExperimentMode::Dual => Mode::Dual,
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let settings = ExperimentSettings { mode, ph1: args.ph1, ph2: args.ph2, ..ExperimentSettings::default() };
+    let mut state = args.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut offset = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.02
+    };
+    let mut csv = String::from("trial,t_s,px,py,pz,vx,vy,vz,pdx,pdy,pdz,ox,oy,oz,distance_m,speed_mps,cost\n");
+    let mut runs = Vec::new();
+    for trial in 0..args.trials {
+        let mut scenario = VirtualObstacle::default();
+        if trial > 0 {
+            scenario.obstacle_start[1] += offset();
+            scenario.obstacle_start[2] += offset();
+        }
+        eprintln!(
+            "mpc experiment: trial {}/{} ({:?}, ph1 {}, ph2 {}) …",
+            trial + 1,
+            args.trials,
+            mode,
+            args.ph1,
+            args.ph2
+        );
+        let start = std::time::Instant::now();
+        let clock = move || start.elapsed().as_secs_f64();
+        let r = run(&scenario, &settings, &clock);
+        for row in &r.trace {
+            let speed = (row.v[0] * row.v[0] + row.v[1] * row.v[1] + row.v[2] * row.v[2]).sqrt();
+            csv.push_str(&format!(
+                "{trial},{:.3},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.8}\n",
+                row.t_s, row.p[0], row.p[1], row.p[2], row.v[0], row.v[1], row.v[2], row.p_desired[0], row.p_desired[1],
+                row.p_desired[2], row.p_obstacle[0], row.p_obstacle[1], row.p_obstacle[2], row.distance_m, speed, row.cost
+            ));
+        }
+        runs.push(r);
+    }
+    let all = |f: &dyn Fn(&aorta_mpc::experiment::Run) -> Vec<f64>| -> Vec<f64> { runs.iter().flat_map(f).collect() };
+    let rms = |v: Vec<f64>| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let m0 = &runs[0].metrics;
+    let n = runs.len() as f64;
+    let metrics = serde_json::json!({
+        "c_rms": rms(all(&|r| r.trace.iter().map(|t| t.cost).collect())),
+        "e_rms_v": (runs.iter().map(|r| r.metrics.e_rms_v.powi(2)).sum::<f64>() / n).sqrt(),
+        "e_rms_p": (runs.iter().map(|r| r.metrics.e_rms_p.powi(2)).sum::<f64>() / n).sqrt(),
+        "dt_l1_mean_s": runs.iter().map(|r| r.metrics.dt_l1_mean_s).sum::<f64>() / n,
+        "dt_l2_mean_s": runs.iter().map(|r| r.metrics.dt_l2_mean_s).sum::<f64>() / n,
+        "dt_l2_p99_s": runs.iter().map(|r| r.metrics.dt_l2_p99_s).fold(0.0, f64::max),
+        "min_distance_m": runs.iter().map(|r| r.metrics.min_distance_m).fold(f64::INFINITY, f64::min),
+        "max_speed_mps": runs.iter().map(|r| r.metrics.max_speed_mps).fold(0.0, f64::max),
+        "speed_violations": runs.iter().map(|r| r.metrics.speed_violations).sum::<usize>(),
+        "collisions": runs.iter().map(|r| r.metrics.collisions).sum::<usize>(),
+        "l2_timeouts": runs.iter().map(|r| r.metrics.l2_timeouts).sum::<usize>(),
+        "clamps": runs.iter().map(|r| r.metrics.clamps).sum::<usize>(),
+        "trials": runs.len(),
+        "first_trial": m0,
+    });
+    std::fs::write(args.out.join("metrics.json"), serde_json::to_string_pretty(&metrics)? + "\n")?;
+    std::fs::write(args.out.join("trace.csv"), csv)?;
+    println!("{}", serde_json::to_string_pretty(&metrics)?);
     Ok(ExitCode::SUCCESS)
 }

@@ -1,8 +1,8 @@
 //! Layer 1: the modified barrier augmented Lagrangian method (MBAL; Goldfarb, Polyak et al.
 //! 1999; thesis eq. MBAL, 25, 26) with a damped Newton inner solver.
 //!
-//! Every speed constraint is written smoothly as `c_j(u) = 1 − ‖x_j(u)‖²/v_max² ≥ 0`, with
-//! `x_j` an input `u_v,i` or a constrained output `v_e,i`. The problem has no equality
+//! Every bound is written smoothly as `c_j(u) = 1 − ‖x_j(u)‖²/b_j² ≥ 0`, with `x_j` an input
+//! `u_v,i` (b = v_max), an input `u_ω,i` (b = w_max) or a constrained output `v_e,i` (b = v_max). The problem has no equality
 //! constraints, so the MBAL function reduces to
 //! `F(u, ν, k) = J(u) − (1/k) Σ_j ν_j ln(k·c_j(u) + 1)` (eq. MBAL), minimised over u for fixed
 //! ν and k (eq. 25), then `ν_j ← ν_j / (k·c_j + 1)` (eq. 26), k growing while the violation
@@ -57,18 +57,45 @@ pub struct Mbal {
     trial: Vec<f64>,
 }
 
-/// `x_j` of constraint j: inputs first (ph of them), then the constrained outputs.
-fn constraint_vector(problem: &MpcProblem, pred: &Prediction, u: &[f64], j: usize) -> [f64; 3] {
+/// What constraint j bounds: the speed inputs u_v,i (j < ph), the angular inputs u_ω,i
+/// (ph ≤ j < 2ph), then the constrained outputs v_e,i.
+#[derive(Clone, Copy)]
+enum Bounded {
+    Speed(usize),
+    Angular(usize),
+    Output(usize),
+}
+
+fn bounded(problem: &MpcProblem, j: usize) -> Bounded {
     let ph = problem.horizon;
-    if j < ph { [u[NU * j], u[NU * j + 1], u[NU * j + 2]] } else { pred.v[j - ph] }
+    if j < ph {
+        Bounded::Speed(j)
+    } else if j < 2 * ph {
+        Bounded::Angular(j - ph)
+    } else {
+        Bounded::Output(j - 2 * ph)
+    }
+}
+
+/// `x_j` of constraint j and its bound squared.
+fn constraint_vector(problem: &MpcProblem, pred: &Prediction, u: &[f64], j: usize) -> ([f64; 3], f64) {
+    let (v2, w2) = (problem.v_max * problem.v_max, problem.w_max * problem.w_max);
+    match bounded(problem, j) {
+        Bounded::Speed(i) => ([u[NU * i], u[NU * i + 1], u[NU * i + 2]], v2),
+        Bounded::Angular(i) => ([u[NU * i + 3], u[NU * i + 4], u[NU * i + 5]], w2),
+        Bounded::Output(i) => (pred.v[i], v2),
+    }
+}
+
+fn constraint_count(problem: &MpcProblem) -> usize {
+    2 * problem.horizon + problem.output_steps()
 }
 
 fn constraints(problem: &MpcProblem, pred: &Prediction, u: &[f64], out: &mut Vec<f64>) {
     out.clear();
-    let v2 = problem.v_max * problem.v_max;
-    for j in 0..problem.horizon + problem.output_steps() {
-        let x = constraint_vector(problem, pred, u, j);
-        out.push(1.0 - (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) / v2);
+    for j in 0..constraint_count(problem) {
+        let (x, b2) = constraint_vector(problem, pred, u, j);
+        out.push(1.0 - (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) / b2);
     }
 }
 
@@ -120,20 +147,24 @@ impl Mbal {
                 self.weights.u[i] = wu;
             }
         }
-        for (j, &(a, b)) in coefficients.iter().enumerate().take(ph + problem.output_steps()) {
-            let x = Vector3::from(constraint_vector(problem, &self.pred, u, j));
+        for (j, &(a, b)) in coefficients.iter().enumerate().take(constraint_count(problem)) {
+            let x = Vector3::from(constraint_vector(problem, &self.pred, u, j).0);
             let h = Matrix3::identity() * a + x * x.transpose() * b;
-            if j < ph {
-                let mut gu = self.g.u[j].fixed_rows_mut::<3>(0);
-                gu += x * a;
-                if hessian {
-                    let mut wu = self.weights.u[j].fixed_view_mut::<3, 3>(0, 0);
-                    wu += h;
+            match bounded(problem, j) {
+                Bounded::Speed(i) | Bounded::Angular(i) => {
+                    let at = if matches!(bounded(problem, j), Bounded::Speed(_)) { 0 } else { 3 };
+                    let mut gu = self.g.u[i].fixed_rows_mut::<3>(at);
+                    gu += x * a;
+                    if hessian {
+                        let mut wu = self.weights.u[i].fixed_view_mut::<3, 3>(at, at);
+                        wu += h;
+                    }
                 }
-            } else {
-                self.g.v[j - ph] += x * a;
-                if hessian {
-                    self.weights.v[j - ph] += h;
+                Bounded::Output(i) => {
+                    self.g.v[i] += x * a;
+                    if hessian {
+                        self.weights.v[i] += h;
+                    }
                 }
             }
         }
@@ -155,7 +186,7 @@ impl Mbal {
             _ => problem.reference_guess(),
         };
         problem.clip_to_input_bound(&mut u);
-        let m = problem.horizon + problem.output_steps();
+        let m = constraint_count(problem);
         self.nu.clear();
         self.nu.resize(m, self.mbal.nu0);
         let s = self.settings;
@@ -190,12 +221,12 @@ impl Mbal {
                 let cost = self.pred.linearise(problem, &u);
                 constraints(problem, &self.pred, &u, &mut c);
                 let Some(f0) = self.merit(cost, &c, k) else { break };
-                let v2 = problem.v_max * problem.v_max;
                 let mut coefficients = std::mem::take(&mut self.coefficients);
                 coefficients.clear();
-                coefficients.extend(c.iter().zip(&self.nu).map(|(cj, nu)| {
+                coefficients.extend(c.iter().zip(&self.nu).enumerate().map(|(j, (cj, nu))| {
+                    let b2 = constraint_vector(problem, &self.pred, &u, j).1;
                     let arg = k * cj + 1.0;
-                    (2.0 * nu / (v2 * arg), nu * k * 4.0 / (v2 * v2 * arg * arg))
+                    (2.0 * nu / (b2 * arg), nu * k * 4.0 / (b2 * b2 * arg * arg))
                 }));
                 self.stage_terms(problem, &u, &coefficients, true);
                 self.coefficients = coefficients;
@@ -271,10 +302,11 @@ impl Mbal {
 
     /// ‖∇J − Σ ν_j ∇c_j‖∞ and max|ν_j c_j| (with the linearisation in `pred` at `u`).
     fn residuals(&mut self, problem: &MpcProblem, u: &[f64], c: &[f64]) -> KktResiduals {
-        let v2 = problem.v_max * problem.v_max;
         let mut coefficients = std::mem::take(&mut self.coefficients);
         coefficients.clear();
-        coefficients.extend(self.nu.iter().map(|nu| (2.0 * nu / v2, 0.0)));
+        coefficients.extend(
+            self.nu.iter().enumerate().map(|(j, nu)| (2.0 * nu / constraint_vector(problem, &self.pred, u, j).1, 0.0)),
+        );
         self.stage_terms(problem, u, &coefficients, false);
         self.coefficients = coefficients;
         self.pred.adjoint(&self.g, &mut self.grad);

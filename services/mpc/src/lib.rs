@@ -25,6 +25,7 @@ pub mod alm;
 #[cfg(test)]
 mod checks;
 pub mod dual;
+pub mod experiment;
 pub mod geometry;
 pub mod modulation;
 pub mod problem;

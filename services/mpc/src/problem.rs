@@ -14,6 +14,9 @@ use crate::geometry::{
 };
 use crate::modulation::ModulationMatrix;
 
+/// Default angular input bound w_max, rad/s (see [`MpcProblem::w_max`]).
+pub const DEFAULT_W_MAX: f64 = 0.05;
+
 /// Inputs per step: `(u_v, u_ω)`.
 pub const NU: usize = 6;
 /// Predicted state per step that the inputs change: `(p_e, q_e)`.
@@ -88,6 +91,12 @@ pub struct MpcProblem {
     pub horizon: usize,
     /// Speed limit v_max, m/s (output and input bound).
     pub v_max: f64,
+    /// Angular input bound ‖u_ω,i‖ ≤ w_max, rad/s. A decision DESIGN §8 leaves open: it bounds
+    /// u_v only, and the unmodulated term u_ω × (p − p1) then lets the optimiser turn the
+    /// capsule into the obstacle at little cost (w_ω = 0.01). Measured in the virtual-obstacle
+    /// experiment (dual layer, ph 10): no bound → 3.3 cm penetration; 0.5 rad/s → 25 periods in
+    /// contact; 0.05 rad/s (the default; the thesis saw angular velocities close to zero) → none.
+    pub w_max: f64,
     /// Cost weights.
     pub weights: Weights,
     /// Current state.
@@ -121,6 +130,9 @@ impl MpcProblem {
         }
         if !(self.v_max.is_finite() && self.v_max > 0.0 && self.v_max <= 2.0) {
             return bad(format!("v_max must be in (0, 2] m/s, got {}", self.v_max));
+        }
+        if !(self.w_max.is_finite() && self.w_max > 0.0 && self.w_max <= 10.0) {
+            return bad(format!("w_max must be in (0, 10] rad/s, got {}", self.w_max));
         }
         let w = self.weights;
         for (name, v) in [("weights.w_v", w.w_v), ("weights.w_p", w.w_p), ("weights.w_w", w.w_w)] {
@@ -172,13 +184,16 @@ impl MpcProblem {
         if self.constrain_all_steps { self.horizon } else { 1 }
     }
 
-    /// `u` with every `u_v,i` scaled into the input bound (warm starts, DESIGN §8).
+    /// `u` with every `u_v,i` and `u_ω,i` scaled into the input bounds (warm starts, DESIGN §8).
     pub fn clip_to_input_bound(&self, u: &mut [f64]) {
         for i in 0..self.horizon {
-            let n = crate::geometry::norm([u[NU * i], u[NU * i + 1], u[NU * i + 2]]);
-            if n > self.v_max {
-                for k in 0..3 {
-                    u[NU * i + k] *= self.v_max / n;
+            for (offset, limit) in [(0, self.v_max), (3, self.w_max)] {
+                let at = NU * i + offset;
+                let n = crate::geometry::norm([u[at], u[at + 1], u[at + 2]]);
+                if n > limit {
+                    for k in 0..3 {
+                        u[at + k] *= limit / n;
+                    }
                 }
             }
         }
@@ -356,12 +371,17 @@ impl Prediction {
         self.x[1..].iter().map(|x| [x[0], x[1], x[2]]).collect()
     }
 
-    /// Largest violation of the speed constraints (m/s, floored at 0): ‖u_v,i‖ − v_max over all
-    /// steps and ‖v_e,i‖ − v_max over the constrained ones (DESIGN §8 conventions).
+    /// Largest violation of the constraints, floored at 0: ‖u_v,i‖ − v_max over all steps and
+    /// ‖v_e,i‖ − v_max over the constrained ones (m/s, DESIGN §8 conventions), and
+    /// ‖u_ω,i‖ − w_max (rad/s).
     pub fn max_violation(&self, problem: &MpcProblem, u: &[f64]) -> f64 {
         let input = (0..problem.horizon).map(|i| crate::geometry::norm([u[NU * i], u[NU * i + 1], u[NU * i + 2]]));
         let output = self.v[..problem.output_steps()].iter().map(|v| crate::geometry::norm(*v));
-        input.chain(output).map(|n| n - problem.v_max).fold(0.0, f64::max)
+        let speed = input.chain(output).map(|n| n - problem.v_max).fold(0.0, f64::max);
+        let angular = (0..problem.horizon)
+            .map(|i| crate::geometry::norm([u[NU * i + 3], u[NU * i + 4], u[NU * i + 5]]) - problem.w_max)
+            .fold(0.0, f64::max);
+        speed.max(angular)
     }
 
     /// Rollout, the local Jacobians of every step (one `Dual<13>` evaluation each: 7 state and
@@ -446,6 +466,7 @@ pub(crate) mod tests {
             sample_time_s: t,
             horizon: ph,
             v_max: 0.25,
+            w_max: 0.5,
             weights: Weights::default(),
             state: MpcState {
                 p_ee: [0.5, 0.0, 0.3],

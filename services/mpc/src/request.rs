@@ -3,7 +3,11 @@
 
 use crate::geometry::{Capsule, val3};
 use crate::modulation::ModulationMatrix;
-use crate::problem::{MpcProblem, MpcState, NU, ProblemError, Reference, Weights};
+use crate::problem::{DEFAULT_W_MAX, MpcProblem, MpcState, NU, ProblemError, Reference, Weights};
+
+fn default_w_max() -> f64 {
+    DEFAULT_W_MAX
+}
 use crate::solver::Solution;
 
 /// Which layer's solver.
@@ -29,6 +33,9 @@ pub struct SolveRequest {
     pub ph: usize,
     /// Speed limit, m/s.
     pub v_max: f64,
+    /// Angular input bound, rad/s (default 0.5; see [`MpcProblem::w_max`]).
+    #[serde(default = "default_w_max")]
+    pub w_max: f64,
     /// Cost weights (default w_v 1, w_p 10, w_w 0.01).
     #[serde(default)]
     pub weights: Weights,
@@ -58,6 +65,7 @@ impl SolveRequest {
             sample_time_s: self.sample_time_s,
             horizon: self.ph,
             v_max: self.v_max,
+            w_max: self.w_max,
             weights: self.weights,
             state: self.state,
             robot_capsule: self.robot_capsule,
@@ -131,6 +139,7 @@ impl ModulateRequest {
             sample_time_s: 0.015,
             horizon: 1,
             v_max: 0.25,
+            w_max: DEFAULT_W_MAX,
             weights: Weights::default(),
             state: self.state,
             robot_capsule: self.robot_capsule,

@@ -3,9 +3,11 @@
 //! experiments, which run it in simulated time.
 
 use crate::geometry::{Capsule, add, scale};
-use crate::problem::{MpcProblem, MpcState, Reference, Weights};
+use crate::problem::{DEFAULT_W_MAX, MpcProblem, MpcState, Reference, Weights};
 
-/// Scenario geometry and motion (world frame, m, m/s).
+/// Scenario geometry and motion (world frame, m, m/s). The thesis does not give the sphere's
+/// speed; 0.25 m/s head-on is the slowest at which DS modulation alone exceeds v_max here,
+/// as it did in the thesis (Fig. 30).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VirtualObstacle {
@@ -31,7 +33,7 @@ impl Default for VirtualObstacle {
             ee_start: [0.45, 0.0, 0.3],
             ee_velocity: [0.04, 0.0, 0.0],
             obstacle_start: [0.85, 0.02, 0.36],
-            obstacle_velocity: [-0.12, 0.0, 0.0],
+            obstacle_velocity: [-0.25, 0.0, 0.0],
             obstacle_radius: 0.05,
             robot_capsule: Capsule { a: [0.0; 3], b: [0.0, 0.0, 0.12], radius: 0.04 },
             duration_s: 6.0,
@@ -70,6 +72,7 @@ impl VirtualObstacle {
             sample_time_s,
             horizon: ph,
             v_max,
+            w_max: DEFAULT_W_MAX,
             weights,
             state: MpcState {
                 p_ee,

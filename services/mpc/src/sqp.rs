@@ -4,7 +4,8 @@
 //! At the iterate `u` the subproblem is the Gauss–Newton model of J in the steps of the inputs
 //! *and* the predicted states (`δx_{i+1} = Aᵢδx_i + Bᵢδu_i` as equality rows, the local Jacobians
 //! of [`crate::problem::StageJacobian`]), so its matrices stay block-sparse at any horizon:
-//! `min ½ zᵀPz + qᵀz` s.t. the dynamics, `‖u_v,i + δu_v,i‖ ≤ v_max` (every i) and
+//! `min ½ zᵀPz + qᵀz` s.t. the dynamics, `‖u_v,i + δu_v,i‖ ≤ v_max` and
+//! `‖u_ω,i + δu_ω,i‖ ≤ w_max` (every i), and
 //! `‖v_e,j + C_jδx_j + D_jδu_j‖ ≤ v_max + σ` (the constrained steps), σ ≥ 0.
 //! The input cones are exact and so is the first output cone (v_e,1 is affine in u_0, DESIGN §8),
 //! so with the default constraint set every full step is feasible; an ℓ1 merit function with
@@ -103,11 +104,14 @@ impl Layout {
     fn input_row(&self, i: usize) -> usize {
         NX * self.n + 4 * i
     }
+    fn angular_row(&self, i: usize) -> usize {
+        (NX + 4) * self.n + 4 * i
+    }
     fn output_row(&self, j: usize) -> usize {
-        (NX + 4) * self.n + 4 * j
+        (NX + 8) * self.n + 4 * j
     }
     fn sigma_row(&self) -> usize {
-        (NX + 4) * self.n + 4 * self.outputs
+        (NX + 8) * self.n + 4 * self.outputs
     }
     fn rows(&self) -> usize {
         self.sigma_row() + 1
@@ -149,6 +153,8 @@ fn visit(l: &Layout, stages: Option<&[StageJacobian]>, w: &Weights2, sink: &mut 
             }
             if k < 3 {
                 sink.a(l.input_row(i) + 1 + k, -1.0);
+            } else {
+                sink.a(l.angular_row(i) + 1 + k - 3, -1.0);
             }
             if i < l.outputs {
                 for row in 0..3 {
@@ -261,7 +267,7 @@ impl Subproblem {
         let q = vec![0.0; nv];
         let b = vec![0.0; m];
         let mut cones = vec![SupportedConeT::ZeroConeT(NX * ph)];
-        cones.extend(std::iter::repeat_n(SupportedConeT::SecondOrderConeT(4), ph + outputs));
+        cones.extend(std::iter::repeat_n(SupportedConeT::SecondOrderConeT(4), 2 * ph + outputs));
         cones.push(SupportedConeT::NonnegativeConeT(1));
         let solver =
             DefaultSolver::new(&p, &q, &a, &b, &cones, qp_settings()).map_err(|e| format!("clarabel setup: {e}"))?;
@@ -295,6 +301,9 @@ impl Subproblem {
             let row = l.input_row(i);
             self.b[row] = problem.v_max;
             self.b[row + 1..row + 4].copy_from_slice(&u[NU * i..NU * i + 3]);
+            let row = l.angular_row(i);
+            self.b[row] = problem.w_max;
+            self.b[row + 1..row + 4].copy_from_slice(&u[NU * i + 3..NU * i + 6]);
         }
         for j in 0..l.outputs {
             let row = l.output_row(j);
@@ -450,9 +459,10 @@ fn stationarity(
     let l = Layout { n: sub.horizon, outputs: sub.outputs };
     g.clone_from(&pred.cost_gradients);
     for i in 0..l.n {
-        let row = l.input_row(i);
+        let (speed, angular) = (l.input_row(i), l.angular_row(i));
         for k in 0..3 {
-            g.u[i][k] -= z[row + 1 + k];
+            g.u[i][k] -= z[speed + 1 + k];
+            g.u[i][3 + k] -= z[angular + 1 + k];
         }
     }
     for j in 0..l.outputs {
@@ -465,7 +475,7 @@ fn stationarity(
     let s = &sub.solver.solution.s;
     let cone = |a: usize, len: usize| s[a..a + len].iter().zip(&z[a..a + len]).map(|(x, y)| x * y).sum::<f64>().abs();
     let mut complementarity = cone(l.sigma_row(), 1);
-    for i in 0..l.n + l.outputs {
+    for i in 0..2 * l.n + l.outputs {
         complementarity = complementarity.max(cone(l.input_row(i), 4));
     }
     KktResiduals { stationarity: out.iter().fold(0.0f64, |m, x| m.max(x.abs())), complementarity, primal: 0.0 }

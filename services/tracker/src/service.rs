@@ -17,7 +17,7 @@ pub const NAME: &str = "tracker";
 #[serde(deny_unknown_fields, default)]
 pub struct Settings {
     /// Scenario file (`.toml` or `.json`, see services/tracker/scenarios); empty: the thesis'
-    /// virtual sphere (0.1 m, from (0.85, 0.02, 0.36) at −0.12 m/s along x).
+    /// virtual sphere (0.1 m, from (0.85, 0.02, 0.36) at −0.25 m/s along x).
     pub scenario: String,
     /// Publication rate, Hz (the thesis' obstacle updates every 15 ms ≈ 66 Hz).
     pub rate_hz: f64,
@@ -38,7 +38,7 @@ impl Settings {
             return Err(format!("service.rate_hz = {} must be in [1, 1000]", self.rate_hz));
         }
         if self.scenario.is_empty() {
-            let sphere = SphereLine { start: [0.85, 0.02, 0.36], velocity: [-0.12, 0.0, 0.0], radius: 0.05 };
+            let sphere = SphereLine { start: [0.85, 0.02, 0.36], velocity: [-0.25, 0.0, 0.0], radius: 0.05 };
             return Scenario::from_spec(ScenarioSpec::SphereLine(sphere));
         }
         Scenario::load(&PathBuf::from(&self.scenario)).map_err(|e| e.to_string())
@@ -118,7 +118,7 @@ mod tests {
         msg.validate().unwrap();
         let c = &msg.capsules[0];
         let p = c.pose.as_ref().and_then(|p| p.position.as_ref()).unwrap();
-        assert!((p.x - 0.73).abs() < 1e-12);
+        assert!((p.x - 0.60).abs() < 1e-12);
         assert!(Settings { rate_hz: 0.0, ..Settings::default() }.scenario().unwrap_err().contains("rate_hz"));
         let missing = Settings { scenario: "/nonexistent/s.toml".into(), ..Settings::default() };
         assert!(missing.scenario().unwrap_err().contains("/nonexistent/s.toml"));

@@ -1,0 +1,347 @@
+//! The thesis' virtual-obstacle experiment (§5.5.1) in simulated time: a 1 kHz robot that
+//! follows the commanded EE velocity exactly, obstacle updates and layer-2 cycles every 15 ms,
+//! layer 1 re-solving as fast as it solves — its answer becomes available after its *measured*
+//! solve time (capped by its 0.5 s timeout), so the horizons' real cost shows in the results.
+//!
+//! Modes: `ds` (the desired velocity modulated, no MPC), `l1` (layer 1's plan commands the
+//! robot), `l2` (layer 2 against the task directly), `dual` (layer 2 tracks layer 1's latest
+//! solution, DESIGN §8). Every MPC command is the model's first output `v_e,1` evaluated with
+//! the *current* state (eq. 18), with a last-resort clamp to v_max that is counted.
+
+use crate::alm::{Mbal, MbalSettings};
+use crate::geometry::{Capsule, capsule_contact, norm, qexp, qmul, qnormalise};
+use crate::modulation::ModulationMatrix;
+use crate::problem::{MpcProblem, NU, Reference, Weights};
+use crate::scenario::VirtualObstacle;
+use crate::solver::{Clock, Solution, SolveStatus, SolverSettings};
+use crate::sqp::Sqp;
+
+/// Which controller commands the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// DS modulation of the desired velocity only.
+    Ds,
+    /// Layer 1 (MBAL) alone.
+    L1,
+    /// Layer 2 (SQP) alone, against the task.
+    L2,
+    /// Layer 2 tracking layer 1.
+    Dual,
+}
+
+/// Experiment settings (thesis values by default).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ExperimentSettings {
+    /// Controller.
+    pub mode: Mode,
+    /// Layer 1 horizon.
+    pub ph1: usize,
+    /// Layer 2 horizon.
+    pub ph2: usize,
+    /// Layer 1 sample time T₁, s.
+    pub t1_s: f64,
+    /// Layer 2 period and sample time T₂, s (also the obstacle update period).
+    pub t2_s: f64,
+    /// Layer 1 timeout, s.
+    pub l1_timeout_s: f64,
+    /// Layer 2 timeout, s.
+    pub l2_timeout_s: f64,
+    /// Speed limit, m/s.
+    pub v_max: f64,
+    /// Angular input bound, rad/s.
+    pub w_max: f64,
+    /// Cost weights.
+    pub weights: Weights,
+}
+
+impl Default for ExperimentSettings {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Dual,
+            ph1: 10,
+            ph2: 10,
+            t1_s: 0.05,
+            t2_s: 0.015,
+            l1_timeout_s: 0.5,
+            l2_timeout_s: 0.010,
+            v_max: 0.25,
+            w_max: crate::problem::DEFAULT_W_MAX,
+            weights: Weights::default(),
+        }
+    }
+}
+
+/// One 15 ms sample of the run.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct TraceRow {
+    /// Time, s.
+    pub t_s: f64,
+    /// EE position, m.
+    pub p: [f64; 3],
+    /// EE velocity, m/s.
+    pub v: [f64; 3],
+    /// Desired position, m.
+    pub p_desired: [f64; 3],
+    /// Obstacle centre, m.
+    pub p_obstacle: [f64; 3],
+    /// Signed robot–obstacle distance, m.
+    pub distance_m: f64,
+    /// Instantaneous tracking cost `w_v‖v − v_d‖² + w_p‖p − p_d‖²`.
+    pub cost: f64,
+}
+
+/// `metrics.json` of `aorta mpc experiment`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Metrics {
+    /// RMS of the instantaneous tracking cost.
+    pub c_rms: f64,
+    /// RMS of ‖v − v_d‖, m/s.
+    pub e_rms_v: f64,
+    /// RMS of ‖p − p_d‖, m.
+    pub e_rms_p: f64,
+    /// Mean layer-1 solve time, s (0 when layer 1 does not run).
+    pub dt_l1_mean_s: f64,
+    /// Mean layer-2 solve time, s.
+    pub dt_l2_mean_s: f64,
+    /// p99 of the layer-2 solve time, s.
+    pub dt_l2_p99_s: f64,
+    /// Smallest signed distance, m.
+    pub min_distance_m: f64,
+    /// Largest EE speed, m/s.
+    pub max_speed_mps: f64,
+    /// Control periods with ‖v‖ above v_max (+1e-6).
+    pub speed_violations: usize,
+    /// Control periods with the capsules overlapping.
+    pub collisions: usize,
+    /// Layer-2 solves that hit their timeout.
+    pub l2_timeouts: usize,
+    /// Last-resort clamps to v_max.
+    pub clamps: usize,
+}
+
+/// A finished run.
+#[derive(Clone, Debug)]
+pub struct Run {
+    /// Metrics.
+    pub metrics: Metrics,
+    /// Samples every T₂.
+    pub trace: Vec<TraceRow>,
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+/// The model's first output with the current state (eq. 18): `M(u_v − v_o) + v_o + u_ω × (p − p1)`
+/// (the EE turns with u_ω about the agent point p1, which moves with the modulated velocity).
+fn output(problem: &MpcProblem, u: &[f64]) -> [f64; 3] {
+    let s = &problem.state;
+    let c = capsule_contact(&problem.robot_capsule, s.p_ee, s.q_ee, &problem.obstacle_capsule, s.p_obs, s.q_obs);
+    let m = ModulationMatrix::new(c.normal, c.gamma, 1.0);
+    let v = m.modulate([u[0], u[1], u[2]], s.v_obs);
+    let r = [0, 1, 2].map(|k| s.p_ee[k] - c.p1[k]);
+    let w = [u[3], u[4], u[5]];
+    let cross = [w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]];
+    [0, 1, 2].map(|k| v[k] + cross[k])
+}
+
+fn shifted(u: &[f64], steps: usize) -> Vec<f64> {
+    let n = u.len() / NU;
+    (0..n).flat_map(|i| u[NU * (i + steps).min(n - 1)..NU * (i + steps).min(n - 1) + NU].to_vec()).collect()
+}
+
+/// Runs the scenario; `clock` (any monotonic seconds) measures the solvers' real solve times.
+pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dyn Clock) -> Run {
+    let s = *settings;
+    let dt_robot = 1e-3;
+    let control_ticks = (s.t2_s / dt_robot).round().max(1.0) as usize;
+    let total_ticks = (scenario.duration_s / dt_robot).round() as usize;
+    let mut sqp = Sqp::new(SolverSettings { timeout_s: Some(s.l2_timeout_s), ..SolverSettings::default() });
+    let mut mbal = Mbal::new(
+        SolverSettings { timeout_s: Some(s.l1_timeout_s), ..SolverSettings::default() },
+        MbalSettings::default(),
+    );
+    let obstacle: Capsule = scenario.obstacle_capsule();
+    let mut p = scenario.ee_start;
+    let mut q = [1.0, 0.0, 0.0, 0.0];
+    let mut v_cmd = scenario.ee_velocity;
+    let mut w_cmd = [0.0; 3];
+    let mut trace = Vec::new();
+    let (mut dt1, mut dt2) = (Vec::new(), Vec::new());
+    let (mut l2_timeouts, mut clamps, mut violations, mut collisions) = (0, 0, 0, 0);
+    let mut l2_warm: Option<Vec<f64>> = None;
+    // Layer 1: the plan in use (solution, its start time) and the solve in flight (ready time).
+    let mut l1_plan: Option<(Solution, f64)> = None;
+    let mut l1_pending: Option<(Solution, f64, f64)> = None;
+    let mut obstacle_p = scenario.obstacle_position(0.0);
+    for tick in 0..=total_ticks {
+        let t = tick as f64 * dt_robot;
+        if matches!(s.mode, Mode::L1 | Mode::Dual) {
+            if let Some((sol, started, ready)) = l1_pending.take() {
+                if t >= ready {
+                    l1_plan = Some((sol, started));
+                } else {
+                    l1_pending = Some((sol, started, ready));
+                }
+            }
+            if l1_pending.is_none() {
+                let mut problem = scenario.problem(t, p, s.ph1, s.t1_s, s.v_max, s.weights);
+                problem.state.p_obs = obstacle_p;
+                problem.state.q_ee = q;
+                problem.w_max = s.w_max;
+                let warm = l1_plan.as_ref().map(|(u, t0)| shifted(&u.u, ((t - t0) / s.t1_s).floor() as usize));
+                let t0 = clock.elapsed_s();
+                let since = || clock.elapsed_s() - t0;
+                let sol = mbal.solve(&problem, warm.as_deref(), &since);
+                let took = since().min(s.l1_timeout_s);
+                dt1.push(took);
+                l1_pending = Some((sol, t, t + took));
+            }
+        }
+        if tick % control_ticks == 0 {
+            obstacle_p = scenario.obstacle_position(t);
+            let mut here = scenario.problem(t, p, 1, s.t2_s, s.v_max, s.weights);
+            here.state.p_obs = obstacle_p;
+            here.state.q_ee = q;
+            here.w_max = s.w_max;
+            let u: Vec<f64> = match s.mode {
+                Mode::Ds => {
+                    vec![scenario.ee_velocity[0], scenario.ee_velocity[1], scenario.ee_velocity[2], 0.0, 0.0, 0.0]
+                }
+                Mode::L1 => match &l1_plan {
+                    Some((sol, t0)) => {
+                        let i = (((t - t0) / s.t1_s).floor() as usize).min(s.ph1 - 1);
+                        sol.u[NU * i..NU * i + NU].to_vec()
+                    }
+                    None => vec![0.0; NU],
+                },
+                Mode::L2 | Mode::Dual => {
+                    let mut problem = scenario.problem(t, p, s.ph2, s.t2_s, s.v_max, s.weights);
+                    problem.state.p_obs = obstacle_p;
+                    problem.state.q_ee = q;
+                    problem.w_max = s.w_max;
+                    if let (Mode::Dual, Some((plan, t0))) = (s.mode, &l1_plan) {
+                        problem.reference = dual_reference(plan, *t0, t, p, &s);
+                    }
+                    let t0 = clock.elapsed_s();
+                    let since = || clock.elapsed_s() - t0;
+                    let sol = sqp.solve(&problem, l2_warm.as_deref(), &since);
+                    dt2.push(since());
+                    if matches!(sol.status, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible) {
+                        l2_timeouts += 1;
+                    }
+                    l2_warm = Some(shifted(&sol.u, 1));
+                    sol.u[..NU].to_vec()
+                }
+            };
+            let mut command = output(&here, &u);
+            w_cmd = [u[3], u[4], u[5]];
+            if !matches!(s.mode, Mode::Ds) {
+                let speed = norm(command);
+                if speed > s.v_max {
+                    clamps += 1;
+                    command = command.map(|c| c * s.v_max / speed);
+                }
+            }
+            v_cmd = command;
+            let c = capsule_contact(
+                &scenario.robot_capsule,
+                p,
+                [1.0, 0.0, 0.0, 0.0],
+                &obstacle,
+                obstacle_p,
+                [1.0, 0.0, 0.0, 0.0],
+            );
+            let pd = scenario.desired_position(t);
+            let ev = [0, 1, 2].map(|k| v_cmd[k] - scenario.ee_velocity[k]);
+            let ep = [0, 1, 2].map(|k| p[k] - pd[k]);
+            let cost = s.weights.w_v * norm(ev).powi(2) + s.weights.w_p * norm(ep).powi(2);
+            violations += usize::from(norm(v_cmd) > s.v_max + 1e-6);
+            collisions += usize::from(c.distance < 0.0);
+            trace.push(TraceRow {
+                t_s: t,
+                p,
+                v: v_cmd,
+                p_desired: pd,
+                p_obstacle: obstacle_p,
+                distance_m: c.distance,
+                cost,
+            });
+        }
+        // The 1 kHz robot follows the commanded twist.
+        for k in 0..3 {
+            p[k] += v_cmd[k] * dt_robot;
+        }
+        q = qnormalise(qmul(qexp(w_cmd, dt_robot), q));
+    }
+    let mut sorted = dt2.clone();
+    sorted.sort_by(f64::total_cmp);
+    let p99 = sorted.get(((sorted.len().max(1) - 1) as f64 * 0.99).round() as usize).copied().unwrap_or(0.0);
+    let ev: Vec<f64> = trace.iter().map(|r| norm([0, 1, 2].map(|k| r.v[k] - scenario.ee_velocity[k]))).collect();
+    let ep: Vec<f64> = trace.iter().map(|r| norm([0, 1, 2].map(|k| r.p[k] - r.p_desired[k]))).collect();
+    let costs: Vec<f64> = trace.iter().map(|r| r.cost).collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let metrics = Metrics {
+        c_rms: rms(&costs),
+        e_rms_v: rms(&ev),
+        e_rms_p: rms(&ep),
+        dt_l1_mean_s: mean(&dt1),
+        dt_l2_mean_s: mean(&dt2),
+        dt_l2_p99_s: p99,
+        min_distance_m: trace.iter().map(|r| r.distance_m).fold(f64::INFINITY, f64::min),
+        max_speed_mps: trace.iter().map(|r| norm(r.v)).fold(0.0, f64::max),
+        speed_violations: violations,
+        collisions,
+        l2_timeouts,
+        clamps,
+    };
+    Run { metrics, trace }
+}
+
+/// Layer 2's reference in the dual mode: layer 1's predicted velocity at each layer-2 step
+/// (held over each T₁ step) and the position integrated from it from the current EE position.
+fn dual_reference(plan: &Solution, plan_start: f64, t: f64, p_ee: [f64; 3], s: &ExperimentSettings) -> Reference {
+    let mut p = p_ee;
+    let mut r = Reference::default();
+    for j in 1..=s.ph2 {
+        let tau = t + j as f64 * s.t2_s;
+        let i = (((tau - plan_start) / s.t1_s).ceil() as usize).clamp(1, plan.predicted_v.len()) - 1;
+        let v = plan.predicted_v[i];
+        for k in 0..3 {
+            p[k] += v[k] * s.t2_s;
+        }
+        r.v.push(v);
+        r.p.push(p);
+        r.w.push([0.0; 3]);
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quick(mode: Mode, ph: usize) -> Metrics {
+        let scenario = VirtualObstacle { duration_s: 4.0, ..VirtualObstacle::default() };
+        let settings = ExperimentSettings { mode, ph1: ph, ph2: ph, ..ExperimentSettings::default() };
+        let start = std::time::Instant::now();
+        let clock = move || start.elapsed().as_secs_f64();
+        run(&scenario, &settings, &clock).metrics
+    }
+
+    #[test]
+    fn ds_alone_exceeds_the_limit_and_the_mpc_modes_respect_it() {
+        let ds = quick(Mode::Ds, 5);
+        assert!(ds.max_speed_mps > 0.25, "DS alone: max speed {}", ds.max_speed_mps);
+        for mode in [Mode::L2, Mode::Dual] {
+            let m = quick(mode, 5);
+            assert_eq!(m.speed_violations, 0, "{mode:?}: {m:?}");
+            assert!(m.max_speed_mps <= 0.25 + 1e-9);
+        }
+        // The dual layer at the thesis' horizons keeps the capsules apart.
+        let dual = quick(Mode::Dual, 10);
+        assert_eq!(dual.collisions, 0, "{dual:?}");
+        assert!(dual.min_distance_m > 0.0);
+    }
+}
