@@ -127,3 +127,45 @@ fn modulate_reports_the_geometry_of_the_example() {
         assert!((m[k][(k + 1) % 3] - m[(k + 1) % 3][k]).abs() < 1e-15);
     }
 }
+
+#[test]
+fn the_experiment_writes_its_metrics_and_trace_and_refuses_unknown_scenarios() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let status = Command::new(AORTA)
+        .args(["mpc", "experiment", "--scenario", "virtual-obstacle", "--mode", "ds", "--trials", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    for key in [
+        "c_rms",
+        "e_rms_v",
+        "e_rms_p",
+        "dt_l1_mean_s",
+        "dt_l2_mean_s",
+        "dt_l2_p99_s",
+        "min_distance_m",
+        "max_speed_mps",
+        "speed_violations",
+        "collisions",
+        "l2_timeouts",
+    ] {
+        assert!(!m[key].is_null(), "no {key} in {m}");
+    }
+    // DS modulation alone exceeds the limit (thesis Fig. 30).
+    assert!(m["max_speed_mps"].as_f64().unwrap() > 0.25 && m["speed_violations"].as_u64().unwrap() > 0);
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let rows = trace.lines().count();
+    assert!(rows > 2 * 300, "{rows} rows");
+    assert!(trace.starts_with("trial,t_s,px"));
+    let bad = Command::new(AORTA)
+        .args(["mpc", "experiment", "--scenario", "moon", "--mode", "ds", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("moon"));
+}
