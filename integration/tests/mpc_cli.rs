@@ -161,6 +161,10 @@ fn the_experiment_writes_its_metrics_and_trace_and_refuses_unknown_scenarios() {
     let rows = trace.lines().count();
     assert!(rows > 2 * 300, "{rows} rows");
     assert!(trace.starts_with("trial,t_s,px"));
+    for figure in ["distance.png", "speed.png", "trajectory.png", "position_error.png"] {
+        let bytes = std::fs::read(out.join(figure)).unwrap();
+        assert!(bytes.len() > 1000 && bytes.starts_with(b"\x89PNG"), "{figure}");
+    }
     let bad = Command::new(AORTA)
         .args(["mpc", "experiment", "--scenario", "moon", "--mode", "ds", "--out"])
         .arg(dir.path())

@@ -8,6 +8,7 @@
 mod bench;
 mod mpc;
 mod perception;
+mod plots;
 mod robot;
 mod services;
 mod sim;

@@ -28,7 +28,8 @@ pub enum MpcTool {
     },
     /// The thesis' virtual-obstacle experiment in simulated time: DIR/metrics.json
     /// {"c_rms","e_rms_v","e_rms_p","dt_l1_mean_s","dt_l2_mean_s","dt_l2_p99_s","min_distance_m",
-    /// "max_speed_mps","speed_violations","collisions","l2_timeouts",..} and DIR/trace.csv.
+    /// "max_speed_mps","speed_violations","collisions","l2_timeouts",..}, DIR/trace.csv and the
+    /// figures distance.png, speed.png, trajectory.png, position_error.png (first trial).
     Experiment(ExperimentArgs),
 }
 
@@ -265,6 +266,9 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
     });
     std::fs::write(args.out.join("metrics.json"), serde_json::to_string_pretty(&metrics)? + "\n")?;
     std::fs::write(args.out.join("trace.csv"), csv)?;
+    let title =
+        format!("VIRTUAL OBSTACLE, {} PH1 {} PH2 {}, TRIAL 1", format!("{mode:?}").to_uppercase(), args.ph1, args.ph2);
+    crate::plots::experiment_figures(&args.out, &runs[0].trace, settings.v_max, &title).map_err(anyhow::Error::msg)?;
     println!("{}", serde_json::to_string_pretty(&metrics)?);
     Ok(ExitCode::SUCCESS)
 }
