@@ -173,3 +173,19 @@ fn the_experiment_writes_its_metrics_and_trace_and_refuses_unknown_scenarios() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("moon"));
 }
+
+#[test]
+fn the_dual_layer_avoids_a_reaching_hand_without_speed_violations() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(AORTA)
+        .args(["mpc", "experiment", "--scenario", "hand", "--mode", "dual", "--trials", "2", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(m["trials"], 2);
+    assert_eq!(m["collisions"], 0, "{m}");
+    assert_eq!(m["speed_violations"], 0, "{m}");
+    assert!(m["min_distance_m"].as_f64().unwrap() >= 0.0, "{m}");
+}

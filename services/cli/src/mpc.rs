@@ -152,7 +152,8 @@ pub fn bench(args: MpcBenchArgs) -> anyhow::Result<ExitCode> {
 
 #[derive(clap::Args)]
 pub struct ExperimentArgs {
-    /// `virtual-obstacle` (the thesis' sphere, §5.5.1).
+    /// `virtual-obstacle` (the thesis' sphere, §5.5.1) or `hand` (a scripted person reaching
+    /// towards the held end effector `--trials` times, §5.5.2).
     #[arg(long)]
     scenario: String,
     /// Controller: ds, l1, l2 or dual.
@@ -164,7 +165,8 @@ pub struct ExperimentArgs {
     /// Layer 2 horizon.
     #[arg(long, default_value_t = 10)]
     ph2: usize,
-    /// Trials; trial k > 0 shifts the sphere's start by a seeded ±1 cm across the line.
+    /// Trials: sphere runs (run k > 0 shifts the sphere's start by a seeded ±1 cm across the
+    /// line), or the hand's reaches.
     #[arg(long, default_value_t = 1)]
     trials: usize,
     /// Seed of the trial offsets.
@@ -188,12 +190,11 @@ enum ExperimentMode {
 pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
     use aorta_mpc::experiment::{ExperimentSettings, Mode, run};
     use aorta_mpc::scenario::VirtualObstacle;
-    if args.scenario != "virtual-obstacle" {
-        anyhow::bail!(
-            "--scenario {:?}: only \"virtual-obstacle\" is available (the hand scenario is not wired yet)",
-            args.scenario
-        );
-    }
+    let hand = match args.scenario.as_str() {
+        "virtual-obstacle" => false,
+        "hand" => true,
+        other => anyhow::bail!("--scenario {other:?}: use \"virtual-obstacle\" or \"hand\""),
+    };
     if !(1..=200).contains(&args.ph1) || !(1..=200).contains(&args.ph2) {
         anyhow::bail!("--ph1 and --ph2 must be in 1..=200");
     }
@@ -217,23 +218,32 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
     };
     let mut csv = String::from("trial,t_s,px,py,pz,vx,vy,vz,pdx,pdy,pdz,ox,oy,oz,distance_m,speed_mps,cost\n");
     let mut runs = Vec::new();
-    for trial in 0..args.trials {
+    // The hand scenario is one run of `trials` reaches; the sphere runs `trials` times.
+    let runs_wanted = if hand { 1 } else { args.trials };
+    for trial in 0..runs_wanted {
         let mut scenario = VirtualObstacle::default();
         if trial > 0 {
             scenario.obstacle_start[1] += offset();
             scenario.obstacle_start[2] += offset();
         }
         eprintln!(
-            "mpc experiment: trial {}/{} ({:?}, ph1 {}, ph2 {}) …",
+            "mpc experiment: run {}/{} ({:?}, ph1 {}, ph2 {}) …",
             trial + 1,
-            args.trials,
+            runs_wanted,
             mode,
             args.ph1,
             args.ph2
         );
         let start = std::time::Instant::now();
         let clock = move || start.elapsed().as_secs_f64();
-        let r = run(&scenario, &settings, &clock);
+        let r = if hand {
+            let humans = Humans::reaching(u32::try_from(args.trials).unwrap_or(10))?;
+            scenario.ee_velocity = [0.0; 3];
+            scenario.duration_s = humans.0.duration_s() + 0.5;
+            run(&scenario, &humans, &settings, &clock)
+        } else {
+            run(&scenario, &scenario, &settings, &clock)
+        };
         for row in &r.trace {
             let speed = (row.v[0] * row.v[0] + row.v[1] * row.v[1] + row.v[2] * row.v[2]).sqrt();
             csv.push_str(&format!(
@@ -261,7 +271,8 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
         "collisions": runs.iter().map(|r| r.metrics.collisions).sum::<usize>(),
         "l2_timeouts": runs.iter().map(|r| r.metrics.l2_timeouts).sum::<usize>(),
         "clamps": runs.iter().map(|r| r.metrics.clamps).sum::<usize>(),
-        "trials": runs.len(),
+        "scenario": args.scenario,
+        "trials": if hand { args.trials } else { runs.len() },
         "first_trial": m0,
     });
     std::fs::write(args.out.join("metrics.json"), serde_json::to_string_pretty(&metrics)? + "\n")?;
@@ -271,4 +282,48 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
     crate::plots::experiment_figures(&args.out, &runs[0].trace, settings.v_max, &title).map_err(anyhow::Error::msg)?;
     println!("{}", serde_json::to_string_pretty(&metrics)?);
     Ok(ExitCode::SUCCESS)
+}
+
+/// The tracker's scripted person as the experiment's obstacles.
+struct Humans(aorta_tracker::scenario::Scenario);
+
+impl Humans {
+    /// A person beside the bed reaching `approaches` times towards the end effector held at
+    /// (0.45, 0, 0.3) m: the hand would overlap the robot's capsule by ≈ 2 cm if it stayed.
+    fn reaching(approaches: u32) -> anyhow::Result<Humans> {
+        use aorta_tracker::scenario::{Scenario, ScenarioSpec, ScriptedHuman};
+        let script = ScriptedHuman {
+            start: [1.2, -1.4, -0.6],
+            stand: [0.30, -0.45, -0.6],
+            walk_speed: 1.0,
+            reach_target: [0.47, -0.07, 0.36],
+            reach_time_s: 1.0,
+            hold_s: 0.5,
+            pause_s: 1.0,
+            approaches,
+            height: 1.75,
+        };
+        Ok(Humans(Scenario::from_spec(ScenarioSpec::ScriptedHuman(script)).map_err(anyhow::Error::msg)?))
+    }
+}
+
+impl aorta_mpc::experiment::Obstacles for Humans {
+    fn at(&self, t_s: f64) -> Vec<aorta_mpc::experiment::ObstacleSample> {
+        self.0
+            .capsules_at(t_s)
+            .iter()
+            .map(|c| {
+                let mid = [0, 1, 2].map(|k| 0.5 * (c.a[k] + c.b[k]));
+                aorta_mpc::experiment::ObstacleSample {
+                    capsule: aorta_mpc::geometry::Capsule {
+                        a: [0, 1, 2].map(|k| c.a[k] - mid[k]),
+                        b: [0, 1, 2].map(|k| c.b[k] - mid[k]),
+                        radius: c.radius,
+                    },
+                    position: mid,
+                    velocity: c.velocity,
+                }
+            })
+            .collect()
+    }
 }

@@ -146,13 +146,56 @@ fn output(problem: &MpcProblem, u: &[f64]) -> [f64; 3] {
     [0, 1, 2].map(|k| v[k] + cross[k])
 }
 
+/// One obstacle capsule at an instant: its frame (axis-aligned) at `position`, moving at `velocity`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObstacleSample {
+    /// The capsule in its frame.
+    pub capsule: Capsule,
+    /// Frame origin, m.
+    pub position: [f64; 3],
+    /// Velocity, m/s.
+    pub velocity: [f64; 3],
+}
+
+/// Where the obstacles are over time (the MPC takes the closest capsule, DESIGN §8).
+pub trait Obstacles {
+    /// Every capsule at `t_s`.
+    fn at(&self, t_s: f64) -> Vec<ObstacleSample>;
+}
+
+impl Obstacles for VirtualObstacle {
+    fn at(&self, t_s: f64) -> Vec<ObstacleSample> {
+        vec![ObstacleSample {
+            capsule: self.obstacle_capsule(),
+            position: self.obstacle_position(t_s),
+            velocity: self.obstacle_velocity,
+        }]
+    }
+}
+
+/// The problem with the obstacle and the EE orientation of now.
+fn placed(mut problem: MpcProblem, o: &ObstacleSample, q: [f64; 4], w_max: f64) -> MpcProblem {
+    problem.obstacle_capsule = o.capsule;
+    problem.state.p_obs = o.position;
+    problem.state.v_obs = o.velocity;
+    problem.state.q_ee = q;
+    problem.w_max = w_max;
+    problem
+}
+
 fn shifted(u: &[f64], steps: usize) -> Vec<f64> {
     let n = u.len() / NU;
     (0..n).flat_map(|i| u[NU * (i + steps).min(n - 1)..NU * (i + steps).min(n - 1) + NU].to_vec()).collect()
 }
 
-/// Runs the scenario; `clock` (any monotonic seconds) measures the solvers' real solve times.
-pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dyn Clock) -> Run {
+/// Runs the task of `scenario` among `obstacles` for `duration_s`; `clock` (any monotonic
+/// seconds) measures the solvers' real solve times.
+pub fn run(
+    scenario: &VirtualObstacle,
+    obstacles: &dyn Obstacles,
+    settings: &ExperimentSettings,
+    clock: &dyn Clock,
+) -> Run {
     let s = *settings;
     let dt_robot = 1e-3;
     let control_ticks = (s.t2_s / dt_robot).round().max(1.0) as usize;
@@ -162,7 +205,6 @@ pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dy
         SolverSettings { timeout_s: Some(s.l1_timeout_s), ..SolverSettings::default() },
         MbalSettings::default(),
     );
-    let obstacle: Capsule = scenario.obstacle_capsule();
     let mut p = scenario.ee_start;
     let mut q = [1.0, 0.0, 0.0, 0.0];
     let mut v_cmd = scenario.ee_velocity;
@@ -174,7 +216,21 @@ pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dy
     // Layer 1: the plan in use (solution, its start time) and the solve in flight (ready time).
     let mut l1_plan: Option<(Solution, f64)> = None;
     let mut l1_pending: Option<(Solution, f64, f64)> = None;
-    let mut obstacle_p = scenario.obstacle_position(0.0);
+    let closest = |t: f64, p: [f64; 3], q: [f64; 4]| -> (ObstacleSample, f64) {
+        obstacles
+            .at(t)
+            .into_iter()
+            .map(|o| {
+                let c = capsule_contact(&scenario.robot_capsule, p, q, &o.capsule, o.position, [1.0, 0.0, 0.0, 0.0]);
+                (o, c.distance)
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((
+                ObstacleSample { capsule: scenario.obstacle_capsule(), position: [1e3; 3], velocity: [0.0; 3] },
+                f64::INFINITY,
+            ))
+    };
+    let mut current = closest(0.0, p, q).0;
     for tick in 0..=total_ticks {
         let t = tick as f64 * dt_robot;
         if matches!(s.mode, Mode::L1 | Mode::Dual) {
@@ -186,10 +242,7 @@ pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dy
                 }
             }
             if l1_pending.is_none() {
-                let mut problem = scenario.problem(t, p, s.ph1, s.t1_s, s.v_max, s.weights);
-                problem.state.p_obs = obstacle_p;
-                problem.state.q_ee = q;
-                problem.w_max = s.w_max;
+                let problem = placed(scenario.problem(t, p, s.ph1, s.t1_s, s.v_max, s.weights), &current, q, s.w_max);
                 let warm = l1_plan.as_ref().map(|(u, t0)| shifted(&u.u, ((t - t0) / s.t1_s).floor() as usize));
                 let t0 = clock.elapsed_s();
                 let since = || clock.elapsed_s() - t0;
@@ -200,11 +253,9 @@ pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dy
             }
         }
         if tick % control_ticks == 0 {
-            obstacle_p = scenario.obstacle_position(t);
-            let mut here = scenario.problem(t, p, 1, s.t2_s, s.v_max, s.weights);
-            here.state.p_obs = obstacle_p;
-            here.state.q_ee = q;
-            here.w_max = s.w_max;
+            let (nearest, distance) = closest(t, p, q);
+            current = nearest;
+            let here = placed(scenario.problem(t, p, 1, s.t2_s, s.v_max, s.weights), &current, q, s.w_max);
             let u: Vec<f64> = match s.mode {
                 Mode::Ds => {
                     vec![scenario.ee_velocity[0], scenario.ee_velocity[1], scenario.ee_velocity[2], 0.0, 0.0, 0.0]
@@ -217,10 +268,8 @@ pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dy
                     None => vec![0.0; NU],
                 },
                 Mode::L2 | Mode::Dual => {
-                    let mut problem = scenario.problem(t, p, s.ph2, s.t2_s, s.v_max, s.weights);
-                    problem.state.p_obs = obstacle_p;
-                    problem.state.q_ee = q;
-                    problem.w_max = s.w_max;
+                    let mut problem =
+                        placed(scenario.problem(t, p, s.ph2, s.t2_s, s.v_max, s.weights), &current, q, s.w_max);
                     if let (Mode::Dual, Some((plan, t0))) = (s.mode, &l1_plan) {
                         problem.reference = dual_reference(plan, *t0, t, p, &s);
                     }
@@ -245,27 +294,19 @@ pub fn run(scenario: &VirtualObstacle, settings: &ExperimentSettings, clock: &dy
                 }
             }
             v_cmd = command;
-            let c = capsule_contact(
-                &scenario.robot_capsule,
-                p,
-                [1.0, 0.0, 0.0, 0.0],
-                &obstacle,
-                obstacle_p,
-                [1.0, 0.0, 0.0, 0.0],
-            );
             let pd = scenario.desired_position(t);
             let ev = [0, 1, 2].map(|k| v_cmd[k] - scenario.ee_velocity[k]);
             let ep = [0, 1, 2].map(|k| p[k] - pd[k]);
             let cost = s.weights.w_v * norm(ev).powi(2) + s.weights.w_p * norm(ep).powi(2);
             violations += usize::from(norm(v_cmd) > s.v_max + 1e-6);
-            collisions += usize::from(c.distance < 0.0);
+            collisions += usize::from(distance < 0.0);
             trace.push(TraceRow {
                 t_s: t,
                 p,
                 v: v_cmd,
                 p_desired: pd,
-                p_obstacle: obstacle_p,
-                distance_m: c.distance,
+                p_obstacle: current.position,
+                distance_m: distance,
                 cost,
             });
         }
@@ -327,7 +368,7 @@ mod tests {
         let settings = ExperimentSettings { mode, ph1: ph, ph2: ph, ..ExperimentSettings::default() };
         let start = std::time::Instant::now();
         let clock = move || start.elapsed().as_secs_f64();
-        run(&scenario, &settings, &clock).metrics
+        run(&scenario, &scenario, &settings, &clock).metrics
     }
 
     #[test]

@@ -91,11 +91,12 @@ pub struct MpcProblem {
     pub horizon: usize,
     /// Speed limit v_max, m/s (output and input bound).
     pub v_max: f64,
-    /// Angular input bound ‖u_ω,i‖ ≤ w_max, rad/s. A decision DESIGN §8 leaves open: it bounds
-    /// u_v only, and the unmodulated term u_ω × (p − p1) then lets the optimiser turn the
-    /// capsule into the obstacle at little cost (w_ω = 0.01). Measured in the virtual-obstacle
-    /// experiment (dual layer, ph 10): no bound → 3.3 cm penetration; 0.5 rad/s → 25 periods in
-    /// contact; 0.05 rad/s (the default; the thesis saw angular velocities close to zero) → none.
+    /// Angular input bound ‖u_ω,i‖ ≤ w_max, rad/s. A decision DESIGN §8 leaves open (it bounds
+    /// u_v only). Not needed for avoidance — the virtual-obstacle experiment keeps clear without
+    /// it — but with w_ω = 0.01 the u_ω directions are nearly free and both solvers wander along
+    /// them: `aorta bench mpc` MBAL ph 50 mean 49 ms → 1.8 ms and SQP ph 10 from 5.2 to 1.5
+    /// iterations with the default 0.05 rad/s (the thesis saw angular velocities close to zero),
+    /// for a somewhat higher tracking cost (dual, ph 10: c_rms 0.0174 vs 0.0138 with 10 rad/s).
     pub w_max: f64,
     /// Cost weights.
     pub weights: Weights,
