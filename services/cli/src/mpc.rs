@@ -78,7 +78,7 @@ pub struct MpcBenchArgs {
 }
 
 /// Solve-time statistics of one layer at one horizon, ms.
-fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> serde_json::Value {
+fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> anyhow::Result<serde_json::Value> {
     use aorta_mpc::problem::{NU, Weights};
     use aorta_mpc::scenario::VirtualObstacle;
     let scenario = VirtualObstacle::default();
@@ -100,7 +100,7 @@ fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> serde_json::Value 
         let problem = scenario
             .problem(t, scenario.desired_position(t), ph, sample_time, 0.25, Weights::default())
             .validated()
-            .unwrap_or_else(|e| panic!("scenario problem invalid: {e}"));
+            .context("the benchmark's scenario problem")?;
         let start = std::time::Instant::now();
         let clock = || start.elapsed().as_secs_f64();
         let s = match kind {
@@ -118,14 +118,14 @@ fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> serde_json::Value 
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     let at = |q: f64| sorted.get(((sorted.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(f64::NAN);
-    serde_json::json!({
+    Ok(serde_json::json!({
         "layer": match kind { SolverKind::Alm => "L1 (MBAL)", SolverKind::Sqp => "L2 (SQP, clarabel)" },
         "ph": ph, "T_s": sample_time, "solves": times.len(),
         "mean_ms": times.iter().sum::<f64>() / times.len().max(1) as f64,
         "p50_ms": at(0.5), "p99_ms": at(0.99), "max_ms": sorted.last(),
         "mean_iterations": iterations as f64 / times.len().max(1) as f64,
         "converged": converged, "with_violation": violations,
-    })
+    }))
 }
 
 /// `aorta bench mpc`: solve times of both layers at ph 1, 10, 50, as JSON.
@@ -137,7 +137,7 @@ pub fn bench(args: MpcBenchArgs) -> anyhow::Result<ExitCode> {
     for kind in [SolverKind::Alm, SolverKind::Sqp] {
         for ph in [1, 10, 50] {
             eprintln!("bench mpc: {kind:?} ph {ph} …");
-            rows.push(layer_stats(kind, ph, args.solves));
+            rows.push(layer_stats(kind, ph, args.solves)?);
         }
     }
     let report = serde_json::json!({
