@@ -6,6 +6,7 @@
 //! * `aorta bench transport` — zenoh round-trip latency and throughput, as JSON.
 
 mod bench;
+mod exam;
 mod mpc;
 mod perception;
 mod plots;
@@ -33,6 +34,10 @@ enum Command {
     /// Virtual patients and simulated ultrasound.
     #[command(subcommand)]
     Sim(sim::SimCommand),
+    /// One screening exam in-process in simulated time (sim robot, scanner, perception, planner).
+    SimulateExam(exam::SimulateExamArgs),
+    /// `simulate-exam` for every patient of a folder: results table and summary statistics.
+    SimulateCohort(exam::SimulateCohortArgs),
     /// Benchmarks that print JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -88,6 +93,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Up(a) => up::run(a),
         Command::Status(a) => status::run(a),
         Command::Sim(c) => sim::run(c),
+        Command::SimulateExam(a) => exam::run_exam(a),
+        Command::SimulateCohort(a) => exam::run_cohort(a),
         Command::Bench(b) => bench::run(b),
         Command::Router(a) => services::run_router(a),
         Command::Robot(RobotArgs { tool: Some(t), .. }) => robot::run(t),

@@ -1,10 +1,49 @@
-//! Planner: the screening exam (thesis Algorithm 1: grid search in layers of increasing force, then gradient / APF refinement), reports and durable exam records.
+//! Planner: the screening exam of thesis chapter 4 (Algorithm 1, eq. 1–4) and what a clinic
+//! needs around it.
 //!
-//! **Status: skeleton.** This crate's capability lands with issue #6. Until then the
-//! service only joins the zenoh network and declares its liveliness token, so `aorta up` and
-//! `aorta status` can show the whole system; it does not do the screening exam.
+//! * [`settings`] — the exam's configuration (grid, cost weights, refinement, observations,
+//!   sweep, limits), validated with errors naming the setting.
+//! * [`exam`] — the exam as a pure state machine: robot samples and aorta measurements in, with
+//!   their time stamps; impedance targets, phase transitions and the result out.
+//! * [`classify`] — screening classes and surveillance recommendations, one table.
+//! * [`simulate`] — the whole exam in-process in simulated time (`aorta simulate-exam`).
+//! * [`service`] — the `aorta planner` process.
+//!
+//! Decisions where the thesis leaves room (written down here because they change results):
+//! * **d in the cost is the ellipse minor axis**, not the minimum enclosing circle. An oblique
+//!   image plane cuts the aorta as an ellipse whose enclosing circle *grows* with the obliquity,
+//!   so `w2/d` on the circle would reward tilting away from the orthogonal section — the opposite
+//!   of the thesis' intent ("orient the plane closer to the orthogonal section"). Both diameters
+//!   are measured and reported.
+//! * ∇c is estimated by **forward differences**, one probing move per enabled axis from the
+//!   current pose (thesis: "sequentially moving the robot along and around the three Cartesian
+//!   axes"); every observation is the median of a few frames taken after the probe settled, which
+//!   damps the breathing the thesis blames for its cost increases (Fig. 26).
+//! * Grid points are visited nearest-first from the start pose (the operator placed the probe
+//!   where the aorta is expected); a lost detection restarts level 1 around the last pose, at
+//!   the layer it was found in.
+//! * The measuring frames span `measure_s` (≥ one heart cycle), so the pulsation (± a few %)
+//!   averages out; the classification uses the largest obliquity-corrected diameter measured.
 
+pub mod classify;
+pub mod exam;
 pub mod service;
+pub mod settings;
+pub mod simulate;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #6)";
+pub const STATUS: &str = "exam library + simulate-exam (service: issue #6 in progress)";
+
+/// Errors of the planner library.
+#[derive(Debug, thiserror::Error)]
+pub enum PlannerError {
+    /// A setting is out of range; the message names it.
+    #[error("exam settings: {0}")]
+    Settings(String),
+    /// An input (pose, time, measurement) is unusable.
+    #[error("input: {0}")]
+    Input(String),
+    /// The in-process simulation could not be set up or run.
+    #[error("simulation: {0}")]
+    Sim(String),
+}

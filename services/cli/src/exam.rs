@@ -1,0 +1,254 @@
+//! `aorta simulate-exam` and `aorta simulate-cohort`: the planner's exam in-process in simulated
+//! time, on one patient or on every patient of a folder.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use aorta_perception::engine::EngineKind;
+use aorta_perception::segment::{PostSettings, Segmenter};
+use aorta_planner::settings::ExamSettings;
+use aorta_planner::simulate::{SimReport, SimulatedExam, SimulationSettings, simulate_exam};
+use aorta_sim::Patient;
+
+/// Options shared by both commands.
+#[derive(clap::Args, Clone)]
+pub struct ExamOptions {
+    /// Seed of the probe placement and the breathing phase at the start.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Sweep cranio-caudally after measuring and report the largest diameter.
+    #[arg(long)]
+    sweep: bool,
+    /// Run the MPC between the planner and the robot (not available yet: refused).
+    #[arg(long)]
+    with_mpc: bool,
+    /// Exam settings (TOML, the planner's `[service.exam]` table); defaults when absent.
+    #[arg(long)]
+    settings: Option<PathBuf>,
+    /// Perception model directory (default: the built-in model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+}
+
+/// `aorta simulate-exam`.
+#[derive(clap::Args)]
+pub struct SimulateExamArgs {
+    /// The patient (`aorta.patient.v1` JSON).
+    #[arg(long)]
+    patient: PathBuf,
+    /// Where to write the report (JSON); the best frame with its overlay goes next to it as PNG.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    options: ExamOptions,
+}
+
+/// `aorta simulate-cohort`.
+#[derive(clap::Args)]
+pub struct SimulateCohortArgs {
+    /// Folder of patient files (`*.json`, e.g. from `aorta sim cohort`).
+    #[arg(long)]
+    dir: PathBuf,
+    /// Results table (CSV), one row per patient; the summary goes next to it as JSON.
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write every exam's report.json into this folder.
+    #[arg(long)]
+    reports: Option<PathBuf>,
+    #[command(flatten)]
+    options: ExamOptions,
+}
+
+fn setup(o: &ExamOptions) -> anyhow::Result<(SimulationSettings, Segmenter)> {
+    if o.with_mpc {
+        anyhow::bail!("--with-mpc: the MPC is not wired into the in-process exam yet (issue #7's service part)");
+    }
+    let mut exam = match &o.settings {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("--settings {}", p.display()))?;
+            toml::from_str::<ExamSettings>(&text).with_context(|| format!("--settings {}", p.display()))?
+        }
+        None => ExamSettings::default(),
+    };
+    exam.sweep.enabled |= o.sweep;
+    exam.validate()?;
+    let seg = match &o.model {
+        Some(m) => Segmenter::load(m, PostSettings::default()),
+        None => Segmenter::builtin(PostSettings::default()),
+    }?
+    .with_engine(EngineKind::Tract)?;
+    Ok((SimulationSettings { exam, seed: o.seed, ..SimulationSettings::default() }, seg))
+}
+
+fn run_one(patient: &Patient, settings: &SimulationSettings, seg: &mut Segmenter, label: &str) -> anyhow::Result<SimulatedExam> {
+    let mut progress = |p: aorta_planner::simulate::SimProgress| {
+        eprint!("\r{label}: simulated {:5.1} s, {} frames", p.t_s, p.frames);
+    };
+    let run = simulate_exam(patient, seg, settings, &mut progress);
+    eprint!("\r\x1b[2K");
+    Ok(run?)
+}
+
+fn save_frame(path: &Path, exam: &SimulatedExam) -> anyhow::Result<()> {
+    if let Some((frame, m)) = &exam.best_frame {
+        let canvas = aorta_perception::overlay::preview(&frame.pixels, frame.width, frame.height, frame.mm_per_px, m);
+        canvas.save_png(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn summary_line(r: &SimReport) -> String {
+    match (r.diameter_minor_mm, &r.failure) {
+        (Some(d), _) => format!(
+            "{}: {:.1} mm (true {:.1}), {}, L1 {} L2 {} layers {}, offset {:.1} mm, {:.1} s, max {:.1} N",
+            r.patient_id,
+            d,
+            r.truth.diameter_mm,
+            r.classification.unwrap_or("-"),
+            r.level1_iterations,
+            r.level2_iterations,
+            r.layers_used,
+            r.final_offset_mm.unwrap_or(f64::NAN),
+            r.exam_time_s,
+            r.max_force_n
+        ),
+        (None, f) => format!("{}: not measured ({}) after {:.1} s", r.patient_id, f.as_deref().unwrap_or("?"), r.exam_time_s),
+    }
+}
+
+/// `aorta simulate-exam`.
+pub fn run_exam(args: SimulateExamArgs) -> anyhow::Result<std::process::ExitCode> {
+    let (settings, mut seg) = setup(&args.options)?;
+    let patient = Patient::load(&args.patient)?;
+    let exam = run_one(&patient, &settings, &mut seg, &patient.id)?;
+    let json = serde_json::to_string_pretty(&exam.report)?;
+    std::fs::write(&args.out, json + "\n").with_context(|| format!("--out {}", args.out.display()))?;
+    save_frame(&args.out.with_extension("png"), &exam)?;
+    eprintln!("{}", summary_line(&exam.report));
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// Percentile `q` of sorted values (nearest rank).
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The cohort's summary statistics (the targets of issue #6).
+#[derive(serde::Serialize)]
+struct CohortSummary {
+    patients: usize,
+    measured: usize,
+    measured_pct: f64,
+    minor_abs_error_median_mm: f64,
+    minor_abs_error_p95_mm: f64,
+    mec_abs_error_median_mm: f64,
+    minor_bias_mm: f64,
+    minor_limits_of_agreement_mm: [f64; 2],
+    aneurysms_true: usize,
+    aneurysms_classified_normal: usize,
+    exam_time_median_s: f64,
+    exam_time_max_s: f64,
+    max_force_n: f64,
+}
+
+fn summarise(reports: &[SimReport]) -> CohortSummary {
+    let measured: Vec<&SimReport> = reports.iter().filter(|r| r.detected).collect();
+    let errors: Vec<f64> = measured.iter().filter_map(|r| r.diameter_minor_mm.map(|d| d - r.truth.diameter_mm)).collect();
+    let mut abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
+    abs.sort_by(f64::total_cmp);
+    let mut mec: Vec<f64> =
+        measured.iter().filter_map(|r| r.diameter_mm.map(|d| (d - r.truth.diameter_mm).abs())).collect();
+    mec.sort_by(f64::total_cmp);
+    let n = errors.len().max(1) as f64;
+    let bias = errors.iter().sum::<f64>() / n;
+    let sd = (errors.iter().map(|e| (e - bias).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+    let mut times: Vec<f64> = reports.iter().map(|r| r.exam_time_s).collect();
+    times.sort_by(f64::total_cmp);
+    let aneurysm = |r: &&SimReport| r.truth.classification.starts_with("aneurysm");
+    CohortSummary {
+        patients: reports.len(),
+        measured: measured.len(),
+        measured_pct: 100.0 * measured.len() as f64 / reports.len().max(1) as f64,
+        minor_abs_error_median_mm: percentile(&abs, 0.5),
+        minor_abs_error_p95_mm: percentile(&abs, 0.95),
+        mec_abs_error_median_mm: percentile(&mec, 0.5),
+        minor_bias_mm: bias,
+        minor_limits_of_agreement_mm: [bias - 1.96 * sd, bias + 1.96 * sd],
+        aneurysms_true: reports.iter().filter(aneurysm).count(),
+        aneurysms_classified_normal: reports
+            .iter()
+            .filter(aneurysm)
+            .filter(|r| r.classification.is_none_or(|c| c == "normal"))
+            .count(),
+        exam_time_median_s: percentile(&times, 0.5),
+        exam_time_max_s: times.last().copied().unwrap_or(f64::NAN),
+        max_force_n: reports.iter().map(|r| r.max_force_n).fold(0.0, f64::max),
+    }
+}
+
+fn csv_row(r: &SimReport) -> String {
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.2}"));
+    format!(
+        "{},{},{},{},{},{:.2},{},{},{},{},{},{:.2},{:.2},{:.1},{},{},{}\n",
+        r.patient_id,
+        r.detected,
+        opt(r.diameter_mm),
+        opt(r.diameter_minor_mm),
+        r.classification.unwrap_or(""),
+        r.truth.diameter_mm,
+        r.truth.classification,
+        r.level1_iterations,
+        r.level2_iterations,
+        r.layers_used,
+        opt(r.final_offset_mm),
+        r.exam_time_s,
+        r.max_force_n,
+        r.truth.max_diameter_mm,
+        opt(r.max_diameter_mm),
+        r.restarts,
+        r.failure.as_deref().unwrap_or("").replace(',', ";"),
+    )
+}
+
+/// `aorta simulate-cohort`.
+pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::ExitCode> {
+    let (settings, mut seg) = setup(&args.options)?;
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&args.dir)
+        .with_context(|| format!("--dir {}", args.dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    let patients: Vec<Patient> = files.iter().map(|f| Patient::load(f)).collect::<Result<_, _>>()?;
+    if patients.is_empty() {
+        anyhow::bail!("--dir {}: no patient files (*.json)", args.dir.display());
+    }
+    if let Some(dir) = &args.reports {
+        std::fs::create_dir_all(dir).with_context(|| format!("--reports {}", dir.display()))?;
+    }
+    let mut csv = String::from(
+        "patient,detected,diameter_mm,diameter_minor_mm,classification,true_diameter_mm,true_class,level1_iterations,level2_iterations,layers_used,final_offset_mm,exam_time_s,max_force_n,true_max_diameter_mm,sweep_max_diameter_mm,restarts,failure\n",
+    );
+    let mut reports = Vec::with_capacity(patients.len());
+    let n = patients.len();
+    for (i, p) in patients.iter().enumerate() {
+        let exam = run_one(p, &settings, &mut seg, &format!("[{}/{n}] {}", i + 1, p.id))?;
+        eprintln!("[{}/{n}] {}", i + 1, summary_line(&exam.report));
+        if let Some(dir) = &args.reports {
+            let path = dir.join(format!("{}.json", p.id));
+            std::fs::write(&path, serde_json::to_string_pretty(&exam.report)? + "\n")?;
+            save_frame(&path.with_extension("png"), &exam)?;
+        }
+        csv.push_str(&csv_row(&exam.report));
+        reports.push(exam.report);
+    }
+    std::fs::write(&args.out, csv).with_context(|| format!("--out {}", args.out.display()))?;
+    let summary = summarise(&reports);
+    let json = serde_json::to_string_pretty(&summary)?;
+    std::fs::write(args.out.with_extension("summary.json"), json.clone() + "\n")?;
+    println!("{json}");
+    Ok(std::process::ExitCode::SUCCESS)
+}

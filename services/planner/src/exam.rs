@@ -1,0 +1,832 @@
+//! The screening exam as a pure state machine (thesis Algorithm 1): robot samples and aorta
+//! measurements go in with their time stamps, impedance targets and exam events come out. The
+//! same code runs in the `aorta planner` service and in `aorta simulate-exam`.
+//!
+//! Every target is an *observation*: move the impedance equilibrium, wait for the probe to
+//! settle, take a few frames, keep the medians. Level 1 (`GridBasedSearching`) observes the grid
+//! points of one layer after the other until the aorta is detected; level 2 (`GradientRoutine`
+//! + `ArtificialPotentialMotion`) observes one probing move per enabled axis, estimates ∇c by
+//! forward differences and steps `x_{k+1} = x_k − f_a`, `f_a = k_a·c·∇c` (eq. 3–4; the minus sign
+//! makes c decrease), each component bounded; it stops when |Δc| < ε. Then the frames of one pulse
+//! cycle at the final pose are averaged into the diameters, and the optional sweep follows.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use crate::PlannerError;
+use crate::classify::Classification;
+use crate::settings::ExamSettings;
+
+/// A pose relative to the exam's start pose, in the start pose's probe frame:
+/// `[x, y, z]` mm (x lateral, y elevation, z along the beam, into the body) and rotations about
+/// those axes in degrees (applied as one rotation vector).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PoseOffset(pub [f64; 6]);
+
+impl PoseOffset {
+    /// The base-frame pose of this offset from `start`.
+    pub fn apply(&self, start: &Isometry3<f64>) -> Isometry3<f64> {
+        let o = &self.0;
+        let t = Translation3::new(o[0] / 1000.0, o[1] / 1000.0, o[2] / 1000.0);
+        let r = UnitQuaternion::from_scaled_axis(Vector3::new(o[3], o[4], o[5]).map(f64::to_radians));
+        start * Isometry3::from_parts(t, r)
+    }
+}
+
+/// What the robot reports, as the planner needs it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RobotSample {
+    /// Sample time, s.
+    pub t_s: f64,
+    /// TCP pose, base frame.
+    pub pose: Isometry3<f64>,
+    /// TCP speed, m/s.
+    pub speed_m_s: f64,
+    /// Magnitude of the contact force, N.
+    pub contact_force_n: f64,
+}
+
+/// One frame's aorta measurement (perception), as the planner needs it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AortaSample {
+    /// Stamp of the frame it was measured on, s.
+    pub t_s: f64,
+    /// An aorta was detected.
+    pub detected: bool,
+    /// Aorta centre minus image centre `(x right, y down)`, mm.
+    pub offset_mm: [f64; 2],
+    /// Minimum-enclosing-circle diameter (the thesis' measurement), mm.
+    pub mec_diameter_mm: f64,
+    /// Ellipse minor axis (obliquity-corrected diameter), mm.
+    pub minor_diameter_mm: f64,
+}
+
+/// The exam's state, as published in `planner/status`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Phase {
+    /// Level 1.
+    Searching,
+    /// Level 2.
+    Refining,
+    /// Averaging at the final pose.
+    Measuring,
+    /// The cranio-caudal sweep.
+    Sweeping,
+    /// Waiting for perception or the robot to come back.
+    Paused,
+    /// Measured; the probe retracts.
+    Done,
+    /// Aborted by a user or a fault; the probe retracts.
+    Aborted,
+    /// Ended without a measurement (not found, limits); the probe retracts.
+    NotFound,
+}
+
+impl Phase {
+    /// Whether the exam has ended.
+    pub fn finished(self) -> bool {
+        matches!(self, Phase::Done | Phase::Aborted | Phase::NotFound)
+    }
+}
+
+/// One state transition, for the record.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Transition {
+    /// Time, s.
+    pub t_s: f64,
+    /// The new phase.
+    pub phase: Phase,
+    /// Algorithm 1 level (1 grid, 2 refinement; 0 otherwise).
+    pub level: u32,
+    /// Grid layer (force level), from 0.
+    pub layer: u32,
+    /// Why.
+    pub message: String,
+}
+
+/// The impedance target the robot should follow now.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Target {
+    /// Equilibrium pose, base frame.
+    pub pose: Isometry3<f64>,
+    /// Force cap, N.
+    pub force_cap_n: f64,
+    /// Increments with every new target.
+    pub seq: u64,
+}
+
+/// One section of the sweep.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct SweepSample {
+    /// Offset along the probe's elevation axis from the measured section, mm.
+    pub offset_mm: f64,
+    /// The pose the section was measured at.
+    pub pose: PoseOffset,
+    /// Detected at this section.
+    pub detected: bool,
+    /// Obliquity-corrected diameter (median of the frames), mm; 0 when not detected.
+    pub diameter_minor_mm: f64,
+    /// Minimum-enclosing-circle diameter, mm; 0 when not detected.
+    pub mec_diameter_mm: f64,
+}
+
+/// How an exam ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    /// Diameters measured.
+    Measured,
+    /// The aorta was not found (or refinement did not converge) within the limits.
+    NotFound,
+    /// Aborted.
+    Aborted,
+}
+
+/// The result of a finished exam.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ExamResult {
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Why it ended without a measurement.
+    pub failure: Option<String>,
+    /// Minimum-enclosing-circle diameter averaged over the measuring frames, mm.
+    pub mec_diameter_mm: Option<f64>,
+    /// Obliquity-corrected diameter (ellipse minor axis) averaged likewise, mm.
+    pub minor_diameter_mm: Option<f64>,
+    /// Class of the largest obliquity-corrected diameter measured (the sweep's maximum when it ran).
+    pub classification: Option<Classification>,
+    /// The measuring pose relative to the start.
+    pub measurement_offset: Option<PoseOffset>,
+    /// The measuring pose, base frame.
+    #[serde(skip)]
+    pub measurement_pose: Option<Isometry3<f64>>,
+    /// Distance of the aorta centre from the image centre at the measuring pose, mm.
+    pub final_offset_mm: Option<f64>,
+    /// Grid points observed.
+    pub level1_iterations: usize,
+    /// APF steps taken.
+    pub level2_iterations: usize,
+    /// Grid layers explored.
+    pub layers_used: usize,
+    /// Times detection was lost during refinement (level 1 restarted).
+    pub restarts: usize,
+    /// The cost before refinement and after each APF step (thesis Fig. 26).
+    pub costs: Vec<f64>,
+    /// The sweep's sections.
+    pub sweep: Vec<SweepSample>,
+    /// Largest obliquity-corrected diameter of the sweep, mm.
+    pub max_diameter_mm: Option<f64>,
+    /// Where it was, along the elevation axis from the measured section, mm.
+    pub max_diameter_offset_mm: Option<f64>,
+    /// Start, s.
+    pub started_s: f64,
+    /// End, s.
+    pub finished_s: f64,
+    /// Largest contact force seen, N.
+    pub max_force_n: f64,
+    /// Every state transition.
+    pub transitions: Vec<Transition>,
+    /// Every observation, in order.
+    pub observations: Vec<ObservationRecord>,
+}
+
+/// One observation as recorded: where, what for, what was seen.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ObservationRecord {
+    /// When it completed, s.
+    pub t_s: f64,
+    /// What it was for: `grid`, `probe-<axis>`, `step`, `measure`, `sweep`, `sweep-recentred`.
+    pub purpose: &'static str,
+    /// The pose relative to the start.
+    pub at: PoseOffset,
+    /// Detected in enough frames.
+    pub detected: bool,
+    /// Median offset of the aorta centre from the image centre, mm.
+    pub offset_mm: [f64; 2],
+    /// Median (measuring: mean) obliquity-corrected diameter, mm.
+    pub minor_diameter_mm: f64,
+    /// The cost c, mm (0 when not detected).
+    pub cost: f64,
+}
+
+/// The medians of one observation's frames.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Observation {
+    detected: bool,
+    offset_mm: [f64; 2],
+    mec_mm: f64,
+    minor_mm: f64,
+    cost: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Purpose {
+    Grid,
+    Probe(usize),
+    Step,
+    Measure,
+    SweepStation,
+    SweepRecentred,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+struct Pending {
+    at: PoseOffset,
+    purpose: Purpose,
+    since_s: f64,
+    collecting_since: Option<f64>,
+    frames: Vec<AortaSample>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+enum Stage {
+    Search { layer: usize, points: Vec<PoseOffset>, next: usize },
+    Refine { base: PoseOffset, base_obs: Observation, probes: Vec<(usize, f64)>, axis: usize, layer: usize },
+    Measure { at: PoseOffset, layer: usize },
+    Sweep { stations: Vec<f64>, next: usize, centre: PoseOffset },
+    Finished,
+}
+
+/// The exam state machine. Allocation happens on transitions, not per sample.
+pub struct Exam {
+    settings: ExamSettings,
+    start: Isometry3<f64>,
+    started_s: f64,
+    stage: Stage,
+    pending: Option<Pending>,
+    phase: Phase,
+    paused_from: Option<Phase>,
+    target: Target,
+    result: ExamResult,
+    events: Vec<Transition>,
+    last_cost: f64,
+    iteration: usize,
+    max_layer: usize,
+}
+
+/// Retract this far out of the body (along the beam, from the start pose) when the exam ends, mm.
+pub const RETRACT_MM: f64 = 30.0;
+
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n == 0 {
+        0.0
+    } else if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    }
+}
+
+/// Evenly spaced values over `[-extent/2, extent/2]` (one point: 0).
+fn spread(extent: f64, n: usize) -> impl Iterator<Item = f64> {
+    (0..n).map(move |i| if n == 1 { 0.0 } else { -extent / 2.0 + extent * i as f64 / (n - 1) as f64 })
+}
+
+impl Exam {
+    /// Starts an exam at `start` (the probe placed on the abdomen, transverse, in contact) at
+    /// time `t_s`. The first target is the first grid point.
+    pub fn new(settings: ExamSettings, start: Isometry3<f64>, t_s: f64) -> Result<Exam, PlannerError> {
+        settings.validate()?;
+        if !(t_s.is_finite()
+            && start.translation.vector.iter().all(|v| v.is_finite())
+            && start.rotation.coords.iter().all(|v| v.is_finite()))
+        {
+            return Err(PlannerError::Input("start pose or time is not finite".into()));
+        }
+        let force_cap_n = settings.force_cap_n;
+        let mut exam = Exam {
+            settings,
+            start,
+            started_s: t_s,
+            stage: Stage::Finished,
+            pending: None,
+            phase: Phase::Searching,
+            paused_from: None,
+            target: Target { pose: start, force_cap_n, seq: 0 },
+            result: ExamResult {
+                outcome: Outcome::NotFound,
+                failure: None,
+                mec_diameter_mm: None,
+                minor_diameter_mm: None,
+                classification: None,
+                measurement_offset: None,
+                measurement_pose: None,
+                final_offset_mm: None,
+                level1_iterations: 0,
+                level2_iterations: 0,
+                layers_used: 0,
+                restarts: 0,
+                costs: Vec::new(),
+                sweep: Vec::new(),
+                max_diameter_mm: None,
+                max_diameter_offset_mm: None,
+                started_s: t_s,
+                finished_s: t_s,
+                max_force_n: 0.0,
+                transitions: Vec::new(),
+                observations: Vec::new(),
+            },
+            events: Vec::new(),
+            last_cost: 0.0,
+            iteration: 0,
+            max_layer: 0,
+        };
+        exam.search(0, PoseOffset::default(), t_s, "exam started: level 1, layer 0");
+        Ok(exam)
+    }
+
+    /// The settings the exam runs with.
+    pub fn settings(&self) -> &ExamSettings {
+        &self.settings
+    }
+
+    /// The start pose.
+    pub fn start_pose(&self) -> Isometry3<f64> {
+        self.start
+    }
+
+    /// The current impedance target.
+    pub fn target(&self) -> &Target {
+        &self.target
+    }
+
+    /// The current phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// Algorithm 1 level now (1 grid, 2 refinement, 0 otherwise).
+    pub fn level(&self) -> u32 {
+        match self.stage {
+            Stage::Search { .. } => 1,
+            Stage::Refine { .. } => 2,
+            _ => 0,
+        }
+    }
+
+    /// The grid layer now.
+    pub fn layer(&self) -> u32 {
+        match self.stage {
+            Stage::Search { layer, .. } | Stage::Refine { layer, .. } | Stage::Measure { layer, .. } => layer as u32,
+            _ => self.max_layer as u32,
+        }
+    }
+
+    /// Level-2 iterations so far.
+    pub fn iteration(&self) -> usize {
+        self.iteration
+    }
+
+    /// The last observed cost c, mm.
+    pub fn cost(&self) -> f64 {
+        self.last_cost
+    }
+
+    /// Seconds since the start.
+    pub fn elapsed_s(&self, t_s: f64) -> f64 {
+        (t_s - self.started_s).max(0.0)
+    }
+
+    /// Whether frames are wanted now (the probe has settled on an observation's target).
+    pub fn wants_frames(&self) -> bool {
+        self.paused_from.is_none() && self.pending.as_ref().is_some_and(|p| p.collecting_since.is_some())
+    }
+
+    /// The result, once the exam has ended.
+    pub fn result(&self) -> Option<&ExamResult> {
+        self.phase.finished().then_some(&self.result)
+    }
+
+    /// Transitions since the last call.
+    pub fn take_events(&mut self) -> Vec<Transition> {
+        std::mem::take(&mut self.events)
+    }
+
+    fn transition(&mut self, t_s: f64, phase: Phase, message: impl Into<String>) {
+        let tr = Transition { t_s, phase, level: self.level(), layer: self.layer(), message: message.into() };
+        self.phase = phase;
+        self.result.transitions.push(tr.clone());
+        self.events.push(tr);
+    }
+
+    fn observe(&mut self, at: PoseOffset, purpose: Purpose, t_s: f64) {
+        self.target = Target {
+            pose: at.apply(&self.start),
+            force_cap_n: self.settings.force_cap_n,
+            seq: self.target.seq + 1,
+        };
+        self.pending = Some(Pending {
+            at,
+            purpose,
+            since_s: t_s,
+            collecting_since: None,
+            frames: Vec::with_capacity(self.settings.observe.frames.max(48)),
+        });
+    }
+
+    fn layer_depth_mm(&self, layer: usize) -> f64 {
+        self.settings.grid.first_layer_depth_mm + layer as f64 * self.settings.grid.layer_step_mm
+    }
+
+    fn search(&mut self, layer: usize, centre: PoseOffset, t_s: f64, message: &str) {
+        let g = &self.settings.grid;
+        let z = self.layer_depth_mm(layer);
+        let mut points: Vec<PoseOffset> = spread(g.length_mm, g.points_length)
+            .flat_map(|y| spread(g.width_mm, g.points_width).map(move |x| (x, y)))
+            .map(|(x, y)| {
+                let c = centre.0;
+                PoseOffset([c[0] + x, c[1] + y, z, c[3], c[4], c[5]])
+            })
+            .collect();
+        // Nearest first: the probe was placed where the aorta is expected.
+        points.sort_by(|a, b| {
+            let d = |p: &PoseOffset| (p.0[0] - centre.0[0]).hypot(p.0[1] - centre.0[1]);
+            d(a).total_cmp(&d(b)).then(a.0[0].abs().total_cmp(&b.0[0].abs()))
+        });
+        self.max_layer = self.max_layer.max(layer);
+        self.result.layers_used = self.max_layer + 1;
+        let first = points[0];
+        self.stage = Stage::Search { layer, points, next: 1 };
+        self.transition(t_s, Phase::Searching, message);
+        self.observe(first, Purpose::Grid, t_s);
+    }
+
+    fn cost_of(&self, offset_mm: [f64; 2], d_mm: f64) -> f64 {
+        let w = &self.settings.cost;
+        w.w1 * offset_mm[0].hypot(offset_mm[1]) + if d_mm > 0.0 { w.w2 / d_mm } else { 0.0 }
+    }
+
+    /// A robot sample: tracks the force and decides when the probe has settled.
+    pub fn on_robot(&mut self, s: &RobotSample) {
+        if !(s.t_s.is_finite() && s.speed_m_s.is_finite() && s.contact_force_n.is_finite()) {
+            return;
+        }
+        if !self.phase.finished() {
+            self.result.max_force_n = self.result.max_force_n.max(s.contact_force_n);
+        }
+        let o = &self.settings.observe;
+        if let Some(p) = self.pending.as_mut().filter(|p| p.collecting_since.is_none()) {
+            let waited = s.t_s - p.since_s;
+            if waited >= o.min_settle_s && (s.speed_m_s * 1000.0 < o.settle_speed_mm_s || waited >= o.settle_timeout_s) {
+                p.collecting_since = Some(s.t_s);
+            }
+        }
+    }
+
+    /// A measured frame. Frames stamped before the probe settled on the current target are ignored.
+    pub fn on_frame(&mut self, m: &AortaSample, t_s: f64) {
+        if self.paused_from.is_some() {
+            return;
+        }
+        let finite = m.t_s.is_finite()
+            && m.offset_mm.iter().all(|v| v.is_finite())
+            && m.mec_diameter_mm.is_finite()
+            && m.minor_diameter_mm.is_finite();
+        if !finite {
+            return;
+        }
+        let measure_s = self.settings.measure_s;
+        let wanted = match self.pending.as_ref() {
+            Some(p) if matches!(p.purpose, Purpose::Measure) => 0,
+            _ => self.settings.observe.frames,
+        };
+        let Some(p) = self.pending.as_mut() else { return };
+        let Some(since) = p.collecting_since else { return };
+        if m.t_s < since {
+            return;
+        }
+        p.frames.push(*m);
+        let complete = if wanted == 0 { m.t_s - since >= measure_s } else { p.frames.len() >= wanted };
+        if complete && let Some(p) = self.pending.take() {
+            self.observed(p, t_s);
+        }
+    }
+
+    /// Checks the time limit; call it periodically.
+    pub fn poll(&mut self, t_s: f64) {
+        if !self.phase.finished() && self.paused_from.is_none() && self.elapsed_s(t_s) > self.settings.max_exam_s {
+            self.finish_not_found(t_s, format!("time limit of {:.0} s reached", self.settings.max_exam_s));
+        }
+    }
+
+    /// Pauses the exam (perception or robot outage): the probe holds the current target.
+    pub fn pause(&mut self, t_s: f64, reason: &str) {
+        if self.phase.finished() || self.paused_from.is_some() {
+            return;
+        }
+        self.paused_from = Some(self.phase);
+        self.transition(t_s, Phase::Paused, format!("paused: {reason}"));
+    }
+
+    /// Resumes a paused exam: the interrupted observation starts again from its move.
+    pub fn resume(&mut self, t_s: f64) {
+        let Some(phase) = self.paused_from.take() else { return };
+        // Paused time does not count against the time limit.
+        if let Some(last) = self.result.transitions.last() {
+            self.started_s += t_s - last.t_s;
+        }
+        self.transition(t_s, phase, "resumed");
+        if let Some(p) = self.pending.as_mut() {
+            p.since_s = t_s;
+            p.collecting_since = None;
+            p.frames.clear();
+        }
+    }
+
+    /// Whether the exam is paused.
+    pub fn paused(&self) -> bool {
+        self.paused_from.is_some()
+    }
+
+    /// Aborts: releases the force and retracts.
+    pub fn abort(&mut self, t_s: f64, reason: &str) {
+        if self.phase.finished() {
+            return;
+        }
+        self.paused_from = None;
+        self.result.outcome = Outcome::Aborted;
+        self.result.failure = Some(format!("aborted: {reason}"));
+        self.finish(t_s, Phase::Aborted, format!("aborted: {reason}"));
+    }
+
+    fn finish(&mut self, t_s: f64, phase: Phase, message: String) {
+        self.pending = None;
+        self.stage = Stage::Finished;
+        self.result.finished_s = t_s;
+        self.result.level2_iterations = self.iteration;
+        let retract = PoseOffset([0.0, 0.0, -RETRACT_MM, 0.0, 0.0, 0.0]);
+        self.target = Target { pose: retract.apply(&self.start), force_cap_n: self.target.force_cap_n, seq: self.target.seq + 1 };
+        self.transition(t_s, phase, message);
+    }
+
+    fn finish_not_found(&mut self, t_s: f64, reason: String) {
+        self.result.outcome = Outcome::NotFound;
+        self.result.failure = Some(reason.clone());
+        self.finish(t_s, Phase::NotFound, format!("not found: {reason}"));
+    }
+
+    fn aggregate(&self, p: &Pending) -> Observation {
+        let detected: Vec<&AortaSample> = p.frames.iter().filter(|f| f.detected).collect();
+        let needed = (self.settings.observe.detect_fraction * p.frames.len() as f64).ceil() as usize;
+        if detected.is_empty() || detected.len() < needed.max(1) {
+            return Observation::default();
+        }
+        let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut detected.iter().map(|s| f(s)).collect::<Vec<_>>());
+        let offset_mm = [col(&|s| s.offset_mm[0]), col(&|s| s.offset_mm[1])];
+        let (mec_mm, minor_mm) = if matches!(p.purpose, Purpose::Measure) {
+            let n = detected.len() as f64;
+            (
+                detected.iter().map(|s| s.mec_diameter_mm).sum::<f64>() / n,
+                detected.iter().map(|s| s.minor_diameter_mm).sum::<f64>() / n,
+            )
+        } else {
+            (col(&|s| s.mec_diameter_mm), col(&|s| s.minor_diameter_mm))
+        };
+        Observation { detected: true, offset_mm, mec_mm, minor_mm, cost: self.cost_of(offset_mm, minor_mm) }
+    }
+
+    /// Clamps an offset into the region the planner may move in: rotations within the tilt limit,
+    /// the equilibrium depth between the start and the deepest layer, translations within the
+    /// grid plus one APF step on each side.
+    fn bounded(&self, mut x: PoseOffset) -> PoseOffset {
+        let g = &self.settings.grid;
+        let r = &self.settings.refine;
+        let deepest = self.layer_depth_mm(g.layers - 1);
+        let (hx, hy) = (g.width_mm / 2.0 + r.max_step_mm, g.length_mm / 2.0 + r.max_step_mm);
+        x.0[0] = x.0[0].clamp(-hx, hx);
+        x.0[1] = x.0[1].clamp(-hy, hy);
+        x.0[2] = x.0[2].clamp(0.0, deepest);
+        for a in 3..6 {
+            x.0[a] = x.0[a].clamp(-r.max_tilt_deg, r.max_tilt_deg);
+        }
+        x
+    }
+
+    fn probe_step(&self, axis: usize) -> f64 {
+        if axis < 3 { self.settings.refine.probe_translation_mm } else { self.settings.refine.probe_rotation_deg }
+    }
+
+    /// The next enabled axis at or after `from`.
+    fn next_axis(&self, from: usize) -> Option<usize> {
+        (from..6).find(|&a| self.settings.refine.axes[a])
+    }
+
+    fn start_probe(&mut self, base: PoseOffset, axis: usize, t_s: f64) {
+        let mut at = base;
+        at.0[axis] += self.probe_step(axis);
+        let at = self.bounded(at);
+        self.observe(at, Purpose::Probe(axis), t_s);
+    }
+
+    fn refine(&mut self, base: PoseOffset, base_obs: Observation, layer: usize, t_s: f64) {
+        let Some(axis) = self.next_axis(0) else { return };
+        self.stage = Stage::Refine { base, base_obs, probes: Vec::with_capacity(6), axis, layer };
+        self.start_probe(base, axis, t_s);
+    }
+
+    fn lost(&mut self, base: PoseOffset, layer: usize, t_s: f64) {
+        self.result.restarts += 1;
+        if self.result.restarts > self.settings.max_restarts {
+            let n = self.settings.max_restarts;
+            self.finish_not_found(t_s, format!("detection lost more than {n} times during refinement"));
+        } else {
+            self.search(layer, PoseOffset([base.0[0], base.0[1], 0.0, base.0[3], base.0[4], base.0[5]]), t_s, "detection lost: back to level 1");
+        }
+    }
+
+    fn observed(&mut self, p: Pending, t_s: f64) {
+        let obs = self.aggregate(&p);
+        const PROBES: [&str; 6] = ["probe-x", "probe-y", "probe-z", "probe-rx", "probe-ry", "probe-rz"];
+        let purpose = match p.purpose {
+            Purpose::Grid => "grid",
+            Purpose::Probe(a) => PROBES[a],
+            Purpose::Step => "step",
+            Purpose::Measure => "measure",
+            Purpose::SweepStation => "sweep",
+            Purpose::SweepRecentred => "sweep-recentred",
+        };
+        self.result.observations.push(ObservationRecord {
+            t_s,
+            purpose,
+            at: p.at,
+            detected: obs.detected,
+            offset_mm: obs.offset_mm,
+            minor_diameter_mm: obs.minor_mm,
+            cost: obs.cost,
+        });
+        if obs.detected {
+            self.last_cost = obs.cost;
+        }
+        let stage = std::mem::replace(&mut self.stage, Stage::Finished);
+        match (stage, p.purpose) {
+            (Stage::Search { layer, points, next }, Purpose::Grid) => {
+                self.result.level1_iterations += 1;
+                if obs.detected {
+                    self.result.costs.push(obs.cost);
+                    self.refine(p.at, obs, layer, t_s);
+                    self.transition(t_s, Phase::Refining, format!("aorta detected at grid point {next} of layer {layer}: level 2"));
+                } else if next < points.len() {
+                    let at = points[next];
+                    self.stage = Stage::Search { layer, points, next: next + 1 };
+                    self.observe(at, Purpose::Grid, t_s);
+                } else if layer + 1 < self.settings.grid.layers {
+                    let centre = PoseOffset([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+                    let message = format!("not detected in layer {layer}: layer {} (more force)", layer + 1);
+                    self.search(layer + 1, centre, t_s, &message);
+                } else {
+                    let g = &self.settings.grid;
+                    let reason = format!(
+                        "aorta not detected at any of the {} grid points in {} layers",
+                        g.points_length * g.points_width,
+                        g.layers
+                    );
+                    self.finish_not_found(t_s, reason);
+                }
+            }
+            (Stage::Refine { base, base_obs, mut probes, axis, layer }, Purpose::Probe(probed)) if probed == axis => {
+                if !obs.detected {
+                    self.lost(base, layer, t_s);
+                    return;
+                }
+                probes.push((axis, (obs.cost - base_obs.cost) / self.probe_step(axis)));
+                if let Some(next) = self.next_axis(axis + 1) {
+                    self.stage = Stage::Refine { base, base_obs, probes, axis: next, layer };
+                    self.start_probe(base, next, t_s);
+                    return;
+                }
+                // eq. 3–4: x_{k+1} = x_k − k_a·c·∇c, each component bounded.
+                let r = &self.settings.refine;
+                let mut x = base;
+                for (a, g) in &probes {
+                    let bound = if *a < 3 { r.max_step_mm } else { r.max_step_deg };
+                    x.0[*a] += (-r.k_a * base_obs.cost * g).clamp(-bound, bound);
+                }
+                let x = self.bounded(x);
+                self.stage = Stage::Refine { base, base_obs, probes, axis, layer };
+                self.observe(x, Purpose::Step, t_s);
+            }
+            (Stage::Refine { base, base_obs, layer, .. }, Purpose::Step) => {
+                if !obs.detected {
+                    self.lost(base, layer, t_s);
+                    return;
+                }
+                self.iteration += 1;
+                self.result.level2_iterations = self.iteration;
+                self.result.costs.push(obs.cost);
+                let dc = obs.cost - base_obs.cost;
+                if dc.abs() < self.settings.refine.epsilon {
+                    let at = if obs.cost <= base_obs.cost { p.at } else { base };
+                    self.stage = Stage::Measure { at, layer };
+                    self.transition(t_s, Phase::Measuring, format!("|Δc| = {:.2} < ε: measuring", dc.abs()));
+                    self.observe(at, Purpose::Measure, t_s);
+                } else if self.iteration >= self.settings.refine.max_iterations {
+                    let n = self.settings.refine.max_iterations;
+                    self.finish_not_found(t_s, format!("level 2 did not converge in {n} iterations"));
+                } else {
+                    self.refine(p.at, obs, layer, t_s);
+                }
+            }
+            (Stage::Measure { at, layer }, Purpose::Measure) => {
+                if !obs.detected {
+                    self.lost(at, layer, t_s);
+                    return;
+                }
+                self.result.mec_diameter_mm = Some(obs.mec_mm);
+                self.result.minor_diameter_mm = Some(obs.minor_mm);
+                self.result.measurement_offset = Some(at);
+                self.result.measurement_pose = Some(at.apply(&self.start));
+                self.result.final_offset_mm = Some(obs.offset_mm[0].hypot(obs.offset_mm[1]));
+                self.result.classification = Classification::of(obs.minor_mm);
+                if self.settings.sweep.enabled {
+                    let s = &self.settings.sweep;
+                    let n = (s.length_mm / s.step_mm).round() as usize;
+                    let stations: Vec<f64> = (0..=n).map(|i| -s.length_mm / 2.0 + i as f64 * s.step_mm).collect();
+                    let first = stations[0];
+                    self.stage = Stage::Sweep { stations, next: 1, centre: at };
+                    self.transition(t_s, Phase::Sweeping, format!("measured {:.1} mm: sweeping", obs.minor_mm));
+                    let mut x = at;
+                    x.0[1] += first;
+                    let x = self.bounded_sweep(x);
+                    self.observe(x, Purpose::SweepStation, t_s);
+                } else {
+                    self.result.outcome = Outcome::Measured;
+                    self.finish(t_s, Phase::Done, format!("measured {:.1} mm", obs.minor_mm));
+                }
+            }
+            (Stage::Sweep { stations, next, centre }, Purpose::SweepStation) => {
+                let offset = p.at.0[1] - centre.0[1];
+                if obs.detected {
+                    // Re-centre laterally on this section before measuring it.
+                    let mut x = p.at;
+                    let bound = self.settings.refine.max_step_mm * 2.0;
+                    x.0[0] += obs.offset_mm[0].clamp(-bound, bound);
+                    let x = self.bounded_sweep(x);
+                    self.stage = Stage::Sweep { stations, next, centre };
+                    self.observe(x, Purpose::SweepRecentred, t_s);
+                } else {
+                    self.result.sweep.push(SweepSample {
+                        offset_mm: offset,
+                        pose: p.at,
+                        detected: false,
+                        diameter_minor_mm: 0.0,
+                        mec_diameter_mm: 0.0,
+                    });
+                    self.next_station(stations, next, centre, p.at, t_s);
+                }
+            }
+            (Stage::Sweep { stations, next, centre }, Purpose::SweepRecentred) => {
+                self.result.sweep.push(SweepSample {
+                    offset_mm: p.at.0[1] - centre.0[1],
+                    pose: p.at,
+                    detected: obs.detected,
+                    diameter_minor_mm: if obs.detected { obs.minor_mm } else { 0.0 },
+                    mec_diameter_mm: if obs.detected { obs.mec_mm } else { 0.0 },
+                });
+                self.next_station(stations, next, centre, p.at, t_s);
+            }
+            (stage, _) => {
+                // An observation that no longer belongs to the stage (cannot happen: each stage
+                // only issues its own purposes); keep the stage and observe again.
+                self.stage = stage;
+                self.observe(p.at, p.purpose, t_s);
+            }
+        }
+    }
+
+    /// Sweep stations keep the tilt bound but may leave the search grid along the elevation axis.
+    fn bounded_sweep(&self, x: PoseOffset) -> PoseOffset {
+        let mut b = self.bounded(PoseOffset([x.0[0], 0.0, x.0[2], x.0[3], x.0[4], x.0[5]]));
+        b.0[1] = x.0[1];
+        b
+    }
+
+    fn next_station(&mut self, stations: Vec<f64>, next: usize, centre: PoseOffset, last: PoseOffset, t_s: f64) {
+        if next < stations.len() {
+            let mut x = last;
+            x.0[1] = centre.0[1] + stations[next];
+            let x = self.bounded_sweep(x);
+            self.stage = Stage::Sweep { stations, next: next + 1, centre };
+            self.observe(x, Purpose::SweepStation, t_s);
+            return;
+        }
+        let best = self
+            .result
+            .sweep
+            .iter()
+            .filter(|s| s.detected)
+            .max_by(|a, b| a.diameter_minor_mm.total_cmp(&b.diameter_minor_mm))
+            .copied();
+        if let Some(b) = best {
+            self.result.max_diameter_mm = Some(b.diameter_minor_mm);
+            self.result.max_diameter_offset_mm = Some(b.offset_mm);
+            let largest = b.diameter_minor_mm.max(self.result.minor_diameter_mm.unwrap_or(0.0));
+            self.result.classification = Classification::of(largest);
+        }
+        self.result.outcome = Outcome::Measured;
+        let detected = self.result.sweep.iter().filter(|s| s.detected).count();
+        self.finish(t_s, Phase::Done, format!("sweep done: {detected}/{} sections measured", stations.len()));
+    }
+}

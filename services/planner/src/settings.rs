@@ -1,0 +1,309 @@
+//! Planner settings (`[service.exam]` in the planner's configuration, and the options of
+//! `aorta simulate-exam`), validated before an exam starts. Lengths in mm and angles in degrees,
+//! as their names say: these are the units a clinician configures the exam in.
+
+use serde::{Deserialize, Serialize};
+
+use crate::PlannerError;
+
+/// The level-1 grid (thesis §4.2, `GridBasedSearching`): `points_width × points_length` target
+/// poses per layer around the start pose, in the probe frame; layer `l` puts the impedance
+/// equilibrium `first_layer_depth_mm + l·layer_step_mm` below the start pose along the beam, so
+/// each deeper layer presses harder (the contact force at equilibrium grows with the depth).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GridSettings {
+    /// Extent along the probe's elevation axis (cranio-caudal), mm.
+    pub length_mm: f64,
+    /// Extent along the probe's lateral axis (left–right), mm.
+    pub width_mm: f64,
+    /// Grid points along the length.
+    pub points_length: usize,
+    /// Grid points along the width.
+    pub points_width: usize,
+    /// Number of layers (force levels).
+    pub layers: usize,
+    /// Equilibrium depth of the first layer below the start pose, mm.
+    pub first_layer_depth_mm: f64,
+    /// Extra equilibrium depth per further layer, mm.
+    pub layer_step_mm: f64,
+}
+
+impl Default for GridSettings {
+    fn default() -> Self {
+        Self {
+            length_mm: 30.0,
+            width_mm: 60.0,
+            points_length: 3,
+            points_width: 5,
+            layers: 3,
+            first_layer_depth_mm: 15.0,
+            layer_step_mm: 15.0,
+        }
+    }
+}
+
+/// Weights of the level-2 cost `c = w1·‖(x_u, y_u)‖ + w2/d` (thesis eq. 1), mm.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CostWeights {
+    /// Weight of the aorta centre's distance from the image centre.
+    pub w1: f64,
+    /// Weight of the inverse diameter, mm².
+    pub w2: f64,
+}
+
+impl Default for CostWeights {
+    fn default() -> Self {
+        Self { w1: 1.0, w2: 100.0 }
+    }
+}
+
+/// `GradientRoutine` and the artificial-potential-field step (thesis eq. 2–4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineSettings {
+    /// Probing move along each enabled translation axis, mm.
+    pub probe_translation_mm: f64,
+    /// Probing rotation about each enabled axis, degrees.
+    pub probe_rotation_deg: f64,
+    /// Which of the six probe-frame axes are probed and moved:
+    /// `[x, y, z, about x, about y, about z]` (x lateral, y elevation, z beam). Default: x and
+    /// about y, the two that move the aorta across the image. Left out by default: z — the force
+    /// is level 1's decision (its layers), and pressing harder only to lift the aorta in the image
+    /// trades the patient's comfort for image position; about x — tilting the plane
+    /// cranio-caudally lengthens the beam's path to the aorta (1/cos), which lowers y_u and so the
+    /// cost while making the section oblique; y and about z — they do not move the aorta across
+    /// the image, so they only add probing moves (the ellipse minor axis already corrects the
+    /// obliquity they would).
+    pub axes: [bool; 6],
+    /// APF gain k_a of `f_a = k_a·c·∇c`, 1/mm.
+    pub k_a: f64,
+    /// Largest translation of one APF step, per axis, mm.
+    pub max_step_mm: f64,
+    /// Largest rotation of one APF step, per axis, degrees.
+    pub max_step_deg: f64,
+    /// Stop when the cost changes by less than this between steps, mm.
+    pub epsilon: f64,
+    /// Level-2 iterations after which the exam ends as not found.
+    pub max_iterations: usize,
+    /// Largest rotation from the start orientation about any axis, degrees.
+    pub max_tilt_deg: f64,
+}
+
+impl Default for RefineSettings {
+    fn default() -> Self {
+        Self {
+            probe_translation_mm: 4.0,
+            probe_rotation_deg: 3.0,
+            axes: [true, false, false, false, true, false],
+            k_a: 0.25,
+            max_step_mm: 8.0,
+            max_step_deg: 5.0,
+            epsilon: 0.5,
+            max_iterations: 20,
+            max_tilt_deg: 15.0,
+        }
+    }
+}
+
+/// How one observation is taken: move, settle, then a few frames.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObservationSettings {
+    /// Shortest wait after a new target before frames count, s.
+    pub min_settle_s: f64,
+    /// The probe has settled once it moves slower than this, mm/s.
+    pub settle_speed_mm_s: f64,
+    /// Frames count after this long even if the probe still moves (breathing), s.
+    pub settle_timeout_s: f64,
+    /// Frames per observation (the medians of their measurements are used).
+    pub frames: usize,
+    /// The aorta counts as detected when at least this fraction of the frames detect it.
+    pub detect_fraction: f64,
+}
+
+impl Default for ObservationSettings {
+    fn default() -> Self {
+        Self { min_settle_s: 0.25, settle_speed_mm_s: 3.0, settle_timeout_s: 1.5, frames: 3, detect_fraction: 0.5 }
+    }
+}
+
+/// The optional cranio-caudal sweep after the measurement (beyond the thesis, §4.2: a single
+/// section misses localised aneurysms).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SweepSettings {
+    /// Sweep after measuring.
+    pub enabled: bool,
+    /// Total length, centred on the measured section, mm.
+    pub length_mm: f64,
+    /// Distance between sections, mm.
+    pub step_mm: f64,
+}
+
+impl Default for SweepSettings {
+    fn default() -> Self {
+        Self { enabled: false, length_mm: 80.0, step_mm: 10.0 }
+    }
+}
+
+/// Everything the exam is configured with.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExamSettings {
+    /// Level 1.
+    pub grid: GridSettings,
+    /// The cost.
+    pub cost: CostWeights,
+    /// Level 2.
+    pub refine: RefineSettings,
+    /// Observations.
+    pub observe: ObservationSettings,
+    /// Frames are averaged over this long at the final pose (one pulse cycle or more), s.
+    pub measure_s: f64,
+    /// The sweep.
+    pub sweep: SweepSettings,
+    /// Force cap requested with every impedance target, N (the robot applies the lower of this
+    /// and its own cap; both stay under ISO/TS 15066's 110 N for the abdomen).
+    pub force_cap_n: f64,
+    /// The exam ends as not found after this long, s.
+    pub max_exam_s: f64,
+    /// How often detection may be lost during refinement before the exam ends as not found.
+    pub max_restarts: usize,
+}
+
+impl Default for ExamSettings {
+    fn default() -> Self {
+        Self {
+            grid: GridSettings::default(),
+            cost: CostWeights::default(),
+            refine: RefineSettings::default(),
+            observe: ObservationSettings::default(),
+            measure_s: 1.2,
+            sweep: SweepSettings::default(),
+            force_cap_n: 20.0,
+            max_exam_s: 240.0,
+            max_restarts: 3,
+        }
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), PlannerError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(PlannerError::Settings(format!("{field} must be a positive number, got {v}")))
+    }
+}
+
+fn at_least(field: &str, v: f64, min: f64) -> Result<(), PlannerError> {
+    if v.is_finite() && v >= min {
+        Ok(())
+    } else {
+        Err(PlannerError::Settings(format!("{field} must be a number ≥ {min}, got {v}")))
+    }
+}
+
+fn count(field: &str, v: usize, max: usize) -> Result<(), PlannerError> {
+    if (1..=max).contains(&v) {
+        Ok(())
+    } else {
+        Err(PlannerError::Settings(format!("{field} must be within [1, {max}], got {v}")))
+    }
+}
+
+impl ExamSettings {
+    /// Checks every setting; errors name it.
+    pub fn validate(&self) -> Result<(), PlannerError> {
+        let g = &self.grid;
+        at_least("grid.length_mm", g.length_mm, 0.0)?;
+        at_least("grid.width_mm", g.width_mm, 0.0)?;
+        count("grid.points_length", g.points_length, 50)?;
+        count("grid.points_width", g.points_width, 50)?;
+        count("grid.layers", g.layers, 10)?;
+        at_least("grid.first_layer_depth_mm", g.first_layer_depth_mm, 0.0)?;
+        at_least("grid.layer_step_mm", g.layer_step_mm, 0.0)?;
+        if g.first_layer_depth_mm + (g.layers - 1) as f64 * g.layer_step_mm > 100.0 {
+            return Err(PlannerError::Settings(
+                "grid: the deepest layer lies more than 100 mm below the start pose".into(),
+            ));
+        }
+        at_least("cost.w1", self.cost.w1, 0.0)?;
+        at_least("cost.w2", self.cost.w2, 0.0)?;
+        if self.cost.w1 + self.cost.w2 <= 0.0 {
+            return Err(PlannerError::Settings("cost: w1 and w2 are both zero".into()));
+        }
+        let r = &self.refine;
+        positive("refine.probe_translation_mm", r.probe_translation_mm)?;
+        positive("refine.probe_rotation_deg", r.probe_rotation_deg)?;
+        if !r.axes.iter().any(|a| *a) {
+            return Err(PlannerError::Settings("refine.axes: at least one axis must be enabled".into()));
+        }
+        positive("refine.k_a", r.k_a)?;
+        positive("refine.max_step_mm", r.max_step_mm)?;
+        positive("refine.max_step_deg", r.max_step_deg)?;
+        positive("refine.epsilon", r.epsilon)?;
+        count("refine.max_iterations", r.max_iterations, 1000)?;
+        positive("refine.max_tilt_deg", r.max_tilt_deg)?;
+        if r.max_tilt_deg > 45.0 {
+            return Err(PlannerError::Settings(format!("refine.max_tilt_deg must be ≤ 45, got {}", r.max_tilt_deg)));
+        }
+        let o = &self.observe;
+        at_least("observe.min_settle_s", o.min_settle_s, 0.0)?;
+        positive("observe.settle_speed_mm_s", o.settle_speed_mm_s)?;
+        positive("observe.settle_timeout_s", o.settle_timeout_s)?;
+        count("observe.frames", o.frames, 100)?;
+        if !(o.detect_fraction.is_finite() && o.detect_fraction > 0.0 && o.detect_fraction <= 1.0) {
+            return Err(PlannerError::Settings(format!(
+                "observe.detect_fraction must be within (0, 1], got {}",
+                o.detect_fraction
+            )));
+        }
+        positive("measure_s", self.measure_s)?;
+        if self.sweep.enabled {
+            positive("sweep.length_mm", self.sweep.length_mm)?;
+            positive("sweep.step_mm", self.sweep.step_mm)?;
+            if self.sweep.length_mm / self.sweep.step_mm > 100.0 {
+                return Err(PlannerError::Settings("sweep: more than 100 sections".into()));
+            }
+        }
+        if !(self.force_cap_n.is_finite() && self.force_cap_n > 0.0 && self.force_cap_n <= 110.0) {
+            return Err(PlannerError::Settings(format!(
+                "force_cap_n must be within (0, 110] N (ISO/TS 15066 abdomen), got {}",
+                self.force_cap_n
+            )));
+        }
+        positive("max_exam_s", self.max_exam_s)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_errors_name_the_setting() {
+        ExamSettings::default().validate().unwrap();
+        let cases: Vec<(Box<dyn Fn(&mut ExamSettings)>, &str)> = vec![
+            (Box::new(|s| s.grid.layers = 0), "grid.layers"),
+            (Box::new(|s| s.grid.width_mm = f64::NAN), "grid.width_mm"),
+            (Box::new(|s| s.refine.k_a = -1.0), "refine.k_a"),
+            (Box::new(|s| s.refine.axes = [false; 6]), "refine.axes"),
+            (Box::new(|s| s.observe.detect_fraction = 1.5), "observe.detect_fraction"),
+            (Box::new(|s| s.force_cap_n = 200.0), "force_cap_n"),
+            (Box::new(|s| s.grid.layer_step_mm = 60.0), "deepest layer"),
+        ];
+        for (edit, field) in cases {
+            let mut s = ExamSettings::default();
+            edit(&mut s);
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{e} should name {field}");
+        }
+        let toml_text = "[grid]\nlayers = 2\n[refine]\nk_a = 0.2\n";
+        let s: ExamSettings = toml::from_str(toml_text).unwrap();
+        assert_eq!((s.grid.layers, s.refine.k_a, s.grid.points_width), (2, 0.2, 5));
+        assert!(toml::from_str::<ExamSettings>("[grid]\nlayer = 2\n").is_err(), "unknown keys are refused");
+    }
+}
