@@ -49,7 +49,9 @@ pub struct SimulateCohortArgs {
     /// Folder of patient files (`*.json`, e.g. from `aorta sim cohort`).
     #[arg(long)]
     dir: PathBuf,
-    /// Results table (CSV), one row per patient; the summary goes next to it as JSON.
+    /// Results table (CSV), one row per patient; next to it: the summary (`.summary.json`), the
+    /// Bland–Altman plot (`.bland-altman.png`) and the cost per iteration of the first six exams
+    /// (`.costs.png`, thesis Fig. 26).
     #[arg(long)]
     out: PathBuf,
     /// Also write every exam's report.json into this folder.
@@ -247,6 +249,22 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
     }
     std::fs::write(&args.out, csv).with_context(|| format!("--out {}", args.out.display()))?;
     let summary = summarise(&reports);
+    let pairs: Vec<(f64, f64)> = reports
+        .iter()
+        .filter_map(|r| r.diameter_minor_mm.map(|d| ((d + r.truth.diameter_mm) / 2.0, d - r.truth.diameter_mm)))
+        .collect();
+    let ba = args.out.with_extension("bland-altman.png");
+    crate::plots::bland_altman(
+        &ba,
+        &pairs,
+        summary.minor_bias_mm,
+        summary.minor_limits_of_agreement_mm,
+        "obliquity-corrected diameter vs truth (Bland-Altman)",
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", ba.display()))?;
+    let costs: Vec<(String, Vec<f64>)> = reports.iter().take(6).map(|r| (r.patient_id.clone(), r.costs.clone())).collect();
+    let fig = args.out.with_extension("costs.png");
+    crate::plots::cost_figure(&fig, &costs).map_err(|e| anyhow::anyhow!("{}: {e}", fig.display()))?;
     let json = serde_json::to_string_pretty(&summary)?;
     std::fs::write(args.out.with_extension("summary.json"), json.clone() + "\n")?;
     println!("{json}");

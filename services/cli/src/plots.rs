@@ -25,6 +25,8 @@ struct Panel<'a> {
     /// The first `fit` curves set the axes; the others are clipped to them.
     fit: usize,
     levels: Vec<(f64, Rgb)>,
+    /// Drawn as crosses, not joined (scatter plots).
+    markers: bool,
 }
 
 fn range(panel: &Panel<'_>) -> ((f64, f64), (f64, f64)) {
@@ -73,6 +75,14 @@ fn draw(c: &mut RgbCanvas, at: (f64, f64), size: (f64, f64), panel: &Panel<'_>) 
         }
     }
     let inside = |p: &(f64, f64)| (x0..=x1).contains(&p.0) && (y0..=y1).contains(&p.1);
+    if panel.markers {
+        for (points, colour) in &panel.curves {
+            for p in points.iter().filter(|p| inside(p)) {
+                c.cross(px(p.0), py(p.1), 4.0, 1, *colour);
+            }
+        }
+        return;
+    }
     for (points, colour) in panel.curves.iter().rev() {
         for p in points.windows(2) {
             if inside(&p[0]) && inside(&p[1]) {
@@ -111,6 +121,7 @@ pub fn experiment_figures(dir: &Path, trace: &[TraceRow], v_max: f64, title: &st
             x_label: "S",
             curves: vec![(&distance, ROBOT)],
             fit: 1,
+            markers: false,
             levels: vec![(0.0, OBSTACLE)],
         },
         &[("DISTANCE", ROBOT), ("CONTACT", OBSTACLE)],
@@ -122,6 +133,7 @@ pub fn experiment_figures(dir: &Path, trace: &[TraceRow], v_max: f64, title: &st
             x_label: "S",
             curves: vec![(&speed, ROBOT)],
             fit: 1,
+            markers: false,
             levels: vec![(v_max, LIMIT)],
         },
         &[("SPEED", ROBOT), ("V MAX", LIMIT)],
@@ -133,6 +145,7 @@ pub fn experiment_figures(dir: &Path, trace: &[TraceRow], v_max: f64, title: &st
             x_label: "S",
             curves: vec![(&error, ROBOT)],
             fit: 1,
+            markers: false,
             levels: vec![],
         },
         &[("ERROR", ROBOT)],
@@ -152,6 +165,7 @@ pub fn experiment_figures(dir: &Path, trace: &[TraceRow], v_max: f64, title: &st
         x_label: "X",
         curves: vec![(&robot_xy, ROBOT), (&desired_xy, DESIRED), (&obstacle_xy, OBSTACLE)],
         fit: 2,
+        markers: false,
         levels: vec![],
     };
     let side = Panel {
@@ -159,10 +173,47 @@ pub fn experiment_figures(dir: &Path, trace: &[TraceRow], v_max: f64, title: &st
         x_label: "X",
         curves: vec![(&robot_xz, ROBOT), (&desired_xz, DESIRED), (&obstacle_xz, OBSTACLE)],
         fit: 2,
+        markers: false,
         levels: vec![],
     };
     draw(&mut c, (60.0, 70.0), (370.0, 250.0), &top);
     draw(&mut c, (490.0, 70.0), (370.0, 250.0), &side);
     legend(&mut c, &[("EE", ROBOT), ("DESIRED", DESIRED), ("SPHERE", OBSTACLE)]);
     c.save_png(&dir.join("trajectory.png"))
+}
+
+/// Colours for several series (one per patient).
+const SERIES: [Rgb; 6] = [ROBOT, DESIRED, OBSTACLE, LIMIT, [200, 120, 240], [240, 150, 60]];
+
+/// The cost per level-2 iteration of each exam (thesis Fig. 26), one line per exam, with the
+/// exams' names as a legend.
+pub fn cost_figure(path: &Path, series: &[(String, Vec<f64>)]) -> Result<(), String> {
+    let points: Vec<Vec<(f64, f64)>> =
+        series.iter().map(|(_, c)| c.iter().enumerate().map(|(i, v)| (i as f64, *v)).collect()).collect();
+    let curves: Vec<Curve<'_>> = points.iter().enumerate().map(|(i, p)| (p.as_slice(), SERIES[i % SERIES.len()])).collect();
+    let mut c = RgbCanvas::new(900, 520, BACKGROUND);
+    let fit = curves.len();
+    let panel = Panel { title: "cost c per level-2 iteration (mm)", x_label: "iteration", curves, fit, levels: vec![], markers: false };
+    draw(&mut c, (70.0, 60.0), (780.0, 400.0), &panel);
+    for (i, (name, _)) in series.iter().enumerate() {
+        c.text(720, 70 + 16 * i as i64, 1, SERIES[i % SERIES.len()], name);
+    }
+    c.save_png(path)
+}
+
+/// Bland–Altman plot: (mean of measured and true, measured − true) with the bias and the 95 %
+/// limits of agreement.
+pub fn bland_altman(path: &Path, points: &[(f64, f64)], bias: f64, limits: [f64; 2], title: &str) -> Result<(), String> {
+    let mut c = RgbCanvas::new(900, 520, BACKGROUND);
+    let panel = Panel {
+        title,
+        x_label: "mm (mean)",
+        curves: vec![(points, ROBOT)],
+        fit: 1,
+        levels: vec![(bias, DESIRED), (limits[0], LIMIT), (limits[1], LIMIT), (0.0, AXIS)],
+        markers: true,
+    };
+    draw(&mut c, (70.0, 60.0), (780.0, 400.0), &panel);
+    c.text(70, 490, 1, TEXT, &format!("measured - true (mm): bias {bias:+.2}, limits of agreement {:+.2} / {:+.2}", limits[0], limits[1]));
+    c.save_png(path)
 }

@@ -119,7 +119,7 @@ pub struct Target {
 /// One section of the sweep.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct SweepSample {
-    /// Offset along the probe's elevation axis from the measured section, mm.
+    /// Offset along the probe's elevation axis (towards the feet) from the measured section, mm.
     pub offset_mm: f64,
     /// The pose the section was measured at.
     pub pose: PoseOffset,
@@ -263,6 +263,8 @@ pub struct Exam {
     last_cost: f64,
     iteration: usize,
     max_layer: usize,
+    /// The lowest-cost pose of this refinement, its cost and the iteration it was seen at.
+    best: Option<(PoseOffset, f64, usize)>,
 }
 
 /// Retract this far out of the body (along the beam, from the start pose) when the exam ends, mm.
@@ -333,6 +335,7 @@ impl Exam {
             last_cost: 0.0,
             iteration: 0,
             max_layer: 0,
+            best: None,
         };
         exam.search(0, PoseOffset::default(), t_s, "exam started: level 1, layer 0");
         Ok(exam)
@@ -666,6 +669,7 @@ impl Exam {
                 self.result.level1_iterations += 1;
                 if obs.detected {
                     self.result.costs.push(obs.cost);
+                    self.best = None;
                     self.refine(p.at, obs, layer, t_s);
                     self.transition(t_s, Phase::Refining, format!("aorta detected at grid point {next} of layer {layer}: level 2"));
                 } else if next < points.len() {
@@ -717,10 +721,22 @@ impl Exam {
                 self.result.level2_iterations = self.iteration;
                 self.result.costs.push(obs.cost);
                 let dc = obs.cost - base_obs.cost;
-                if dc.abs() < self.settings.refine.epsilon {
-                    let at = if obs.cost <= base_obs.cost { p.at } else { base };
+                let best = match self.best {
+                    Some(b) if b.1 <= obs.cost.min(base_obs.cost) => b,
+                    _ if obs.cost <= base_obs.cost => (p.at, obs.cost, self.iteration),
+                    _ => (base, base_obs.cost, self.iteration),
+                };
+                self.best = Some(best);
+                let stalled = self.iteration - best.2 >= self.settings.refine.stall_iterations;
+                if dc.abs() < self.settings.refine.epsilon || stalled {
+                    let at = if stalled { best.0 } else if obs.cost <= base_obs.cost { p.at } else { base };
                     self.stage = Stage::Measure { at, layer };
-                    self.transition(t_s, Phase::Measuring, format!("|Δc| = {:.2} < ε: measuring", dc.abs()));
+                    let why = if stalled {
+                        format!("no lower cost in {} steps: measuring at the best pose (c = {:.1})", self.settings.refine.stall_iterations, best.1)
+                    } else {
+                        format!("|Δc| = {:.2} < ε: measuring", dc.abs())
+                    };
+                    self.transition(t_s, Phase::Measuring, why);
                     self.observe(at, Purpose::Measure, t_s);
                 } else if self.iteration >= self.settings.refine.max_iterations {
                     let n = self.settings.refine.max_iterations;
@@ -743,7 +759,8 @@ impl Exam {
                 if self.settings.sweep.enabled {
                     let s = &self.settings.sweep;
                     let n = (s.length_mm / s.step_mm).round() as usize;
-                    let stations: Vec<f64> = (0..=n).map(|i| -s.length_mm / 2.0 + i as f64 * s.step_mm).collect();
+                    // The probe's elevation axis points caudally (probe y = −patient y).
+                    let stations: Vec<f64> = (0..=n).map(|i| -s.cranial_mm + i as f64 * s.step_mm).collect();
                     let first = stations[0];
                     self.stage = Stage::Sweep { stations, next: 1, centre: at };
                     self.transition(t_s, Phase::Sweeping, format!("measured {:.1} mm: sweeping", obs.minor_mm));
@@ -828,5 +845,154 @@ impl Exam {
         self.result.outcome = Outcome::Measured;
         let detected = self.result.sweep.iter().filter(|s| s.detected).count();
         self.finish(t_s, Phase::Done, format!("sweep done: {detected}/{} sections measured", stations.len()));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A synthetic scanner: the aorta lies `lateral_mm` to the right of the start pose's image
+    /// centre; moving the probe right (x) or rocking it (about y, 0.9 mm per degree at depth)
+    /// moves it left in the image; it is visible only with enough force (equilibrium depth).
+    struct Phantom {
+        lateral_mm: f64,
+        vertical_mm: f64,
+        diameter_mm: f64,
+        min_depth_mm: f64,
+    }
+
+    impl Phantom {
+        fn frame(&self, at: &PoseOffset, t_s: f64) -> AortaSample {
+            let x = self.lateral_mm - at.0[0] - 0.9 * at.0[4];
+            let visible = at.0[2] >= self.min_depth_mm && x.abs() < 60.0;
+            AortaSample {
+                t_s,
+                detected: visible,
+                offset_mm: [x, self.vertical_mm],
+                mec_diameter_mm: self.diameter_mm + 1.0,
+                minor_diameter_mm: self.diameter_mm,
+            }
+        }
+    }
+
+    /// Drives `exam` against `phantom` with a robot that reaches each target at once, at 100 Hz
+    /// state and 30 Hz frames, until the exam ends or `limit_s`.
+    fn drive(exam: &mut Exam, phantom: &Phantom, limit_s: f64) -> f64 {
+        let start = exam.start_pose();
+        let mut t = 0.0;
+        while t < limit_s && !exam.phase().finished() {
+            t += 0.01;
+            let pose = exam.target().pose;
+            exam.on_robot(&RobotSample { t_s: t, pose, speed_m_s: 0.0, contact_force_n: 5.0 });
+            if (t * 100.0).round() as i64 % 3 == 0 && exam.wants_frames() {
+                // Recover the offset of the target pose from the start pose.
+                let rel = start.inverse() * pose;
+                let v = rel.translation.vector * 1000.0;
+                let r = rel.rotation.scaled_axis().map(f64::to_degrees);
+                let at = PoseOffset([v.x, v.y, v.z, r.x, r.y, r.z]);
+                exam.on_frame(&phantom.frame(&at, t), t);
+            }
+            exam.poll(t);
+        }
+        t
+    }
+
+    #[test]
+    fn searches_deeper_layers_then_centres_and_measures() {
+        let phantom = Phantom { lateral_mm: 18.0, vertical_mm: 0.0, diameter_mm: 21.0, min_depth_mm: 25.0 };
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        drive(&mut exam, &phantom, 300.0);
+        let r = exam.result().expect("finished").clone();
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        assert_eq!(r.layers_used, 2, "layer 0 (15 mm) is too shallow, layer 1 (30 mm) is enough");
+        assert!(r.level1_iterations > 15, "all of layer 0 was searched first: {}", r.level1_iterations);
+        assert!(r.level2_iterations >= 1);
+        assert!((r.minor_diameter_mm.unwrap() - 21.0).abs() < 1e-9);
+        assert!((r.mec_diameter_mm.unwrap() - 22.0).abs() < 1e-9);
+        assert_eq!(r.classification, Some(Classification::Normal));
+        assert!(r.final_offset_mm.unwrap() < 4.0, "centred: {:?}", r.final_offset_mm);
+        assert!(r.costs.last().unwrap() < &r.costs[0], "refinement lowered the cost: {:?}", r.costs);
+        let phases: Vec<Phase> = r.transitions.iter().map(|t| t.phase).collect();
+        assert_eq!(phases[0], Phase::Searching);
+        assert!(phases.contains(&Phase::Refining) && phases.contains(&Phase::Measuring));
+        assert_eq!(*phases.last().unwrap(), Phase::Done);
+        // Released: the last target is the retract pose, out of the body.
+        assert!((exam.target().pose.translation.vector.z + RETRACT_MM / 1000.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn not_found_after_every_layer_and_the_time_limit_ends_exams() {
+        let phantom = Phantom { lateral_mm: 0.0, vertical_mm: 0.0, diameter_mm: 20.0, min_depth_mm: 500.0 };
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        drive(&mut exam, &phantom, 600.0);
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::NotFound);
+        assert_eq!(r.level1_iterations, 45, "3 layers × 15 points");
+        assert!(r.failure.as_deref().unwrap().contains("grid points"), "{:?}", r.failure);
+
+        let settings = ExamSettings { max_exam_s: 5.0, ..ExamSettings::default() };
+        let mut exam = Exam::new(settings, Isometry3::identity(), 0.0).unwrap();
+        let t = drive(&mut exam, &phantom, 600.0);
+        assert!(t < 6.0 && exam.result().unwrap().failure.as_deref().unwrap().contains("time limit"));
+    }
+
+    #[test]
+    fn sweep_finds_the_widest_section() {
+        // An aneurysm 40 mm caudal of the measured section (+y in the probe frame).
+        let mut settings = ExamSettings::default();
+        settings.sweep.enabled = true;
+        let mut exam = Exam::new(settings, Isometry3::identity(), 0.0).unwrap();
+        let start = exam.start_pose();
+        let mut t = 0.0;
+        while t < 300.0 && !exam.phase().finished() {
+            t += 0.01;
+            let pose = exam.target().pose;
+            exam.on_robot(&RobotSample { t_s: t, pose, speed_m_s: 0.0, contact_force_n: 5.0 });
+            if (t * 100.0).round() as i64 % 3 == 0 && exam.wants_frames() {
+                let y = (start.inverse() * pose).translation.vector.y * 1000.0;
+                let d = 20.0 + 25.0 * (-(y - 40.0).powi(2) / 200.0).exp();
+                let x = -(start.inverse() * pose).translation.vector.x * 1000.0;
+                let m = AortaSample { t_s: t, detected: true, offset_mm: [x, 0.0], mec_diameter_mm: d, minor_diameter_mm: d };
+                exam.on_frame(&m, t);
+            }
+        }
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Measured);
+        assert_eq!(r.sweep.len(), 11, "100 mm in 10 mm steps");
+        assert!((r.minor_diameter_mm.unwrap() - 20.0).abs() < 0.5, "the start section is normal");
+        assert!((r.max_diameter_offset_mm.unwrap() - 40.0).abs() <= 5.0, "{:?}", r.max_diameter_offset_mm);
+        assert!(r.max_diameter_mm.unwrap() > 40.0);
+        assert_eq!(r.classification, Some(Classification::AneurysmMedium), "classified by the largest section");
+    }
+
+    #[test]
+    fn abort_pause_and_bad_frames() {
+        let phantom = Phantom { lateral_mm: 5.0, vertical_mm: 3.0, diameter_mm: 31.0, min_depth_mm: 0.0 };
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        // Frames before the probe settled, NaN frames and frames while paused are ignored.
+        exam.on_frame(&phantom.frame(&PoseOffset::default(), 0.0), 0.0);
+        assert!(!exam.wants_frames());
+        exam.on_robot(&RobotSample { t_s: 0.3, pose: exam.target().pose, speed_m_s: 0.0, contact_force_n: 5.0 });
+        assert!(exam.wants_frames());
+        let nan = AortaSample { t_s: 0.4, detected: true, offset_mm: [f64::NAN, 0.0], ..Default::default() };
+        for _ in 0..10 {
+            exam.on_frame(&nan, 0.4);
+        }
+        assert_eq!(exam.level(), 1, "NaN frames complete nothing");
+        exam.pause(0.5, "perception silent");
+        assert!(exam.paused() && !exam.wants_frames() && exam.phase() == Phase::Paused);
+        exam.resume(10.5);
+        assert!(!exam.wants_frames(), "the observation restarts with a settle");
+        assert!(exam.elapsed_s(10.5) < 1.0, "paused time does not count");
+        exam.abort(11.0, "operator pressed abort");
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Aborted);
+        assert!(r.failure.as_deref().unwrap().contains("operator"));
+        assert!(exam.target().pose.translation.vector.z < 0.0, "retracting");
+        let seq = exam.target().seq;
+        exam.abort(12.0, "again");
+        assert_eq!(exam.target().seq, seq, "a finished exam ignores further aborts");
+        assert!(Exam::new(ExamSettings::default(), Isometry3::identity(), f64::NAN).is_err());
     }
 }

@@ -30,6 +30,7 @@ pub mod exam;
 pub mod service;
 pub mod settings;
 pub mod simulate;
+pub mod store;
 
 /// What this crate does today, shown by `aorta up`.
 pub const STATUS: &str = "exam library + simulate-exam (service: issue #6 in progress)";

@@ -87,6 +87,9 @@ pub struct RefineSettings {
     pub epsilon: f64,
     /// Level-2 iterations after which the exam ends as not found.
     pub max_iterations: usize,
+    /// Measure at the best pose so far when this many steps in a row have not lowered the best
+    /// cost (breathing moves the aorta by a few mm and can keep |Δc| above ε for ever).
+    pub stall_iterations: usize,
     /// Largest rotation from the start orientation about any axis, degrees.
     pub max_tilt_deg: f64,
 }
@@ -100,8 +103,9 @@ impl Default for RefineSettings {
             k_a: 0.25,
             max_step_mm: 8.0,
             max_step_deg: 5.0,
-            epsilon: 0.5,
-            max_iterations: 20,
+            epsilon: 1.0,
+            max_iterations: 30,
+            stall_iterations: 4,
             max_tilt_deg: 15.0,
         }
     }
@@ -130,13 +134,17 @@ impl Default for ObservationSettings {
 }
 
 /// The optional cranio-caudal sweep after the measurement (beyond the thesis, §4.2: a single
-/// section misses localised aneurysms).
+/// section misses localised aneurysms). Sections run from `cranial_mm` above the measured
+/// section towards the feet over `length_mm`: the exam starts a few cm above the navel and most
+/// abdominal aneurysms are infrarenal, between there and the bifurcation below the navel.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SweepSettings {
     /// Sweep after measuring.
     pub enabled: bool,
-    /// Total length, centred on the measured section, mm.
+    /// Where the first section lies, cranial of the measured one, mm.
+    pub cranial_mm: f64,
+    /// Total length, towards the feet, mm.
     pub length_mm: f64,
     /// Distance between sections, mm.
     pub step_mm: f64,
@@ -144,7 +152,7 @@ pub struct SweepSettings {
 
 impl Default for SweepSettings {
     fn default() -> Self {
-        Self { enabled: false, length_mm: 80.0, step_mm: 10.0 }
+        Self { enabled: false, cranial_mm: 20.0, length_mm: 100.0, step_mm: 10.0 }
     }
 }
 
@@ -245,6 +253,7 @@ impl ExamSettings {
         positive("refine.max_step_deg", r.max_step_deg)?;
         positive("refine.epsilon", r.epsilon)?;
         count("refine.max_iterations", r.max_iterations, 1000)?;
+        count("refine.stall_iterations", r.stall_iterations, 1000)?;
         positive("refine.max_tilt_deg", r.max_tilt_deg)?;
         if r.max_tilt_deg > 45.0 {
             return Err(PlannerError::Settings(format!("refine.max_tilt_deg must be ≤ 45, got {}", r.max_tilt_deg)));
@@ -264,6 +273,12 @@ impl ExamSettings {
         if self.sweep.enabled {
             positive("sweep.length_mm", self.sweep.length_mm)?;
             positive("sweep.step_mm", self.sweep.step_mm)?;
+            if !(self.sweep.cranial_mm.is_finite() && self.sweep.cranial_mm.abs() <= 200.0) {
+                return Err(PlannerError::Settings(format!(
+                    "sweep.cranial_mm must be within [-200, 200], got {}",
+                    self.sweep.cranial_mm
+                )));
+            }
             if self.sweep.length_mm / self.sweep.step_mm > 100.0 {
                 return Err(PlannerError::Settings("sweep: more than 100 sections".into()));
             }

@@ -30,15 +30,12 @@ pub struct SimulationSettings {
     pub navel_m: [f64; 3],
     /// Frame rate of the scanner, Hz.
     pub frame_rate_hz: f64,
-    /// The scanner.
+    /// The scanner (default: the robot service's, 160 mm deep — 120 mm, which would put
+    /// shallow aortas nearer the image centre, cuts the far wall of deep aneurysms off).
     pub scanner: ScannerSettings,
     /// Upper bound of simulated time, s (beyond the exam's own limit: the retract included).
     pub max_sim_s: f64,
 }
-
-/// Imaging depth of the exam preset, mm: what a sonographer sets for the abdominal aorta, so
-/// that the aorta (5–12 cm deep) lies near the image centre the cost of eq. 1 refers to.
-pub const EXAM_DEPTH_MM: f64 = 120.0;
 
 impl Default for SimulationSettings {
     fn default() -> Self {
@@ -48,7 +45,7 @@ impl Default for SimulationSettings {
             start_cranial_mm: 30.0,
             navel_m: [0.55, 0.0, 0.25],
             frame_rate_hz: 30.0,
-            scanner: ScannerSettings { depth_mm: EXAM_DEPTH_MM, ..ScannerSettings::default() },
+            scanner: ScannerSettings::default(),
             max_sim_s: 600.0,
         }
     }
