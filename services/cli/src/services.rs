@@ -65,7 +65,11 @@ impl Service {
                 let service = aorta_perception::service::Settings::default();
                 aorta_perception::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
             }
-            Service::Planner => aorta_planner::service::run(config, shutdown).await,
+            Service::Planner => {
+                let ServiceConfig { site, cell, zenoh, log, .. } = config;
+                let service = aorta_planner::service::Settings::default();
+                aorta_planner::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
+            }
             Service::Mpc => aorta_mpc::service::run(config, shutdown).await,
             Service::Tracker => {
                 let ServiceConfig { site, cell, zenoh, log, .. } = config;
@@ -124,6 +128,13 @@ pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         };
         return serve(service.name(), config, aorta_perception::service::run);
+    }
+    if service == Service::Planner {
+        let defaults = ServiceConfig::<aorta_planner::service::Settings>::default();
+        let Some(config) = load_config(defaults, &args)? else {
+            return Ok(ExitCode::SUCCESS);
+        };
+        return serve(service.name(), config, aorta_planner::service::run);
     }
     if service == Service::Tracker {
         let defaults = ServiceConfig::<aorta_tracker::service::Settings>::default();

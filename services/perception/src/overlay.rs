@@ -96,15 +96,21 @@ impl RgbCanvas {
         }
     }
 
-    /// PNG file.
-    pub fn save_png(&self, path: &Path) -> Result<(), String> {
-        let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
+    /// PNG bytes.
+    pub fn png(&self) -> Result<Vec<u8>, String> {
+        let mut out = Vec::new();
+        let mut enc = png::Encoder::new(&mut out, self.width as u32, self.height as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         let mut w = enc.write_header().map_err(|e| e.to_string())?;
         w.write_image_data(&self.pixels).map_err(|e| e.to_string())?;
-        w.finish().map_err(|e| e.to_string())
+        w.finish().map_err(|e| e.to_string())?;
+        Ok(out)
+    }
+
+    /// PNG file.
+    pub fn save_png(&self, path: &Path) -> Result<(), String> {
+        std::fs::write(path, self.png()?).map_err(|e| format!("{}: {e}", path.display()))
     }
 
     /// JPEG bytes at `quality` (1–100).

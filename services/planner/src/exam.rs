@@ -241,6 +241,7 @@ struct Pending {
 
 #[derive(Clone, Debug, PartialEq)]
 enum Stage {
+    Approach { since_s: f64 },
     Search { layer: usize, points: Vec<PoseOffset>, next: usize },
     Refine { base: PoseOffset, base_obs: Observation, probes: Vec<(usize, f64)>, axis: usize, layer: usize },
     Measure { at: PoseOffset, layer: usize },
@@ -337,7 +338,14 @@ impl Exam {
             max_layer: 0,
             best: None,
         };
-        exam.search(0, PoseOffset::default(), t_s, "exam started: level 1, layer 0");
+        let s = &exam.settings;
+        exam.target = Target {
+            pose: PoseOffset([0.0, 0.0, s.approach_depth_mm, 0.0, 0.0, 0.0]).apply(&start),
+            force_cap_n: s.approach_force_cap_n,
+            seq: 1,
+        };
+        exam.stage = Stage::Approach { since_s: t_s };
+        exam.transition(t_s, Phase::Searching, "exam started: lowering the probe onto the skin");
         Ok(exam)
     }
 
@@ -359,6 +367,11 @@ impl Exam {
     /// The current phase.
     pub fn phase(&self) -> Phase {
         self.phase
+    }
+
+    /// Whether the probe is still being lowered onto the skin.
+    pub fn approaching(&self) -> bool {
+        matches!(self.stage, Stage::Approach { .. })
     }
 
     /// Algorithm 1 level now (1 grid, 2 refinement, 0 otherwise).
@@ -469,6 +482,22 @@ impl Exam {
         }
         if !self.phase.finished() {
             self.result.max_force_n = self.result.max_force_n.max(s.contact_force_n);
+        }
+        if let Stage::Approach { since_s } = self.stage
+            && self.paused_from.is_none()
+        {
+            if s.contact_force_n >= self.settings.min_contact_n {
+                // In contact: this pose is where the operator's placement ends and the grid starts.
+                self.start = s.pose;
+                self.search(0, PoseOffset::default(), s.t_s, "in contact: level 1, layer 0");
+            } else if s.t_s - since_s > self.settings.approach_timeout_s {
+                let reason = format!(
+                    "no skin contact (≥ {} N) within {} mm of the start pose",
+                    self.settings.min_contact_n, self.settings.approach_depth_mm
+                );
+                self.finish_not_found(s.t_s, reason);
+            }
+            return;
         }
         let o = &self.settings.observe;
         if let Some(p) = self.pending.as_mut().filter(|p| p.collecting_since.is_none()) {
@@ -883,7 +912,8 @@ mod tests {
         let mut t = 0.0;
         while t < limit_s && !exam.phase().finished() {
             t += 0.01;
-            let pose = exam.target().pose;
+            // In contact where the probe was placed; then each target is reached at once.
+            let pose = if exam.approaching() { start } else { exam.target().pose };
             exam.on_robot(&RobotSample { t_s: t, pose, speed_m_s: 0.0, contact_force_n: 5.0 });
             if (t * 100.0).round() as i64 % 3 == 0 && exam.wants_frames() {
                 // Recover the offset of the target pose from the start pose.
@@ -935,6 +965,14 @@ mod tests {
         let mut exam = Exam::new(settings, Isometry3::identity(), 0.0).unwrap();
         let t = drive(&mut exam, &phantom, 600.0);
         assert!(t < 6.0 && exam.result().unwrap().failure.as_deref().unwrap().contains("time limit"));
+
+        // Never touching the skin: the approach gives up.
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        for i in 1..2000 {
+            let t = f64::from(i) * 0.01;
+            exam.on_robot(&RobotSample { t_s: t, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 0.0 });
+        }
+        assert!(exam.result().unwrap().failure.as_deref().unwrap().contains("no skin contact"));
     }
 
     #[test]
@@ -947,7 +985,7 @@ mod tests {
         let mut t = 0.0;
         while t < 300.0 && !exam.phase().finished() {
             t += 0.01;
-            let pose = exam.target().pose;
+            let pose = if exam.approaching() { start } else { exam.target().pose };
             exam.on_robot(&RobotSample { t_s: t, pose, speed_m_s: 0.0, contact_force_n: 5.0 });
             if (t * 100.0).round() as i64 % 3 == 0 && exam.wants_frames() {
                 let y = (start.inverse() * pose).translation.vector.y * 1000.0;
@@ -973,7 +1011,12 @@ mod tests {
         // Frames before the probe settled, NaN frames and frames while paused are ignored.
         exam.on_frame(&phantom.frame(&PoseOffset::default(), 0.0), 0.0);
         assert!(!exam.wants_frames());
-        exam.on_robot(&RobotSample { t_s: 0.3, pose: exam.target().pose, speed_m_s: 0.0, contact_force_n: 5.0 });
+        assert!(exam.approaching() && exam.target().force_cap_n < 5.0, "first the probe is lowered, gently");
+        exam.on_robot(&RobotSample { t_s: 0.1, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 0.2 });
+        assert!(exam.approaching(), "0.2 N is not contact");
+        exam.on_robot(&RobotSample { t_s: 0.2, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 1.5 });
+        assert!(!exam.approaching() && exam.level() == 1);
+        exam.on_robot(&RobotSample { t_s: 0.5, pose: exam.target().pose, speed_m_s: 0.0, contact_force_n: 5.0 });
         assert!(exam.wants_frames());
         let nan = AortaSample { t_s: 0.4, detected: true, offset_mm: [f64::NAN, 0.0], ..Default::default() };
         for _ in 0..10 {

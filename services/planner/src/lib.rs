@@ -33,7 +33,7 @@ pub mod simulate;
 pub mod store;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "exam library + simulate-exam (service: issue #6 in progress)";
+pub const STATUS: &str = "Algorithm 1 exam over exam/command, SQLite records, simulate-exam";
 
 /// Errors of the planner library.
 #[derive(Debug, thiserror::Error)]

@@ -1,14 +1,617 @@
-//! The `aorta planner` process.
+//! The `aorta planner` process: the exam of [`crate::exam`] on zenoh.
+//!
+//! * `exam/command` (queryable): start / abort / resume, answered with the exam id or a clear
+//!   refusal (an exam is already running, the e-stop is latched, no robot state, bad pseudonym).
+//! * Inputs: `robot/state`, `perception/aorta`, `us/frame` (the best frame for the record),
+//!   `estop`. A robot or perception outage pauses the exam; it resumes when they are back, and
+//!   is aborted (probe retracted) if they stay away longer than `pause_timeout_s`.
+//! * Outputs: `robot/cmd/impedance` (each new target), `planner/reference` (10 Hz, for the MPC),
+//!   `planner/status` (5 Hz), `exam/report` (once per exam).
+//! * Every exam is in the SQLite file `database` from its start; exams left `running` by a
+//!   planner that died are marked `interrupted` when the next one starts.
 
-use aorta_runtime::{NoSettings, RuntimeError, ServiceConfig, Shutdown};
+use std::path::PathBuf;
+use std::time::Duration;
+
+use aorta_perception::segment::Measurement;
+use aorta_proto::{Topic, v1};
+use aorta_runtime::{ConfigError, Node, PendingQuery, RuntimeError, ServiceConfig, Shutdown};
+use nalgebra::Isometry3;
+
+use crate::classify::Classification;
+use crate::exam::{AortaSample, Exam, ExamResult, Outcome, Phase, RobotSample, Transition};
+use crate::settings::ExamSettings;
+use crate::store::ExamStore;
 
 /// Liveliness name of this service (`alive/planner`).
 pub const NAME: &str = "planner";
 
-/// Settings of the `[service]` table (none yet).
-pub type Settings = NoSettings;
+/// Settings of the `[service]` table.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Settings {
+    /// The exam database (SQLite, WAL); its folder is created.
+    pub database: String,
+    /// `planner/status` rate, Hz.
+    pub status_rate_hz: f64,
+    /// `planner/reference` rate, Hz.
+    pub reference_rate_hz: f64,
+    /// Robot state older than this pauses the exam, s.
+    pub robot_timeout_s: f64,
+    /// No aorta measurement for this long while frames are wanted pauses the exam, s.
+    pub perception_timeout_s: f64,
+    /// A pause longer than this aborts the exam, s.
+    pub pause_timeout_s: f64,
+    /// The exam.
+    pub exam: ExamSettings,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            database: ".aorta/exams.sqlite".into(),
+            status_rate_hz: 5.0,
+            reference_rate_hz: 10.0,
+            robot_timeout_s: 0.5,
+            perception_timeout_s: 1.5,
+            pause_timeout_s: 60.0,
+            exam: ExamSettings::default(),
+        }
+    }
+}
+
+impl Settings {
+    /// Checks every setting; errors name the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.database.trim().is_empty() {
+            return Err("service.database must name a file".into());
+        }
+        for (key, v, lo, hi) in [
+            ("service.status_rate_hz", self.status_rate_hz, 0.1, 100.0),
+            ("service.reference_rate_hz", self.reference_rate_hz, 0.1, 200.0),
+            ("service.robot_timeout_s", self.robot_timeout_s, 0.02, 10.0),
+            ("service.perception_timeout_s", self.perception_timeout_s, 0.1, 30.0),
+            ("service.pause_timeout_s", self.pause_timeout_s, 1.0, 3600.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(format!("{key} = {v} must be within [{lo}, {hi}]"));
+            }
+        }
+        self.exam.validate().map_err(|e| format!("service.exam: {e}"))
+    }
+}
+
+/// Seconds since the epoch of a wire stamp.
+fn secs(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+fn now_s() -> f64 {
+    secs(aorta_runtime::now_ns())
+}
+
+fn header(seq: u64, frame: &str) -> Option<v1::Header> {
+    Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq, frame_id: frame.into() })
+}
+
+/// The wire state of a phase.
+pub fn exam_state(phase: Phase) -> v1::ExamState {
+    match phase {
+        Phase::Searching => v1::ExamState::Searching,
+        Phase::Refining => v1::ExamState::Refining,
+        Phase::Measuring => v1::ExamState::Measuring,
+        Phase::Sweeping => v1::ExamState::Sweeping,
+        Phase::Paused => v1::ExamState::Paused,
+        Phase::Done => v1::ExamState::Done,
+        Phase::Aborted => v1::ExamState::Aborted,
+        Phase::NotFound => v1::ExamState::Failed,
+    }
+}
+
+fn classification(c: Option<Classification>) -> v1::AortaClassification {
+    match c {
+        None => v1::AortaClassification::Unspecified,
+        Some(Classification::Normal) => v1::AortaClassification::Normal,
+        Some(Classification::Ectatic) => v1::AortaClassification::Ectatic,
+        Some(Classification::AneurysmSmall) => v1::AortaClassification::AneurysmSmall,
+        Some(Classification::AneurysmMedium) => v1::AortaClassification::AneurysmMedium,
+        Some(Classification::AneurysmLarge) => v1::AortaClassification::AneurysmLarge,
+    }
+}
+
+/// The `exam/report` message of a finished exam.
+pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finished_ns: u64) -> v1::ExamReport {
+    let outcome = match r.outcome {
+        Outcome::Measured => v1::ExamOutcome::Measured,
+        Outcome::NotFound => v1::ExamOutcome::NotFound,
+        Outcome::Aborted => v1::ExamOutcome::Aborted,
+    };
+    let max_at = r.max_diameter_offset_mm.unwrap_or(0.0);
+    v1::ExamReport {
+        header: header(1, "base"),
+        exam_id: id.into(),
+        patient_pseudonym: pseudonym.into(),
+        outcome: outcome as i32,
+        reason: r.failure.clone().unwrap_or_default(),
+        mec_diameter_mm: r.mec_diameter_mm.unwrap_or(0.0),
+        ellipse_minor_mm: r.minor_diameter_mm.unwrap_or(0.0),
+        classification: classification(r.classification) as i32,
+        recommendation: r.classification.map(|c| c.recommendation().to_owned()).unwrap_or_default(),
+        final_pose: r.measurement_pose.as_ref().and_then(aorta_robot::wire::to_pose),
+        max_force_n: r.max_force_n,
+        iterations: (r.level1_iterations + r.level2_iterations) as u32,
+        started_ns,
+        finished_ns: finished_ns.max(started_ns),
+        sweep: r
+            .sweep
+            .iter()
+            .map(|s| v1::SweepSample {
+                position_mm: s.offset_mm,
+                mec_diameter_mm: s.mec_diameter_mm,
+                ellipse_minor_mm: s.diameter_minor_mm,
+            })
+            .collect(),
+        max_diameter_mm: r.max_diameter_mm.unwrap_or(0.0),
+        max_diameter_position_mm: max_at,
+    }
+}
+
+/// One running exam and what the service tracks around it.
+struct Running {
+    id: String,
+    pseudonym: String,
+    exam: Exam,
+    started_ns: u64,
+    commanded_seq: u64,
+    last_robot_seq: u64,
+    /// When frames were last wanted-and-missing checks began, s.
+    frames_wanted_since: Option<f64>,
+    last_measurement_s: f64,
+    paused_since: Option<f64>,
+    best_png: Option<Vec<u8>>,
+}
+
+/// What the service holds between ticks.
+struct Planner {
+    settings: Settings,
+    store: ExamStore,
+    running: Option<Running>,
+    robot: tokio::sync::watch::Receiver<Option<v1::RobotState>>,
+    estop: tokio::sync::watch::Receiver<Option<v1::EStop>>,
+    frame: tokio::sync::watch::Receiver<Option<v1::UltrasoundFrame>>,
+    last_measurement: Option<v1::AortaMeasurement>,
+    store_errors: u64,
+}
+
+fn reply(accepted: bool, exam_id: &str, message: impl Into<String>) -> v1::ExamReply {
+    v1::ExamReply { header: header(1, ""), accepted, exam_id: exam_id.into(), message: message.into() }
+}
+
+impl Planner {
+    fn fresh_robot(&self, now: f64) -> Option<v1::RobotState> {
+        self.robot
+            .borrow()
+            .clone()
+            .filter(|s| s.header.as_ref().is_some_and(|h| now - secs(h.stamp_ns) <= self.settings.robot_timeout_s))
+    }
+
+    fn estop_engaged(&self, robot: Option<&v1::RobotState>) -> bool {
+        let latched = self.estop.borrow().as_ref().is_some_and(|e| e.engaged);
+        latched || robot.is_some_and(|r| r.mode == v1::RobotMode::Estop as i32)
+    }
+
+    fn start(&mut self, s: &v1::StartExam, now: f64) -> v1::ExamReply {
+        if let Some(r) = &self.running {
+            return reply(false, &r.id, format!("exam {} is already running", r.id));
+        }
+        let robot = self.fresh_robot(now);
+        let Some(robot) = robot else {
+            return reply(false, "", "no fresh robot state: is the robot service running?");
+        };
+        if self.estop_engaged(Some(&robot)) {
+            return reply(false, "", "e-stop engaged: reset it before starting an exam");
+        }
+        if !robot.faults.is_empty() {
+            return reply(false, "", format!("the robot reports {} fault(s): clear them first", robot.faults.len()));
+        }
+        let mut settings = self.settings.exam.clone();
+        if let Some(o) = &s.options {
+            settings.sweep.enabled |= o.sweep;
+            if o.sweep_length_mm > 0.0 {
+                settings.sweep.length_mm = o.sweep_length_mm;
+            }
+            if o.sweep_step_mm > 0.0 {
+                settings.sweep.step_mm = o.sweep_step_mm;
+            }
+        }
+        let pose = aorta_robot::wire::pose(&robot.ee_pose);
+        let exam = match Exam::new(settings.clone(), pose, now) {
+            Ok(e) => e,
+            Err(e) => return reply(false, "", e.to_string()),
+        };
+        let started_ns = aorta_runtime::now_ns();
+        let id = format!("EX-{started_ns:x}");
+        let config = serde_json::to_string(&settings).unwrap_or_default();
+        if let Err(e) = self.store.begin(&id, &s.patient_pseudonym, started_ns as i64, &config) {
+            self.store_errors += 1;
+            return reply(false, "", format!("cannot record the exam, not starting it: {e}"));
+        }
+        tracing::info!(exam = %id, pseudonym = %s.patient_pseudonym, sweep = settings.sweep.enabled, "exam started");
+        self.running = Some(Running {
+            id: id.clone(),
+            pseudonym: s.patient_pseudonym.clone(),
+            exam,
+            started_ns,
+            commanded_seq: 0,
+            last_robot_seq: 0,
+            frames_wanted_since: None,
+            last_measurement_s: now,
+            paused_since: None,
+            best_png: None,
+        });
+        reply(true, &id, "exam started")
+    }
+
+    fn command(&mut self, c: &v1::ExamCommand, now: f64) -> v1::ExamReply {
+        use v1::exam_command::Command;
+        let who = if c.requested_by.is_empty() { "unknown" } else { c.requested_by.as_str() };
+        match &c.command {
+            Some(Command::Start(s)) => self.start(s, now),
+            Some(Command::Abort(a)) => match self.running.as_mut() {
+                Some(r) if a.exam_id.is_empty() || a.exam_id == r.id => {
+                    let why = if a.reason.is_empty() { format!("requested by {who}") } else { format!("{} ({who})", a.reason) };
+                    r.exam.abort(now, &why);
+                    reply(true, &r.id, "aborting: releasing the force and retracting")
+                }
+                Some(r) => reply(false, &r.id, format!("exam {} is not running (running: {})", a.exam_id, r.id)),
+                None => reply(false, &a.exam_id, "no exam is running"),
+            },
+            Some(Command::Resume(q)) => {
+                let robot_ok = self.fresh_robot(now).is_some();
+                match self.running.as_mut() {
+                    Some(r) if (q.exam_id.is_empty() || q.exam_id == r.id) && r.exam.paused() => {
+                        if !robot_ok {
+                            return reply(false, &r.id, "the robot state is still stale");
+                        }
+                        r.exam.resume(now);
+                        r.paused_since = None;
+                        r.frames_wanted_since = None;
+                        reply(true, &r.id, "resumed")
+                    }
+                    Some(r) => reply(false, &r.id, format!("exam {} is not paused", r.id)),
+                    None => reply(false, &q.exam_id, "no exam is running"),
+                }
+            }
+            None => reply(false, "", "empty command"),
+        }
+    }
+
+    /// Feeds the latest inputs into the exam and handles outages; returns the events.
+    fn step(&mut self, now: f64, measurements: Vec<v1::AortaMeasurement>) -> Vec<Transition> {
+        let robot = self.fresh_robot(now);
+        let estop = self.estop_engaged(robot.as_ref());
+        let frame = self.frame.borrow().clone();
+        let s = &self.settings;
+        let Some(r) = self.running.as_mut() else {
+            if let Some(m) = measurements.into_iter().last() {
+                self.last_measurement = Some(m);
+            }
+            return Vec::new();
+        };
+        if estop {
+            r.exam.abort(now, "e-stop engaged");
+        }
+        if let Some(state) = &robot
+            && let Some(h) = &state.header
+            && h.seq != r.last_robot_seq
+        {
+            r.last_robot_seq = h.seq;
+            if state.mode == v1::RobotMode::Hold as i32 && !r.exam.phase().finished() {
+                r.exam.abort(now, "the robot holds after a fault");
+            }
+            let f = state.contact_wrench.as_ref().and_then(|w| w.force.as_ref());
+            let force = f.map_or(0.0, |f| (f.x * f.x + f.y * f.y + f.z * f.z).sqrt());
+            let v = state.ee_twist.as_ref().and_then(|t| t.linear.as_ref());
+            let speed = v.map_or(0.0, |v| (v.x * v.x + v.y * v.y + v.z * v.z).sqrt());
+            let pose = aorta_robot::wire::pose(&state.ee_pose);
+            r.exam.on_robot(&RobotSample { t_s: secs(h.stamp_ns), pose, speed_m_s: speed, contact_force_n: force });
+        }
+        let measuring = r.exam.phase() == Phase::Measuring;
+        for m in measurements {
+            r.last_measurement_s = now;
+            let stamp = m.header.as_ref().map_or(0, |h| h.stamp_ns);
+            let p = |p: &Option<v1::Point2>| p.as_ref().map_or([0.0; 2], |p| [p.x, p.y]);
+            let sample = AortaSample {
+                t_s: secs(stamp),
+                detected: m.detected,
+                offset_mm: p(&m.offset_mm),
+                mec_diameter_mm: m.mec_diameter_mm,
+                minor_diameter_mm: m.ellipse_minor_mm,
+            };
+            r.exam.on_frame(&sample, now);
+            if measuring && m.detected {
+                r.best_png = frame.as_ref().and_then(|f| best_frame_png(f, &m));
+            }
+            self.last_measurement = Some(m);
+        }
+        // Outages: pause, resume when back, abort when away too long.
+        let finished = r.exam.phase().finished();
+        if r.exam.wants_frames() {
+            let since = *r.frames_wanted_since.get_or_insert(now);
+            let silent = now - r.last_measurement_s.max(since) > s.perception_timeout_s;
+            if silent && !r.exam.paused() && !finished {
+                r.exam.pause(now, "no aorta measurements: is perception running?");
+                r.paused_since = Some(now);
+            }
+        } else {
+            r.frames_wanted_since = None;
+        }
+        if robot.is_none() && !r.exam.paused() && !finished {
+            r.exam.pause(now, "robot state stale: is the robot service running?");
+            r.paused_since = Some(now);
+        }
+        if let Some(since) = r.paused_since {
+            let perception_back = now - r.last_measurement_s < s.perception_timeout_s;
+            if robot.is_some() && perception_back {
+                r.exam.resume(now);
+                r.paused_since = None;
+                r.frames_wanted_since = None;
+            } else if now - since > s.pause_timeout_s {
+                r.exam.abort(now, &format!("inputs did not come back within {:.0} s", s.pause_timeout_s));
+                r.paused_since = None;
+            }
+        }
+        r.exam.poll(now);
+        r.exam.take_events()
+    }
+}
+
+/// The frame with the perception overlay, as PNG.
+fn best_frame_png(f: &v1::UltrasoundFrame, m: &v1::AortaMeasurement) -> Option<Vec<u8>> {
+    let (w, h) = (f.width as usize, f.height as usize);
+    if f.pixels.len() != w * h {
+        return None;
+    }
+    let p = |p: &Option<v1::Point2>| p.as_ref().map_or([0.0; 2], |p| [p.x, p.y]);
+    let meas = Measurement {
+        detected: m.detected,
+        center_px: p(&m.center_px),
+        center_mm: p(&m.center_mm),
+        offset_mm: p(&m.offset_mm),
+        diameter_mm: m.mec_diameter_mm,
+        ellipse_major_mm: m.ellipse_major_mm,
+        diameter_minor_mm: m.ellipse_minor_mm,
+        ellipse_angle_rad: m.ellipse_angle_rad,
+        confidence: m.confidence,
+        area_px: 0.0,
+    };
+    let canvas = aorta_perception::overlay::preview(&f.pixels, w, h, f.mm_per_px, &meas);
+    canvas.png().ok()
+}
 
 /// Runs the service until `shutdown`.
 pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<(), RuntimeError> {
-    aorta_runtime::run_skeleton(NAME, crate::STATUS, &config, shutdown).await
+    let settings = config.service.clone();
+    settings.validate().map_err(|e| RuntimeError::Config(ConfigError::Invalid(e)))?;
+    let path = PathBuf::from(&settings.database);
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| RuntimeError::Config(ConfigError::Invalid(format!("service.database = {}: {e}", path.display()))))?;
+    }
+    let store = ExamStore::open(&path)
+        .map_err(|e| RuntimeError::Config(ConfigError::Invalid(format!("service.database = {}: {e}", path.display()))))?;
+    let interrupted = store
+        .recover(aorta_runtime::now_ns() as i64)
+        .map_err(|e| RuntimeError::Config(ConfigError::Invalid(format!("service.database: {e}"))))?;
+    for id in &interrupted {
+        tracing::warn!(exam = %id, "exam found running at start: marked interrupted");
+    }
+    let node = Node::start(NAME, &config, shutdown.clone()).await?;
+    let (_robot_sub, robot) = node.subscribe_latest::<v1::RobotState>(Topic::RobotState).await?;
+    let (_estop_sub, estop) = node.subscribe_latest::<v1::EStop>(Topic::EStop).await?;
+    let (_frame_sub, frame) = node.subscribe_latest::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
+    let (_meas_sub, mut measurements) = node.subscribe_queue::<v1::AortaMeasurement>(Topic::AortaMeasurement, 256).await?;
+    let mut commands = node.queryable::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, 16).await?;
+    let impedance = node.publisher::<v1::ImpedanceTarget>(Topic::ImpedanceTarget).await?;
+    let reference = node.publisher::<v1::ReferenceTrajectory>(Topic::ReferenceTrajectory).await?;
+    let status = node.publisher::<v1::ExamStatus>(Topic::ExamStatus).await?;
+    let reports = node.publisher::<v1::ExamReport>(Topic::ExamReport).await?;
+    tracing::info!(database = %path.display(), interrupted = interrupted.len(), "planner ready");
+
+    let mut planner =
+        Planner { settings, store, running: None, robot, estop, frame, last_measurement: None, store_errors: 0 };
+    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let status_every = (100.0 / planner.settings.status_rate_hz).round().max(1.0) as u64;
+    let reference_every = (100.0 / planner.settings.reference_rate_hz).round().max(1.0) as u64;
+    let mut ticks = 0u64;
+    let mut seq = 0u64;
+    let mut failures = 0u64;
+    loop {
+        let stopping = tokio::select! {
+            _ = shutdown.wait() => true,
+            Some(q) = commands.recv() => {
+                answer(&mut planner, q).await;
+                false
+            }
+            _ = tick.tick() => false,
+        };
+        if stopping {
+            if let Some(r) = planner.running.as_mut() {
+                r.exam.abort(now_s(), "the planner is shutting down");
+            }
+        }
+        ticks += 1;
+        let mut batch = Vec::new();
+        while let Ok(m) = measurements.try_recv() {
+            batch.push(m);
+        }
+        let now = now_s();
+        let events = planner.step(now, batch);
+        seq += 1;
+        let mut out = Outputs { impedance: &impedance, reference: &reference, status: &status, reports: &reports, seq };
+        if let Err(e) = publish(&mut planner, &mut out, &events, ticks % status_every == 0, ticks % reference_every == 0).await {
+            failures += 1;
+            tracing::warn!(failures, "publish failed: {e}");
+        }
+        if stopping {
+            break;
+        }
+    }
+    node.close().await;
+    Ok(())
+}
+
+async fn answer(planner: &mut Planner, q: PendingQuery<v1::ExamCommand, v1::ExamReply>) {
+    let rep = planner.command(&q.request, now_s());
+    if !rep.accepted {
+        tracing::info!(reason = %rep.message, "exam command refused");
+    }
+    if let Err(e) = q.reply(&rep).await {
+        tracing::warn!("exam command reply failed: {e}");
+    }
+}
+
+struct Outputs<'a> {
+    impedance: &'a aorta_runtime::TypedPublisher<v1::ImpedanceTarget>,
+    reference: &'a aorta_runtime::TypedPublisher<v1::ReferenceTrajectory>,
+    status: &'a aorta_runtime::TypedPublisher<v1::ExamStatus>,
+    reports: &'a aorta_runtime::TypedPublisher<v1::ExamReport>,
+    seq: u64,
+}
+
+fn v3(x: f64, y: f64, z: f64) -> Option<v1::Vector3> {
+    Some(v1::Vector3 { x, y, z })
+}
+
+/// Reference for the MPC: straight-line samples from the current pose to the target at ≤ 2 cm/s.
+fn reference_to(from: &Isometry3<f64>, to: &Isometry3<f64>, seq: u64) -> v1::ReferenceTrajectory {
+    const SPEED_M_S: f64 = 0.02;
+    const PERIOD_S: f64 = 0.1;
+    const SAMPLES: usize = 10;
+    let d = to.translation.vector - from.translation.vector;
+    let total_s = (d.norm() / SPEED_M_S).max(PERIOD_S);
+    let v = d / total_s;
+    let samples = (1..=SAMPLES)
+        .map(|k| {
+            let s = (k as f64 * PERIOD_S / total_s).min(1.0);
+            let pose = from.lerp_slerp(to, s);
+            let moving = s < 1.0;
+            v1::TrajectorySample {
+                pose: aorta_robot::wire::to_pose(&pose),
+                twist: Some(v1::Twist {
+                    linear: if moving { v3(v.x, v.y, v.z) } else { v3(0.0, 0.0, 0.0) },
+                    angular: v3(0.0, 0.0, 0.0),
+                }),
+            }
+        })
+        .collect();
+    v1::ReferenceTrajectory { header: header(seq, "base"), sample_period_s: PERIOD_S, samples }
+}
+
+async fn publish(
+    planner: &mut Planner,
+    out: &mut Outputs<'_>,
+    events: &[Transition],
+    status_due: bool,
+    reference_due: bool,
+) -> Result<(), RuntimeError> {
+    let now = now_s();
+    let robot_pose = planner.fresh_robot(now).map(|r| aorta_robot::wire::pose(&r.ee_pose));
+    let Some(r) = planner.running.as_mut() else {
+        if status_due {
+            let idle = v1::ExamStatus {
+                header: header(out.seq, ""),
+                exam_id: String::new(),
+                state: v1::ExamState::Idle as i32,
+                level: 0,
+                layer: 0,
+                iteration: 0,
+                cost: 0.0,
+                elapsed_s: 0.0,
+                message: "idle".into(),
+            };
+            out.status.put(&idle).await?;
+        }
+        return Ok(());
+    };
+    for e in events {
+        tracing::info!(exam = %r.id, phase = ?e.phase, level = e.level, layer = e.layer, "{}", e.message);
+        if let Err(err) = planner.store.transition(&r.id, (e.t_s * 1e9) as i64, e) {
+            planner.store_errors += 1;
+            tracing::error!(errors = planner.store_errors, "exam record: {err}");
+        }
+    }
+    let target = *r.exam.target();
+    if target.seq != r.commanded_seq {
+        r.commanded_seq = target.seq;
+        let k = aorta_robot::control::Impedance::default();
+        let msg = v1::ImpedanceTarget {
+            header: header(target.seq, "base"),
+            equilibrium_pose: aorta_robot::wire::to_pose(&target.pose),
+            translational_stiffness_n_per_m: v3(k.stiffness_n_per_m.x, k.stiffness_n_per_m.y, k.stiffness_n_per_m.z),
+            rotational_stiffness_nm_per_rad: v3(
+                k.rotational_stiffness_nm_per_rad,
+                k.rotational_stiffness_nm_per_rad,
+                k.rotational_stiffness_nm_per_rad,
+            ),
+            damping_ratio: k.damping_ratio,
+            force_cap_n: target.force_cap_n,
+        };
+        out.impedance.put(&msg).await?;
+    }
+    if reference_due && let Some(from) = robot_pose {
+        out.reference.put(&reference_to(&from, &target.pose, out.seq)).await?;
+    }
+    let last = events.last().map(|e| e.message.clone());
+    if status_due || last.is_some() {
+        let msg = v1::ExamStatus {
+            header: header(out.seq, ""),
+            exam_id: r.id.clone(),
+            state: exam_state(r.exam.phase()) as i32,
+            level: r.exam.level(),
+            layer: r.exam.layer(),
+            iteration: r.exam.iteration() as u32,
+            cost: r.exam.cost().max(0.0),
+            elapsed_s: r.exam.elapsed_s(now),
+            message: last.unwrap_or_default(),
+        };
+        out.status.put(&msg).await?;
+    }
+    if let Some(result) = r.exam.result().cloned() {
+        let finished_ns = aorta_runtime::now_ns();
+        if let Err(e) = planner.store.finish(&r.id, finished_ns as i64, &result, r.best_png.as_deref()) {
+            planner.store_errors += 1;
+            tracing::error!(errors = planner.store_errors, "exam record: {e}");
+        }
+        let msg = report(&r.id, &r.pseudonym, &result, r.started_ns, finished_ns);
+        tracing::info!(exam = %r.id, outcome = ?result.outcome, minor_mm = ?result.minor_diameter_mm, "exam finished");
+        out.reports.put(&msg).await?;
+        planner.running = None;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aorta_proto::validate::Validate;
+
+    #[test]
+    fn settings_are_checked_and_reports_validate() {
+        Settings::default().validate().unwrap();
+        let bad = Settings { robot_timeout_s: 0.0, ..Settings::default() };
+        assert!(bad.validate().unwrap_err().contains("service.robot_timeout_s"));
+        let mut bad = Settings::default();
+        bad.exam.grid.layers = 0;
+        assert!(bad.validate().unwrap_err().contains("grid.layers"));
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 1.0).unwrap();
+        exam.abort(2.0, "test");
+        let msg = report("EX-1", "P017", exam.result().unwrap(), 1_000, 2_000);
+        msg.validate().unwrap();
+        assert_eq!(msg.outcome, v1::ExamOutcome::Aborted as i32);
+        let r = reference_to(&Isometry3::identity(), &Isometry3::translation(0.01, 0.0, 0.0), 1);
+        r.validate().unwrap();
+        assert_eq!(r.samples.len(), 10);
+    }
 }

@@ -179,6 +179,15 @@ pub struct ExamSettings {
     pub max_exam_s: f64,
     /// How often detection may be lost during refinement before the exam ends as not found.
     pub max_restarts: usize,
+    /// The probe is in contact once the contact force reaches this, N. An exam started with the
+    /// probe above the skin first lowers it along the beam until it is.
+    pub min_contact_n: f64,
+    /// How far the approach may go along the beam, mm.
+    pub approach_depth_mm: f64,
+    /// Force cap while approaching, N.
+    pub approach_force_cap_n: f64,
+    /// The approach gives up after this long, s.
+    pub approach_timeout_s: f64,
 }
 
 impl Default for ExamSettings {
@@ -193,6 +202,10 @@ impl Default for ExamSettings {
             force_cap_n: 20.0,
             max_exam_s: 240.0,
             max_restarts: 3,
+            min_contact_n: 1.0,
+            approach_depth_mm: 80.0,
+            approach_force_cap_n: 4.0,
+            approach_timeout_s: 10.0,
         }
     }
 }
@@ -290,6 +303,18 @@ impl ExamSettings {
             )));
         }
         positive("max_exam_s", self.max_exam_s)?;
+        positive("min_contact_n", self.min_contact_n)?;
+        positive("approach_depth_mm", self.approach_depth_mm)?;
+        if !(self.approach_force_cap_n.is_finite()
+            && self.approach_force_cap_n > self.min_contact_n
+            && self.approach_force_cap_n <= self.force_cap_n)
+        {
+            return Err(PlannerError::Settings(format!(
+                "approach_force_cap_n must lie between min_contact_n ({}) and force_cap_n ({}), got {}",
+                self.min_contact_n, self.force_cap_n, self.approach_force_cap_n
+            )));
+        }
+        positive("approach_timeout_s", self.approach_timeout_s)?;
         Ok(())
     }
 }

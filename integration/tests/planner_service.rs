@@ -1,0 +1,207 @@
+//! The planner service end to end: router, sim robot, perception and planner as real processes;
+//! a test node commands exams on `exam/command` and reads `planner/status` and `exam/report`;
+//! the exam record is read back from the real SQLite file — also after the planner was killed
+//! with SIGKILL mid-exam.
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use aorta_planner::store::ExamStore;
+use aorta_proto::{Topic, v1};
+use aorta_runtime::{Node, QueryError, Shutdown};
+
+mod common;
+use common::*;
+
+fn command(c: v1::exam_command::Command) -> v1::ExamCommand {
+    v1::ExamCommand {
+        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
+        requested_by: "integration-test".into(),
+        command: Some(c),
+    }
+}
+
+fn start(pseudonym: &str) -> v1::ExamCommand {
+    command(v1::exam_command::Command::Start(v1::StartExam { patient_pseudonym: pseudonym.into(), options: None }))
+}
+
+async fn ask(node: &Node, c: &v1::ExamCommand) -> Result<v1::ExamReply, QueryError> {
+    node.query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, c, Duration::from_secs(5)).await
+}
+
+/// Starts an exam, retrying while the robot's first state has not reached the planner yet.
+async fn start_exam(node: &Node, pseudonym: &str) -> String {
+    for _ in 0..100 {
+        match ask(node, &start(pseudonym)).await {
+            Ok(r) if r.accepted => return r.exam_id,
+            Ok(r) if r.message.contains("robot state") => {}
+            Ok(r) => panic!("start refused: {}", r.message),
+            Err(QueryError::NoReply(_)) => {}
+            Err(e) => panic!("start failed: {e}"),
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    panic!("the planner never accepted an exam");
+}
+
+fn planner(port: u16, site: &str, cell: &str, db: &Path, dir: &Path) -> Proc {
+    let set = format!("service.database={}", db.display());
+    service("planner", port, site, cell, &["--set", &set], dir)
+}
+
+#[test]
+fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("exams.sqlite");
+    let port = free_port();
+    let (site, cell) = ("it", "planner-e2e");
+    let _router = router(port, site, cell, dir.path());
+    let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
+    let _perception = service("perception", port, site, cell, &[], dir.path());
+    let planner = planner(port, site, cell, &db, dir.path());
+    rt().block_on(async {
+        let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
+        let reports: Arc<Mutex<Vec<v1::ExamReport>>> = Default::default();
+        let states: Arc<Mutex<Vec<i32>>> = Default::default();
+        let (r, s) = (reports.clone(), states.clone());
+        let _a = node.subscribe(Topic::ExamReport, move |m: v1::ExamReport| r.lock().unwrap().push(m)).await.unwrap();
+        let _b = node.subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| s.lock().unwrap().push(m.state)).await.unwrap();
+
+        // Refusals: a name is not a pseudonym (refused by validation, field named); nothing to abort.
+        match ask(&node, &start("John Smith")).await {
+            Err(QueryError::Invalid(e)) => assert!(e.to_string().contains("patient_pseudonym"), "{e}"),
+            other => panic!("a name as pseudonym must be refused: {other:?}"),
+        }
+        let abort = command(v1::exam_command::Command::Abort(v1::AbortExam { exam_id: String::new(), reason: String::new() }));
+        let mut refused = None;
+        for _ in 0..100 {
+            match ask(&node, &abort).await {
+                Ok(r) => {
+                    refused = Some(r);
+                    break;
+                }
+                Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
+            }
+        }
+        let refused = refused.expect("planner answers");
+        assert!(!refused.accepted && refused.message.contains("no exam"), "{refused:?}");
+
+        let id = start_exam(&node, "IT-0001").await;
+        assert!(id.starts_with("EX-"));
+        let again = ask(&node, &start("IT-0002")).await.unwrap();
+        assert!(!again.accepted && again.message.contains("already running"), "{again:?}");
+
+        eventually(Duration::from_secs(180), "the exam report", || !reports.lock().unwrap().is_empty()).await;
+        let report = reports.lock().unwrap()[0].clone();
+        assert_eq!(report.exam_id, id);
+        assert_eq!(report.patient_pseudonym, "IT-0001");
+        assert_eq!(report.outcome, v1::ExamOutcome::Measured as i32, "{report:?}\n{}", planner.log_text());
+        // The built-in patient P017 measures about 20–21 mm where the exam starts.
+        assert!((report.ellipse_minor_mm - 20.7).abs() < 3.0, "{report:?}");
+        assert_eq!(report.classification, v1::AortaClassification::Normal as i32);
+        assert!(report.max_force_n > 0.5 && report.max_force_n <= 25.0, "{report:?}");
+        let idle = v1::ExamState::Idle as i32;
+        eventually(Duration::from_secs(5), "idle after the exam", || states.lock().unwrap().last() == Some(&idle)).await;
+        let seen = states.lock().unwrap().clone();
+        for state in [v1::ExamState::Searching, v1::ExamState::Measuring, v1::ExamState::Done] {
+            assert!(seen.contains(&(state as i32)), "{state:?} never published: {seen:?}");
+        }
+
+        let store = ExamStore::open(&db).unwrap();
+        let rec = store.get(&id).unwrap();
+        assert_eq!(rec.state, "done");
+        assert_eq!(rec.pseudonym, "IT-0001");
+        assert!((rec.minor_diameter_mm.unwrap() - report.ellipse_minor_mm).abs() < 1e-9);
+        assert!(rec.classification.as_deref() == Some("normal") && rec.recommendation.is_some());
+        assert!(rec.transitions.len() >= 4, "{:?}", rec.transitions);
+        assert!(rec.configuration.contains("grid") && !rec.software_version.is_empty());
+        let png = store.best_frame(&id).unwrap().expect("the best frame is stored");
+        assert_eq!(&png[1..4], b"PNG");
+
+        // Abort mid-exam: reported and recorded as aborted, with who asked.
+        let second = start_exam(&node, "IT-0003").await;
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        let abort = command(v1::exam_command::Command::Abort(v1::AbortExam {
+            exam_id: second.clone(),
+            reason: "patient moved".into(),
+        }));
+        let r = ask(&node, &abort).await.unwrap();
+        assert!(r.accepted, "{r:?}");
+        eventually(Duration::from_secs(10), "the abort report", || reports.lock().unwrap().len() == 2).await;
+        let aborted = reports.lock().unwrap()[1].clone();
+        assert_eq!(aborted.outcome, v1::ExamOutcome::Aborted as i32);
+        assert!(aborted.reason.contains("patient moved") && aborted.reason.contains("integration-test"), "{aborted:?}");
+        assert_eq!(store.get(&second).unwrap().state, "aborted");
+        node.close().await;
+    });
+}
+
+#[test]
+fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("exams.sqlite");
+    let port = free_port();
+    let (site, cell) = ("it", "planner-kill");
+    let _router = router(port, site, cell, dir.path());
+    let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
+    let mut first = planner(port, site, cell, &db, dir.path());
+    rt().block_on(async {
+        let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
+        let paused: Arc<Mutex<bool>> = Default::default();
+        let p = paused.clone();
+        let _s = node
+            .subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| {
+                if m.state == v1::ExamState::Paused as i32 {
+                    *p.lock().unwrap() = true;
+                }
+            })
+            .await
+            .unwrap();
+        // No perception service: the exam pauses when frames are wanted and none are measured.
+        let id = start_exam(&node, "IT-KILL").await;
+        eventually(Duration::from_secs(30), "the exam pausing without perception", || *paused.lock().unwrap()).await;
+        // Perception comes back: the exam resumes by itself.
+        let resumed: Arc<Mutex<bool>> = Default::default();
+        let r = resumed.clone();
+        let _r = node
+            .subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| {
+                if m.state != v1::ExamState::Paused as i32 && m.message == "resumed" {
+                    *r.lock().unwrap() = true;
+                }
+            })
+            .await
+            .unwrap();
+        let _perception = service("perception", port, site, cell, &[], dir.path());
+        eventually(Duration::from_secs(60), "the exam resuming", || *resumed.lock().unwrap()).await;
+        first.signal(rustix::process::Signal::KILL);
+        first.wait_exit(Duration::from_secs(10)).expect("killed");
+        {
+            let store = ExamStore::open(&db).unwrap();
+            let rec = store.get(&id).unwrap();
+            assert_eq!(rec.state, "running", "a kill gives the planner no chance to close the record");
+            assert!(rec.transitions.iter().any(|t| t.1 == "paused"), "{:?}", rec.transitions);
+            assert!(rec.transitions.iter().any(|t| t.2 == "resumed"), "{:?}", rec.transitions);
+        }
+        let second = planner(port, site, cell, &db, dir.path());
+        let mut rec = None;
+        for _ in 0..150 {
+            let store = ExamStore::open(&db).unwrap();
+            let r = store.get(&id).unwrap();
+            if r.state != "running" {
+                rec = Some(r);
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let rec = rec.unwrap_or_else(|| panic!("still running after the restart: {}", second.log_text()));
+        assert_eq!(rec.state, "interrupted");
+        assert!(rec.finished_ns.is_some() && rec.reason.as_deref().is_some_and(|r| r.contains("planner stopped")));
+        assert!(second.log_text().contains("interrupted"), "{}", second.log_text());
+        // The restarted planner takes new exams.
+        let next = start_exam(&node, "IT-AFTER").await;
+        assert_ne!(next, id);
+        node.close().await;
+    });
+}
