@@ -67,14 +67,16 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
         let states: Arc<Mutex<Vec<i32>>> = Default::default();
         let (r, s) = (reports.clone(), states.clone());
         let _a = node.subscribe(Topic::ExamReport, move |m: v1::ExamReport| r.lock().unwrap().push(m)).await.unwrap();
-        let _b = node.subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| s.lock().unwrap().push(m.state)).await.unwrap();
+        let _b =
+            node.subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| s.lock().unwrap().push(m.state)).await.unwrap();
 
         // Refusals: a name is not a pseudonym (refused by validation, field named); nothing to abort.
         match ask(&node, &start("John Smith")).await {
             Err(QueryError::Invalid(e)) => assert!(e.to_string().contains("patient_pseudonym"), "{e}"),
             other => panic!("a name as pseudonym must be refused: {other:?}"),
         }
-        let abort = command(v1::exam_command::Command::Abort(v1::AbortExam { exam_id: String::new(), reason: String::new() }));
+        let abort =
+            command(v1::exam_command::Command::Abort(v1::AbortExam { exam_id: String::new(), reason: String::new() }));
         let mut refused = None;
         for _ in 0..100 {
             match ask(&node, &abort).await {
@@ -103,7 +105,8 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
         assert_eq!(report.classification, v1::AortaClassification::Normal as i32);
         assert!(report.max_force_n > 0.5 && report.max_force_n <= 25.0, "{report:?}");
         let idle = v1::ExamState::Idle as i32;
-        eventually(Duration::from_secs(5), "idle after the exam", || states.lock().unwrap().last() == Some(&idle)).await;
+        eventually(Duration::from_secs(5), "idle after the exam", || states.lock().unwrap().last() == Some(&idle))
+            .await;
         let seen = states.lock().unwrap().clone();
         for state in [v1::ExamState::Searching, v1::ExamState::Measuring, v1::ExamState::Done] {
             assert!(seen.contains(&(state as i32)), "{state:?} never published: {seen:?}");

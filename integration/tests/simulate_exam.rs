@@ -60,7 +60,10 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
     let minor = r["diameter_minor_mm"].as_f64().unwrap();
     let truth = r["truth"]["diameter_mm"].as_f64().unwrap();
     assert!((minor - truth).abs() < 2.5, "measured {minor} mm, true {truth} mm");
-    assert!(r["diameter_mm"].as_f64().unwrap() >= minor - 0.5, "the enclosing circle is not smaller than the minor axis");
+    assert!(
+        r["diameter_mm"].as_f64().unwrap() >= minor - 0.5,
+        "the enclosing circle is not smaller than the minor axis"
+    );
     assert_eq!(r["classification"], "normal");
     assert!(r["level1_iterations"].as_u64().unwrap() >= 1 && r["layers_used"].as_u64().unwrap() >= 1);
     let time = r["exam_time_s"].as_f64().unwrap();
@@ -83,8 +86,14 @@ fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let mut p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(P017).unwrap()).unwrap();
     // A 38 mm saccular bulge 40 mm caudal of the navel; the section the exam starts on is normal.
     p["id"] = "P017-bulge".into();
-    p["aorta"]["centerline_mm"] =
-        serde_json::json!([[2, -80, -72], [1.5, -55, -71.6], [1, -40, -71.2], [0.6, -25, -70.8], [0, 0, -70], [-3, 120, -66]]);
+    p["aorta"]["centerline_mm"] = serde_json::json!([
+        [2, -80, -72],
+        [1.5, -55, -71.6],
+        [1, -40, -71.2],
+        [0.6, -25, -70.8],
+        [0, 0, -70],
+        [-3, 120, -66]
+    ]);
     p["aorta"]["diameter_mm"] = serde_json::json!([18.0, 19.0, 38.0, 20.0, 21.0, 19.5]);
     let patient = dir.path().join("bulge.json");
     std::fs::write(&patient, p.to_string()).unwrap();
@@ -135,10 +144,15 @@ fn bad_inputs_are_refused_with_what_is_wrong() {
 fn a_cohort_gives_a_table_a_summary_and_plots() {
     let dir = tempfile::tempdir().unwrap();
     let patients = dir.path().join("patients");
-    let o = Command::new(AORTA).args(["sim", "cohort", "--seed", "5", "--n", "2", "--out"]).arg(&patients).output().unwrap();
+    let o = Command::new(AORTA)
+        .args(["sim", "cohort", "--seed", "5", "--n", "2", "--out"])
+        .arg(&patients)
+        .output()
+        .unwrap();
     assert!(o.status.success());
     let csv = dir.path().join("results.csv");
-    let o = Command::new(AORTA).args(["simulate-cohort", "--dir"]).arg(&patients).arg("--out").arg(&csv).output().unwrap();
+    let o =
+        Command::new(AORTA).args(["simulate-cohort", "--dir"]).arg(&patients).arg("--out").arg(&csv).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(summary["patients"], 2);
@@ -149,6 +163,12 @@ fn a_cohort_gives_a_table_a_summary_and_plots() {
     for png in ["results.bland-altman.png", "results.costs.png"] {
         assert_eq!(&std::fs::read(dir.path().join(png)).unwrap()[1..4], b"PNG");
     }
-    let o = Command::new(AORTA).args(["simulate-cohort", "--dir"]).arg(dir.path().join("none")).arg("--out").arg(&csv).output().unwrap();
+    let o = Command::new(AORTA)
+        .args(["simulate-cohort", "--dir"])
+        .arg(dir.path().join("none"))
+        .arg("--out")
+        .arg(&csv)
+        .output()
+        .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--dir"));
 }

@@ -82,7 +82,12 @@ fn setup(o: &ExamOptions) -> anyhow::Result<(SimulationSettings, Segmenter)> {
     Ok((SimulationSettings { exam, seed: o.seed, ..SimulationSettings::default() }, seg))
 }
 
-fn run_one(patient: &Patient, settings: &SimulationSettings, seg: &mut Segmenter, label: &str) -> anyhow::Result<SimulatedExam> {
+fn run_one(
+    patient: &Patient,
+    settings: &SimulationSettings,
+    seg: &mut Segmenter,
+    label: &str,
+) -> anyhow::Result<SimulatedExam> {
     let mut progress = |p: aorta_planner::simulate::SimProgress| {
         eprint!("\r{label}: simulated {:5.1} s, {} frames", p.t_s, p.frames);
     };
@@ -114,7 +119,9 @@ fn summary_line(r: &SimReport) -> String {
             r.exam_time_s,
             r.max_force_n
         ),
-        (None, f) => format!("{}: not measured ({}) after {:.1} s", r.patient_id, f.as_deref().unwrap_or("?"), r.exam_time_s),
+        (None, f) => {
+            format!("{}: not measured ({}) after {:.1} s", r.patient_id, f.as_deref().unwrap_or("?"), r.exam_time_s)
+        }
     }
 }
 
@@ -158,7 +165,8 @@ struct CohortSummary {
 
 fn summarise(reports: &[SimReport]) -> CohortSummary {
     let measured: Vec<&SimReport> = reports.iter().filter(|r| r.detected).collect();
-    let errors: Vec<f64> = measured.iter().filter_map(|r| r.diameter_minor_mm.map(|d| d - r.truth.diameter_mm)).collect();
+    let errors: Vec<f64> =
+        measured.iter().filter_map(|r| r.diameter_minor_mm.map(|d| d - r.truth.diameter_mm)).collect();
     let mut abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
     abs.sort_by(f64::total_cmp);
     let mut mec: Vec<f64> =
@@ -262,7 +270,8 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
         "obliquity-corrected diameter vs truth (Bland-Altman)",
     )
     .map_err(|e| anyhow::anyhow!("{}: {e}", ba.display()))?;
-    let costs: Vec<(String, Vec<f64>)> = reports.iter().take(6).map(|r| (r.patient_id.clone(), r.costs.clone())).collect();
+    let costs: Vec<(String, Vec<f64>)> =
+        reports.iter().take(6).map(|r| (r.patient_id.clone(), r.costs.clone())).collect();
     let fig = args.out.with_extension("costs.png");
     crate::plots::cost_figure(&fig, &costs).map_err(|e| anyhow::anyhow!("{}: {e}", fig.display()))?;
     let json = serde_json::to_string_pretty(&summary)?;

@@ -190,10 +190,18 @@ const SERIES: [Rgb; 6] = [ROBOT, DESIRED, OBSTACLE, LIMIT, [200, 120, 240], [240
 pub fn cost_figure(path: &Path, series: &[(String, Vec<f64>)]) -> Result<(), String> {
     let points: Vec<Vec<(f64, f64)>> =
         series.iter().map(|(_, c)| c.iter().enumerate().map(|(i, v)| (i as f64, *v)).collect()).collect();
-    let curves: Vec<Curve<'_>> = points.iter().enumerate().map(|(i, p)| (p.as_slice(), SERIES[i % SERIES.len()])).collect();
+    let curves: Vec<Curve<'_>> =
+        points.iter().enumerate().map(|(i, p)| (p.as_slice(), SERIES[i % SERIES.len()])).collect();
     let mut c = RgbCanvas::new(900, 520, BACKGROUND);
     let fit = curves.len();
-    let panel = Panel { title: "cost c per level-2 iteration (mm)", x_label: "iteration", curves, fit, levels: vec![], markers: false };
+    let panel = Panel {
+        title: "cost c per level-2 iteration (mm)",
+        x_label: "iteration",
+        curves,
+        fit,
+        levels: vec![],
+        markers: false,
+    };
     draw(&mut c, (70.0, 60.0), (780.0, 400.0), &panel);
     for (i, (name, _)) in series.iter().enumerate() {
         c.text(720, 70 + 16 * i as i64, 1, SERIES[i % SERIES.len()], name);
@@ -203,7 +211,13 @@ pub fn cost_figure(path: &Path, series: &[(String, Vec<f64>)]) -> Result<(), Str
 
 /// Bland–Altman plot: (mean of measured and true, measured − true) with the bias and the 95 %
 /// limits of agreement.
-pub fn bland_altman(path: &Path, points: &[(f64, f64)], bias: f64, limits: [f64; 2], title: &str) -> Result<(), String> {
+pub fn bland_altman(
+    path: &Path,
+    points: &[(f64, f64)],
+    bias: f64,
+    limits: [f64; 2],
+    title: &str,
+) -> Result<(), String> {
     let mut c = RgbCanvas::new(900, 520, BACKGROUND);
     let panel = Panel {
         title,
@@ -214,6 +228,12 @@ pub fn bland_altman(path: &Path, points: &[(f64, f64)], bias: f64, limits: [f64;
         markers: true,
     };
     draw(&mut c, (70.0, 60.0), (780.0, 400.0), &panel);
-    c.text(70, 490, 1, TEXT, &format!("measured - true (mm): bias {bias:+.2}, limits of agreement {:+.2} / {:+.2}", limits[0], limits[1]));
+    c.text(
+        70,
+        490,
+        1,
+        TEXT,
+        &format!("measured - true (mm): bias {bias:+.2}, limits of agreement {:+.2} / {:+.2}", limits[0], limits[1]),
+    );
     c.save_png(path)
 }

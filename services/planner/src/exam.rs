@@ -5,7 +5,7 @@
 //! Every target is an *observation*: move the impedance equilibrium, wait for the probe to
 //! settle, take a few frames, keep the medians. Level 1 (`GridBasedSearching`) observes the grid
 //! points of one layer after the other until the aorta is detected; level 2 (`GradientRoutine`
-//! + `ArtificialPotentialMotion`) observes one probing move per enabled axis, estimates ∇c by
+//! and `ArtificialPotentialMotion`) observes one probing move per enabled axis, estimates ∇c by
 //! forward differences and steps `x_{k+1} = x_k − f_a`, `f_a = k_a·c·∇c` (eq. 3–4; the minus sign
 //! makes c decrease), each component bounded; it stops when |Δc| < ε. Then the frames of one pulse
 //! cycle at the final pose are averaged into the diameters, and the optional sweep follows.
@@ -429,11 +429,8 @@ impl Exam {
     }
 
     fn observe(&mut self, at: PoseOffset, purpose: Purpose, t_s: f64) {
-        self.target = Target {
-            pose: at.apply(&self.start),
-            force_cap_n: self.settings.force_cap_n,
-            seq: self.target.seq + 1,
-        };
+        self.target =
+            Target { pose: at.apply(&self.start), force_cap_n: self.settings.force_cap_n, seq: self.target.seq + 1 };
         self.pending = Some(Pending {
             at,
             purpose,
@@ -502,7 +499,8 @@ impl Exam {
         let o = &self.settings.observe;
         if let Some(p) = self.pending.as_mut().filter(|p| p.collecting_since.is_none()) {
             let waited = s.t_s - p.since_s;
-            if waited >= o.min_settle_s && (s.speed_m_s * 1000.0 < o.settle_speed_mm_s || waited >= o.settle_timeout_s) {
+            if waited >= o.min_settle_s && (s.speed_m_s * 1000.0 < o.settle_speed_mm_s || waited >= o.settle_timeout_s)
+            {
                 p.collecting_since = Some(s.t_s);
             }
         }
@@ -590,7 +588,8 @@ impl Exam {
         self.result.finished_s = t_s;
         self.result.level2_iterations = self.iteration;
         let retract = PoseOffset([0.0, 0.0, -RETRACT_MM, 0.0, 0.0, 0.0]);
-        self.target = Target { pose: retract.apply(&self.start), force_cap_n: self.target.force_cap_n, seq: self.target.seq + 1 };
+        self.target =
+            Target { pose: retract.apply(&self.start), force_cap_n: self.target.force_cap_n, seq: self.target.seq + 1 };
         self.transition(t_s, phase, message);
     }
 
@@ -665,7 +664,12 @@ impl Exam {
             let n = self.settings.max_restarts;
             self.finish_not_found(t_s, format!("detection lost more than {n} times during refinement"));
         } else {
-            self.search(layer, PoseOffset([base.0[0], base.0[1], 0.0, base.0[3], base.0[4], base.0[5]]), t_s, "detection lost: back to level 1");
+            self.search(
+                layer,
+                PoseOffset([base.0[0], base.0[1], 0.0, base.0[3], base.0[4], base.0[5]]),
+                t_s,
+                "detection lost: back to level 1",
+            );
         }
     }
 
@@ -700,7 +704,11 @@ impl Exam {
                     self.result.costs.push(obs.cost);
                     self.best = None;
                     self.refine(p.at, obs, layer, t_s);
-                    self.transition(t_s, Phase::Refining, format!("aorta detected at grid point {next} of layer {layer}: level 2"));
+                    self.transition(
+                        t_s,
+                        Phase::Refining,
+                        format!("aorta detected at grid point {next} of layer {layer}: level 2"),
+                    );
                 } else if next < points.len() {
                     let at = points[next];
                     self.stage = Stage::Search { layer, points, next: next + 1 };
@@ -758,10 +766,19 @@ impl Exam {
                 self.best = Some(best);
                 let stalled = self.iteration - best.2 >= self.settings.refine.stall_iterations;
                 if dc.abs() < self.settings.refine.epsilon || stalled {
-                    let at = if stalled { best.0 } else if obs.cost <= base_obs.cost { p.at } else { base };
+                    let at = if stalled {
+                        best.0
+                    } else if obs.cost <= base_obs.cost {
+                        p.at
+                    } else {
+                        base
+                    };
                     self.stage = Stage::Measure { at, layer };
                     let why = if stalled {
-                        format!("no lower cost in {} steps: measuring at the best pose (c = {:.1})", self.settings.refine.stall_iterations, best.1)
+                        format!(
+                            "no lower cost in {} steps: measuring at the best pose (c = {:.1})",
+                            self.settings.refine.stall_iterations, best.1
+                        )
                     } else {
                         format!("|Δc| = {:.2} < ε: measuring", dc.abs())
                     };
@@ -991,7 +1008,13 @@ mod tests {
                 let y = (start.inverse() * pose).translation.vector.y * 1000.0;
                 let d = 20.0 + 25.0 * (-(y - 40.0).powi(2) / 200.0).exp();
                 let x = -(start.inverse() * pose).translation.vector.x * 1000.0;
-                let m = AortaSample { t_s: t, detected: true, offset_mm: [x, 0.0], mec_diameter_mm: d, minor_diameter_mm: d };
+                let m = AortaSample {
+                    t_s: t,
+                    detected: true,
+                    offset_mm: [x, 0.0],
+                    mec_diameter_mm: d,
+                    minor_diameter_mm: d,
+                };
                 exam.on_frame(&m, t);
             }
         }

@@ -259,7 +259,11 @@ impl Planner {
             Some(Command::Start(s)) => self.start(s, now),
             Some(Command::Abort(a)) => match self.running.as_mut() {
                 Some(r) if a.exam_id.is_empty() || a.exam_id == r.id => {
-                    let why = if a.reason.is_empty() { format!("requested by {who}") } else { format!("{} ({who})", a.reason) };
+                    let why = if a.reason.is_empty() {
+                        format!("requested by {who}")
+                    } else {
+                        format!("{} ({who})", a.reason)
+                    };
                     r.exam.abort(now, &why);
                     reply(true, &r.id, "aborting: releasing the force and retracting")
                 }
@@ -395,11 +399,13 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     settings.validate().map_err(|e| RuntimeError::Config(ConfigError::Invalid(e)))?;
     let path = PathBuf::from(&settings.database);
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| RuntimeError::Config(ConfigError::Invalid(format!("service.database = {}: {e}", path.display()))))?;
+        std::fs::create_dir_all(dir).map_err(|e| {
+            RuntimeError::Config(ConfigError::Invalid(format!("service.database = {}: {e}", path.display())))
+        })?;
     }
-    let store = ExamStore::open(&path)
-        .map_err(|e| RuntimeError::Config(ConfigError::Invalid(format!("service.database = {}: {e}", path.display()))))?;
+    let store = ExamStore::open(&path).map_err(|e| {
+        RuntimeError::Config(ConfigError::Invalid(format!("service.database = {}: {e}", path.display())))
+    })?;
     let interrupted = store
         .recover(aorta_runtime::now_ns() as i64)
         .map_err(|e| RuntimeError::Config(ConfigError::Invalid(format!("service.database: {e}"))))?;
@@ -410,7 +416,8 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let (_robot_sub, robot) = node.subscribe_latest::<v1::RobotState>(Topic::RobotState).await?;
     let (_estop_sub, estop) = node.subscribe_latest::<v1::EStop>(Topic::EStop).await?;
     let (_frame_sub, frame) = node.subscribe_latest::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
-    let (_meas_sub, mut measurements) = node.subscribe_queue::<v1::AortaMeasurement>(Topic::AortaMeasurement, 256).await?;
+    let (_meas_sub, mut measurements) =
+        node.subscribe_queue::<v1::AortaMeasurement>(Topic::AortaMeasurement, 256).await?;
     let mut commands = node.queryable::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, 16).await?;
     let impedance = node.publisher::<v1::ImpedanceTarget>(Topic::ImpedanceTarget).await?;
     let reference = node.publisher::<v1::ReferenceTrajectory>(Topic::ReferenceTrajectory).await?;
@@ -436,10 +443,8 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
             }
             _ = tick.tick() => false,
         };
-        if stopping {
-            if let Some(r) = planner.running.as_mut() {
-                r.exam.abort(now_s(), "the planner is shutting down");
-            }
+        if stopping && let Some(r) = planner.running.as_mut() {
+            r.exam.abort(now_s(), "the planner is shutting down");
         }
         ticks += 1;
         let mut batch = Vec::new();
@@ -450,7 +455,15 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         let events = planner.step(now, batch);
         seq += 1;
         let mut out = Outputs { impedance: &impedance, reference: &reference, status: &status, reports: &reports, seq };
-        if let Err(e) = publish(&mut planner, &mut out, &events, ticks % status_every == 0, ticks % reference_every == 0).await {
+        if let Err(e) = publish(
+            &mut planner,
+            &mut out,
+            &events,
+            ticks.is_multiple_of(status_every),
+            ticks.is_multiple_of(reference_every),
+        )
+        .await
+        {
             failures += 1;
             tracing::warn!(failures, "publish failed: {e}");
         }

@@ -326,7 +326,8 @@ mod tests {
     #[test]
     fn defaults_are_valid_and_errors_name_the_setting() {
         ExamSettings::default().validate().unwrap();
-        let cases: Vec<(Box<dyn Fn(&mut ExamSettings)>, &str)> = vec![
+        type Edit = Box<dyn Fn(&mut ExamSettings)>;
+        let cases: Vec<(Edit, &str)> = vec![
             (Box::new(|s| s.grid.layers = 0), "grid.layers"),
             (Box::new(|s| s.grid.width_mm = f64::NAN), "grid.width_mm"),
             (Box::new(|s| s.refine.k_a = -1.0), "refine.k_a"),

@@ -190,7 +190,10 @@ pub fn simulate_exam(
 ) -> Result<SimulatedExam, PlannerError> {
     settings.exam.validate()?;
     if !(settings.frame_rate_hz.is_finite() && (1.0..=200.0).contains(&settings.frame_rate_hz)) {
-        return Err(PlannerError::Settings(format!("frame_rate_hz must be within [1, 200], got {}", settings.frame_rate_hz)));
+        return Err(PlannerError::Settings(format!(
+            "frame_rate_hz must be within [1, 200], got {}",
+            settings.frame_rate_hz
+        )));
     }
     let world = PatientWorld::new(patient.clone(), Vector3::from(settings.navel_m));
     let mut rng = settings.seed ^ 0xA0E7_A000;
@@ -198,10 +201,12 @@ pub fn simulate_exam(
     // The breathing and heart phase at the start: up to one breath into the cycle.
     let t0 = uniform(&mut rng) * patient.breathing.period_s;
     let start = world.probe_pose_above(jitter[0], settings.start_cranial_mm + jitter[1], 0.0);
-    let chain = Chain::from_urdf_str(aorta_robot::KUKA_URDF, "probe_tcp").map_err(|e| PlannerError::Sim(e.to_string()))?;
+    let chain =
+        Chain::from_urdf_str(aorta_robot::KUKA_URDF, "probe_tcp").map_err(|e| PlannerError::Sim(e.to_string()))?;
     let limits = SafetyLimits { force_cap_n: settings.exam.force_cap_n.min(20.0), ..SafetyLimits::default() };
     let seed_q = vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0];
-    let controller = Controller::at_home(limits, chain, seed_q, &start).map_err(|e| PlannerError::Sim(e.to_string()))?;
+    let controller =
+        Controller::at_home(limits, chain, seed_q, &start).map_err(|e| PlannerError::Sim(e.to_string()))?;
     let mut driver = SimDriver::new(controller, world);
     let mut sim = Simulator::new(settings.scanner.clone()).map_err(|e| PlannerError::Sim(e.to_string()))?;
     let mut exam = Exam::new(settings.exam.clone(), start, t0)?;
@@ -238,7 +243,7 @@ pub fn simulate_exam(
             let faults = out.faults.join(", ");
             exam.abort(t, &format!("robot holds ({faults})"));
         }
-        if tick % 10 == 0 {
+        if tick.is_multiple_of(10) {
             let arm = &out.arm;
             exam.on_robot(&RobotSample {
                 t_s: t,
@@ -247,7 +252,7 @@ pub fn simulate_exam(
                 contact_force_n: arm.contact_force.norm(),
             });
         }
-        if tick % frame_every == 0 && exam.wants_frames() {
+        if tick.is_multiple_of(frame_every) && exam.wants_frames() {
             let out_pose = driver.output().arm.pose;
             let Some((pose, force)) = driver.scan_input(t) else {
                 return Err(PlannerError::Sim("the sim driver gave no probe pose".into()));
@@ -273,7 +278,7 @@ pub fn simulate_exam(
             }
         }
         exam.poll(t);
-        if tick % 1000 == 0 {
+        if tick.is_multiple_of(1000) {
             progress(SimProgress { t_s: t - t0, frames });
         }
         if exam.phase().finished() {
@@ -285,7 +290,10 @@ pub fn simulate_exam(
         }
     }
     let Some(result) = exam.result().cloned() else {
-        return Err(PlannerError::Sim(format!("the exam did not end within {:.0} s of simulated time", settings.max_sim_s)));
+        return Err(PlannerError::Sim(format!(
+            "the exam did not end within {:.0} s of simulated time",
+            settings.max_sim_s
+        )));
     };
     let world = driver.world();
     let (true_max, true_max_y) = true_maximum(patient);

@@ -143,7 +143,8 @@ impl ExamStore {
         conn.pragma_update(None, "synchronous", "NORMAL").map_err(sql("set synchronous"))?;
         conn.pragma_update(None, "foreign_keys", "ON").map_err(sql("enable foreign keys"))?;
         conn.busy_timeout(std::time::Duration::from_secs(5)).map_err(sql("set busy timeout"))?;
-        let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(sql("read schema version"))?;
+        let version: i64 =
+            conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(sql("read schema version"))?;
         if version > SCHEMA_VERSION {
             return Err(StoreError::TooNew { found: version, supported: SCHEMA_VERSION });
         }
@@ -164,9 +165,13 @@ impl ExamStore {
     /// Marks every exam still `running` as `interrupted` (the planner died during it); returns
     /// their ids. Call it once at start-up, before any exam begins.
     pub fn recover(&self, now_ns: i64) -> Result<Vec<String>, StoreError> {
-        let mut stmt = self.conn.prepare("SELECT id FROM exams WHERE state = 'running'").map_err(sql("find running"))?;
-        let ids: Vec<String> =
-            stmt.query_map([], |r| r.get(0)).map_err(sql("find running"))?.collect::<Result<_, _>>().map_err(sql("find running"))?;
+        let mut stmt =
+            self.conn.prepare("SELECT id FROM exams WHERE state = 'running'").map_err(sql("find running"))?;
+        let ids: Vec<String> = stmt
+            .query_map([], |r| r.get(0))
+            .map_err(sql("find running"))?
+            .collect::<Result<_, _>>()
+            .map_err(sql("find running"))?;
         for id in &ids {
             self.conn
                 .execute(
@@ -209,7 +214,13 @@ impl ExamStore {
     }
 
     /// Records the end of an exam with its result and, when there is one, the best frame (PNG).
-    pub fn finish(&self, id: &str, finished_ns: i64, result: &ExamResult, best_frame_png: Option<&[u8]>) -> Result<(), StoreError> {
+    pub fn finish(
+        &self,
+        id: &str,
+        finished_ns: i64,
+        result: &ExamResult,
+        best_frame_png: Option<&[u8]>,
+    ) -> Result<(), StoreError> {
         let json = serde_json::to_string(result).unwrap_or_default();
         let changed = self
             .conn
@@ -288,7 +299,10 @@ impl ExamStore {
     /// Ids of all exams, newest first.
     pub fn list(&self) -> Result<Vec<String>, StoreError> {
         let mut stmt = self.conn.prepare("SELECT id FROM exams ORDER BY started_ns DESC").map_err(sql("list exams"))?;
-        stmt.query_map([], |r| r.get(0)).map_err(sql("list exams"))?.collect::<Result<_, _>>().map_err(sql("list exams"))
+        stmt.query_map([], |r| r.get(0))
+            .map_err(sql("list exams"))?
+            .collect::<Result<_, _>>()
+            .map_err(sql("list exams"))
     }
 
     /// The stored best frame (PNG) of an exam.
