@@ -10,6 +10,7 @@ mod exam;
 mod mpc;
 mod perception;
 mod plots;
+mod replay;
 mod robot;
 mod services;
 mod sim;
@@ -38,6 +39,8 @@ enum Command {
     SimulateExam(exam::SimulateExamArgs),
     /// `simulate-exam` for every patient of a folder: results table and summary statistics.
     SimulateCohort(exam::SimulateCohortArgs),
+    /// Republish a recorded exam (MCAP) on zenoh, paced by its time stamps (commands are never replayed).
+    Replay(replay::ReplayArgs),
     /// Benchmarks that print JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -95,6 +98,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Sim(c) => sim::run(c),
         Command::SimulateExam(a) => exam::run_exam(a),
         Command::SimulateCohort(a) => exam::run_cohort(a),
+        Command::Replay(a) => replay::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Router(a) => services::run_router(a),
         Command::Robot(RobotArgs { tool: Some(t), .. }) => robot::run(t),

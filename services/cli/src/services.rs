@@ -77,7 +77,11 @@ impl Service {
                 aorta_tracker::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
             }
             Service::Gateway => aorta_gateway::service::run(config, shutdown).await,
-            Service::Recorder => aorta_recorder::service::run(config, shutdown).await,
+            Service::Recorder => {
+                let ServiceConfig { site, cell, zenoh, log, .. } = config;
+                let service = aorta_recorder::service::Settings::default();
+                aorta_recorder::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
+            }
         }
     }
 }
@@ -135,6 +139,13 @@ pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         };
         return serve(service.name(), config, aorta_planner::service::run);
+    }
+    if service == Service::Recorder {
+        let defaults = ServiceConfig::<aorta_recorder::service::Settings>::default();
+        let Some(config) = load_config(defaults, &args)? else {
+            return Ok(ExitCode::SUCCESS);
+        };
+        return serve(service.name(), config, aorta_recorder::service::run);
     }
     if service == Service::Tracker {
         let defaults = ServiceConfig::<aorta_tracker::service::Settings>::default();
