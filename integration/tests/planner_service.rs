@@ -208,3 +208,30 @@ fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
         node.close().await;
     });
 }
+
+#[test]
+fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    for (svc, file) in [("planner", "deploy/planner/service.toml"), ("recorder", "deploy/recorder/service.toml")] {
+        let print = |extra: &[&str]| {
+            let o = std::process::Command::new(AORTA)
+                .arg(svc)
+                .args(extra)
+                .arg("--print-config")
+                .current_dir(root)
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            String::from_utf8(o.stdout).unwrap()
+        };
+        assert_eq!(print(&["--config", file]), print(&[]), "{file} must show every key with its default");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let o = std::process::Command::new(AORTA)
+        .args(["planner", "--connect", "tcp/127.0.0.1:9", "--set", "service.exam.grid.layers=0"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("grid.layers"), "{}", String::from_utf8_lossy(&o.stderr));
+}

@@ -27,7 +27,9 @@ fn start(pseudonym: &str) -> v1::ExamCommand {
 
 async fn start_exam(node: &Node, pseudonym: &str) -> String {
     for _ in 0..100 {
-        let r = node.query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, &start(pseudonym), Duration::from_secs(5)).await;
+        let r = node
+            .query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, &start(pseudonym), Duration::from_secs(5))
+            .await;
         match r {
             Ok(r) if r.accepted => return r.exam_id,
             Ok(r) if r.message.contains("robot state") => {}
@@ -41,7 +43,9 @@ async fn start_exam(node: &Node, pseudonym: &str) -> String {
 
 fn recordings(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "mcap")).collect())
+        .map(|d| {
+            d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "mcap")).collect()
+        })
         .unwrap_or_default();
     v.sort();
     v
@@ -70,7 +74,10 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         tokio::time::sleep(Duration::from_millis(500)).await;
         let id = start_exam(&node, "IT-REC").await;
         eventually(Duration::from_secs(180), "the exam report", || !reports.lock().unwrap().is_empty()).await;
-        eventually(Duration::from_secs(10), "the recording closed", || recorder.log_text().contains("recording closed")).await;
+        eventually(Duration::from_secs(10), "the recording closed", || {
+            recorder.log_text().contains("recording closed")
+        })
+        .await;
 
         let files = recordings(&rec_dir);
         assert_eq!(files.len(), 1, "{files:?}");
@@ -93,7 +100,8 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
             assert!(ok, "{} on {} does not decode", m.schema, m.topic);
         }
         let report: v1::ExamReport =
-            aorta_proto::decode(&back.messages.iter().find(|m| m.topic.ends_with("/exam/report")).unwrap().data).unwrap();
+            aorta_proto::decode(&back.messages.iter().find(|m| m.topic.ends_with("/exam/report")).unwrap().data)
+                .unwrap();
         assert_eq!(report.exam_id, id);
 
         // Replay into another cell, 20× faster: the report arrives there, the commands do not.
@@ -101,8 +109,12 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         let watcher = Node::start("watcher", &client_config(port, site, other), Shutdown::new()).await.unwrap();
         let got: Arc<Mutex<(usize, usize)>> = Default::default();
         let (g1, g2) = (got.clone(), got.clone());
-        let _a = watcher.subscribe(Topic::ExamReport, move |_: v1::ExamReport| g1.lock().unwrap().0 += 1).await.unwrap();
-        let _b = watcher.subscribe(Topic::ImpedanceTarget, move |_: v1::ImpedanceTarget| g2.lock().unwrap().1 += 1).await.unwrap();
+        let _a =
+            watcher.subscribe(Topic::ExamReport, move |_: v1::ExamReport| g1.lock().unwrap().0 += 1).await.unwrap();
+        let _b = watcher
+            .subscribe(Topic::ImpedanceTarget, move |_: v1::ImpedanceTarget| g2.lock().unwrap().1 += 1)
+            .await
+            .unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let file = files[0].to_str().unwrap().to_owned();
         let out = tokio::task::spawn_blocking(move || {
@@ -115,7 +127,10 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         .unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        assert!(summary["published"].as_u64().unwrap() > 100 && summary["commands_skipped"].as_u64().unwrap() >= 3, "{summary}");
+        assert!(
+            summary["published"].as_u64().unwrap() > 100 && summary["commands_skipped"].as_u64().unwrap() >= 3,
+            "{summary}"
+        );
         eventually(Duration::from_secs(5), "the replayed report", || got.lock().unwrap().0 == 1).await;
         assert_eq!(got.lock().unwrap().1, 0, "commands are never replayed");
 
@@ -130,7 +145,11 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         let back = aorta_recorder::read(crashed).unwrap();
         assert!(!back.complete);
         assert_eq!(back.exam_id.as_deref(), Some(second.as_str()));
-        assert!(back.messages.iter().filter(|m| m.topic.ends_with("/robot/state")).count() > 20, "{} messages", back.messages.len());
+        assert!(
+            back.messages.iter().filter(|m| m.topic.ends_with("/robot/state")).count() > 20,
+            "{} messages",
+            back.messages.len()
+        );
         node.close().await;
         watcher.close().await;
     });

@@ -109,7 +109,13 @@ fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let (ok, err) = simulate(&patient, &["--sweep"], &swept);
     assert!(ok, "{err}");
     let r = report(&swept);
-    assert!(r["diameter_minor_mm"].as_f64().unwrap() < 25.0);
+    let minor = r["diameter_minor_mm"].as_f64().unwrap();
+    assert!(minor < 25.0);
+    let truth = r["truth"]["diameter_mm"].as_f64().unwrap();
+    assert!(
+        (minor - truth).abs() < 2.5,
+        "the truth is taken at the measured section, not the sweep's last: {minor} vs {truth}"
+    );
     let max = r["max_diameter_mm"].as_f64().unwrap();
     let at = r["max_diameter_y_mm"].as_f64().unwrap();
     assert!(max > 30.0, "the sweep measured the bulge: {max} mm");

@@ -156,8 +156,12 @@ struct CohortSummary {
     mec_abs_error_median_mm: f64,
     minor_bias_mm: f64,
     minor_limits_of_agreement_mm: [f64; 2],
+    /// Patients whose largest true diameter (anywhere along the aorta) is ≥ 30 mm.
     aneurysms_true: usize,
+    /// Of those, classified normal (or not measured).
     aneurysms_classified_normal: usize,
+    /// Patients whose true diameter at the measured section is ≥ 30 mm, classified normal.
+    aneurysms_at_section_classified_normal: usize,
     exam_time_median_s: f64,
     exam_time_max_s: f64,
     max_force_n: f64,
@@ -192,6 +196,10 @@ fn summarise(reports: &[SimReport]) -> CohortSummary {
             .iter()
             .filter(aneurysm)
             .filter(|r| r.classification.is_none_or(|c| c == "normal"))
+            .count(),
+        aneurysms_at_section_classified_normal: measured
+            .iter()
+            .filter(|r| r.truth.diameter_mm >= 30.0 && r.classification == Some("normal"))
             .count(),
         exam_time_median_s: percentile(&times, 0.5),
         exam_time_max_s: times.last().copied().unwrap_or(f64::NAN),

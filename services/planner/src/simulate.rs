@@ -262,6 +262,9 @@ pub fn simulate_exam(
                 .measure(&frame.pixels, frame.width, frame.height, frame.mm_per_px)
                 .map_err(|e| PlannerError::Sim(format!("perception: {e}")))?;
             frames += 1;
+            // The measuring frames: those the exam takes while it measures (the frame that
+            // completes an observation may already see the next phase).
+            let measuring = exam.phase() == crate::exam::Phase::Measuring;
             exam.on_frame(
                 &AortaSample {
                     t_s: t,
@@ -272,7 +275,7 @@ pub fn simulate_exam(
                 },
                 t,
             );
-            if m.detected && matches!(exam.phase(), crate::exam::Phase::Measuring | crate::exam::Phase::Done) {
+            if m.detected && measuring {
                 best_frame = Some((frame, m));
                 measured_at = Some((out_pose, pose, force, t));
             }

@@ -137,9 +137,15 @@ impl Recording {
             }
         };
         self.sequence = self.sequence.wrapping_add(1);
-        let header =
-            mcap::records::MessageHeader { channel_id: channel, sequence: self.sequence, log_time: log_time_ns, publish_time: publish_time_ns };
-        self.writer.write_to_known_channel(&header, data).map_err(|source| RecorderError::Mcap { path: self.path.clone(), source })?;
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(|source| RecorderError::Mcap { path: self.path.clone(), source })?;
         self.messages += 1;
         if log_time_ns.saturating_sub(self.last_flush_ns) >= self.flush_every_ns {
             self.flush()?;
@@ -261,7 +267,8 @@ mod tests {
         let path = dir.path().join("EX-1.mcap");
         let mut r = Recording::create(&path, "EX-1", 1_000_000_000).unwrap();
         for i in 1..=50u64 {
-            r.write("aorta/local/cell0/planner/status", Topic::ExamStatus, i * 1_000_000, i * 1000, &status(i)).unwrap();
+            r.write("aorta/local/cell0/planner/status", Topic::ExamStatus, i * 1_000_000, i * 1000, &status(i))
+                .unwrap();
         }
         r.write("aorta/local/cell0/estop", Topic::EStop, 60_000_000, 1, &[]).unwrap();
         let s = r.finish().unwrap();

@@ -11,7 +11,7 @@ use std::time::Duration;
 use aorta_proto::{KeySpace, Topic, v1};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
 
-use crate::{Recording, RecorderError};
+use crate::{RecorderError, Recording};
 
 /// Liveliness name of this service (`alive/recorder`).
 pub const NAME: &str = "recorder";
@@ -83,7 +83,8 @@ struct Open {
 
 /// A file name for `exam_id` in `dir` that does not exist yet.
 fn file_for(dir: &Path, exam_id: &str) -> PathBuf {
-    let safe: String = exam_id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+    let safe: String =
+        exam_id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
     let first = dir.join(format!("{safe}.mcap"));
     if !first.exists() {
         return first;
@@ -94,7 +95,9 @@ fn file_for(dir: &Path, exam_id: &str) -> PathBuf {
 fn close(open: Open, why: &str) {
     let id = open.exam_id.clone();
     match open.recording.finish() {
-        Ok(s) => tracing::info!(exam = %id, file = %s.path.display(), messages = s.messages, channels = s.channels, "recording closed: {why}"),
+        Ok(s) => {
+            tracing::info!(exam = %id, file = %s.path.display(), messages = s.messages, channels = s.channels, "recording closed: {why}")
+        }
         Err(e) => tracing::error!(exam = %id, "recording could not be closed: {e}"),
     }
 }
