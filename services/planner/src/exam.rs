@@ -338,12 +338,9 @@ impl Exam {
             max_layer: 0,
             best: None,
         };
-        let s = &exam.settings;
-        exam.target = Target {
-            pose: PoseOffset([0.0, 0.0, s.approach_depth_mm, 0.0, 0.0, 0.0]).apply(&start),
-            force_cap_n: s.approach_force_cap_n,
-            seq: 1,
-        };
+        // Hold where the operator placed the probe (it may already press: breathing lifts the
+        // skin); the approach's lower cap applies only once it moves the equilibrium.
+        exam.target = Target { pose: start, force_cap_n: force_cap_n, seq: 1 };
         exam.stage = Stage::Approach { since_s: t_s };
         exam.transition(t_s, Phase::Searching, "exam started: lowering the probe onto the skin");
         Ok(exam)
@@ -487,7 +484,16 @@ impl Exam {
                 // In contact: this pose is where the operator's placement ends and the grid starts.
                 self.start = s.pose;
                 self.search(0, PoseOffset::default(), s.t_s, "in contact: level 1, layer 0");
-            } else if s.t_s - since_s > self.settings.approach_timeout_s {
+            } else if s.t_s - since_s <= self.settings.approach_timeout_s {
+                // Lower the equilibrium along the beam at the approach speed, in 0.5 mm steps.
+                let a = &self.settings;
+                let depth = ((s.t_s - since_s) * a.approach_speed_mm_s).min(a.approach_depth_mm);
+                let now = (self.start.inverse() * self.target.pose).translation.vector.z * 1000.0;
+                if depth - now >= 0.5 {
+                    let pose = PoseOffset([0.0, 0.0, depth, 0.0, 0.0, 0.0]).apply(&self.start);
+                    self.target = Target { pose, force_cap_n: a.approach_force_cap_n, seq: self.target.seq + 1 };
+                }
+            } else {
                 let reason = format!(
                     "no skin contact (≥ {} N) within {} mm of the start pose",
                     self.settings.min_contact_n, self.settings.approach_depth_mm
@@ -1034,9 +1040,11 @@ mod tests {
         // Frames before the probe settled, NaN frames and frames while paused are ignored.
         exam.on_frame(&phantom.frame(&PoseOffset::default(), 0.0), 0.0);
         assert!(!exam.wants_frames());
-        assert!(exam.approaching() && exam.target().force_cap_n < 5.0, "first the probe is lowered, gently");
+        assert!(exam.approaching());
         exam.on_robot(&RobotSample { t_s: 0.1, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 0.2 });
-        assert!(exam.approaching(), "0.2 N is not contact");
+        assert!(exam.approaching() && exam.target().force_cap_n < 5.0, "0.2 N is not contact: lowered, gently");
+        let z = exam.target().pose.translation.vector.z;
+        assert!((z - 0.0015).abs() < 1e-9, "lowered at 15 mm/s: {z} m after 0.1 s");
         exam.on_robot(&RobotSample { t_s: 0.2, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 1.5 });
         assert!(!exam.approaching() && exam.level() == 1);
         exam.on_robot(&RobotSample { t_s: 0.5, pose: exam.target().pose, speed_m_s: 0.0, contact_force_n: 5.0 });

@@ -184,6 +184,9 @@ pub struct ExamSettings {
     pub min_contact_n: f64,
     /// How far the approach may go along the beam, mm.
     pub approach_depth_mm: f64,
+    /// How fast the approach lowers the equilibrium, mm/s (slow, so the first contact's
+    /// transient force stays small).
+    pub approach_speed_mm_s: f64,
     /// Force cap while approaching, N.
     pub approach_force_cap_n: f64,
     /// The approach gives up after this long, s.
@@ -204,6 +207,7 @@ impl Default for ExamSettings {
             max_restarts: 3,
             min_contact_n: 1.0,
             approach_depth_mm: 80.0,
+            approach_speed_mm_s: 15.0,
             approach_force_cap_n: 4.0,
             approach_timeout_s: 10.0,
         }
@@ -305,6 +309,13 @@ impl ExamSettings {
         positive("max_exam_s", self.max_exam_s)?;
         positive("min_contact_n", self.min_contact_n)?;
         positive("approach_depth_mm", self.approach_depth_mm)?;
+        positive("approach_speed_mm_s", self.approach_speed_mm_s)?;
+        if self.approach_speed_mm_s > 50.0 {
+            return Err(PlannerError::Settings(format!(
+                "approach_speed_mm_s must be ≤ 50 (the robot's approach speed cap), got {}",
+                self.approach_speed_mm_s
+            )));
+        }
         if !(self.approach_force_cap_n.is_finite()
             && self.approach_force_cap_n > self.min_contact_n
             && self.approach_force_cap_n <= self.force_cap_n)
