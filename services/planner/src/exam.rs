@@ -340,7 +340,7 @@ impl Exam {
         };
         // Hold where the operator placed the probe (it may already press: breathing lifts the
         // skin); the approach's lower cap applies only once it moves the equilibrium.
-        exam.target = Target { pose: start, force_cap_n: force_cap_n, seq: 1 };
+        exam.target = Target { pose: start, force_cap_n, seq: 1 };
         exam.stage = Stage::Approach { since_s: t_s };
         exam.transition(t_s, Phase::Searching, "exam started: lowering the probe onto the skin");
         Ok(exam)

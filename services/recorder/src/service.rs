@@ -132,6 +132,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     tracing::info!(dir = %dir.display(), "recorder ready");
     let flush_ns = (s.flush_interval_s * 1e9) as u64;
     let mut open: Option<Open> = None;
+    let mut closed: Vec<String> = Vec::new();
     let mut tick = tokio::time::interval(Duration::from_millis(200));
     let mut errors = 0u64;
     loop {
@@ -144,13 +145,16 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
                         errors += 1;
                         tracing::warn!(errors, "flush: {e}");
                     }
-                    if now.saturating_sub(o.last_status_ns) > (s.idle_close_s * 1e9) as u64 {
-                        close(open.take().expect("open"), "no status from its exam");
+                    if now.saturating_sub(o.last_status_ns) > (s.idle_close_s * 1e9) as u64
+                        && let Some(o) = open.take()
+                    {
+                        remember(&mut closed, &o.exam_id);
+                        close(o, "no status from its exam");
                     }
                 }
             }
             Some(msg) = rx.recv() => {
-                if let Err(e) = handle(&keys, &s, &dir, flush_ns, &mut open, msg) {
+                if let Err(e) = handle(&keys, &s, &dir, flush_ns, &mut open, &mut closed, msg) {
                     errors += 1;
                     tracing::warn!(errors, "recording: {e}");
                 }
@@ -168,12 +172,21 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     Ok(())
 }
 
+/// Keeps the ids of the last few recorded exams.
+fn remember(closed: &mut Vec<String>, id: &str) {
+    if closed.len() >= 16 {
+        closed.remove(0);
+    }
+    closed.push(id.to_owned());
+}
+
 fn handle(
     keys: &KeySpace,
     s: &Settings,
     dir: &Path,
     flush_ns: u64,
     open: &mut Option<Open>,
+    closed: &mut Vec<String>,
     msg: Received,
 ) -> Result<(), RecorderError> {
     let Some(topic) = keys.topic_of(&msg.key) else { return Ok(()) };
@@ -188,12 +201,18 @@ fn handle(
             Some(_) if !status.exam_id.is_empty() => {
                 // A new exam without the old one's report: close the old file first.
                 if let Some(o) = open.take() {
+                    remember(closed, &o.exam_id);
                     close(o, "a new exam started");
                 }
             }
             _ => {}
         }
-        if open.is_none() && !status.exam_id.is_empty() && status.state != v1::ExamState::Idle as i32 {
+        // Statuses on other keys can arrive after the report (zenoh orders per key, and the
+        // report has a higher priority): a finished or already recorded exam opens nothing.
+        let ended = [v1::ExamState::Idle, v1::ExamState::Done, v1::ExamState::Aborted, v1::ExamState::Failed]
+            .iter()
+            .any(|st| *st as i32 == status.state);
+        if open.is_none() && !status.exam_id.is_empty() && !ended && !closed.contains(&status.exam_id) {
             let path = file_for(dir, &status.exam_id);
             let recording = Recording::create(&path, &status.exam_id, flush_ns)?;
             tracing::info!(exam = %status.exam_id, file = %path.display(), "recording");
@@ -206,6 +225,7 @@ fn handle(
         && aorta_proto::decode::<v1::ExamReport>(&msg.data).is_ok_and(|r| r.exam_id == o.exam_id)
         && let Some(o) = open.take()
     {
+        remember(closed, &o.exam_id);
         close(o, "exam report received");
     }
     Ok(())
@@ -267,6 +287,46 @@ pub async fn replay(path: &Path, speed: f64, node: &Node) -> Result<ReplayCounts
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_file_per_exam_even_when_the_last_status_comes_after_the_report() {
+        let dir = tempfile::tempdir().unwrap();
+        let keys = KeySpace::default();
+        let s = Settings::default();
+        let (mut open, mut closed) = (None, Vec::new());
+        let status = |state: v1::ExamState| v1::ExamStatus {
+            header: Some(v1::Header { stamp_ns: 5, seq: 1, frame_id: String::new() }),
+            exam_id: "EX-1".into(),
+            state: state as i32,
+            ..Default::default()
+        };
+        let report = v1::ExamReport {
+            header: Some(v1::Header { stamp_ns: 9, seq: 1, frame_id: String::new() }),
+            exam_id: "EX-1".into(),
+            patient_pseudonym: "P1".into(),
+            outcome: v1::ExamOutcome::Measured as i32,
+            started_ns: 1,
+            finished_ns: 9,
+            ..Default::default()
+        };
+        let msg = |topic: Topic, data: Vec<u8>| Received { key: keys.topic(topic), data, at_ns: 10 };
+        let enc = |m: &v1::ExamStatus| aorta_proto::encode(m).unwrap();
+        for m in [
+            msg(Topic::ExamStatus, enc(&status(v1::ExamState::Searching))),
+            msg(Topic::ExamStatus, enc(&status(v1::ExamState::Measuring))),
+            msg(Topic::ExamReport, aorta_proto::encode(&report).unwrap()),
+            msg(Topic::ExamStatus, enc(&status(v1::ExamState::Done))),
+            msg(Topic::ExamStatus, enc(&status(v1::ExamState::Searching))),
+        ] {
+            handle(&keys, &s, dir.path(), 1_000_000, &mut open, &mut closed, m).unwrap();
+        }
+        assert!(open.is_none(), "closed by the report and never reopened");
+        let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(files.len(), 1);
+        let back = crate::read(&dir.path().join("EX-1.mcap")).unwrap();
+        assert!(back.complete);
+        assert_eq!(back.messages.len(), 3, "two statuses and the report");
+    }
 
     #[test]
     fn settings_name_what_is_wrong_and_stamps_come_from_the_header() {
