@@ -156,6 +156,13 @@ pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finish
     }
 }
 
+/// The input whose outage paused an exam.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Outage {
+    Robot,
+    Perception,
+}
+
 /// One running exam and what the service tracks around it.
 struct Running {
     id: String,
@@ -167,7 +174,8 @@ struct Running {
     /// When frames were last wanted-and-missing checks began, s.
     frames_wanted_since: Option<f64>,
     last_measurement_s: f64,
-    paused_since: Option<f64>,
+    /// When an outage paused the exam, and which input it was.
+    paused_since: Option<(f64, Outage)>,
     best_png: Option<Vec<u8>>,
 }
 
@@ -345,18 +353,18 @@ impl Planner {
             let silent = now - r.last_measurement_s.max(since) > s.perception_timeout_s;
             if silent && !r.exam.paused() && !finished {
                 r.exam.pause(now, "no aorta measurements: is perception running?");
-                r.paused_since = Some(now);
+                r.paused_since = Some((now, Outage::Perception));
             }
         } else {
             r.frames_wanted_since = None;
         }
         if robot.is_none() && !r.exam.paused() && !finished {
             r.exam.pause(now, "robot state stale: is the robot service running?");
-            r.paused_since = Some(now);
+            r.paused_since = Some((now, Outage::Robot));
         }
-        if let Some(since) = r.paused_since {
+        if let Some((since, outage)) = r.paused_since {
             let perception_back = now - r.last_measurement_s < s.perception_timeout_s;
-            if robot.is_some() && perception_back {
+            if robot.is_some() && (outage == Outage::Robot || perception_back) {
                 r.exam.resume(now);
                 r.paused_since = None;
                 r.frames_wanted_since = None;
@@ -609,6 +617,102 @@ async fn publish(
 mod tests {
     use super::*;
     use aorta_proto::validate::Validate;
+    use tokio::sync::watch;
+
+    struct Rig {
+        planner: Planner,
+        robot: watch::Sender<Option<v1::RobotState>>,
+        estop: watch::Sender<Option<v1::EStop>>,
+        _frame: watch::Sender<Option<v1::UltrasoundFrame>>,
+    }
+
+    fn rig() -> Rig {
+        let (robot, robot_rx) = watch::channel(None);
+        let (estop, estop_rx) = watch::channel(None);
+        let (frame, frame_rx) = watch::channel(None);
+        let planner = Planner {
+            settings: Settings { pause_timeout_s: 5.0, ..Settings::default() },
+            store: ExamStore::in_memory().unwrap(),
+            running: None,
+            robot: robot_rx,
+            estop: estop_rx,
+            frame: frame_rx,
+            last_measurement: None,
+            store_errors: 0,
+        };
+        Rig { planner, robot, estop, _frame: frame }
+    }
+
+    /// A robot state stamped `t_s`, pressing 3 N on the skin.
+    fn state(t_s: f64, seq: u64, mode: v1::RobotMode) -> v1::RobotState {
+        v1::RobotState {
+            header: Some(v1::Header { stamp_ns: (t_s * 1e9) as u64, seq, frame_id: "base".into() }),
+            ee_pose: aorta_robot::wire::to_pose(&Isometry3::translation(0.55, 0.0, 0.25)),
+            contact_wrench: Some(v1::Wrench { force: Some(v1::Vector3 { x: 0.0, y: 0.0, z: 3.0 }), torque: None }),
+            mode: mode as i32,
+            ..Default::default()
+        }
+    }
+
+    fn start_cmd(pseudonym: &str) -> v1::ExamCommand {
+        v1::ExamCommand {
+            header: header(1, ""),
+            requested_by: "test".into(),
+            command: Some(v1::exam_command::Command::Start(v1::StartExam {
+                patient_pseudonym: pseudonym.into(),
+                options: None,
+            })),
+        }
+    }
+
+    #[test]
+    fn refusals_outages_and_the_e_stop() {
+        let mut r = rig();
+        let t0 = now_s();
+        let refused = r.planner.command(&start_cmd("P1"), t0);
+        assert!(!refused.accepted && refused.message.contains("no fresh robot state"), "{refused:?}");
+        r.estop.send_replace(Some(v1::EStop {
+            header: header(1, ""),
+            engaged: true,
+            source: "t".into(),
+            reason: "x".into(),
+        }));
+        r.robot.send_replace(Some(state(t0, 1, v1::RobotMode::Impedance)));
+        let refused = r.planner.command(&start_cmd("P1"), t0);
+        assert!(!refused.accepted && refused.message.contains("e-stop"), "{refused:?}");
+        r.estop.send_replace(None);
+        let ok = r.planner.command(&start_cmd("P1"), t0);
+        assert!(ok.accepted, "{ok:?}");
+        let again = r.planner.command(&start_cmd("P2"), t0);
+        assert!(!again.accepted && again.message.contains("already running"));
+        r.planner.step(t0 + 0.01, Vec::new());
+        assert!(r.planner.running.as_ref().is_some_and(|x| !x.exam.approaching()), "3 N: in contact");
+
+        // The robot falls silent: paused; back: resumed; silent for longer than the timeout: aborted.
+        r.planner.step(t0 + 1.0, Vec::new());
+        assert!(r.planner.running.as_ref().unwrap().exam.paused());
+        r.robot.send_replace(Some(state(t0 + 1.5, 2, v1::RobotMode::Impedance)));
+        let events = r.planner.step(t0 + 1.5, Vec::new());
+        assert!(events.iter().any(|e| e.message == "resumed"), "{events:?}");
+        r.planner.step(t0 + 3.0, Vec::new());
+        assert!(r.planner.running.as_ref().unwrap().exam.paused());
+        let events = r.planner.step(t0 + 9.0, Vec::new());
+        assert!(
+            events.iter().any(|e| e.phase == Phase::Aborted && e.message.contains("did not come back")),
+            "{events:?}"
+        );
+
+        // An e-stop during an exam aborts it.
+        r.planner.running = None;
+        r.robot.send_replace(Some(state(now_s(), 3, v1::RobotMode::Impedance)));
+        let t = now_s();
+        assert!(r.planner.command(&start_cmd("P3"), t).accepted);
+        r.robot.send_replace(Some(state(t, 4, v1::RobotMode::Estop)));
+        let events = r.planner.step(t, Vec::new());
+        assert!(events.iter().any(|e| e.phase == Phase::Aborted && e.message.contains("e-stop")), "{events:?}");
+        // Every exam is in the store from its start.
+        assert_eq!(r.planner.store.list().unwrap().len(), 2);
+    }
 
     #[test]
     fn settings_are_checked_and_reports_validate() {
