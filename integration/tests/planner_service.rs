@@ -235,3 +235,45 @@ fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("grid.layers"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn aorta_exam_start_wait_prints_the_report_and_abort_without_an_exam_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("exams.sqlite");
+    let port = free_port();
+    let (site, cell) = ("it", "planner-cli");
+    let _router = router(port, site, cell, dir.path());
+    let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
+    let _perception = service("perception", port, site, cell, &[], dir.path());
+    let _planner = planner(port, site, cell, &db, dir.path());
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let exam = |args: &[&str]| {
+        std::process::Command::new(AORTA)
+            .arg("exam")
+            .args(args)
+            .args(["--connect", &endpoint, "--site", site, "--cell", cell])
+            .output()
+            .unwrap()
+    };
+    // The planner needs a moment for the robot's first state: retry while it says so.
+    let mut out = exam(&["start", "--patient", "IT-CLI", "--wait", "--timeout-s", "120"]);
+    for _ in 0..50 {
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        if out.status.success() || !(err.contains("robot state") || err.contains("no reply")) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        out = exam(&["start", "--patient", "IT-CLI", "--wait", "--timeout-s", "120"]);
+    }
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["outcome"], "measured", "{report}");
+    assert_eq!(report["patient_pseudonym"], "IT-CLI");
+    assert!(err.contains("Measuring"), "progress lines on stderr: {err}");
+    let out = exam(&["abort"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no exam is running"));
+    let out = exam(&["start", "--patient", "Jane Doe"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("patient_pseudonym"));
+}

@@ -7,6 +7,7 @@
 
 mod bench;
 mod exam;
+mod exam_cmd;
 mod mpc;
 mod perception;
 mod plots;
@@ -35,6 +36,9 @@ enum Command {
     /// Virtual patients and simulated ultrasound.
     #[command(subcommand)]
     Sim(sim::SimCommand),
+    /// Start, abort or resume an exam on the running system (the planner's exam/command).
+    #[command(subcommand)]
+    Exam(exam_cmd::ExamCommand),
     /// One screening exam in-process in simulated time (sim robot, scanner, perception, planner).
     SimulateExam(exam::SimulateExamArgs),
     /// `simulate-exam` for every patient of a folder: results table and summary statistics.
@@ -96,6 +100,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Up(a) => up::run(a),
         Command::Status(a) => status::run(a),
         Command::Sim(c) => sim::run(c),
+        Command::Exam(c) => exam_cmd::run(c),
         Command::SimulateExam(a) => exam::run_exam(a),
         Command::SimulateCohort(a) => exam::run_cohort(a),
         Command::Replay(a) => replay::run(a),

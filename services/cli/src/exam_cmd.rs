@@ -1,0 +1,147 @@
+//! `aorta exam start|abort|resume`: commands to the planner's `exam/command` queryable from a
+//! terminal (the dashboard of issue #8 sends the same messages). `start --wait` follows the exam's
+//! status and prints its report as JSON.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use aorta_proto::{Topic, v1};
+use aorta_runtime::{Node, NodeArgs, NodeConfig, Shutdown};
+
+#[derive(clap::Subcommand)]
+pub enum ExamCommand {
+    /// Start an exam on the probe where it is now.
+    Start {
+        /// The patient's pseudonym (1–64 characters of A–Z, a–z, 0–9, '-', '_'; never a name).
+        #[arg(long)]
+        patient: String,
+        /// Sweep cranio-caudally after measuring.
+        #[arg(long)]
+        sweep: bool,
+        /// Follow the exam and print its report (JSON) when it ends.
+        #[arg(long)]
+        wait: bool,
+        /// Give up waiting after this long, s.
+        #[arg(long, default_value_t = 600.0)]
+        timeout_s: f64,
+        #[command(flatten)]
+        node: NodeArgs,
+    },
+    /// Abort the running exam (releases the force and retracts).
+    Abort {
+        /// Only if this exam is the running one (default: whichever runs).
+        #[arg(long, default_value = "")]
+        exam: String,
+        /// Why (recorded).
+        #[arg(long, default_value = "")]
+        reason: String,
+        #[command(flatten)]
+        node: NodeArgs,
+    },
+    /// Resume a paused exam.
+    Resume {
+        /// Only if this exam is the running one (default: whichever runs).
+        #[arg(long, default_value = "")]
+        exam: String,
+        #[command(flatten)]
+        node: NodeArgs,
+    },
+}
+
+fn request(command: v1::exam_command::Command) -> v1::ExamCommand {
+    let user = std::env::var("USER").unwrap_or_else(|_| "cli".into());
+    v1::ExamCommand {
+        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
+        requested_by: format!("cli:{user}"),
+        command: Some(command),
+    }
+}
+
+fn report_json(r: &v1::ExamReport) -> serde_json::Value {
+    let outcome = v1::ExamOutcome::try_from(r.outcome).map_or("unknown".into(), |o| format!("{o:?}").to_lowercase());
+    let class = v1::AortaClassification::try_from(r.classification).map_or("unknown".into(), |c| format!("{c:?}"));
+    serde_json::json!({
+        "exam_id": r.exam_id,
+        "patient_pseudonym": r.patient_pseudonym,
+        "outcome": outcome,
+        "reason": r.reason,
+        "mec_diameter_mm": r.mec_diameter_mm,
+        "ellipse_minor_mm": r.ellipse_minor_mm,
+        "classification": class,
+        "recommendation": r.recommendation,
+        "max_force_n": r.max_force_n,
+        "iterations": r.iterations,
+        "duration_s": r.finished_ns.saturating_sub(r.started_ns) as f64 * 1e-9,
+        "max_diameter_mm": r.max_diameter_mm,
+        "sweep": r.sweep.iter().map(|s| serde_json::json!({"position_mm": s.position_mm, "ellipse_minor_mm": s.ellipse_minor_mm})).collect::<Vec<_>>(),
+    })
+}
+
+pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
+    let (node_args, command, wait) = match cmd {
+        ExamCommand::Start { patient, sweep, wait, timeout_s, node } => {
+            let options = sweep.then_some(v1::ExamOptions { sweep: true, sweep_length_mm: 0.0, sweep_step_mm: 0.0 });
+            let start = v1::StartExam { patient_pseudonym: patient, options };
+            (node, v1::exam_command::Command::Start(start), wait.then_some(timeout_s))
+        }
+        ExamCommand::Abort { exam, reason, node } => {
+            (node, v1::exam_command::Command::Abort(v1::AbortExam { exam_id: exam, reason }), None)
+        }
+        ExamCommand::Resume { exam, node } => {
+            (node, v1::exam_command::Command::Resume(v1::ResumeExam { exam_id: exam }), None)
+        }
+    };
+    if let Some(t) = wait
+        && !(t.is_finite() && t > 0.0)
+    {
+        anyhow::bail!("--timeout-s {t}: must be a positive number of seconds");
+    }
+    let Some(config) = crate::services::load_config(NodeConfig::default(), &node_args)? else {
+        return Ok(ExitCode::SUCCESS);
+    };
+    aorta_runtime::init_logging("warn,zenoh=error");
+    let rt = crate::services::runtime()?;
+    rt.block_on(async move {
+        let node = Node::start("exam-cli", &config, Shutdown::new()).await?;
+        let (tx, mut reports) = tokio::sync::mpsc::unbounded_channel();
+        let _sub = node
+            .subscribe(Topic::ExamReport, move |r: v1::ExamReport| {
+                let _ = tx.send(r);
+            })
+            .await?;
+        let (_status_sub, mut status) = node.subscribe_latest::<v1::ExamStatus>(Topic::ExamStatus).await?;
+        let reply = node
+            .query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, &request(command), Duration::from_secs(5))
+            .await
+            .context("exam/command")?;
+        if !reply.accepted {
+            eprintln!("refused: {}", reply.message);
+            node.close().await;
+            return Ok(ExitCode::FAILURE);
+        }
+        eprintln!("{}: {}", reply.exam_id, reply.message);
+        let Some(timeout_s) = wait else {
+            node.close().await;
+            return Ok(ExitCode::SUCCESS);
+        };
+        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(timeout_s);
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep_until(deadline) => anyhow::bail!("no report for {} within {timeout_s} s", reply.exam_id),
+                Some(r) = reports.recv() => if r.exam_id == reply.exam_id {
+                    println!("{}", serde_json::to_string_pretty(&report_json(&r))?);
+                    node.close().await;
+                    let measured = r.outcome == v1::ExamOutcome::Measured as i32;
+                    return Ok(if measured { ExitCode::SUCCESS } else { ExitCode::FAILURE });
+                },
+                Ok(()) = status.changed() => {
+                    if let Some(s) = status.borrow_and_update().as_ref().filter(|s| !s.message.is_empty()) {
+                        let state = v1::ExamState::try_from(s.state).map_or("?".into(), |x| format!("{x:?}"));
+                        eprintln!("[{:6.1} s] {state:<10} level {} layer {} c = {:5.1}  {}", s.elapsed_s, s.level, s.layer, s.cost, s.message);
+                    }
+                }
+            }
+        }
+    })
+}
