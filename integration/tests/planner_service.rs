@@ -4,7 +4,6 @@
 //! with SIGKILL mid-exam.
 #![allow(clippy::unwrap_used)]
 
-use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -15,52 +14,13 @@ use aorta_runtime::{Node, QueryError, Shutdown};
 mod common;
 use common::*;
 
-fn command(c: v1::exam_command::Command) -> v1::ExamCommand {
-    v1::ExamCommand {
-        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
-        requested_by: "integration-test".into(),
-        command: Some(c),
-    }
-}
-
-fn start(pseudonym: &str) -> v1::ExamCommand {
-    command(v1::exam_command::Command::Start(v1::StartExam { patient_pseudonym: pseudonym.into(), options: None }))
-}
-
-async fn ask(node: &Node, c: &v1::ExamCommand) -> Result<v1::ExamReply, QueryError> {
-    node.query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, c, Duration::from_secs(5)).await
-}
-
-/// Starts an exam, retrying while the robot's first state has not reached the planner yet.
-async fn start_exam(node: &Node, pseudonym: &str) -> String {
-    for _ in 0..100 {
-        match ask(node, &start(pseudonym)).await {
-            Ok(r) if r.accepted => return r.exam_id,
-            Ok(r) if r.message.contains("robot state") => {}
-            Ok(r) => panic!("start refused: {}", r.message),
-            Err(QueryError::NoReply(_)) => {}
-            Err(e) => panic!("start failed: {e}"),
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-    panic!("the planner never accepted an exam");
-}
-
-fn planner(port: u16, site: &str, cell: &str, db: &Path, dir: &Path) -> Proc {
-    let set = format!("service.database={}", db.display());
-    service("planner", port, site, cell, &["--set", &set], dir)
-}
-
 #[test]
 fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("exams.sqlite");
-    let port = free_port();
     let (site, cell) = ("it", "planner-e2e");
-    let _router = router(port, site, cell, dir.path());
-    let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
-    let _perception = service("perception", port, site, cell, &[], dir.path());
-    let planner = planner(port, site, cell, &db, dir.path());
+    let system = exam_system(dir.path(), site, cell, true, &db);
+    let (port, planner) = (system.port, &system.planner);
     rt().block_on(async {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
         let reports: Arc<Mutex<Vec<v1::ExamReport>>> = Default::default();
@@ -71,12 +31,14 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
             node.subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| s.lock().unwrap().push(m.state)).await.unwrap();
 
         // Refusals: a name is not a pseudonym (refused by validation, field named); nothing to abort.
-        match ask(&node, &start("John Smith")).await {
+        match ask(&node, &start_request("John Smith")).await {
             Err(QueryError::Invalid(e)) => assert!(e.to_string().contains("patient_pseudonym"), "{e}"),
             other => panic!("a name as pseudonym must be refused: {other:?}"),
         }
-        let abort =
-            command(v1::exam_command::Command::Abort(v1::AbortExam { exam_id: String::new(), reason: String::new() }));
+        let abort = exam_command(v1::exam_command::Command::Abort(v1::AbortExam {
+            exam_id: String::new(),
+            reason: String::new(),
+        }));
         let mut refused = None;
         for _ in 0..100 {
             match ask(&node, &abort).await {
@@ -92,7 +54,7 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
 
         let id = start_exam(&node, "IT-0001").await;
         assert!(id.starts_with("EX-"));
-        let again = ask(&node, &start("IT-0002")).await.unwrap();
+        let again = ask(&node, &start_request("IT-0002")).await.unwrap();
         assert!(!again.accepted && again.message.contains("already running"), "{again:?}");
 
         eventually(Duration::from_secs(180), "the exam report", || !reports.lock().unwrap().is_empty()).await;
@@ -126,7 +88,7 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
         // Abort mid-exam: reported and recorded as aborted, with who asked.
         let second = start_exam(&node, "IT-0003").await;
         tokio::time::sleep(Duration::from_millis(800)).await;
-        let abort = command(v1::exam_command::Command::Abort(v1::AbortExam {
+        let abort = exam_command(v1::exam_command::Command::Abort(v1::AbortExam {
             exam_id: second.clone(),
             reason: "patient moved".into(),
         }));
@@ -240,13 +202,9 @@ fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
 fn aorta_exam_start_wait_prints_the_report_and_abort_without_an_exam_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("exams.sqlite");
-    let port = free_port();
     let (site, cell) = ("it", "planner-cli");
-    let _router = router(port, site, cell, dir.path());
-    let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
-    let _perception = service("perception", port, site, cell, &[], dir.path());
-    let _planner = planner(port, site, cell, &db, dir.path());
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let system = exam_system(dir.path(), site, cell, true, &db);
+    let endpoint = format!("tcp/127.0.0.1:{}", system.port);
     let exam = |args: &[&str]| {
         std::process::Command::new(AORTA)
             .arg("exam")

@@ -14,33 +14,6 @@ use aorta_runtime::{Node, Shutdown};
 mod common;
 use common::*;
 
-fn start(pseudonym: &str) -> v1::ExamCommand {
-    v1::ExamCommand {
-        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
-        requested_by: "integration-test".into(),
-        command: Some(v1::exam_command::Command::Start(v1::StartExam {
-            patient_pseudonym: pseudonym.into(),
-            options: None,
-        })),
-    }
-}
-
-async fn start_exam(node: &Node, pseudonym: &str) -> String {
-    for _ in 0..100 {
-        let r = node
-            .query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, &start(pseudonym), Duration::from_secs(5))
-            .await;
-        match r {
-            Ok(r) if r.accepted => return r.exam_id,
-            Ok(r) if r.message.contains("robot state") => {}
-            Ok(r) => panic!("start refused: {}", r.message),
-            Err(_) => {}
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-    panic!("the planner never accepted an exam");
-}
-
 fn recordings(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
         .map(|d| {
@@ -55,13 +28,9 @@ fn recordings(dir: &Path) -> Vec<PathBuf> {
 fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
     let dir = tempfile::tempdir().unwrap();
     let rec_dir = dir.path().join("recordings");
-    let port = free_port();
     let (site, cell) = ("it", "recorder");
-    let _router = router(port, site, cell, dir.path());
-    let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
-    let _perception = service("perception", port, site, cell, &[], dir.path());
-    let db = format!("service.database={}", dir.path().join("exams.sqlite").display());
-    let _planner = service("planner", port, site, cell, &["--set", &db], dir.path());
+    let system = exam_system(dir.path(), site, cell, true, &dir.path().join("exams.sqlite"));
+    let port = system.port;
     let rec_set = format!("service.dir={}", rec_dir.display());
     let mut recorder = service("recorder", port, site, cell, &["--set", &rec_set], dir.path());
     rt().block_on(async {

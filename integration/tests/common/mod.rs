@@ -137,3 +137,69 @@ pub async fn send_bad_twists(node: &aorta_runtime::Node, seq: u64) {
     nan.twist.as_mut().and_then(|t| t.linear.as_mut()).unwrap().x = f64::NAN;
     node.session().put(key, nan.encode_to_vec()).await.unwrap();
 }
+
+/// Router, sim robot (frames over zenoh), optionally perception, and a planner recording into
+/// `db`, in `site`/`cell` on a free port; the processes stop when this is dropped.
+pub struct ExamSystem {
+    pub port: u16,
+    pub router: Proc,
+    pub robot: Proc,
+    pub perception: Option<Proc>,
+    pub planner: Proc,
+}
+
+pub fn exam_system(dir: &Path, site: &str, cell: &str, perception: bool, db: &Path) -> ExamSystem {
+    let port = free_port();
+    let router = router(port, site, cell, dir);
+    let robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir);
+    let perception = perception.then(|| service("perception", port, site, cell, &[], dir));
+    let planner = planner(port, site, cell, db, dir);
+    ExamSystem { port, router, robot, perception, planner }
+}
+
+/// `aorta planner` recording into `db`.
+pub fn planner(port: u16, site: &str, cell: &str, db: &Path, dir: &Path) -> Proc {
+    let set = format!("service.database={}", db.display());
+    service("planner", port, site, cell, &["--set", &set], dir)
+}
+
+/// An `exam/command` request from the tests.
+pub fn exam_command(c: aorta_proto::v1::exam_command::Command) -> aorta_proto::v1::ExamCommand {
+    use aorta_proto::v1;
+    v1::ExamCommand {
+        header: Some(v1::Header { stamp_ns: aorta_runtime::now_ns(), seq: 1, frame_id: String::new() }),
+        requested_by: "integration-test".into(),
+        command: Some(c),
+    }
+}
+
+/// A start request for `pseudonym`.
+pub fn start_request(pseudonym: &str) -> aorta_proto::v1::ExamCommand {
+    use aorta_proto::v1;
+    exam_command(v1::exam_command::Command::Start(v1::StartExam { patient_pseudonym: pseudonym.into(), options: None }))
+}
+
+/// Sends an exam command and returns the planner's reply.
+pub async fn ask(
+    node: &aorta_runtime::Node,
+    c: &aorta_proto::v1::ExamCommand,
+) -> Result<aorta_proto::v1::ExamReply, aorta_runtime::QueryError> {
+    use aorta_proto::{Topic, v1};
+    node.query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, c, Duration::from_secs(5)).await
+}
+
+/// Starts an exam, retrying while the planner is not up or has no robot state yet.
+pub async fn start_exam(node: &aorta_runtime::Node, pseudonym: &str) -> String {
+    use aorta_runtime::QueryError;
+    for _ in 0..100 {
+        match ask(node, &start_request(pseudonym)).await {
+            Ok(r) if r.accepted => return r.exam_id,
+            Ok(r) if r.message.contains("robot state") => {}
+            Ok(r) => panic!("start refused: {}", r.message),
+            Err(QueryError::NoReply(_)) => {}
+            Err(e) => panic!("start failed: {e}"),
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    panic!("the planner never accepted an exam");
+}
