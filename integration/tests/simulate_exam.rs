@@ -81,6 +81,28 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
 }
 
 #[test]
+fn with_the_mpc_between_planner_and_robot_the_exam_still_measures() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("mpc.json");
+    let (ok, err) = simulate(Path::new(P017), &["--with-mpc", "--seed", "3"], &out);
+    assert!(ok, "{err}");
+    let r = report(&out);
+    assert_eq!(r["detected"], true, "{r}");
+    let minor = r["diameter_minor_mm"].as_f64().unwrap();
+    let truth = r["truth"]["diameter_mm"].as_f64().unwrap();
+    assert!((minor - truth).abs() < 2.5, "measured {minor} mm, true {truth} mm");
+    let mpc = &r["mpc"];
+    assert!(mpc["solves"].as_u64().unwrap() > 100, "one layer-2 solve per 15 ms: {mpc}");
+    let speed = mpc["max_speed_m_s"].as_f64().unwrap();
+    assert!(speed > 0.01 && speed <= 0.25, "moved, within v_max: {speed}");
+    assert_eq!(mpc["clamps"], 0);
+    assert!(report(&dir.path().join("mpc.json")).get("mpc").is_some());
+    let plain = dir.path().join("plain.json");
+    assert!(simulate(Path::new(P017), &["--seed", "3"], &plain).0);
+    assert!(report(&plain)["mpc"].is_null(), "no MPC section without --with-mpc");
+}
+
+#[test]
 fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let dir = tempfile::tempdir().unwrap();
     let mut p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(P017).unwrap()).unwrap();
@@ -134,8 +156,6 @@ fn bad_inputs_are_refused_with_what_is_wrong() {
     std::fs::write(&broken, r#"{"schema":"aorta.patient.v1","id":"X","bmi":"heavy"}"#).unwrap();
     let (ok, err) = simulate(&broken, &[], &out);
     assert!(!ok && err.contains("bmi"), "{err}");
-    let (ok, err) = simulate(Path::new(P017), &["--with-mpc"], &out);
-    assert!(!ok && err.contains("--with-mpc"), "{err}");
     let settings = dir.path().join("exam.toml");
     std::fs::write(&settings, "[grid]\nlayers = 0\n").unwrap();
     let (ok, err) = simulate(Path::new(P017), &["--settings", settings.to_str().unwrap()], &out);

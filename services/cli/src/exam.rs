@@ -19,7 +19,7 @@ pub struct ExamOptions {
     /// Sweep cranio-caudally after measuring and report the largest diameter.
     #[arg(long)]
     sweep: bool,
-    /// Run the MPC between the planner and the robot (not available yet: refused).
+    /// Put the MPC (layer 2, following the planner's targets) between the planner and the robot.
     #[arg(long)]
     with_mpc: bool,
     /// Exam settings (TOML, the planner's `[service.exam]` table); defaults when absent.
@@ -62,9 +62,6 @@ pub struct SimulateCohortArgs {
 }
 
 fn setup(o: &ExamOptions) -> anyhow::Result<(SimulationSettings, Segmenter)> {
-    if o.with_mpc {
-        anyhow::bail!("--with-mpc: the MPC is not wired into the in-process exam yet (issue #7's service part)");
-    }
     let mut exam = match &o.settings {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("--settings {}", p.display()))?;
@@ -79,7 +76,7 @@ fn setup(o: &ExamOptions) -> anyhow::Result<(SimulationSettings, Segmenter)> {
         None => Segmenter::builtin(PostSettings::default()),
     }?
     .with_engine(EngineKind::Tract)?;
-    Ok((SimulationSettings { exam, seed: o.seed, ..SimulationSettings::default() }, seg))
+    Ok((SimulationSettings { exam, seed: o.seed, with_mpc: o.with_mpc, ..SimulationSettings::default() }, seg))
 }
 
 fn run_one(

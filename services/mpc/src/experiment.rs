@@ -135,7 +135,7 @@ fn rms(v: &[f64]) -> f64 {
 
 /// The model's first output with the current state (eq. 18): `M(u_v − v_o) + v_o + u_ω × (p − p1)`
 /// (the EE turns with u_ω about the agent point p1, which moves with the modulated velocity).
-fn output(problem: &MpcProblem, u: &[f64]) -> [f64; 3] {
+pub(crate) fn first_output(problem: &MpcProblem, u: &[f64]) -> [f64; 3] {
     let s = &problem.state;
     let c = capsule_contact(&problem.robot_capsule, s.p_ee, s.q_ee, &problem.obstacle_capsule, s.p_obs, s.q_obs);
     let m = ModulationMatrix::new(c.normal, c.gamma, 1.0);
@@ -284,7 +284,7 @@ pub fn run(
                     sol.u[..NU].to_vec()
                 }
             };
-            let mut command = output(&here, &u);
+            let mut command = first_output(&here, &u);
             w_cmd = [u[3], u[4], u[5]];
             if !matches!(s.mode, Mode::Ds) {
                 let speed = norm(command);

@@ -26,6 +26,7 @@ pub mod alm;
 mod checks;
 pub mod dual;
 pub mod experiment;
+pub mod follow;
 pub mod geometry;
 pub mod modulation;
 pub mod problem;

@@ -42,6 +42,8 @@ pub struct RobotSample {
     pub pose: Isometry3<f64>,
     /// TCP speed, m/s.
     pub speed_m_s: f64,
+    /// TCP angular speed, rad/s.
+    pub angular_speed_rad_s: f64,
     /// Magnitude of the contact force, N.
     pub contact_force_n: f64,
 }
@@ -471,7 +473,11 @@ impl Exam {
 
     /// A robot sample: tracks the force and decides when the probe has settled.
     pub fn on_robot(&mut self, s: &RobotSample) {
-        if !(s.t_s.is_finite() && s.speed_m_s.is_finite() && s.contact_force_n.is_finite()) {
+        if !(s.t_s.is_finite()
+            && s.speed_m_s.is_finite()
+            && s.angular_speed_rad_s.is_finite()
+            && s.contact_force_n.is_finite())
+        {
             return;
         }
         if !self.phase.finished() {
@@ -505,8 +511,9 @@ impl Exam {
         let o = &self.settings.observe;
         if let Some(p) = self.pending.as_mut().filter(|p| p.collecting_since.is_none()) {
             let waited = s.t_s - p.since_s;
-            if waited >= o.min_settle_s && (s.speed_m_s * 1000.0 < o.settle_speed_mm_s || waited >= o.settle_timeout_s)
-            {
+            let still = s.speed_m_s * 1000.0 < o.settle_speed_mm_s
+                && s.angular_speed_rad_s.to_degrees() < o.settle_angular_speed_deg_s;
+            if waited >= o.min_settle_s && (still || waited >= o.settle_timeout_s) {
                 p.collecting_since = Some(s.t_s);
             }
         }
@@ -937,7 +944,13 @@ mod tests {
             t += 0.01;
             // In contact where the probe was placed; then each target is reached at once.
             let pose = if exam.approaching() { start } else { exam.target().pose };
-            exam.on_robot(&RobotSample { t_s: t, pose, speed_m_s: 0.0, contact_force_n: 5.0 });
+            exam.on_robot(&RobotSample {
+                t_s: t,
+                pose,
+                speed_m_s: 0.0,
+                angular_speed_rad_s: 0.0,
+                contact_force_n: 5.0,
+            });
             if (t * 100.0).round() as i64 % 3 == 0 && exam.wants_frames() {
                 // Recover the offset of the target pose from the start pose.
                 let rel = start.inverse() * pose;
@@ -993,7 +1006,13 @@ mod tests {
         let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
         for i in 1..2000 {
             let t = f64::from(i) * 0.01;
-            exam.on_robot(&RobotSample { t_s: t, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 0.0 });
+            exam.on_robot(&RobotSample {
+                t_s: t,
+                pose: Isometry3::identity(),
+                speed_m_s: 0.0,
+                angular_speed_rad_s: 0.0,
+                contact_force_n: 0.0,
+            });
         }
         assert!(exam.result().unwrap().failure.as_deref().unwrap().contains("no skin contact"));
     }
@@ -1009,7 +1028,13 @@ mod tests {
         while t < 300.0 && !exam.phase().finished() {
             t += 0.01;
             let pose = if exam.approaching() { start } else { exam.target().pose };
-            exam.on_robot(&RobotSample { t_s: t, pose, speed_m_s: 0.0, contact_force_n: 5.0 });
+            exam.on_robot(&RobotSample {
+                t_s: t,
+                pose,
+                speed_m_s: 0.0,
+                angular_speed_rad_s: 0.0,
+                contact_force_n: 5.0,
+            });
             if (t * 100.0).round() as i64 % 3 == 0 && exam.wants_frames() {
                 let y = (start.inverse() * pose).translation.vector.y * 1000.0;
                 let d = 20.0 + 25.0 * (-(y - 40.0).powi(2) / 200.0).exp();
@@ -1041,13 +1066,31 @@ mod tests {
         exam.on_frame(&phantom.frame(&PoseOffset::default(), 0.0), 0.0);
         assert!(!exam.wants_frames());
         assert!(exam.approaching());
-        exam.on_robot(&RobotSample { t_s: 0.1, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 0.2 });
+        exam.on_robot(&RobotSample {
+            t_s: 0.1,
+            pose: Isometry3::identity(),
+            speed_m_s: 0.0,
+            angular_speed_rad_s: 0.0,
+            contact_force_n: 0.2,
+        });
         assert!(exam.approaching() && exam.target().force_cap_n < 5.0, "0.2 N is not contact: lowered, gently");
         let z = exam.target().pose.translation.vector.z;
         assert!((z - 0.0015).abs() < 1e-9, "lowered at 15 mm/s: {z} m after 0.1 s");
-        exam.on_robot(&RobotSample { t_s: 0.2, pose: Isometry3::identity(), speed_m_s: 0.0, contact_force_n: 1.5 });
+        exam.on_robot(&RobotSample {
+            t_s: 0.2,
+            pose: Isometry3::identity(),
+            speed_m_s: 0.0,
+            angular_speed_rad_s: 0.0,
+            contact_force_n: 1.5,
+        });
         assert!(!exam.approaching() && exam.level() == 1);
-        exam.on_robot(&RobotSample { t_s: 0.5, pose: exam.target().pose, speed_m_s: 0.0, contact_force_n: 5.0 });
+        exam.on_robot(&RobotSample {
+            t_s: 0.5,
+            pose: exam.target().pose,
+            speed_m_s: 0.0,
+            angular_speed_rad_s: 0.0,
+            contact_force_n: 5.0,
+        });
         assert!(exam.wants_frames());
         let nan = AortaSample { t_s: 0.4, detected: true, offset_mm: [f64::NAN, 0.0], ..Default::default() };
         for _ in 0..10 {

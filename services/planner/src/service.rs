@@ -325,8 +325,17 @@ impl Planner {
             let force = f.map_or(0.0, |f| (f.x * f.x + f.y * f.y + f.z * f.z).sqrt());
             let v = state.ee_twist.as_ref().and_then(|t| t.linear.as_ref());
             let speed = v.map_or(0.0, |v| (v.x * v.x + v.y * v.y + v.z * v.z).sqrt());
+            let w = state.ee_twist.as_ref().and_then(|t| t.angular.as_ref());
+            let angular = w.map_or(0.0, |w| (w.x * w.x + w.y * w.y + w.z * w.z).sqrt());
             let pose = aorta_robot::wire::pose(&state.ee_pose);
-            r.exam.on_robot(&RobotSample { t_s: secs(h.stamp_ns), pose, speed_m_s: speed, contact_force_n: force });
+            let sample = RobotSample {
+                t_s: secs(h.stamp_ns),
+                pose,
+                speed_m_s: speed,
+                angular_speed_rad_s: angular,
+                contact_force_n: force,
+            };
+            r.exam.on_robot(&sample);
         }
         let measuring = r.exam.phase() == Phase::Measuring;
         for m in measurements {

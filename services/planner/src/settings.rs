@@ -117,8 +117,10 @@ impl Default for RefineSettings {
 pub struct ObservationSettings {
     /// Shortest wait after a new target before frames count, s.
     pub min_settle_s: f64,
-    /// The probe has settled once it moves slower than this, mm/s.
+    /// The probe has settled once it moves slower than this, mm/s ...
     pub settle_speed_mm_s: f64,
+    /// ... and turns slower than this, degrees/s.
+    pub settle_angular_speed_deg_s: f64,
     /// Frames count after this long even if the probe still moves (breathing), s.
     pub settle_timeout_s: f64,
     /// Frames per observation (the medians of their measurements are used).
@@ -129,7 +131,14 @@ pub struct ObservationSettings {
 
 impl Default for ObservationSettings {
     fn default() -> Self {
-        Self { min_settle_s: 0.25, settle_speed_mm_s: 3.0, settle_timeout_s: 1.5, frames: 3, detect_fraction: 0.5 }
+        Self {
+            min_settle_s: 0.25,
+            settle_speed_mm_s: 3.0,
+            settle_angular_speed_deg_s: 2.0,
+            settle_timeout_s: 1.5,
+            frames: 3,
+            detect_fraction: 0.5,
+        }
     }
 }
 
@@ -278,6 +287,7 @@ impl ExamSettings {
         let o = &self.observe;
         at_least("observe.min_settle_s", o.min_settle_s, 0.0)?;
         positive("observe.settle_speed_mm_s", o.settle_speed_mm_s)?;
+        positive("observe.settle_angular_speed_deg_s", o.settle_angular_speed_deg_s)?;
         positive("observe.settle_timeout_s", o.settle_timeout_s)?;
         count("observe.frames", o.frames, 100)?;
         if !(o.detect_fraction.is_finite() && o.detect_fraction > 0.0 && o.detect_fraction <= 1.0) {

@@ -35,6 +35,9 @@ pub struct SimulationSettings {
     pub scanner: ScannerSettings,
     /// Upper bound of simulated time, s (beyond the exam's own limit: the retract included).
     pub max_sim_s: f64,
+    /// Put layer 2 of the MPC between the planner and the robot ([`aorta_mpc::follow`]): the
+    /// planner's targets become references, the MPC's twists move the impedance equilibrium.
+    pub with_mpc: bool,
 }
 
 impl Default for SimulationSettings {
@@ -47,6 +50,7 @@ impl Default for SimulationSettings {
             frame_rate_hz: 30.0,
             scanner: ScannerSettings::default(),
             max_sim_s: 600.0,
+            with_mpc: false,
         }
     }
 }
@@ -131,6 +135,20 @@ pub struct SimReport {
     pub seed: u64,
     /// Every observation of the exam.
     pub observations: Vec<crate::exam::ObservationRecord>,
+    /// The MPC's statistics (`--with-mpc`).
+    pub mpc: Option<MpcSummary>,
+}
+
+/// What the MPC did in a simulated exam (it runs without a clock, so no solve times: those are
+/// `aorta bench mpc`'s).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct MpcSummary {
+    /// Layer-2 solves (one per T₂).
+    pub solves: u64,
+    /// Last-resort clamps to v_max.
+    pub clamps: u64,
+    /// Fastest commanded speed, m/s.
+    pub max_speed_m_s: f64,
 }
 
 /// A simulated exam: the report, the planner's result and the last measuring frame.
@@ -220,9 +238,40 @@ pub fn simulate_exam(
     let mut tick = 0u64;
     let mut t = t0;
     let mut finished_at = None;
+    let mut follower =
+        settings.with_mpc.then(|| aorta_mpc::follow::Follower::new(aorta_mpc::follow::FollowSettings::default()));
+    let mpc_every = (aorta_mpc::follow::FollowSettings::default().t_s / dt).round() as u64;
+    let mut twist_seq = 0u64;
     while t - t0 < settings.max_sim_s {
         let target = *exam.target();
-        if target.seq != commanded {
+        if let Some(f) = follower.as_mut() {
+            // Every T₂: the MPC moves the equilibrium towards the target with a twist. It runs
+            // to convergence (no clock) so that the run stays deterministic; its solve times are
+            // what `aorta bench mpc` measures.
+            if tick.is_multiple_of(mpc_every) {
+                let eq = driver.controller().equilibrium();
+                let (p, q) = (eq.translation.vector, eq.rotation);
+                let (pg, qg) = (target.pose.translation.vector, target.pose.rotation);
+                let step = f.step(
+                    [p.x, p.y, p.z],
+                    [q.w, q.i, q.j, q.k],
+                    [pg.x, pg.y, pg.z],
+                    [qg.w, qg.i, qg.j, qg.k],
+                    &[],
+                    &aorta_mpc::solver::NoClock,
+                );
+                twist_seq += 1;
+                let cmd = Command::Twist {
+                    linear: Vector3::from(step.linear),
+                    angular: Vector3::from(step.angular),
+                    stamp_s: t,
+                    seq: twist_seq,
+                };
+                if let Err(e) = driver.command(cmd, t) {
+                    exam.abort(t, &format!("robot refused the MPC's twist: {e}"));
+                }
+            }
+        } else if target.seq != commanded {
             commanded = target.seq;
             let cmd = Command::Impedance {
                 pose: target.pose,
@@ -249,6 +298,7 @@ pub fn simulate_exam(
                 t_s: t,
                 pose: arm.pose,
                 speed_m_s: arm.linear_velocity.norm(),
+                angular_speed_rad_s: arm.angular_velocity.norm(),
                 contact_force_n: arm.contact_force.norm(),
             });
         }
@@ -347,6 +397,10 @@ pub fn simulate_exam(
         },
         seed: settings.seed,
         observations: result.observations.clone(),
+        mpc: follower.as_ref().map(|f| {
+            let st = f.stats();
+            MpcSummary { solves: st.solves, clamps: st.clamps, max_speed_m_s: st.max_speed_m_s }
+        }),
     };
     Ok(SimulatedExam { report, result, best_frame })
 }
