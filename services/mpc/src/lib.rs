@@ -6,6 +6,8 @@
 //! * [`problem`] — prediction, cost J(u), constraints, exact Jacobians by forward-mode AD ([`dual`]).
 //! * [`alm`] — layer 1, MBAL with Newton; [`sqp`] — layer 2, SQP with clarabel cones.
 //! * [`ssm`] — v_max from the protective separation distance.
+//! * [`follow`] — layer 2 following a pose target among human capsules (the step between the
+//!   planner's targets and the robot's twist; `aorta simulate-exam --with-mpc` runs it).
 //!
 //! Decisions DESIGN §8 leaves open, written down here:
 //! * The speed constraints are second-order cones in SQP (exact) and `1 − ‖x‖²/v_max² ≥ 0` in
