@@ -174,7 +174,11 @@ fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
 #[test]
 fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-    for (svc, file) in [("planner", "deploy/planner/service.toml"), ("recorder", "deploy/recorder/service.toml")] {
+    for (svc, file) in [
+        ("planner", "deploy/planner/service.toml"),
+        ("recorder", "deploy/recorder/service.toml"),
+        ("mpc", "deploy/mpc/service.toml"),
+    ] {
         let print = |extra: &[&str]| {
             let o = std::process::Command::new(AORTA)
                 .arg(svc)

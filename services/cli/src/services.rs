@@ -70,7 +70,11 @@ impl Service {
                 let service = aorta_planner::service::Settings::default();
                 aorta_planner::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
             }
-            Service::Mpc => aorta_mpc::service::run(config, shutdown).await,
+            Service::Mpc => {
+                let ServiceConfig { site, cell, zenoh, log, .. } = config;
+                let service = aorta_mpc::service::Settings::default();
+                aorta_mpc::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
+            }
             Service::Tracker => {
                 let ServiceConfig { site, cell, zenoh, log, .. } = config;
                 let service = aorta_tracker::service::Settings::default();
@@ -146,6 +150,13 @@ pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         };
         return serve(service.name(), config, aorta_recorder::service::run);
+    }
+    if service == Service::Mpc {
+        let defaults = ServiceConfig::<aorta_mpc::service::Settings>::default();
+        let Some(config) = load_config(defaults, &args)? else {
+            return Ok(ExitCode::SUCCESS);
+        };
+        return serve(service.name(), config, aorta_mpc::service::run);
     }
     if service == Service::Tracker {
         let defaults = ServiceConfig::<aorta_tracker::service::Settings>::default();

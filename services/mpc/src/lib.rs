@@ -31,6 +31,7 @@ pub mod experiment;
 pub mod follow;
 pub mod geometry;
 pub mod modulation;
+pub mod monitor;
 pub mod problem;
 pub mod request;
 pub mod riccati;
@@ -41,4 +42,5 @@ pub mod sqp;
 pub mod ssm;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "library (solvers, modulation, SSM); service wiring pending (issue #7)";
+pub const STATUS: &str =
+    "speed & separation monitor → mpc/safety; solvers + follow in the library; twist commands pending (issue #7)";
