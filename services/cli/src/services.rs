@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
-use aorta_runtime::{NodeArgs, NodeConfig, RuntimeError, ServiceConfig, Shutdown};
+use aorta_runtime::{NodeArgs, RuntimeError, ServiceConfig, Shutdown};
 
 /// The services `aorta up` starts after the router, in start order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -51,43 +51,6 @@ impl Service {
             Service::Recorder => aorta_recorder::STATUS,
         }
     }
-
-    async fn serve(self, config: NodeConfig, shutdown: Shutdown) -> Result<(), RuntimeError> {
-        match self {
-            Service::Robot => {
-                let ServiceConfig { site, cell, zenoh, log, .. } = config;
-                let config =
-                    ServiceConfig { site, cell, zenoh, log, service: aorta_robot::service::Settings::default() };
-                aorta_robot::service::run(config, shutdown).await
-            }
-            Service::Perception => {
-                let ServiceConfig { site, cell, zenoh, log, .. } = config;
-                let service = aorta_perception::service::Settings::default();
-                aorta_perception::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
-            }
-            Service::Planner => {
-                let ServiceConfig { site, cell, zenoh, log, .. } = config;
-                let service = aorta_planner::service::Settings::default();
-                aorta_planner::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
-            }
-            Service::Mpc => {
-                let ServiceConfig { site, cell, zenoh, log, .. } = config;
-                let service = aorta_mpc::service::Settings::default();
-                aorta_mpc::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
-            }
-            Service::Tracker => {
-                let ServiceConfig { site, cell, zenoh, log, .. } = config;
-                let service = aorta_tracker::service::Settings::default();
-                aorta_tracker::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
-            }
-            Service::Gateway => aorta_gateway::service::run(config, shutdown).await,
-            Service::Recorder => {
-                let ServiceConfig { site, cell, zenoh, log, .. } = config;
-                let service = aorta_recorder::service::Settings::default();
-                aorta_recorder::service::run(ServiceConfig { site, cell, zenoh, log, service }, shutdown).await
-            }
-        }
-    }
 }
 
 /// Loads the layered configuration; `Ok(None)` when `--print-config` printed it.
@@ -123,52 +86,32 @@ fn serve<S>(
     })
 }
 
-pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
-    if service == Service::Robot {
-        let Some(config) = load_config(ServiceConfig::<aorta_robot::service::Settings>::default(), &args)? else {
-            return Ok(ExitCode::SUCCESS);
-        };
-        return serve(service.name(), config, aorta_robot::service::run);
-    }
-    if service == Service::Perception {
-        let defaults = ServiceConfig::<aorta_perception::service::Settings>::default();
-        let Some(config) = load_config(defaults, &args)? else {
-            return Ok(ExitCode::SUCCESS);
-        };
-        return serve(service.name(), config, aorta_perception::service::run);
-    }
-    if service == Service::Planner {
-        let defaults = ServiceConfig::<aorta_planner::service::Settings>::default();
-        let Some(config) = load_config(defaults, &args)? else {
-            return Ok(ExitCode::SUCCESS);
-        };
-        return serve(service.name(), config, aorta_planner::service::run);
-    }
-    if service == Service::Recorder {
-        let defaults = ServiceConfig::<aorta_recorder::service::Settings>::default();
-        let Some(config) = load_config(defaults, &args)? else {
-            return Ok(ExitCode::SUCCESS);
-        };
-        return serve(service.name(), config, aorta_recorder::service::run);
-    }
-    if service == Service::Mpc {
-        let defaults = ServiceConfig::<aorta_mpc::service::Settings>::default();
-        let Some(config) = load_config(defaults, &args)? else {
-            return Ok(ExitCode::SUCCESS);
-        };
-        return serve(service.name(), config, aorta_mpc::service::run);
-    }
-    if service == Service::Tracker {
-        let defaults = ServiceConfig::<aorta_tracker::service::Settings>::default();
-        let Some(config) = load_config(defaults, &args)? else {
-            return Ok(ExitCode::SUCCESS);
-        };
-        return serve(service.name(), config, aorta_tracker::service::run);
-    }
-    let Some(config) = load_config(NodeConfig::default(), &args)? else {
+/// Loads `S`'s layered configuration and serves `body` with it.
+fn run_with<S>(
+    name: &str,
+    args: &NodeArgs,
+    body: impl AsyncFnOnce(ServiceConfig<S>, Shutdown) -> Result<(), RuntimeError>,
+) -> anyhow::Result<ExitCode>
+where
+    S: serde::Serialize + serde::de::DeserializeOwned + Default + Clone,
+{
+    let Some(config) = load_config(ServiceConfig::<S>::default(), args)? else {
         return Ok(ExitCode::SUCCESS);
     };
-    serve(service.name(), config, async move |c, s| service.serve(c, s).await)
+    serve(name, config, body)
+}
+
+pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
+    let name = service.name();
+    match service {
+        Service::Robot => run_with(name, &args, aorta_robot::service::run),
+        Service::Perception => run_with(name, &args, aorta_perception::service::run),
+        Service::Planner => run_with(name, &args, aorta_planner::service::run),
+        Service::Mpc => run_with(name, &args, aorta_mpc::service::run),
+        Service::Tracker => run_with(name, &args, aorta_tracker::service::run),
+        Service::Gateway => run_with(name, &args, aorta_gateway::service::run),
+        Service::Recorder => run_with(name, &args, aorta_recorder::service::run),
+    }
 }
 
 pub fn run_router(args: NodeArgs) -> anyhow::Result<ExitCode> {

@@ -938,6 +938,11 @@ mod tests {
     /// Drives `exam` against `phantom` with a robot that reaches each target at once, at 100 Hz
     /// state and 30 Hz frames, until the exam ends or `limit_s`.
     fn drive(exam: &mut Exam, phantom: &Phantom, limit_s: f64) -> f64 {
+        drive_with(exam, limit_s, &|at, t| phantom.frame(at, t))
+    }
+
+    /// [`drive`] with any scanner: `scan(pose offset from the start, t)` gives the frame.
+    fn drive_with(exam: &mut Exam, limit_s: f64, scan: &dyn Fn(&PoseOffset, f64) -> AortaSample) -> f64 {
         let start = exam.start_pose();
         let mut t = 0.0;
         while t < limit_s && !exam.phase().finished() {
@@ -957,7 +962,7 @@ mod tests {
                 let v = rel.translation.vector * 1000.0;
                 let r = rel.rotation.scaled_axis().map(f64::to_degrees);
                 let at = PoseOffset([v.x, v.y, v.z, r.x, r.y, r.z]);
-                exam.on_frame(&phantom.frame(&at, t), t);
+                exam.on_frame(&scan(&at, t), t);
             }
             exam.poll(t);
         }
@@ -1023,32 +1028,10 @@ mod tests {
         let mut settings = ExamSettings::default();
         settings.sweep.enabled = true;
         let mut exam = Exam::new(settings, Isometry3::identity(), 0.0).unwrap();
-        let start = exam.start_pose();
-        let mut t = 0.0;
-        while t < 300.0 && !exam.phase().finished() {
-            t += 0.01;
-            let pose = if exam.approaching() { start } else { exam.target().pose };
-            exam.on_robot(&RobotSample {
-                t_s: t,
-                pose,
-                speed_m_s: 0.0,
-                angular_speed_rad_s: 0.0,
-                contact_force_n: 5.0,
-            });
-            if (t * 100.0).round() as i64 % 3 == 0 && exam.wants_frames() {
-                let y = (start.inverse() * pose).translation.vector.y * 1000.0;
-                let d = 20.0 + 25.0 * (-(y - 40.0).powi(2) / 200.0).exp();
-                let x = -(start.inverse() * pose).translation.vector.x * 1000.0;
-                let m = AortaSample {
-                    t_s: t,
-                    detected: true,
-                    offset_mm: [x, 0.0],
-                    mec_diameter_mm: d,
-                    minor_diameter_mm: d,
-                };
-                exam.on_frame(&m, t);
-            }
-        }
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let d = 20.0 + 25.0 * (-(at.0[1] - 40.0).powi(2) / 200.0).exp();
+            AortaSample { t_s: t, detected: true, offset_mm: [-at.0[0], 0.0], mec_diameter_mm: d, minor_diameter_mm: d }
+        });
         let r = exam.result().unwrap();
         assert_eq!(r.outcome, Outcome::Measured);
         assert_eq!(r.sweep.len(), 11, "100 mm in 10 mm steps");
