@@ -121,30 +121,20 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let (_humans_sub, humans) = node.subscribe_latest::<v1::HumanState>(Topic::HumanCapsules).await?;
     let safety = node.publisher::<v1::SafetyStatus>(Topic::SafetyStatus).await?;
     tracing::info!(rate_hz = s.rate_hz, "mpc ready: speed and separation monitor (no twist commands yet)");
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / s.rate_hz));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let (mut seq, mut failures) = (0u64, 0u64);
     let fresh = |stamp: Option<&v1::Header>, now: u64, timeout_s: f64| {
         stamp.is_some_and(|h| now.saturating_sub(h.stamp_ns) as f64 * 1e-9 <= timeout_s)
     };
-    loop {
-        tokio::select! {
-            _ = shutdown.wait() => break,
-            _ = tick.tick() => {
-                let now = aorta_runtime::now_ns();
-                let Some(state) = robot.borrow().clone().filter(|r| fresh(r.header.as_ref(), now, s.robot_timeout_s)) else {
-                    continue;
-                };
-                let people = humans.borrow().clone().filter(|h| fresh(h.header.as_ref(), now, s.human_timeout_s));
-                seq += 1;
-                let msg = safety_status(&s, &state, people.as_ref(), seq, now);
-                if let Err(e) = safety.put(&msg).await {
-                    failures += 1;
-                    tracing::warn!(failures, "publish failed: {e}");
-                }
-            }
-        }
-    }
+    let mut seq = 0u64;
+    let period = Duration::from_secs_f64(1.0 / s.rate_hz);
+    safety
+        .put_every(period, &shutdown, || {
+            let now = aorta_runtime::now_ns();
+            let state = robot.borrow().clone().filter(|r| fresh(r.header.as_ref(), now, s.robot_timeout_s))?;
+            let people = humans.borrow().clone().filter(|h| fresh(h.header.as_ref(), now, s.human_timeout_s));
+            seq += 1;
+            Some(safety_status(&s, &state, people.as_ref(), seq, now))
+        })
+        .await;
     node.close().await;
     Ok(())
 }

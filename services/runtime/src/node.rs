@@ -449,6 +449,31 @@ impl<M: WireMessage> TypedPublisher<M> {
     pub fn key(&self) -> &str {
         &self.key
     }
+
+    /// Until `shutdown`, every `period` (missed ticks skipped): publishes what `make` returns
+    /// (`None`: nothing this tick). Failures are counted and logged, never fatal.
+    pub async fn put_every(
+        &self,
+        period: std::time::Duration,
+        shutdown: &Shutdown,
+        mut make: impl FnMut() -> Option<M>,
+    ) {
+        let mut tick = tokio::time::interval(period);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut failures = 0u64;
+        loop {
+            tokio::select! {
+                _ = shutdown.wait() => break,
+                _ = tick.tick() => {
+                    let Some(msg) = make() else { continue };
+                    if let Err(e) = self.put(&msg).await {
+                        failures += 1;
+                        tracing::warn!(key = %self.key, failures, "publish failed: {e}");
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// A validated request waiting for the service's answer.

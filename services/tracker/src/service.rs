@@ -79,29 +79,19 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let publisher = node.publisher::<v1::HumanState>(Topic::HumanCapsules).await?;
     let duration = scenario.duration_s();
     tracing::info!(scenario = %if s.scenario.is_empty() { "built-in sphere" } else { &s.scenario }, duration_s = duration, rate_hz = s.rate_hz, "tracker ready");
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / s.rate_hz));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut start = Instant::now();
     let mut seq = 0u64;
-    let mut failures = 0u64;
-    loop {
-        tokio::select! {
-            _ = shutdown.wait() => break,
-            _ = tick.tick() => {
-                let mut t = start.elapsed().as_secs_f64();
-                if t > duration && s.repeat {
-                    start = Instant::now();
-                    t = 0.0;
-                }
-                seq += 1;
-                let msg = human_state(&scenario.capsules_at(t), aorta_runtime::now_ns(), seq);
-                if let Err(e) = publisher.put(&msg).await {
-                    failures += 1;
-                    tracing::warn!(failures, "publish failed: {e}");
-                }
+    publisher
+        .put_every(Duration::from_secs_f64(1.0 / s.rate_hz), &shutdown, || {
+            let mut t = start.elapsed().as_secs_f64();
+            if t > duration && s.repeat {
+                start = Instant::now();
+                t = 0.0;
             }
-        }
-    }
+            seq += 1;
+            Some(human_state(&scenario.capsules_at(t), aorta_runtime::now_ns(), seq))
+        })
+        .await;
     node.close().await;
     Ok(())
 }
