@@ -176,7 +176,8 @@ struct Running {
     last_measurement_s: f64,
     /// When an outage paused the exam, and which input it was.
     paused_since: Option<(f64, Outage)>,
-    best_png: Option<Vec<u8>>,
+    /// The last frame measured while measuring, with its measurement (encoded once, at the end).
+    best: Option<(v1::UltrasoundFrame, v1::AortaMeasurement)>,
 }
 
 /// What the service holds between ticks.
@@ -255,7 +256,7 @@ impl Planner {
             frames_wanted_since: None,
             last_measurement_s: now,
             paused_since: None,
-            best_png: None,
+            best: None,
         });
         reply(true, &id, "exam started")
     }
@@ -302,7 +303,6 @@ impl Planner {
     fn step(&mut self, now: f64, measurements: Vec<v1::AortaMeasurement>) -> Vec<Transition> {
         let robot = self.fresh_robot(now);
         let estop = self.estop_engaged(robot.as_ref());
-        let frame = self.frame.borrow().clone();
         let s = &self.settings;
         let Some(r) = self.running.as_mut() else {
             if let Some(m) = measurements.into_iter().last() {
@@ -351,7 +351,10 @@ impl Planner {
             };
             r.exam.on_frame(&sample, now);
             if measuring && m.detected {
-                r.best_png = frame.as_ref().and_then(|f| best_frame_png(f, &m));
+                // Only while measuring (≈ 1 s of frames): the frame is copied, not encoded.
+                if let Some(f) = self.frame.borrow().as_ref() {
+                    r.best = Some((f.clone(), m.clone()));
+                }
             }
             self.last_measurement = Some(m);
         }
@@ -610,7 +613,8 @@ async fn publish(
     }
     if let Some(result) = r.exam.result().cloned() {
         let finished_ns = aorta_runtime::now_ns();
-        if let Err(e) = planner.store.finish(&r.id, finished_ns as i64, &result, r.best_png.as_deref()) {
+        let png = r.best.as_ref().and_then(|(f, m)| best_frame_png(f, m));
+        if let Err(e) = planner.store.finish(&r.id, finished_ns as i64, &result, png.as_deref()) {
             planner.store_errors += 1;
             tracing::error!(errors = planner.store_errors, "exam record: {e}");
         }
