@@ -96,7 +96,6 @@ fn with_the_mpc_between_planner_and_robot_the_exam_still_measures() {
     let speed = mpc["max_speed_m_s"].as_f64().unwrap();
     assert!(speed > 0.01 && speed <= 0.25, "moved, within v_max: {speed}");
     assert_eq!(mpc["clamps"], 0);
-    assert!(report(&dir.path().join("mpc.json")).get("mpc").is_some());
     let plain = dir.path().join("plain.json");
     assert!(simulate(Path::new(P017), &["--seed", "3"], &plain).0);
     assert!(report(&plain)["mpc"].is_null(), "no MPC section without --with-mpc");
@@ -182,7 +181,8 @@ fn a_cohort_gives_a_table_a_summary_and_plots() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(summary["patients"], 2);
-    assert!(summary["measured"].as_u64().unwrap() <= 2 && summary.get("minor_abs_error_p95_mm").is_some());
+    assert_eq!(summary["measured"], 2, "{summary}");
+    assert!(summary["minor_abs_error_p95_mm"].as_f64().unwrap() < 2.5, "{summary}");
     let table = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(table.lines().count(), 3, "{table}");
     assert!(table.starts_with("patient,detected,diameter_mm,diameter_minor_mm,"));
