@@ -1,5 +1,6 @@
-//! The planner service end to end: router, sim robot, perception and planner as real processes;
-//! a test node commands exams on `exam/command` and reads `planner/status` and `exam/report`;
+//! The planner service end to end: router, sim robot, perception, tracker, mpc and planner as
+//! real processes (the MPC moves the probe); a test node commands exams on `exam/command` and
+//! reads `planner/status`, `exam/report`, `robot/state` and `mpc/diag`;
 //! the exam record is read back from the real SQLite file — also after the planner was killed
 //! with SIGKILL mid-exam.
 #![allow(clippy::unwrap_used)]
@@ -25,10 +26,18 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
         let reports: Arc<Mutex<Vec<v1::ExamReport>>> = Default::default();
         let states: Arc<Mutex<Vec<i32>>> = Default::default();
-        let (r, s) = (reports.clone(), states.clone());
+        let modes: Arc<Mutex<Vec<i32>>> = Default::default();
+        let diags: Arc<Mutex<Vec<v1::MpcDiagnostics>>> = Default::default();
+        let (r, s, m, d) = (reports.clone(), states.clone(), modes.clone(), diags.clone());
         let _a = node.subscribe(Topic::ExamReport, move |m: v1::ExamReport| r.lock().unwrap().push(m)).await.unwrap();
         let _b =
             node.subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| s.lock().unwrap().push(m.state)).await.unwrap();
+        let _c =
+            node.subscribe(Topic::RobotState, move |x: v1::RobotState| m.lock().unwrap().push(x.mode)).await.unwrap();
+        let _d = node
+            .subscribe(Topic::MpcDiagnostics, move |x: v1::MpcDiagnostics| d.lock().unwrap().push(x))
+            .await
+            .unwrap();
 
         // Refusals: a name is not a pseudonym (refused by validation, field named); nothing to abort.
         match ask(&node, &start_request("John Smith")).await {
@@ -73,6 +82,20 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
         for state in [v1::ExamState::Searching, v1::ExamState::Measuring, v1::ExamState::Done] {
             assert!(seen.contains(&(state as i32)), "{state:?} never published: {seen:?}");
         }
+        // The MPC moved the probe: its twists drove the robot, both layers solved, no clamp was
+        // needed, and it stands still once the retraction is done and the reference stops.
+        assert!(modes.lock().unwrap().contains(&(v1::RobotMode::Twist as i32)), "{}", system.mpc.log_text());
+        {
+            let ds = diags.lock().unwrap();
+            let driving: Vec<&v1::MpcDiagnostics> = ds.iter().filter(|d| d.commanding).collect();
+            assert!(driving.len() > 10, "mpc/diag commanding during the exam\n{}", system.mpc.log_text());
+            assert!(driving.iter().all(|d| d.layers.len() == 2 && d.layers.iter().all(|l| l.solve_time_s > 0.0)));
+            assert!(ds.iter().all(|d| d.clamp_count == 0), "no last-resort clamp");
+        }
+        eventually(Duration::from_secs(15), "zero velocity after the exam, with the reason", || {
+            diags.lock().unwrap().last().is_some_and(|d| !d.commanding && d.reason.contains("planner reference"))
+        })
+        .await;
 
         let store = ExamStore::open(&db).unwrap();
         let rec = store.get(&id).unwrap();
@@ -111,6 +134,8 @@ fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
     let (site, cell) = ("it", "planner-kill");
     let _router = router(port, site, cell, dir.path());
     let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
+    let _tracker = service("tracker", port, site, cell, &[], dir.path());
+    let _mpc = service("mpc", port, site, cell, &[], dir.path());
     let mut first = planner(port, site, cell, &db, dir.path());
     rt().block_on(async {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
@@ -178,6 +203,7 @@ fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
         ("planner", "deploy/planner/service.toml"),
         ("recorder", "deploy/recorder/service.toml"),
         ("mpc", "deploy/mpc/service.toml"),
+        ("tracker", "deploy/tracker/service.toml"),
     ] {
         let print = |extra: &[&str]| {
             let o = std::process::Command::new(AORTA)

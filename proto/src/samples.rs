@@ -42,6 +42,7 @@ pub fn robot_state() -> v1::RobotState {
         faults: vec![],
         force_cap_n: 30.0,
         driver: "sim".into(),
+        equilibrium_pose: pose(0.5, 0.0, 0.28),
     }
 }
 
@@ -223,7 +224,15 @@ pub fn mpc_diagnostics() -> v1::MpcDiagnostics {
         timeouts: 0,
         status: "converged".into(),
     };
-    v1::MpcDiagnostics { header: header(1, 1), layers: vec![layer(1, 0.05), layer(2, 0.002)], clamp_count: 0 }
+    v1::MpcDiagnostics {
+        header: header(1, 1),
+        layers: vec![layer(1, 0.05), layer(2, 0.002)],
+        clamp_count: 0,
+        commanding: true,
+        reason: String::new(),
+        zero_commands: 0,
+        twists_published: 66,
+    }
 }
 
 /// Robot diagnostics of a healthy 1 kHz sim loop.

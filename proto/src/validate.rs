@@ -286,6 +286,9 @@ impl Validate for v1::RobotState {
             text(p.field("faults").at(i).field("message"), &f.message)?;
         }
         range(p.field("force_cap_n"), self.force_cap_n, 0.0, MAX_FORCE_CAP_N, " N")?;
+        if self.equilibrium_pose.is_some() {
+            pose(p.field("equilibrium_pose"), &self.equilibrium_pose)?;
+        }
         text(p.field("driver"), &self.driver)
     }
 }
@@ -561,7 +564,7 @@ impl Validate for v1::MpcDiagnostics {
             range(pl.field("max_violation"), l.max_violation, 0.0, 1e3, " m/s")?;
             text(pl.field("status"), &l.status)?;
         }
-        Ok(())
+        text(p.field("reason"), &self.reason)
     }
 }
 

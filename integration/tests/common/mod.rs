@@ -140,12 +140,16 @@ pub async fn send_bad_twists(node: &aorta_runtime::Node, seq: u64) {
 
 /// Router, sim robot (frames over zenoh), optionally perception, and a planner recording into
 /// `db`, in `site`/`cell` on a free port; the processes stop when this is dropped.
+/// The processes of an exam: the planner moves the probe through the MPC (its default
+/// `motion = "mpc"`), which needs the tracker's live stream (nobody in the cell).
 pub struct ExamSystem {
     pub port: u16,
     pub router: Proc,
     pub robot: Proc,
     pub perception: Option<Proc>,
     pub planner: Proc,
+    pub mpc: Proc,
+    pub tracker: Proc,
 }
 
 pub fn exam_system(dir: &Path, site: &str, cell: &str, perception: bool, db: &Path) -> ExamSystem {
@@ -153,8 +157,10 @@ pub fn exam_system(dir: &Path, site: &str, cell: &str, perception: bool, db: &Pa
     let router = router(port, site, cell, dir);
     let robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir);
     let perception = perception.then(|| service("perception", port, site, cell, &[], dir));
+    let tracker = service("tracker", port, site, cell, &[], dir);
+    let mpc = service("mpc", port, site, cell, &[], dir);
     let planner = planner(port, site, cell, db, dir);
-    ExamSystem { port, router, robot, perception, planner }
+    ExamSystem { port, router, robot, perception, planner, mpc, tracker }
 }
 
 /// `aorta planner` recording into `db`.

@@ -6,6 +6,7 @@
 //! * [`problem`] — prediction, cost J(u), constraints, exact Jacobians by forward-mode AD ([`dual`]).
 //! * [`alm`] — layer 1, MBAL with Newton; [`sqp`] — layer 2, SQP with clarabel cones.
 //! * [`ssm`] — v_max from the protective separation distance.
+//! * [`controller`] — the dual-layer controller the `aorta mpc` service runs on live inputs.
 //! * [`follow`] — layer 2 following a pose target among human capsules (the step between the
 //!   planner's targets and the robot's twist; `aorta simulate-exam --with-mpc` runs it).
 //!
@@ -26,6 +27,7 @@
 pub mod alm;
 #[cfg(test)]
 mod checks;
+pub mod controller;
 pub mod dual;
 pub mod experiment;
 pub mod follow;
@@ -42,5 +44,4 @@ pub mod sqp;
 pub mod ssm;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str =
-    "speed & separation monitor → mpc/safety; solvers + follow in the library; twist commands pending (issue #7)";
+pub const STATUS: &str = "dual-layer MPC (MBAL + SQP) → robot/cmd/twist, mpc/safety (SSM), mpc/diag";

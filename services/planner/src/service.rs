@@ -5,8 +5,14 @@
 //! * Inputs: `robot/state`, `perception/aorta`, `us/frame` (the best frame for the record),
 //!   `estop`. A robot or perception outage pauses the exam; it resumes when they are back, and
 //!   is aborted (probe retracted) if they stay away longer than `pause_timeout_s`.
-//! * Outputs: `robot/cmd/impedance` (each new target), `planner/reference` (10 Hz, for the MPC),
-//!   `planner/status` (5 Hz), `exam/report` (once per exam).
+//! * Outputs with `motion = "mpc"` (the default, DESIGN §2): `planner/reference` (10 Hz), a
+//!   straight line at ≤ 2 cm/s from the robot's impedance equilibrium to the exam's target, which
+//!   the MPC turns into twists — kept up after the exam until the probe has retracted; and
+//!   `robot/cmd/impedance` only when the force cap changes, at the robot's current equilibrium
+//!   (the cap and stiffness change, the pose does not jump past the MPC's speed supervision).
+//!   With `motion = "impedance"` (a cell without the MPC): each new target as an impedance
+//!   target, and no reference.
+//! * Also `planner/status` (5 Hz) and `exam/report` (once per exam).
 //! * Every exam is in the SQLite file `database` from its start; exams left `running` by a
 //!   planner that died are marked `interrupted` when the next one starts.
 
@@ -26,12 +32,27 @@ use crate::store::ExamStore;
 /// Liveliness name of this service (`alive/planner`).
 pub const NAME: &str = "planner";
 
+/// Who moves the probe between the exam's targets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Motion {
+    /// The MPC, from `planner/reference` (its twists move the robot's equilibrium).
+    Mpc,
+    /// The robot's impedance controller, from each target directly.
+    Impedance,
+}
+
 /// Settings of the `[service]` table.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Settings {
     /// The exam database (SQLite, WAL); its folder is created.
     pub database: String,
+    /// Who moves the probe: `mpc` or `impedance`.
+    pub motion: Motion,
+    /// After an exam, the reference to its last target (the retraction) is kept up this long at
+    /// most while the probe has not arrived, s (`motion = "mpc"`).
+    pub final_reference_s: f64,
     /// `planner/status` rate, Hz.
     pub status_rate_hz: f64,
     /// `planner/reference` rate, Hz.
@@ -50,6 +71,8 @@ impl Default for Settings {
     fn default() -> Self {
         Self {
             database: ".aorta/exams.sqlite".into(),
+            motion: Motion::Mpc,
+            final_reference_s: 10.0,
             status_rate_hz: 5.0,
             reference_rate_hz: 10.0,
             robot_timeout_s: 0.5,
@@ -72,6 +95,7 @@ impl Settings {
             ("service.robot_timeout_s", self.robot_timeout_s, 0.02, 10.0),
             ("service.perception_timeout_s", self.perception_timeout_s, 0.1, 30.0),
             ("service.pause_timeout_s", self.pause_timeout_s, 1.0, 3600.0),
+            ("service.final_reference_s", self.final_reference_s, 0.0, 600.0),
         ] {
             if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return Err(format!("{key} = {v} must be within [{lo}, {hi}]"));
@@ -170,6 +194,8 @@ struct Running {
     exam: Exam,
     started_ns: u64,
     commanded_seq: u64,
+    /// Force cap last sent to the robot (`motion = "mpc"`), N.
+    commanded_cap_n: Option<f64>,
     last_robot_seq: u64,
     /// When frames were last wanted-and-missing checks began, s.
     frames_wanted_since: Option<f64>,
@@ -190,6 +216,8 @@ struct Planner {
     frame: tokio::sync::watch::Receiver<Option<v1::UltrasoundFrame>>,
     last_measurement: Option<v1::AortaMeasurement>,
     store_errors: u64,
+    /// After an exam: its last target and until when its reference is kept up, s.
+    parking: Option<(Isometry3<f64>, f64)>,
 }
 
 fn reply(accepted: bool, exam_id: &str, message: impl Into<String>) -> v1::ExamReply {
@@ -252,6 +280,7 @@ impl Planner {
             exam,
             started_ns,
             commanded_seq: 0,
+            commanded_cap_n: None,
             last_robot_seq: 0,
             frames_wanted_since: None,
             last_measurement_s: now,
@@ -445,8 +474,17 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let reports = node.publisher::<v1::ExamReport>(Topic::ExamReport).await?;
     tracing::info!(database = %path.display(), interrupted = interrupted.len(), "planner ready");
 
-    let mut planner =
-        Planner { settings, store, running: None, robot, estop, frame, last_measurement: None, store_errors: 0 };
+    let mut planner = Planner {
+        settings,
+        store,
+        running: None,
+        robot,
+        estop,
+        frame,
+        last_measurement: None,
+        store_errors: 0,
+        parking: None,
+    };
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let status_every = (100.0 / planner.settings.status_rate_hz).round().max(1.0) as u64;
@@ -517,29 +555,60 @@ fn v3(x: f64, y: f64, z: f64) -> Option<v1::Vector3> {
     Some(v1::Vector3 { x, y, z })
 }
 
-/// Reference for the MPC: straight-line samples from the current pose to the target at ≤ 2 cm/s.
+/// Reference for the MPC: straight-line samples every 0.1 s from `from` (sample 0) to `to` at
+/// ≤ 2 cm/s, turning at the rate that arrives with the translation (at least 1 s for a turn), at
+/// rest from the sample that reaches `to`.
 fn reference_to(from: &Isometry3<f64>, to: &Isometry3<f64>, seq: u64) -> v1::ReferenceTrajectory {
     const SPEED_M_S: f64 = 0.02;
+    const TURN_S_PER_RAD: f64 = 1.0 / 0.1;
     const PERIOD_S: f64 = 0.1;
-    const SAMPLES: usize = 10;
+    const SAMPLES: usize = 11;
     let d = to.translation.vector - from.translation.vector;
-    let total_s = (d.norm() / SPEED_M_S).max(PERIOD_S);
-    let v = d / total_s;
-    let samples = (1..=SAMPLES)
+    let turn = (to.rotation * from.rotation.inverse()).scaled_axis();
+    let total_s = (d.norm() / SPEED_M_S).max(turn.norm() * TURN_S_PER_RAD).max(PERIOD_S);
+    let (v, w) = (d / total_s, turn / total_s);
+    let samples = (0..SAMPLES)
         .map(|k| {
             let s = (k as f64 * PERIOD_S / total_s).min(1.0);
             let pose = from.lerp_slerp(to, s);
             let moving = s < 1.0;
+            let (v, w) = if moving { (v, w) } else { (nalgebra::Vector3::zeros(), nalgebra::Vector3::zeros()) };
             v1::TrajectorySample {
                 pose: aorta_robot::wire::to_pose(&pose),
-                twist: Some(v1::Twist {
-                    linear: if moving { v3(v.x, v.y, v.z) } else { v3(0.0, 0.0, 0.0) },
-                    angular: v3(0.0, 0.0, 0.0),
-                }),
+                twist: Some(v1::Twist { linear: v3(v.x, v.y, v.z), angular: v3(w.x, w.y, w.z) }),
             }
         })
         .collect();
     v1::ReferenceTrajectory { header: header(seq, "base"), sample_period_s: PERIOD_S, samples }
+}
+
+/// The pose the robot's twists move: its equilibrium, else (a driver that does not report one)
+/// its TCP.
+fn equilibrium(r: &v1::RobotState) -> Isometry3<f64> {
+    aorta_robot::wire::pose(if r.equilibrium_pose.is_some() { &r.equilibrium_pose } else { &r.ee_pose })
+}
+
+/// An impedance target at `pose` with the default stiffness and `force_cap_n`.
+fn impedance_target(seq: u64, pose: &Isometry3<f64>, force_cap_n: f64) -> v1::ImpedanceTarget {
+    let k = aorta_robot::control::Impedance::default();
+    v1::ImpedanceTarget {
+        header: header(seq, "base"),
+        equilibrium_pose: aorta_robot::wire::to_pose(pose),
+        translational_stiffness_n_per_m: v3(k.stiffness_n_per_m.x, k.stiffness_n_per_m.y, k.stiffness_n_per_m.z),
+        rotational_stiffness_nm_per_rad: v3(
+            k.rotational_stiffness_nm_per_rad,
+            k.rotational_stiffness_nm_per_rad,
+            k.rotational_stiffness_nm_per_rad,
+        ),
+        damping_ratio: k.damping_ratio,
+        force_cap_n,
+    }
+}
+
+/// Whether `at` is on `target` (0.2 mm, 0.2°).
+fn arrived(at: &Isometry3<f64>, target: &Isometry3<f64>) -> bool {
+    (at.translation.vector - target.translation.vector).norm() < 2e-4
+        && (target.rotation * at.rotation.inverse()).angle() < 0.2f64.to_radians()
 }
 
 async fn publish(
@@ -550,8 +619,20 @@ async fn publish(
     reference_due: bool,
 ) -> Result<(), RuntimeError> {
     let now = now_s();
-    let robot_pose = planner.fresh_robot(now).map(|r| aorta_robot::wire::pose(&r.ee_pose));
+    let robot = planner.fresh_robot(now);
+    let mpc = planner.settings.motion == Motion::Mpc;
     let Some(r) = planner.running.as_mut() else {
+        // After an exam: the reference to its last target until the probe is there (without robot
+        // state, the target is kept until the robot is heard again).
+        if let Some((target, until)) = planner.parking
+            && let Some(at) = robot.as_ref().map(equilibrium)
+        {
+            if now > until || arrived(&at, &target) {
+                planner.parking = None;
+            } else if reference_due {
+                out.reference.put(&reference_to(&at, &target, out.seq)).await?;
+            }
+        }
         if status_due {
             let idle = v1::ExamStatus {
                 header: header(out.seq, ""),
@@ -576,25 +657,20 @@ async fn publish(
         }
     }
     let target = *r.exam.target();
-    if target.seq != r.commanded_seq {
+    if !mpc && target.seq != r.commanded_seq {
         r.commanded_seq = target.seq;
-        let k = aorta_robot::control::Impedance::default();
-        let msg = v1::ImpedanceTarget {
-            header: header(target.seq, "base"),
-            equilibrium_pose: aorta_robot::wire::to_pose(&target.pose),
-            translational_stiffness_n_per_m: v3(k.stiffness_n_per_m.x, k.stiffness_n_per_m.y, k.stiffness_n_per_m.z),
-            rotational_stiffness_nm_per_rad: v3(
-                k.rotational_stiffness_nm_per_rad,
-                k.rotational_stiffness_nm_per_rad,
-                k.rotational_stiffness_nm_per_rad,
-            ),
-            damping_ratio: k.damping_ratio,
-            force_cap_n: target.force_cap_n,
-        };
-        out.impedance.put(&msg).await?;
+        out.impedance.put(&impedance_target(target.seq, &target.pose, target.force_cap_n)).await?;
     }
-    if reference_due && let Some(from) = robot_pose {
-        out.reference.put(&reference_to(&from, &target.pose, out.seq)).await?;
+    if mpc && let Some(state) = robot.as_ref() {
+        let at = equilibrium(state);
+        if r.commanded_cap_n != Some(target.force_cap_n) {
+            r.commanded_cap_n = Some(target.force_cap_n);
+            r.commanded_seq += 1;
+            out.impedance.put(&impedance_target(r.commanded_seq, &at, target.force_cap_n)).await?;
+        }
+        if reference_due {
+            out.reference.put(&reference_to(&at, &target.pose, out.seq)).await?;
+        }
     }
     let last = events.last().map(|e| e.message.clone());
     if status_due || last.is_some() {
@@ -621,6 +697,9 @@ async fn publish(
         let msg = report(&r.id, &r.pseudonym, &result, r.started_ns, finished_ns);
         tracing::info!(exam = %r.id, outcome = ?result.outcome, minor_mm = ?result.minor_diameter_mm, "exam finished");
         out.reports.put(&msg).await?;
+        if mpc {
+            planner.parking = Some((target.pose, now + planner.settings.final_reference_s));
+        }
         planner.running = None;
     }
     Ok(())
@@ -652,6 +731,7 @@ mod tests {
             frame: frame_rx,
             last_measurement: None,
             store_errors: 0,
+            parking: None,
         };
         Rig { planner, robot, estop, _frame: frame }
     }
@@ -740,8 +820,30 @@ mod tests {
         let msg = report("EX-1", "P017", exam.result().unwrap(), 1_000, 2_000);
         msg.validate().unwrap();
         assert_eq!(msg.outcome, v1::ExamOutcome::Aborted as i32);
-        let r = reference_to(&Isometry3::identity(), &Isometry3::translation(0.01, 0.0, 0.0), 1);
+    }
+
+    #[test]
+    fn the_reference_runs_from_the_equilibrium_to_the_target_and_rests_there() {
+        // 1 cm along x and 0.05 rad about y: 0.5 s at 2 cm/s, stretched to 0.5 s for the turn too.
+        let to = Isometry3::new(nalgebra::Vector3::new(0.01, 0.0, 0.0), nalgebra::Vector3::new(0.0, 0.05, 0.0));
+        let r = reference_to(&Isometry3::identity(), &to, 1);
         r.validate().unwrap();
-        assert_eq!(r.samples.len(), 10);
+        assert_eq!(r.samples.len(), 11);
+        let p = |k: usize| aorta_robot::wire::pose(&r.samples[k].pose);
+        let v = |k: usize| r.samples[k].twist.as_ref().and_then(|t| t.linear).unwrap();
+        let w = |k: usize| r.samples[k].twist.as_ref().and_then(|t| t.angular).unwrap();
+        assert!(arrived(&p(0), &Isometry3::identity()) && p(0).translation.vector.norm() == 0.0, "sample 0: the robot");
+        assert!((v(0).x - 0.02).abs() < 1e-12 && (w(0).y - 0.1).abs() < 1e-12, "{:?} {:?}", v(0), w(0));
+        assert!((p(5).translation.vector - to.translation.vector).norm() < 1e-12);
+        assert!(v(5).x == 0.0 && w(5).y == 0.0 && v(10).x == 0.0, "at rest on the target");
+        // A turn alone takes ≥ 1 s per 0.1 rad.
+        let turn =
+            reference_to(&Isometry3::identity(), &Isometry3::rotation(nalgebra::Vector3::new(0.0, 0.05, 0.0)), 2);
+        let w0 = turn.samples[0].twist.as_ref().and_then(|t| t.angular).unwrap();
+        assert!((w0.y - 0.1).abs() < 1e-12);
+        // Arrival is within 0.2 mm and 0.2°.
+        assert!(arrived(&Isometry3::translation(1e-4, 0.0, 0.0), &Isometry3::identity()));
+        assert!(!arrived(&Isometry3::translation(1e-3, 0.0, 0.0), &Isometry3::identity()));
+        assert!(!arrived(&Isometry3::rotation(nalgebra::Vector3::new(0.0, 0.01, 0.0)), &Isometry3::identity()));
     }
 }

@@ -326,6 +326,9 @@ pub struct RobotOutput {
     pub faults: Vec<&'static str>,
     /// Force cap in force, N.
     pub force_cap_n: f64,
+    /// The impedance equilibrium after the step: what twists move (the TCP sits away from it
+    /// while the probe presses).
+    pub equilibrium: Isometry3<f64>,
 }
 
 /// Per-command bookkeeping for the ordering rule.
@@ -406,6 +409,7 @@ impl Controller {
                 mode: Mode::Idle,
                 faults: Vec::with_capacity(8),
                 force_cap_n,
+                equilibrium: pose,
             },
         })
     }
@@ -665,7 +669,7 @@ impl Controller {
             self.out.arm.joint_velocities.copy_from_slice(&measured.joint_velocities);
         }
         if !self.supervise(now_s, dt, &measured.contact_force, body_normal) {
-            return &self.out;
+            return self.finish();
         }
         if !self.limits.inside(&measured.pose.translation.vector) {
             self.counters.workspace_clamps += 1;
@@ -680,7 +684,7 @@ impl Controller {
             self.equilibrium = measured.pose;
             self.hold(fault::OVERSPEED);
         }
-        &self.out
+        self.finish()
     }
 
     /// Marks the link to an external controller lost (hold where it is) or back (after a
@@ -710,7 +714,7 @@ impl Controller {
         let f_contact = contact.force(&self.out.arm.pose, &self.out.arm.linear_velocity, now_s);
         if !self.supervise(now_s, dt, &f_contact, &n) {
             self.out.arm.contact_force = f_contact;
-            return &self.out;
+            return self.finish();
         }
 
         let m = VIRTUAL_MASS_KG;
@@ -781,6 +785,12 @@ impl Controller {
             }
         }
         self.out.arm.contact_force = f_contact;
+        self.finish()
+    }
+
+    /// The output of a period, with the equilibrium it ended at.
+    fn finish(&mut self) -> &RobotOutput {
+        self.out.equilibrium = self.equilibrium;
         &self.out
     }
 }

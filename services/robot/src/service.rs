@@ -238,7 +238,8 @@ struct ScanRequest {
 
 /// What the control thread sends to the async side.
 enum Outbound {
-    State(v1::RobotState),
+    /// Boxed: the state is twice the size of the diagnostics.
+    State(Box<v1::RobotState>),
     Diagnostics(v1::RobotDiagnostics),
 }
 
@@ -462,7 +463,7 @@ fn control_loop(
         if tick.is_multiple_of(cfg.state_every) {
             state_seq += 1;
             let m = wire::robot_state(out, driver.joint_names(), stamp_ns, state_seq, driver.name());
-            let _ = out_tx.try_send(Outbound::State(m));
+            let _ = out_tx.try_send(Outbound::State(Box::new(m)));
         }
         let t_s = (woke - start).as_secs_f64();
         if t_s >= next_frame_s {

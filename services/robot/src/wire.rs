@@ -127,6 +127,7 @@ pub fn robot_state(out: &RobotOutput, joint_names: &[String], stamp_ns: u64, seq
             .collect(),
         force_cap_n: out.force_cap_n,
         driver: driver.to_owned(),
+        equilibrium_pose: to_pose(&out.equilibrium),
     }
 }
 
@@ -188,12 +189,14 @@ mod tests {
             mode: Mode::Hold,
             faults: vec!["watchdog"],
             force_cap_n: 20.0,
+            equilibrium: Isometry3::translation(0.5, 0.0, 0.28),
         };
         let names: Vec<String> = (1..=7).map(|i| format!("j{i}")).collect();
         let m = robot_state(&out, &names, 5, 6, "sim");
         m.validate().unwrap();
         assert_eq!(m.mode, v1::RobotMode::Hold as i32);
         assert_eq!(m.faults[0].code, "watchdog");
+        assert_eq!(pose(&m.equilibrium_pose), Isometry3::translation(0.5, 0.0, 0.28));
         // Epoch stamps survive the f64 seconds of the controller to within a microsecond.
         let ns: u64 = 1_765_000_000_123_456_789;
         assert!(s_to_ns(ns_to_s(ns)).abs_diff(ns) < 1_000);

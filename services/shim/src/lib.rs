@@ -227,6 +227,8 @@ unsafe fn robot_state(c: &CRobotState) -> Result<v1::RobotState, String> {
         faults,
         force_cap_n: c.force_cap_n,
         driver: "shim".into(),
+        // The C controller reports its TCP only; consumers fall back to ee_pose.
+        equilibrium_pose: None,
     })
 }
 

@@ -6,4 +6,4 @@ pub mod scenario;
 pub mod service;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "scenario tracks (sphere, scripted human, replay)";
+pub const STATUS: &str = "humans/capsules from a scenario (default nobody; sphere, scripted human, replay)";

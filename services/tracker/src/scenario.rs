@@ -1,6 +1,7 @@
 //! Scenarios of humans around the robot, as capsules over time (pure: time comes in as an
-//! argument). Three kinds, in a TOML or JSON file:
+//! argument). Four kinds, in a TOML or JSON file:
 //!
+//! * `nobody` — the cell is clear: an empty, live stream (the MPC moves only while it hears one);
 //! * `sphere_line` — the thesis' virtual obstacle (§5.5.1): a sphere moving on a line;
 //! * `scripted_human` — a person of head, torso, upper arms, forearms and hands who walks up to
 //!   the bed and reaches over it `approaches` times (the thesis' hand trials, §5.5.2);
@@ -85,6 +86,8 @@ pub struct ScriptedHuman {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ScenarioSpec {
+    /// Nobody in the cell.
+    Nobody,
     /// A sphere on a line.
     SphereLine(SphereLine),
     /// A scripted person.
@@ -99,6 +102,8 @@ pub enum ScenarioSpec {
 /// A loaded, validated scenario.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Scenario {
+    /// Nobody in the cell.
+    Nobody,
     /// A sphere on a line.
     SphereLine(SphereLine),
     /// A scripted person.
@@ -144,6 +149,7 @@ impl Scenario {
     /// Validates an in-memory sphere or scripted-human scenario.
     pub fn from_spec(spec: ScenarioSpec) -> Result<Scenario, String> {
         match spec {
+            ScenarioSpec::Nobody => Ok(Scenario::Nobody),
             ScenarioSpec::SphereLine(s) => {
                 finite3("start", s.start)?;
                 finite3("velocity", s.velocity)?;
@@ -229,10 +235,10 @@ impl Scenario {
         [floor[0] + 0.2, floor[1], floor[2] + 0.8 * h.height]
     }
 
-    /// When the scenario is over, s (replay: the last sample; a sphere never ends).
+    /// When the scenario is over, s (replay: the last sample; nobody and a sphere never end).
     pub fn duration_s(&self) -> f64 {
         match self {
-            Scenario::SphereLine(_) => f64::INFINITY,
+            Scenario::Nobody | Scenario::SphereLine(_) => f64::INFINITY,
             Scenario::ScriptedHuman(h) => {
                 let walk = dist(h.start, h.stand) / h.walk_speed;
                 walk + f64::from(h.approaches) * (2.0 * h.reach_time_s + h.hold_s + h.pause_s)
@@ -262,6 +268,7 @@ impl Scenario {
 
     fn positions_at(&self, t: f64) -> Vec<WorldCapsule> {
         match self {
+            Scenario::Nobody => Vec::new(),
             Scenario::SphereLine(s) => {
                 let p = [0, 1, 2].map(|k| s.start[k] + s.velocity[k] * t);
                 vec![WorldCapsule { id: 0, a: p, b: p, radius: s.radius, velocity: s.velocity }]
@@ -438,6 +445,8 @@ mod tests {
             let s = Scenario::load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
             assert!(!s.capsules_at(1.0).is_empty());
         }
+        let nobody = Scenario::load(&dir.join("nobody.toml")).unwrap();
+        assert!(nobody.capsules_at(1.0).is_empty() && nobody.duration_s().is_infinite());
     }
 
     #[test]

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use aorta_proto::{Topic, v1};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
 
-use crate::scenario::{Scenario, ScenarioSpec, SphereLine, WorldCapsule};
+use crate::scenario::{Scenario, ScenarioSpec, WorldCapsule};
 
 /// Liveliness name of this service (`alive/tracker`).
 pub const NAME: &str = "tracker";
@@ -16,8 +16,8 @@ pub const NAME: &str = "tracker";
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Settings {
-    /// Scenario file (`.toml` or `.json`, see services/tracker/scenarios); empty: the thesis'
-    /// virtual sphere (0.1 m, from (0.85, 0.02, 0.36) at −0.25 m/s along x).
+    /// Scenario file (`.toml` or `.json`, see services/tracker/scenarios); empty: nobody in the
+    /// cell (an empty, live `humans/capsules` stream).
     pub scenario: String,
     /// Publication rate, Hz (the thesis' obstacle updates every 15 ms ≈ 66 Hz).
     pub rate_hz: f64,
@@ -38,8 +38,7 @@ impl Settings {
             return Err(format!("service.rate_hz = {} must be in [1, 1000]", self.rate_hz));
         }
         if self.scenario.is_empty() {
-            let sphere = SphereLine { start: [0.85, 0.02, 0.36], velocity: [-0.25, 0.0, 0.0], radius: 0.05 };
-            return Scenario::from_spec(ScenarioSpec::SphereLine(sphere));
+            return Scenario::from_spec(ScenarioSpec::Nobody);
         }
         Scenario::load(&PathBuf::from(&self.scenario)).map_err(|e| e.to_string())
     }
@@ -78,7 +77,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let publisher = node.publisher::<v1::HumanState>(Topic::HumanCapsules).await?;
     let duration = scenario.duration_s();
-    tracing::info!(scenario = %if s.scenario.is_empty() { "built-in sphere" } else { &s.scenario }, duration_s = duration, rate_hz = s.rate_hz, "tracker ready");
+    tracing::info!(scenario = %if s.scenario.is_empty() { "nobody" } else { &s.scenario }, duration_s = duration, rate_hz = s.rate_hz, "tracker ready");
     let mut start = Instant::now();
     let mut seq = 0u64;
     publisher
@@ -100,10 +99,13 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
 mod tests {
     use super::*;
     use aorta_proto::validate::Validate;
+    use std::path::Path;
 
     #[test]
     fn messages_validate_and_carry_the_world_geometry() {
-        let scenario = Settings::default().scenario().unwrap();
+        assert!(Settings::default().scenario().unwrap().capsules_at(1.0).is_empty(), "default: nobody");
+        let sphere = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/sphere.toml");
+        let scenario = Settings { scenario: sphere.display().to_string(), ..Settings::default() }.scenario().unwrap();
         let msg = human_state(&scenario.capsules_at(1.0), 5, 1);
         msg.validate().unwrap();
         let c = &msg.capsules[0];
