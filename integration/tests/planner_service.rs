@@ -89,7 +89,11 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
             let ds = diags.lock().unwrap();
             let driving: Vec<&v1::MpcDiagnostics> = ds.iter().filter(|d| d.commanding).collect();
             assert!(driving.len() > 10, "mpc/diag commanding during the exam\n{}", system.mpc.log_text());
-            assert!(driving.iter().all(|d| d.layers.len() == 2 && d.layers.iter().all(|l| l.solve_time_s > 0.0)));
+            let solved =
+                |d: &v1::MpcDiagnostics, layer: u32| d.layers.iter().any(|l| l.layer == layer && l.solve_time_s > 0.0);
+            assert!(driving.iter().all(|d| solved(d, 2)), "layer 2 solves every period");
+            // Layer 1 runs on its own thread: its first plan may come after the first command.
+            assert!(driving.iter().any(|d| solved(d, 1)), "layer 1 plans");
             assert!(ds.iter().all(|d| d.clamp_count == 0), "no last-resort clamp");
         }
         eventually(Duration::from_secs(15), "zero velocity after the exam, with the reason", || {
@@ -130,6 +134,7 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
 fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("exams.sqlite");
+    let _turn = exam_turn();
     let port = free_port();
     let (site, cell) = ("it", "planner-kill");
     let _router = router(port, site, cell, dir.path());
@@ -254,9 +259,11 @@ fn aorta_exam_start_wait_prints_the_report_and_abort_without_an_exam_is_refused(
         out = exam(&["start", "--patient", "IT-CLI", "--wait", "--timeout-s", "120"]);
     }
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+    let faults = |p: &Proc| p.log_text().lines().filter(|l| l.contains("WARN")).collect::<Vec<_>>().join("\n");
+    let logs = || format!("robot: {}\nmpc: {}", faults(&system.robot), faults(&system.mpc));
+    assert!(out.status.success(), "{err}\n{}", logs());
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(report["outcome"], "measured", "{report}");
+    assert_eq!(report["outcome"], "measured", "{report}\n{}", logs());
     assert_eq!(report["patient_pseudonym"], "IT-CLI");
     assert!(err.contains("Measuring"), "progress lines on stderr: {err}");
     let out = exam(&["abort"]);

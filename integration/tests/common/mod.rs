@@ -150,9 +150,20 @@ pub struct ExamSystem {
     pub planner: Proc,
     pub mpc: Proc,
     pub tracker: Proc,
+    /// Dropped last, after the processes.
+    _turn: std::sync::MutexGuard<'static, ()>,
+}
+
+/// Tests that run a whole exam system (seven processes, the U-Net at 30 frames/s) take turns
+/// within a test binary: on a 2-core machine several at once starve the MPC's 15 ms loop past
+/// the robot's 50 ms twist watchdog, and the robot holds — as it must.
+pub fn exam_turn() -> std::sync::MutexGuard<'static, ()> {
+    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TURN.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 pub fn exam_system(dir: &Path, site: &str, cell: &str, perception: bool, db: &Path) -> ExamSystem {
+    let turn = exam_turn();
     let port = free_port();
     let router = router(port, site, cell, dir);
     let robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir);
@@ -160,7 +171,7 @@ pub fn exam_system(dir: &Path, site: &str, cell: &str, perception: bool, db: &Pa
     let tracker = service("tracker", port, site, cell, &[], dir);
     let mpc = service("mpc", port, site, cell, &[], dir);
     let planner = planner(port, site, cell, db, dir);
-    ExamSystem { port, router, robot, perception, planner, mpc, tracker }
+    ExamSystem { port, router, robot, perception, planner, mpc, tracker, _turn: turn }
 }
 
 /// `aorta planner` recording into `db`.

@@ -133,6 +133,10 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
                     println!("{}", serde_json::to_string_pretty(&report_json(&r))?);
                     node.close().await;
                     let measured = r.outcome == v1::ExamOutcome::Measured as i32;
+                    if !measured {
+                        let outcome = v1::ExamOutcome::try_from(r.outcome).map_or("?".into(), |x| format!("{x:?}"));
+                        eprintln!("{}: {outcome}: {}", r.exam_id, r.reason);
+                    }
                     return Ok(if measured { ExitCode::SUCCESS } else { ExitCode::FAILURE });
                 },
                 Ok(()) = status.changed() => {

@@ -447,6 +447,7 @@ fn control_loop(
     let mut next_diag = start + Duration::from_secs(1);
     let mut frames_requested = 0u64;
     let mut d_rejected_logged = 0u64;
+    let mut faults_logged: Vec<&'static str> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         let (woke, dt) = pacer.wait();
         stats.record(dt);
@@ -459,6 +460,14 @@ fn control_loop(
         }
         driver.step(now_s, dt);
         let out = driver.output();
+        if out.faults != faults_logged {
+            // Each new fault once, with its meaning (workspace clamps are counted, not logged).
+            for f in out.faults.iter().filter(|f| !faults_logged.contains(f) && **f != crate::control::fault::WORKSPACE)
+            {
+                tracing::warn!(fault = %f, mode = ?out.mode, "{}", wire::fault_message(f));
+            }
+            faults_logged.clone_from(&out.faults);
+        }
         tick += 1;
         if tick.is_multiple_of(cfg.state_every) {
             state_seq += 1;
