@@ -56,7 +56,9 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         let count = |suffix: &str| back.messages.iter().filter(|m| m.topic.ends_with(suffix)).count();
         assert!(count("/robot/state") > 50, "robot state at 100 Hz: {}", count("/robot/state"));
         assert!(count("/perception/aorta") > 10 && count("/us/frame") > 10);
-        assert!(count("/robot/cmd/impedance") >= 3 && count("/planner/status") >= 3);
+        // The MPC moved the probe: its twists, the planner's reference, the force-cap targets.
+        assert!(count("/robot/cmd/twist") > 50 && count("/planner/reference") >= 3, "{}", count("/robot/cmd/twist"));
+        assert!(count("/robot/cmd/impedance") >= 1 && count("/planner/status") >= 3 && count("/mpc/safety") > 50);
         assert_eq!(count("/exam/report"), 1);
         // Every message decodes as its schema says.
         for m in &back.messages {
@@ -77,13 +79,15 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         let other = "replayed";
         let watcher = Node::start("watcher", &client_config(port, site, other), Shutdown::new()).await.unwrap();
         let got: Arc<Mutex<(usize, usize)>> = Default::default();
-        let (g1, g2) = (got.clone(), got.clone());
+        let (g1, g2, g3) = (got.clone(), got.clone(), got.clone());
         let _a =
             watcher.subscribe(Topic::ExamReport, move |_: v1::ExamReport| g1.lock().unwrap().0 += 1).await.unwrap();
         let _b = watcher
             .subscribe(Topic::ImpedanceTarget, move |_: v1::ImpedanceTarget| g2.lock().unwrap().1 += 1)
             .await
             .unwrap();
+        let _c =
+            watcher.subscribe(Topic::TwistCommand, move |_: v1::TwistCommand| g3.lock().unwrap().1 += 1).await.unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let file = files[0].to_str().unwrap().to_owned();
         let out = tokio::task::spawn_blocking(move || {
@@ -97,7 +101,7 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert!(
-            summary["published"].as_u64().unwrap() > 100 && summary["commands_skipped"].as_u64().unwrap() >= 3,
+            summary["published"].as_u64().unwrap() > 100 && summary["commands_skipped"].as_u64().unwrap() >= 50,
             "{summary}"
         );
         eventually(Duration::from_secs(5), "the replayed report", || got.lock().unwrap().0 == 1).await;

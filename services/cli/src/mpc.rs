@@ -93,7 +93,8 @@ fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> anyhow::Result<ser
     let mut sqp = Sqp::new(settings);
     let mut mbal = Mbal::new(settings, MbalSettings::default());
     let mut warm: Option<Vec<f64>> = None;
-    let (mut times, mut iterations, mut converged, mut violations) = (Vec::new(), 0usize, 0usize, 0usize);
+    let (mut times, mut iterations, mut inner, mut converged, mut violations) =
+        (Vec::new(), 0usize, 0usize, 0usize, 0usize);
     // The interesting part of the scenario: the sphere passes the EE between 2 and 5 s.
     for k in 0..solves {
         let t = 2.0 + 3.0 * k as f64 / solves.max(1) as f64;
@@ -109,6 +110,7 @@ fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> anyhow::Result<ser
         };
         times.push(start.elapsed().as_secs_f64() * 1e3);
         iterations += s.iterations;
+        inner += s.inner_iterations;
         converged += usize::from(s.converged());
         violations += usize::from(s.max_violation > 1e-6);
         let mut next = s.u[NU..].to_vec();
@@ -124,6 +126,8 @@ fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> anyhow::Result<ser
         "mean_ms": times.iter().sum::<f64>() / times.len().max(1) as f64,
         "p50_ms": at(0.5), "p99_ms": at(0.99), "max_ms": sorted.last(),
         "mean_iterations": iterations as f64 / times.len().max(1) as f64,
+        // Newton steps (MBAL) or interior-point iterations (SQP) per outer iteration.
+        "mean_inner_per_iteration": inner as f64 / iterations.max(1) as f64,
         "converged": converged, "with_violation": violations,
     }))
 }

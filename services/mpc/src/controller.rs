@@ -24,7 +24,7 @@
 //!   their linear velocity only.
 
 use crate::alm::{Mbal, MbalSettings};
-use crate::experiment::{ObstacleSample, first_output};
+use crate::experiment::{ObstacleSample, clamp_to_limit, first_output};
 use crate::geometry::{Capsule, capsule_contact, norm, rotate};
 use crate::monitor::TrackedCapsule;
 use crate::problem::{MpcProblem, MpcState, NU, Reference, Weights};
@@ -450,7 +450,7 @@ pub struct Command {
     pub linear: [f64; 3],
     /// Angular velocity, rad/s (world).
     pub angular: [f64; 3],
-    /// The last-resort clamp to v_max acted.
+    /// The last-resort clamp to v_max acted (beyond the solvers' tolerance).
     pub clamped: bool,
     /// Whether it tracked a layer-1 plan (else the planner's reference).
     pub tracked_plan: bool,
@@ -503,14 +503,9 @@ impl Layer2 {
         self.timeouts +=
             u64::from(matches!(solution.status, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible));
         self.warm = Some(shifted(&solution.u, 1));
-        let mut linear = first_output(&problem, &solution.u);
+        let (linear, clamped) = clamp_to_limit(first_output(&problem, &solution.u), inputs.v_max);
         let angular = [solution.u[3], solution.u[4], solution.u[5]];
-        let speed = norm(linear);
-        let clamped = speed > inputs.v_max;
-        if clamped {
-            linear = linear.map(|v| v * inputs.v_max / speed);
-            self.clamps += 1;
-        }
+        self.clamps += u64::from(clamped);
         Command { linear, angular, clamped, tracked_plan: fresh.is_some(), solution, solve_time_s }
     }
 }

@@ -146,6 +146,20 @@ pub(crate) fn first_output(problem: &MpcProblem, u: &[f64]) -> [f64; 3] {
     [0, 1, 2].map(|k| v[k] + cross[k])
 }
 
+/// Excess speed within this is the solvers' feasibility tolerance (interior-point round-off),
+/// trimmed but not counted as a last-resort clamp, m/s.
+pub const CLAMP_TOLERANCE_M_S: f64 = 1e-7;
+
+/// The last-resort clamp of a command to `v_max`: the command scaled down to the limit, and
+/// whether that was a counted clamp (an excess beyond [`CLAMP_TOLERANCE_M_S`]).
+pub fn clamp_to_limit(v: [f64; 3], v_max: f64) -> ([f64; 3], bool) {
+    let speed = norm(v);
+    if speed <= v_max {
+        return (v, false);
+    }
+    (v.map(|c| c * v_max / speed), speed > v_max + CLAMP_TOLERANCE_M_S)
+}
+
 /// One obstacle capsule at an instant: its frame (axis-aligned) at `position`, moving at `velocity`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ObstacleSample {
@@ -287,11 +301,9 @@ pub fn run(
             let mut command = first_output(&here, &u);
             w_cmd = [u[3], u[4], u[5]];
             if !matches!(s.mode, Mode::Ds) {
-                let speed = norm(command);
-                if speed > s.v_max {
-                    clamps += 1;
-                    command = command.map(|c| c * s.v_max / speed);
-                }
+                let (limited, counted) = clamp_to_limit(command, s.v_max);
+                command = limited;
+                clamps += usize::from(counted);
             }
             v_cmd = command;
             let pd = scenario.desired_position(t);
@@ -369,6 +381,15 @@ mod tests {
         let start = std::time::Instant::now();
         let clock = move || start.elapsed().as_secs_f64();
         run(&scenario, &scenario, &settings, &clock).metrics
+    }
+
+    #[test]
+    fn the_last_resort_clamp_counts_only_real_excess() {
+        assert_eq!(clamp_to_limit([0.2, 0.0, 0.0], 0.25), ([0.2, 0.0, 0.0], false));
+        let (v, counted) = clamp_to_limit([0.0, 0.3, 0.4], 0.25);
+        assert!(counted && (norm(v) - 0.25).abs() < 1e-15 && (v[1] - 0.15).abs() < 1e-15);
+        let (v, counted) = clamp_to_limit([0.25 + 5e-8, 0.0, 0.0], 0.25);
+        assert!(!counted && norm(v) <= 0.25, "round-off is trimmed, not counted");
     }
 
     #[test]

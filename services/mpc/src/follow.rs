@@ -9,7 +9,7 @@
 //! clamped to v_max as a last resort (counted). With no human around, the obstacle is a point
 //! 1 km away and the modulation is the identity.
 
-use crate::experiment::{ObstacleSample, first_output};
+use crate::experiment::{ObstacleSample, clamp_to_limit, first_output};
 use crate::geometry::{Capsule, capsule_contact, norm};
 use crate::problem::{MpcProblem, MpcState, NU, Reference, Weights};
 use crate::solver::{Clock, SolveStatus, SolverSettings};
@@ -212,13 +212,8 @@ impl Follower {
         let n = sol.u.len() / NU;
         self.warm =
             Some((0..n).flat_map(|i| sol.u[NU * (i + 1).min(n - 1)..NU * (i + 1).min(n - 1) + NU].to_vec()).collect());
-        let mut linear = first_output(&problem, &sol.u);
+        let (linear, clamped) = clamp_to_limit(first_output(&problem, &sol.u), s.v_max);
         let angular = [sol.u[3], sol.u[4], sol.u[5]];
-        let speed = norm(linear);
-        let clamped = speed > s.v_max;
-        if clamped {
-            linear = linear.map(|v| v * s.v_max / speed);
-        }
         let st = &mut self.stats;
         st.solves += 1;
         st.timeouts +=

@@ -30,9 +30,13 @@ const HESSIAN_REGULARISATION: f64 = 1e-8;
 /// Relative decrease of the quadratic model below which SQP stops.
 pub const MODEL_DECREASE_TOL: f64 = 1e-8;
 
-/// Price of one m/s of output-speed violation in the subproblem (far above the multipliers of
-/// feasible problems, so it is an exact penalty there).
-pub const ELASTIC_PENALTY: f64 = 1e3;
+/// Price of one m/s of output-speed violation in the subproblem: an exact penalty while it
+/// exceeds the output cone's multiplier, ‖∂J/∂v_e,1‖ — at most ≈ 1 here (2w_v·Δv plus the
+/// position terms 2w_p·T·Σ‖Δp‖ over the horizon, for errors of centimetres), so 10 leaves a
+/// margin of ten. Not higher: clarabel's initial point puts σ near −q_σ/2, and every factor of
+/// ten costs about one more interior-point iteration (`aorta bench mpc` at ph 10: 10 iterations
+/// per subproblem with 1000, 7 with 10).
+pub const ELASTIC_PENALTY: f64 = 10.0;
 
 /// One subproblem's answer.
 struct QpStep {
