@@ -167,3 +167,23 @@ fn one_solver_serves_every_horizon_in_turn() {
         assert!((s.cost - a.cost).abs() <= 0.005 * s.cost.max(a.cost) + 1e-7);
     }
 }
+
+#[test]
+fn a_warm_started_resolve_is_certified_after_one_subproblem() {
+    use crate::problem::Weights;
+    use crate::scenario::VirtualObstacle;
+    // Two consecutive layer-2 problems of the thesis scenario, 15 ms apart, the sphere near.
+    let scenario = VirtualObstacle::default();
+    let at = |t: f64| scenario.problem(t, scenario.desired_position(t), 10, 0.015, 0.25, Weights::default());
+    let mut sqp = Sqp::new(SolverSettings::default());
+    let first = sqp.solve(&at(2.0), None, &NoClock);
+    let shifted: Vec<f64> = first.u[6..].iter().chain(&first.u[54..]).copied().collect();
+    let next = at(2.015);
+    let warm = sqp.solve(&next, Some(&shifted), &NoClock);
+    let cold = Sqp::new(SolverSettings::default()).solve(&next, None, &NoClock);
+    assert!(warm.converged() && cold.converged());
+    assert_eq!(warm.iterations, 1, "one subproblem, then the KKT check at the new point");
+    assert!(warm.kkt.stationarity <= SolverSettings::default().stationarity_tol, "{:?}", warm.kkt);
+    assert!((warm.cost - cold.cost).abs() <= 1e-6 * (1.0 + cold.cost), "{} vs {}", warm.cost, cold.cost);
+    no_better_feasible_neighbour(&next, &warm, 11).unwrap();
+}

@@ -9,7 +9,10 @@
 //! `‖v_e,j + C_jδx_j + D_jδu_j‖ ≤ v_max + σ` (the constrained steps), σ ≥ 0.
 //! The input cones are exact and so is the first output cone (v_e,1 is affine in u_0, DESIGN §8),
 //! so with the default constraint set every full step is feasible; an ℓ1 merit function with
-//! backtracking handles the rest. The output cones are elastic (σ at a price of
+//! backtracking handles the rest. After a full step the last subproblem's multipliers also
+//! certify the new point: its linearised cones are the new point's own (affine in u), so the
+//! KKT residual there, by one adjoint sweep, ends the solve without confirming it by another
+//! subproblem (warm-started solves along a trajectory then take one subproblem each). The output cones are elastic (σ at a price of
 //! [`ELASTIC_PENALTY`] per m/s): when an obstacle pushes faster than v_max no input meets the
 //! limit, and the subproblem then finds the least violation instead of failing. The clarabel
 //! workspace is built once per problem size and its data overwritten in place for every
@@ -373,10 +376,26 @@ impl Sqp {
         let mut kkt = KktResiduals::default();
         let mut last_qp_s = 0.0f64;
         let mut penalty = 10.0f64;
+        // The last subproblem's multipliers, kept after a full step (α = 1): its linearised
+        // cones are then the new point's own (affine in u), so they certify the new point.
+        let mut full_step_z: Option<Vec<f64>> = None;
         for _ in 0..s.max_iterations {
             let cost = self.pred.linearise(problem, &u);
             let violation = self.pred.max_violation(problem, &u);
             best.offer(&u, cost, violation, tol);
+            if let (Some(z), Some(sub)) = (full_step_z.take(), self.sub.as_ref())
+                && violation <= tol
+                && problem.output_steps() == 1
+            {
+                // KKT at the new point with those multipliers: converged without another
+                // subproblem when stationary to tolerance.
+                let at_new = stationarity(&self.pred, sub, &z, &mut self.g, &mut self.grad);
+                if at_new.stationarity <= s.stationarity_tol {
+                    kkt = at_new;
+                    status = SolveStatus::Converged;
+                    break;
+                }
+            }
             if let Some(limit) = s.timeout_s {
                 // Hard limit: do not start a subproblem that would not finish in time.
                 if clock.elapsed_s() + last_qp_s > limit {
@@ -439,6 +458,9 @@ impl Sqp {
                 break;
             }
             std::mem::swap(&mut u, &mut self.trial);
+            if alpha == 1.0 {
+                full_step_z = Some(z);
+            }
         }
         let end_u = if matches!(status, SolveStatus::Converged | SolveStatus::Infeasible) {
             let c = self.pred.rollout(problem, &u);
