@@ -19,7 +19,7 @@ pub struct ExamOptions {
     /// Sweep cranio-caudally after measuring and report the largest diameter.
     #[arg(long)]
     sweep: bool,
-    /// Put the MPC (layer 2, following the planner's targets) between the planner and the robot.
+    /// Put the MPC (both layers, as the `aorta mpc` service runs them) between the planner and the robot.
     #[arg(long)]
     with_mpc: bool,
     /// Exam settings (TOML, the planner's `[service.exam]` table); defaults when absent.

@@ -179,6 +179,10 @@ pub struct ExperimentArgs {
     /// Output directory (metrics.json, trace.csv).
     #[arg(long)]
     out: PathBuf,
+    /// Make layer 1's answers available no sooner than this after its inputs, s: the thesis'
+    /// ALM solve times (0.228 at ph 10, 0.446 at ph 50) with our solvers.
+    #[arg(long, default_value_t = 0.0)]
+    l1_latency_s: f64,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -212,7 +216,16 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
         ExperimentMode::Dual => Mode::Dual,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let settings = ExperimentSettings { mode, ph1: args.ph1, ph2: args.ph2, ..ExperimentSettings::default() };
+    if !(args.l1_latency_s.is_finite() && (0.0..=5.0).contains(&args.l1_latency_s)) {
+        anyhow::bail!("--l1-latency-s {}: must be within [0, 5] s", args.l1_latency_s);
+    }
+    let settings = ExperimentSettings {
+        mode,
+        ph1: args.ph1,
+        ph2: args.ph2,
+        l1_latency_s: args.l1_latency_s,
+        ..ExperimentSettings::default()
+    };
     let mut state = args.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
     let mut offset = || {
         state ^= state << 13;

@@ -53,6 +53,10 @@ pub struct ExperimentSettings {
     pub w_max: f64,
     /// Cost weights.
     pub weights: Weights,
+    /// Layer 1's answers become available no sooner than this after its inputs, s (0: after
+    /// its measured solve time). The thesis' measured ALM times (Table 6: 0.228 s at ph 10,
+    /// 0.446 s at ph 50) reproduce its conditions with our solvers.
+    pub l1_latency_s: f64,
 }
 
 impl Default for ExperimentSettings {
@@ -68,6 +72,7 @@ impl Default for ExperimentSettings {
             v_max: 0.25,
             w_max: crate::problem::DEFAULT_W_MAX,
             weights: Weights::default(),
+            l1_latency_s: 0.0,
         }
     }
 }
@@ -263,7 +268,7 @@ pub fn run(
                 let sol = mbal.solve(&problem, warm.as_deref(), &since);
                 let took = since().min(s.l1_timeout_s);
                 dt1.push(took);
-                l1_pending = Some((sol, t, t + took));
+                l1_pending = Some((sol, t, t + took.max(s.l1_latency_s)));
             }
         }
         if tick % control_ticks == 0 {

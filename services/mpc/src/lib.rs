@@ -6,9 +6,8 @@
 //! * [`problem`] — prediction, cost J(u), constraints, exact Jacobians by forward-mode AD ([`dual`]).
 //! * [`alm`] — layer 1, MBAL with Newton; [`sqp`] — layer 2, SQP with clarabel cones.
 //! * [`ssm`] — v_max from the protective separation distance.
-//! * [`controller`] — the dual-layer controller the `aorta mpc` service runs on live inputs.
-//! * [`follow`] — layer 2 following a pose target among human capsules (the step between the
-//!   planner's targets and the robot's twist; `aorta simulate-exam --with-mpc` runs it).
+//! * [`controller`] — the dual-layer controller on live inputs: the `aorta mpc` service and
+//!   `aorta simulate-exam --with-mpc` run it.
 //!
 //! Decisions DESIGN §8 leaves open, written down here:
 //! * The speed constraints are second-order cones in SQP (exact) and `1 − ‖x‖²/v_max² ≥ 0` in
@@ -30,7 +29,6 @@ mod checks;
 pub mod controller;
 pub mod dual;
 pub mod experiment;
-pub mod follow;
 pub mod geometry;
 pub mod modulation;
 pub mod monitor;

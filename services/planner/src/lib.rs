@@ -6,6 +6,7 @@
 //! * [`exam`] — the exam as a pure state machine: robot samples and aorta measurements in, with
 //!   their time stamps; impedance targets, phase transitions and the result out.
 //! * [`classify`] — screening classes and surveillance recommendations, one table.
+//! * [`reference`] — the straight-line reference to each target for the MPC.
 //! * [`simulate`] — the whole exam in-process in simulated time (`aorta simulate-exam`).
 //! * [`service`] — the `aorta planner` process.
 //!
@@ -27,6 +28,7 @@
 
 pub mod classify;
 pub mod exam;
+pub mod reference;
 pub mod service;
 pub mod settings;
 pub mod simulate;

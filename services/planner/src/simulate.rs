@@ -35,7 +35,7 @@ pub struct SimulationSettings {
     pub scanner: ScannerSettings,
     /// Upper bound of simulated time, s (beyond the exam's own limit: the retract included).
     pub max_sim_s: f64,
-    /// Put layer 2 of the MPC between the planner and the robot ([`aorta_mpc::follow`]): the
+    /// Put the MPC between the planner and the robot ([`aorta_mpc::controller`], both layers): the
     /// planner's targets become references, the MPC's twists move the impedance equilibrium.
     pub with_mpc: bool,
 }
@@ -238,32 +238,73 @@ pub fn simulate_exam(
     let mut tick = 0u64;
     let mut t = t0;
     let mut finished_at = None;
-    let mut follower =
-        settings.with_mpc.then(|| aorta_mpc::follow::Follower::new(aorta_mpc::follow::FollowSettings::default()));
-    let mpc_every = (aorta_mpc::follow::FollowSettings::default().t_s / dt).round() as u64;
+    // `--with-mpc`: the planner's reference every 0.1 s, both MPC layers every T₂ (layer 1 on each
+    // new set of inputs, as the service's thread does), the twist to the robot — the code the
+    // `aorta mpc` service runs, without a clock (deterministic; solve times are `aorta bench
+    // mpc`'s). Nobody in the cell: the speed limit is the cap.
+    let control = aorta_mpc::controller::ControlSettings::default();
+    let mut mpc = settings
+        .with_mpc
+        .then(|| (aorta_mpc::controller::Layer1::new(control), aorta_mpc::controller::Layer2::new(control)));
+    let mpc_every = (control.t2_s / dt).round() as u64;
+    let reference_every = (0.1 / dt).round() as u64;
+    let mut reference = None;
+    let mut commanded_cap_n = None;
+    let mut mpc_stats = MpcSummary { solves: 0, clamps: 0, max_speed_m_s: 0.0 };
     let mut twist_seq = 0u64;
     while t - t0 < settings.max_sim_s {
         let target = *exam.target();
-        if let Some(f) = follower.as_mut() {
-            // Every T₂: the MPC moves the equilibrium towards the target with a twist. It runs
-            // to convergence (no clock) so that the run stays deterministic; its solve times are
-            // what `aorta bench mpc` measures.
-            if tick.is_multiple_of(mpc_every) {
-                let eq = driver.controller().equilibrium();
+        if let Some((layer1, layer2)) = mpc.as_mut() {
+            let eq = driver.controller().equilibrium();
+            if commanded_cap_n != Some(target.force_cap_n) {
+                // The force cap changes at the current equilibrium: the pose does not jump.
+                commanded_cap_n = Some(target.force_cap_n);
+                let cmd = Command::Impedance {
+                    pose: eq,
+                    impedance: Impedance::default(),
+                    force_cap_n: target.force_cap_n,
+                    stamp_s: t,
+                    seq: target.seq,
+                };
+                if let Err(e) = driver.command(cmd, t) {
+                    exam.abort(t, &format!("robot refused the force cap: {e}"));
+                }
+            }
+            if tick.is_multiple_of(reference_every) {
+                let msg = crate::reference::reference_to(&eq, &target.pose, (t * 1e9) as u64, tick);
+                reference = Some(aorta_mpc::service::timed_reference(&msg));
+            }
+            if tick.is_multiple_of(mpc_every)
+                && let Some(r) = reference.clone()
+            {
+                let tcp = driver.output().arm.pose;
                 let (p, q) = (eq.translation.vector, eq.rotation);
-                let (pg, qg) = (target.pose.translation.vector, target.pose.rotation);
-                let step = f.step(
-                    [p.x, p.y, p.z],
-                    [q.w, q.i, q.j, q.k],
-                    [pg.x, pg.y, pg.z],
-                    [qg.w, qg.i, qg.j, qg.k],
-                    &[],
-                    &aorta_mpc::solver::NoClock,
-                );
+                let (pt, qt) = (tcp.translation.vector, tcp.rotation);
+                let (p, q) = ([p.x, p.y, p.z], [q.w, q.i, q.j, q.k]);
+                let inputs = aorta_mpc::controller::ControlInputs {
+                    now_s: t,
+                    p,
+                    q,
+                    robot_capsule: aorta_mpc::controller::capsule_at_tcp(
+                        &aorta_mpc::service::Settings::default().robot_capsule,
+                        p,
+                        q,
+                        [pt.x, pt.y, pt.z],
+                        [qt.w, qt.i, qt.j, qt.k],
+                    ),
+                    obstacle: None,
+                    v_max: aorta_mpc::ssm::SeparationSettings::default().v_cap_mps,
+                    reference: r,
+                };
+                let plan = layer1.plan(&inputs, &aorta_mpc::solver::NoClock);
+                let c = layer2.command(&inputs, Some(&plan), &aorta_mpc::solver::NoClock);
+                mpc_stats.solves += 1;
+                mpc_stats.clamps = layer2.clamps;
+                mpc_stats.max_speed_m_s = mpc_stats.max_speed_m_s.max(Vector3::from(c.linear).norm());
                 twist_seq += 1;
                 let cmd = Command::Twist {
-                    linear: Vector3::from(step.linear),
-                    angular: Vector3::from(step.angular),
+                    linear: Vector3::from(c.linear),
+                    angular: Vector3::from(c.angular),
                     stamp_s: t,
                     seq: twist_seq,
                 };
@@ -397,10 +438,7 @@ pub fn simulate_exam(
         },
         seed: settings.seed,
         observations: result.observations.clone(),
-        mpc: follower.as_ref().map(|f| {
-            let st = f.stats();
-            MpcSummary { solves: st.solves, clamps: st.clamps, max_speed_m_s: st.max_speed_m_s }
-        }),
+        mpc: settings.with_mpc.then_some(mpc_stats),
     };
     Ok(SimulatedExam { report, result, best_frame })
 }
