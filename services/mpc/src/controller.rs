@@ -4,7 +4,8 @@
 //! integrated from it from the current pose — and its first input, modulated with the current
 //! state (eq. 18), is the twist command, clamped to the speed-and-separation limit v_max as a
 //! counted last resort. Pure: inputs and a clock in, commands out; the service runs layer 1 on
-//! its own thread, as fast as it solves, and layer 2 every T₂.
+//! its own thread, as fast as it solves but once per new set of inputs (every T₂; the same
+//! inputs would give the same plan), and layer 2 every T₂.
 //!
 //! Decisions DESIGN §8 leaves open for the live controller:
 //! * The pose the twist moves is the robot's impedance **equilibrium** (`RobotState.

@@ -3,8 +3,10 @@
 //! * `exam/command` (queryable): start / abort / resume, answered with the exam id or a clear
 //!   refusal (an exam is already running, the e-stop is latched, no robot state, bad pseudonym).
 //! * Inputs: `robot/state`, `perception/aorta`, `us/frame` (the best frame for the record),
-//!   `estop`. A robot or perception outage pauses the exam; it resumes when they are back, and
-//!   is aborted (probe retracted) if they stay away longer than `pause_timeout_s`.
+//!   `estop`. A robot or perception outage pauses the exam — and so does a robot holding on its
+//!   twist watchdog while the MPC moves the probe (the MPC's twists stopped); it resumes when
+//!   they are back, and is aborted (probe retracted) if they stay away longer than
+//!   `pause_timeout_s`. Any other robot hold aborts the exam, naming the fault.
 //! * Outputs with `motion = "mpc"` (the default, DESIGN §2): `planner/reference` (10 Hz), a
 //!   straight line at ≤ 2 cm/s from the robot's impedance equilibrium to the exam's target, which
 //!   the MPC turns into twists — kept up after the exam until the probe has retracted; and
@@ -186,6 +188,8 @@ pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finish
 enum Outage {
     Robot,
     Perception,
+    /// The robot holds on its twist watchdog: the MPC's twists stopped (`motion = "mpc"`).
+    Twists,
 }
 
 /// One running exam and what the service tracks around it.
@@ -349,7 +353,18 @@ impl Planner {
         {
             r.last_robot_seq = h.seq;
             if state.mode == v1::RobotMode::Hold as i32 && !r.exam.phase().finished() {
-                r.exam.abort(now, "the robot holds after a fault");
+                let codes: Vec<&str> = state.faults.iter().map(|f| f.code.as_str()).collect();
+                // A watchdog hold clears with the next twist: with the MPC moving the probe it is
+                // an outage of the MPC (paused, resumed when its twists are back), not a fault.
+                let watchdog_only = !codes.is_empty() && codes.iter().all(|c| *c == "watchdog");
+                if s.motion == Motion::Mpc && watchdog_only {
+                    if !r.exam.paused() {
+                        r.exam.pause(now, "the robot holds: no fresh twist (is the mpc service running?)");
+                        r.paused_since = Some((now, Outage::Twists));
+                    }
+                } else {
+                    r.exam.abort(now, &format!("the robot holds after a fault ({})", codes.join(", ")));
+                }
             }
             let f = state.contact_wrench.as_ref().and_then(|w| w.force.as_ref());
             let force = f.map_or(0.0, |f| (f.x * f.x + f.y * f.y + f.z * f.z).sqrt());
@@ -406,7 +421,13 @@ impl Planner {
         }
         if let Some((since, outage)) = r.paused_since {
             let perception_back = now - r.last_measurement_s < s.perception_timeout_s;
-            if robot.is_some() && (outage == Outage::Robot || perception_back) {
+            let twists_back = robot.as_ref().is_some_and(|x| x.mode != v1::RobotMode::Hold as i32);
+            let back = match outage {
+                Outage::Robot => true,
+                Outage::Perception => perception_back,
+                Outage::Twists => twists_back,
+            };
+            if robot.is_some() && back {
                 r.exam.resume(now);
                 r.paused_since = None;
                 r.frames_wanted_since = None;
@@ -763,6 +784,28 @@ mod tests {
             "{events:?}"
         );
 
+        // A watchdog hold (the MPC's twists stopped) pauses the exam until twists are back;
+        // any other hold aborts it, naming the fault.
+        r.planner.running = None;
+        let t = now_s();
+        r.robot.send_replace(Some(state(t, 10, v1::RobotMode::Twist)));
+        assert!(r.planner.command(&start_cmd("P4"), t).accepted);
+        r.planner.step(t, Vec::new());
+        let hold = |seq, code: &str| {
+            let mut m = state(t, seq, v1::RobotMode::Hold);
+            m.faults = vec![v1::RobotFault { code: code.into(), message: String::new() }];
+            m
+        };
+        r.robot.send_replace(Some(hold(11, "watchdog")));
+        let events = r.planner.step(t + 0.01, Vec::new());
+        assert!(r.planner.running.as_ref().unwrap().exam.paused(), "{events:?}");
+        r.robot.send_replace(Some(state(t + 0.02, 12, v1::RobotMode::Twist)));
+        let events = r.planner.step(t + 0.02, Vec::new());
+        assert!(events.iter().any(|e| e.message == "resumed"), "{events:?}");
+        r.robot.send_replace(Some(hold(13, "force_cap")));
+        let events = r.planner.step(t + 0.03, Vec::new());
+        assert!(events.iter().any(|e| e.phase == Phase::Aborted && e.message.contains("force_cap")), "{events:?}");
+
         // An e-stop during an exam aborts it.
         r.planner.running = None;
         r.robot.send_replace(Some(state(now_s(), 3, v1::RobotMode::Impedance)));
@@ -772,7 +815,7 @@ mod tests {
         let events = r.planner.step(t, Vec::new());
         assert!(events.iter().any(|e| e.phase == Phase::Aborted && e.message.contains("e-stop")), "{events:?}");
         // Every exam is in the store from its start.
-        assert_eq!(r.planner.store.list().unwrap().len(), 2);
+        assert_eq!(r.planner.store.list().unwrap().len(), 3);
     }
 
     #[test]
