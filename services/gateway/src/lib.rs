@@ -1,10 +1,16 @@
-//! Gateway: the web dashboard's server (static UI, login, REST commands, WebSocket live streams).
+//! Gateway: the web dashboard's server (DESIGN §2, §9).
 //!
-//! **Status: skeleton.** This crate's capability lands with issue #8. Until then the
-//! service only joins the zenoh network and declares its liveliness token, so `aorta up` and
-//! `aorta status` can show the whole system; it does not do the web dashboard.
+//! * [`users`] — accounts (argon2id hashes) and the audit log in SQLite.
+//! * [`auth`] — sessions with CSRF tokens, login rate limiting.
+//! * [`api`] — the REST API (axum) over a [`api::Backend`], with its OpenAPI document.
+//!
+//! The service that serves the dashboard's assets and WebSocket streams over zenoh is still the
+//! skeleton of issue #8; the library parts above are in place and tested.
 
+pub mod api;
+pub mod auth;
 pub mod service;
+pub mod users;
 
 /// What this crate does today, shown by `aorta up`.
 pub const STATUS: &str = "skeleton (issue #8)";

@@ -1,0 +1,767 @@
+//! The REST API (DESIGN §9; OpenAPI document at `/api/openapi.json`): login and sessions, exam
+//! commands, the e-stop, exam history and reports, recordings and health. The system behind it
+//! is a [`Backend`] (the service's is zenoh: `exam/command` queries, `estop` puts, reports and
+//! liveliness it has seen); time comes from the [`Clock`] in the state.
+//!
+//! Rules every handler follows: errors are JSON `{"error": "…"}` with a 4xx status naming what
+//! is wrong — bad input never gives a 500; state-changing requests need a live session cookie
+//! and the session's CSRF token in `X-CSRF-Token`; starting and aborting exams and resetting
+//! the e-stop need the `operator` role, engaging the e-stop any logged-in user; every command is
+//! written to the audit log with the user, the time and its outcome.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex, PoisonError};
+
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Extension, Json, Router};
+use serde_json::{Value, json};
+
+use crate::auth::{AuthSettings, LoginLimiter, Session, Sessions};
+use crate::users::{AuditEntry, Role, UserStore};
+
+/// The session cookie's name.
+pub const SESSION_COOKIE: &str = "aorta_session";
+/// The header state-changing requests carry the CSRF token in.
+pub const CSRF_HEADER: &str = "x-csrf-token";
+/// Largest JSON body accepted, bytes.
+pub const MAX_BODY_BYTES: usize = 16 * 1024;
+
+/// A boxed future (object-safe async in [`Backend`]).
+pub type BoxFuture<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
+
+/// What the system answered to a command.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct CommandOutcome {
+    /// Accepted.
+    pub accepted: bool,
+    /// The exam concerned.
+    pub exam_id: String,
+    /// The planner's message (why, when refused).
+    pub message: String,
+}
+
+/// The system behind the API.
+pub trait Backend: Send + Sync + 'static {
+    /// Starts an exam for `pseudonym` (optionally with the sweep) on behalf of `user`.
+    fn start_exam(&self, pseudonym: String, sweep: bool, user: String)
+    -> BoxFuture<'_, Result<CommandOutcome, String>>;
+    /// Aborts exam `exam_id` on behalf of `user`.
+    fn abort_exam(&self, exam_id: String, user: String) -> BoxFuture<'_, Result<CommandOutcome, String>>;
+    /// Engages (`true`) or asks to reset (`false`) the e-stop on behalf of `user`.
+    fn estop(&self, engaged: bool, user: String) -> BoxFuture<'_, Result<(), String>>;
+    /// Exams seen, newest first (JSON objects with at least `exam_id`).
+    fn exams(&self) -> Vec<Value>;
+    /// One exam's report.
+    fn exam(&self, exam_id: &str) -> Option<Value>;
+    /// The MCAP file of an exam, when this host has it.
+    fn recording(&self, exam_id: &str) -> Option<PathBuf>;
+    /// Service health (liveliness of each service).
+    fn health(&self) -> Value;
+}
+
+/// Seconds since the epoch, as the state's owner measures them.
+pub type Clock = Arc<dyn Fn() -> f64 + Send + Sync>;
+
+/// Everything the handlers share.
+pub struct Gateway {
+    users: Mutex<UserStore>,
+    sessions: Mutex<Sessions>,
+    limiter: Mutex<LoginLimiter>,
+    backend: Arc<dyn Backend>,
+    clock: Clock,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+impl Gateway {
+    /// The state for [`router`].
+    pub fn new(users: UserStore, auth: AuthSettings, backend: Arc<dyn Backend>, clock: Clock) -> Arc<Gateway> {
+        Arc::new(Gateway {
+            users: Mutex::new(users),
+            sessions: Mutex::new(Sessions::new(auth)),
+            limiter: Mutex::new(LoginLimiter::new(auth)),
+            backend,
+            clock,
+        })
+    }
+
+    fn now_s(&self) -> f64 {
+        (self.clock)()
+    }
+
+    fn audit(&self, user: &str, action: &str, detail: &str, outcome: &str) {
+        let e = AuditEntry {
+            t_ns: (self.now_s() * 1e9) as i64,
+            user: user.into(),
+            action: action.into(),
+            detail: detail.into(),
+            outcome: outcome.into(),
+        };
+        if let Err(err) = lock(&self.users).audit(&e) {
+            tracing::error!("audit log: {err}");
+        }
+    }
+
+    /// The latest audit rows, newest first.
+    pub fn audit_log(&self, limit: usize) -> Vec<AuditEntry> {
+        lock(&self.users).audit_log(limit).unwrap_or_default()
+    }
+}
+
+/// An API error: a status and a message.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    message: String,
+    retry_after_s: Option<f64>,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, message: impl Into<String>) -> Self {
+        Self { status, message: message.into(), retry_after_s: None }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let mut body = json!({ "error": self.message });
+        let mut r = match self.retry_after_s {
+            Some(s) => {
+                body["retry_after_s"] = json!(s.ceil());
+                (self.status, Json(body)).into_response()
+            }
+            None => (self.status, Json(body)).into_response(),
+        };
+        if let Some(s) = self.retry_after_s
+            && let Ok(v) = HeaderValue::from_str(&format!("{}", s.ceil() as u64))
+        {
+            r.headers_mut().insert(header::RETRY_AFTER, v);
+        }
+        r
+    }
+}
+
+type ApiResult = Result<Response, ApiError>;
+
+fn cookie_token(headers: &HeaderMap) -> Option<String> {
+    headers.get_all(header::COOKIE).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(';')).find_map(|kv| {
+        let (k, v) = kv.trim().split_once('=')?;
+        (k == SESSION_COOKIE).then(|| v.to_owned())
+    })
+}
+
+/// The caller's live session, or 401.
+fn session(g: &Gateway, headers: &HeaderMap) -> Result<(String, Session), ApiError> {
+    let token = cookie_token(headers).ok_or_else(|| ApiError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
+    let s = lock(&g.sessions)
+        .touch(&token, g.now_s())
+        .ok_or_else(|| ApiError::new(StatusCode::UNAUTHORIZED, "session expired or unknown: log in again"))?;
+    Ok((token, s))
+}
+
+/// A live session whose CSRF token the request echoes, or 401/403.
+fn changing(g: &Gateway, headers: &HeaderMap) -> Result<(String, Session), ApiError> {
+    let (token, s) = session(g, headers)?;
+    let sent = headers.get(CSRF_HEADER).and_then(|v| v.to_str().ok());
+    if sent != Some(s.csrf.as_str()) {
+        return Err(ApiError::new(StatusCode::FORBIDDEN, "missing or wrong CSRF token (header X-CSRF-Token)"));
+    }
+    Ok((token, s))
+}
+
+fn operator(s: &Session, what: &str) -> Result<(), ApiError> {
+    if s.role == Role::Operator {
+        Ok(())
+    } else {
+        Err(ApiError::new(StatusCode::FORBIDDEN, format!("{what} needs the operator role; {} is a viewer", s.user)))
+    }
+}
+
+/// The JSON body as `T`: a body over [`MAX_BODY_BYTES`] or not `T` is a 4xx naming why.
+fn parse<T: serde::de::DeserializeOwned>(body: Result<Bytes, BytesRejection>) -> Result<T, ApiError> {
+    let body = body.map_err(|e| ApiError::new(e.status(), format!("request body: {}", e.body_text())))?;
+    let mut de = serde_json::Deserializer::from_slice(&body);
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let at = e.path().to_string();
+        let field = if at == "." { String::new() } else { format!(" at {at}") };
+        ApiError::new(StatusCode::BAD_REQUEST, format!("invalid JSON body{field}: {}", e.inner()))
+    })
+}
+
+/// A patient pseudonym as the planner accepts it: 1–64 of `A–Z a–z 0–9 - _`, never a name.
+fn check_pseudonym(p: &str) -> Result<(), ApiError> {
+    let ok = (1..=64).contains(&p.len()) && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            format!("patient_pseudonym {p:?}: 1–64 letters, digits, '-' or '_' (a pseudonym, not a name)"),
+        ))
+    }
+}
+
+fn check_exam_id(id: &str) -> Result<(), ApiError> {
+    let ok = (1..=64).contains(&id.len()) && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-');
+    if ok { Ok(()) } else { Err(ApiError::new(StatusCode::BAD_REQUEST, format!("exam id {id:?} is malformed"))) }
+}
+
+fn session_json(s: &Session) -> Value {
+    json!({ "user": s.user, "role": s.role, "csrf": s.csrf })
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LoginBody {
+    username: String,
+    password: String,
+}
+
+async fn login(
+    State(g): State<Arc<Gateway>>,
+    peer: Option<Extension<ConnectInfo<SocketAddr>>>,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let b: LoginBody = parse(body)?;
+    let now = g.now_s();
+    let address = peer.map_or_else(|| "unknown".to_owned(), |Extension(ConnectInfo(a))| a.ip().to_string());
+    let keys = [format!("user:{}", b.username), format!("addr:{address}")];
+    {
+        let mut limiter = lock(&g.limiter);
+        if let Some(wait) = keys.iter().find_map(|k| limiter.retry_after_s(k, now)) {
+            drop(limiter);
+            g.audit(&b.username, "login", &address, "refused: rate limited");
+            return Err(ApiError {
+                status: StatusCode::TOO_MANY_REQUESTS,
+                message: format!("too many failed logins: try again in {} s", wait.ceil()),
+                retry_after_s: Some(wait),
+            });
+        }
+    }
+    let verified = lock(&g.users).verify(&b.username, &b.password);
+    let user = match verified {
+        Ok(Some(u)) => u,
+        Ok(None) => {
+            let mut limiter = lock(&g.limiter);
+            for k in &keys {
+                limiter.failed(k, now);
+            }
+            drop(limiter);
+            g.audit(&b.username, "login", &address, "refused: wrong user name or password");
+            return Err(ApiError::new(StatusCode::UNAUTHORIZED, "wrong user name or password"));
+        }
+        Err(e) => {
+            tracing::error!("login: {e}");
+            return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "the user database is unavailable"));
+        }
+    };
+    lock(&g.limiter).succeeded(&keys[0]);
+    let (token, s) = lock(&g.sessions).create(&user.name, user.role, now);
+    g.audit(&user.name, "login", &address, "ok");
+    let cookie = format!("{SESSION_COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/");
+    let mut r = Json(session_json(&s)).into_response();
+    if let Ok(v) = HeaderValue::from_str(&cookie) {
+        r.headers_mut().insert(header::SET_COOKIE, v);
+    }
+    Ok(r)
+}
+
+async fn logout(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    let (token, s) = changing(&g, &headers)?;
+    lock(&g.sessions).remove(&token);
+    g.audit(&s.user, "logout", "", "ok");
+    let mut r = Json(json!({ "logged_out": true })).into_response();
+    let expire = format!("{SESSION_COOKIE}=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0");
+    if let Ok(v) = HeaderValue::from_str(&expire) {
+        r.headers_mut().insert(header::SET_COOKIE, v);
+    }
+    Ok(r)
+}
+
+async fn whoami(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    let (_, s) = session(&g, &headers)?;
+    Ok(Json(session_json(&s)).into_response())
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StartBody {
+    patient_pseudonym: String,
+    #[serde(default)]
+    sweep: bool,
+}
+
+fn outcome_response(r: Result<CommandOutcome, String>) -> ApiResult {
+    match r {
+        Ok(o) if o.accepted => {
+            Ok((StatusCode::ACCEPTED, Json(json!({ "exam_id": o.exam_id, "message": o.message }))).into_response())
+        }
+        Ok(o) => Err(ApiError::new(StatusCode::CONFLICT, o.message)),
+        Err(e) => Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, format!("the planner did not answer: {e}"))),
+    }
+}
+
+fn outcome_text(r: &Result<CommandOutcome, String>) -> String {
+    match r {
+        Ok(o) if o.accepted => "ok".into(),
+        Ok(o) => format!("refused: {}", o.message),
+        Err(e) => format!("failed: {e}"),
+    }
+}
+
+async fn start_exam(
+    State(g): State<Arc<Gateway>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let (_, s) = changing(&g, &headers)?;
+    operator(&s, "starting an exam")?;
+    let b: StartBody = parse(body)?;
+    check_pseudonym(&b.patient_pseudonym)?;
+    let r = g.backend.start_exam(b.patient_pseudonym.clone(), b.sweep, s.user.clone()).await;
+    g.audit(&s.user, "exam.start", &b.patient_pseudonym, &outcome_text(&r));
+    outcome_response(r)
+}
+
+async fn abort_exam(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
+    let (_, s) = changing(&g, &headers)?;
+    operator(&s, "aborting an exam")?;
+    check_exam_id(&id)?;
+    let r = g.backend.abort_exam(id.clone(), s.user.clone()).await;
+    g.audit(&s.user, "exam.abort", &id, &outcome_text(&r));
+    outcome_response(r)
+}
+
+async fn estop_engage(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    // Every logged-in user, always: no role check.
+    let (_, s) = changing(&g, &headers)?;
+    let r = g.backend.estop(true, s.user.clone()).await;
+    g.audit(&s.user, "estop.engage", "", r.as_ref().map_or_else(|e| format!("failed: {e}"), |()| "ok".into()).as_str());
+    r.map(|()| Json(json!({ "estop": "engaged" })).into_response())
+        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, format!("e-stop not sent: {e}")))
+}
+
+async fn estop_reset(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    let (_, s) = changing(&g, &headers)?;
+    operator(&s, "resetting the e-stop")?;
+    let r = g.backend.estop(false, s.user.clone()).await;
+    g.audit(&s.user, "estop.reset", "", r.as_ref().map_or_else(|e| format!("failed: {e}"), |()| "ok".into()).as_str());
+    r.map(|()| Json(json!({ "estop": "reset requested" })).into_response())
+        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, format!("reset not sent: {e}")))
+}
+
+async fn list_exams(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    session(&g, &headers)?;
+    Ok(Json(json!({ "exams": g.backend.exams() })).into_response())
+}
+
+async fn get_exam(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
+    session(&g, &headers)?;
+    check_exam_id(&id)?;
+    g.backend
+        .exam(&id)
+        .map(|r| Json(r).into_response())
+        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no exam {id}")))
+}
+
+async fn recording(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
+    session(&g, &headers)?;
+    check_exam_id(&id)?;
+    let path = g
+        .backend
+        .recording(&id)
+        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no recording of {id}")))?;
+    let bytes = tokio::fs::read(&path)
+        .await
+        .map_err(|e| ApiError::new(StatusCode::NOT_FOUND, format!("recording of {id} unreadable: {e}")))?;
+    let disposition = format!("attachment; filename=\"{id}.mcap\"");
+    let mut r = (StatusCode::OK, bytes).into_response();
+    let h = r.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
+    if let Ok(v) = HeaderValue::from_str(&disposition) {
+        h.insert(header::CONTENT_DISPOSITION, v);
+    }
+    Ok(r)
+}
+
+async fn health(State(g): State<Arc<Gateway>>) -> Response {
+    Json(g.backend.health()).into_response()
+}
+
+async fn openapi() -> Response {
+    Json(openapi_document()).into_response()
+}
+
+async fn not_found() -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, "no such API route (see /api/openapi.json)")
+}
+
+async fn method_not_allowed() -> ApiError {
+    ApiError::new(StatusCode::METHOD_NOT_ALLOWED, "method not allowed on this route (see /api/openapi.json)")
+}
+
+/// The API's routes (method, path), as the OpenAPI document lists them.
+pub const ROUTES: [(&str, &str); 13] = [
+    ("post", "/api/login"),
+    ("post", "/api/logout"),
+    ("get", "/api/session"),
+    ("post", "/api/exams"),
+    ("get", "/api/exams"),
+    ("get", "/api/exams/{id}"),
+    ("post", "/api/exams/{id}/abort"),
+    ("get", "/api/exams/{id}/recording.mcap"),
+    ("post", "/api/estop"),
+    ("post", "/api/estop/reset"),
+    ("get", "/api/health"),
+    ("get", "/api/openapi.json"),
+    ("get", "/api/audit"),
+];
+
+async fn audit(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    let (_, s) = session(&g, &headers)?;
+    operator(&s, "reading the audit log")?;
+    Ok(Json(json!({ "audit": g.audit_log(200) })).into_response())
+}
+
+/// The API router over `gateway`.
+pub fn router(gateway: Arc<Gateway>) -> Router {
+    Router::new()
+        .route("/api/login", post(login))
+        .route("/api/logout", post(logout))
+        .route("/api/session", get(whoami))
+        .route("/api/exams", post(start_exam).get(list_exams))
+        .route("/api/exams/{id}", get(get_exam))
+        .route("/api/exams/{id}/abort", post(abort_exam))
+        .route("/api/exams/{id}/recording.mcap", get(recording))
+        .route("/api/estop", post(estop_engage))
+        .route("/api/estop/reset", post(estop_reset))
+        .route("/api/health", get(health))
+        .route("/api/openapi.json", get(openapi))
+        .route("/api/audit", get(audit))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .with_state(gateway)
+}
+
+/// The OpenAPI 3.1 document of [`router`].
+pub fn openapi_document() -> Value {
+    let err = json!({ "description": "error", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Error" } } } });
+    let csrf = json!([{ "in": "header", "name": "X-CSRF-Token", "required": true, "schema": { "type": "string" } }]);
+    let id = json!({ "in": "path", "name": "id", "required": true, "schema": { "type": "string" } });
+    let ok = |d: &str| json!({ "description": d });
+    json!({
+        "openapi": "3.1.0",
+        "info": { "title": "aorta gateway", "version": env!("CARGO_PKG_VERSION"),
+                  "description": "Watch and drive an aorta screening cell. State-changing requests need the session cookie and its CSRF token." },
+        "components": {
+            "securitySchemes": { "session": { "type": "apiKey", "in": "cookie", "name": SESSION_COOKIE } },
+            "schemas": {
+                "Error": { "type": "object", "required": ["error"], "properties": { "error": { "type": "string" }, "retry_after_s": { "type": "number" } } },
+                "Login": { "type": "object", "required": ["username", "password"], "additionalProperties": false,
+                           "properties": { "username": { "type": "string" }, "password": { "type": "string" } } },
+                "Session": { "type": "object", "properties": { "user": { "type": "string" }, "role": { "enum": ["viewer", "operator"] }, "csrf": { "type": "string" } } },
+                "StartExam": { "type": "object", "required": ["patient_pseudonym"], "additionalProperties": false,
+                               "properties": { "patient_pseudonym": { "type": "string", "pattern": "^[A-Za-z0-9_-]{1,64}$" }, "sweep": { "type": "boolean" } } }
+            }
+        },
+        "paths": {
+            "/api/login": { "post": { "summary": "Log in; sets the session cookie",
+                "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Login" } } } },
+                "responses": { "200": { "description": "logged in", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Session" } } } },
+                               "400": err, "401": err, "429": err } } },
+            "/api/logout": { "post": { "summary": "Log out", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("logged out"), "401": err, "403": err } } },
+            "/api/session": { "get": { "summary": "The caller's session and CSRF token", "security": [{ "session": [] }], "responses": { "200": ok("the session"), "401": err } } },
+            "/api/exams": {
+                "post": { "summary": "Start an exam (operator)", "security": [{ "session": [] }], "parameters": csrf,
+                          "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/StartExam" } } } },
+                          "responses": { "202": ok("started: {exam_id, message}"), "400": err, "401": err, "403": err, "409": err, "503": err } },
+                "get": { "summary": "Exams seen, newest first", "security": [{ "session": [] }], "responses": { "200": ok("{exams: [...]}"), "401": err } } },
+            "/api/exams/{id}": { "get": { "summary": "An exam's report", "security": [{ "session": [] }], "parameters": [id], "responses": { "200": ok("the report"), "400": err, "401": err, "404": err } } },
+            "/api/exams/{id}/abort": { "post": { "summary": "Abort an exam (operator)", "security": [{ "session": [] }],
+                "parameters": [id, csrf[0]], "responses": { "202": ok("aborting"), "400": err, "401": err, "403": err, "409": err, "503": err } } },
+            "/api/exams/{id}/recording.mcap": { "get": { "summary": "The exam's MCAP recording", "security": [{ "session": [] }], "parameters": [id],
+                "responses": { "200": { "description": "MCAP", "content": { "application/octet-stream": {} } }, "401": err, "404": err } } },
+            "/api/estop": { "post": { "summary": "Engage the e-stop (any logged-in user)", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("engaged"), "401": err, "403": err, "503": err } } },
+            "/api/estop/reset": { "post": { "summary": "Ask the robot to reset a latched e-stop (operator)", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("reset requested"), "401": err, "403": err, "503": err } } },
+            "/api/health": { "get": { "summary": "Liveliness of every service", "responses": { "200": ok("{services: {...}}") } } },
+            "/api/openapi.json": { "get": { "summary": "This document", "responses": { "200": ok("OpenAPI 3.1") } } },
+            "/api/audit": { "get": { "summary": "The latest 200 audit rows (operator)", "security": [{ "session": [] }], "responses": { "200": ok("{audit: [...]}"), "401": err, "403": err } } }
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::body::Body;
+    use axum::http::Request;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use tower::ServiceExt;
+
+    /// Records every command; `down` makes it fail like an unreachable planner.
+    #[derive(Default)]
+    struct Recorder {
+        commands: Mutex<Vec<String>>,
+        down: std::sync::atomic::AtomicBool,
+    }
+
+    impl Backend for Recorder {
+        fn start_exam(&self, p: String, sweep: bool, user: String) -> BoxFuture<'_, Result<CommandOutcome, String>> {
+            Box::pin(async move {
+                if self.down.load(Ordering::Relaxed) {
+                    return Err("no reply within 5 s".into());
+                }
+                let mut c = lock(&self.commands);
+                let busy = c.iter().any(|x| x.starts_with("start"));
+                c.push(format!("start {p} sweep={sweep} by {user}"));
+                Ok(CommandOutcome {
+                    accepted: !busy,
+                    exam_id: "EX-1".into(),
+                    message: if busy { "an exam is already running".into() } else { "started".into() },
+                })
+            })
+        }
+        fn abort_exam(&self, id: String, user: String) -> BoxFuture<'_, Result<CommandOutcome, String>> {
+            Box::pin(async move {
+                lock(&self.commands).push(format!("abort {id} by {user}"));
+                Ok(CommandOutcome { accepted: true, exam_id: id, message: "aborting".into() })
+            })
+        }
+        fn estop(&self, engaged: bool, user: String) -> BoxFuture<'_, Result<(), String>> {
+            Box::pin(async move {
+                lock(&self.commands).push(format!("estop {engaged} by {user}"));
+                Ok(())
+            })
+        }
+        fn exams(&self) -> Vec<Value> {
+            vec![json!({ "exam_id": "EX-1" })]
+        }
+        fn exam(&self, id: &str) -> Option<Value> {
+            (id == "EX-1").then(|| json!({ "exam_id": "EX-1", "outcome": "measured" }))
+        }
+        fn recording(&self, _: &str) -> Option<PathBuf> {
+            None
+        }
+        fn health(&self) -> Value {
+            json!({ "services": { "planner": true } })
+        }
+    }
+
+    struct Rig {
+        app: Router,
+        backend: Arc<Recorder>,
+        gateway: Arc<Gateway>,
+        clock: Arc<AtomicU64>,
+    }
+
+    fn rig() -> Rig {
+        let mut users = UserStore::in_memory().unwrap();
+        users.add("op", Role::Operator, "operator password", 1).unwrap();
+        users.add("viewer", Role::Viewer, "viewer password", 1).unwrap();
+        let backend = Arc::new(Recorder::default());
+        let clock = Arc::new(AtomicU64::new(1000f64.to_bits()));
+        let c = clock.clone();
+        let gateway = Gateway::new(
+            users,
+            AuthSettings::default(),
+            backend.clone(),
+            Arc::new(move || f64::from_bits(c.load(Ordering::Relaxed))),
+        );
+        Rig { app: router(gateway.clone()), backend, gateway, clock }
+    }
+
+    impl Rig {
+        fn advance(&self, s: f64) {
+            let now = f64::from_bits(self.clock.load(Ordering::Relaxed));
+            self.clock.store((now + s).to_bits(), Ordering::Relaxed);
+        }
+
+        async fn call(
+            &self,
+            method: &str,
+            uri: &str,
+            auth: Option<&(String, String)>,
+            body: &str,
+        ) -> (StatusCode, HeaderMap, Value) {
+            let mut req = Request::builder().method(method).uri(uri).header(header::CONTENT_TYPE, "application/json");
+            if let Some((cookie, csrf)) = auth {
+                req = req.header(header::COOKIE, format!("theme=dark; {SESSION_COOKIE}={cookie}"));
+                if !csrf.is_empty() {
+                    req = req.header(CSRF_HEADER, csrf);
+                }
+            }
+            let r = self.app.clone().oneshot(req.body(Body::from(body.to_owned())).unwrap()).await.unwrap();
+            let (status, headers) = (r.status(), r.headers().clone());
+            let bytes = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
+            (status, headers, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+        }
+
+        /// Logs in; returns (cookie token, csrf).
+        async fn login(&self, user: &str, password: &str) -> (String, String) {
+            let (status, headers, body) = self
+                .call("POST", "/api/login", None, &json!({ "username": user, "password": password }).to_string())
+                .await;
+            assert_eq!(status, StatusCode::OK, "{body}");
+            let cookie = headers.get(header::SET_COOKIE).unwrap().to_str().unwrap().to_owned();
+            assert!(cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"), "{cookie}");
+            let token = cookie.split(';').next().unwrap().split_once('=').unwrap().1.to_owned();
+            (token, body["csrf"].as_str().unwrap().to_owned())
+        }
+    }
+
+    #[tokio::test]
+    async fn login_sessions_csrf_and_roles() {
+        let r = rig();
+        let (s, _, b) = r.call("POST", "/api/login", None, r#"{"username":"op","password":"wrong password"}"#).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED);
+        assert_eq!(b["error"], "wrong user name or password");
+        let op = r.login("op", "operator password").await;
+        let (s, _, b) = r.call("GET", "/api/session", Some(&(op.0.clone(), String::new())), "").await;
+        assert_eq!((s, b["user"].as_str(), b["role"].as_str()), (StatusCode::OK, Some("op"), Some("operator")));
+
+        // A state-changing request without (or with a wrong) CSRF token is refused.
+        let start = r#"{"patient_pseudonym":"IT-0001","sweep":true}"#;
+        let (s, _, b) = r.call("POST", "/api/exams", Some(&(op.0.clone(), String::new())), start).await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{b}");
+        assert!(b["error"].as_str().unwrap().contains("CSRF"));
+        let (s, _, _) = r.call("POST", "/api/exams", Some(&(op.0.clone(), "forged".into())), start).await;
+        assert_eq!(s, StatusCode::FORBIDDEN);
+        assert!(lock(&r.backend.commands).is_empty(), "nothing reached the planner");
+        let (s, _, b) = r.call("POST", "/api/exams", Some(&op), start).await;
+        assert_eq!((s, b["exam_id"].as_str()), (StatusCode::ACCEPTED, Some("EX-1")), "{b}");
+        let (s, _, b) = r.call("POST", "/api/exams", Some(&op), start).await;
+        assert_eq!(s, StatusCode::CONFLICT);
+        assert!(b["error"].as_str().unwrap().contains("already running"));
+
+        // A viewer watches and may press the e-stop, nothing else.
+        let viewer = r.login("viewer", "viewer password").await;
+        let (s, _, b) = r.call("POST", "/api/exams", Some(&viewer), start).await;
+        assert_eq!(s, StatusCode::FORBIDDEN);
+        assert!(b["error"].as_str().unwrap().contains("operator role"), "{b}");
+        assert_eq!(r.call("POST", "/api/exams/EX-1/abort", Some(&viewer), "").await.0, StatusCode::FORBIDDEN);
+        assert_eq!(r.call("POST", "/api/estop", Some(&viewer), "").await.0, StatusCode::OK);
+        assert_eq!(r.call("POST", "/api/estop/reset", Some(&viewer), "").await.0, StatusCode::FORBIDDEN);
+        assert_eq!(r.call("POST", "/api/estop/reset", Some(&op), "").await.0, StatusCode::OK);
+        assert_eq!(r.call("POST", "/api/exams/EX-1/abort", Some(&op), "").await.0, StatusCode::ACCEPTED);
+        let (s, _, b) = r.call("GET", "/api/exams", Some(&viewer), "").await;
+        assert_eq!((s, b["exams"][0]["exam_id"].as_str()), (StatusCode::OK, Some("EX-1")));
+        assert_eq!(r.call("GET", "/api/exams/EX-1", Some(&viewer), "").await.2["outcome"], "measured");
+        assert_eq!(r.call("GET", "/api/exams/EX-9", Some(&viewer), "").await.0, StatusCode::NOT_FOUND);
+        assert_eq!(r.call("GET", "/api/exams", None, "").await.0, StatusCode::UNAUTHORIZED);
+        assert_eq!(r.call("GET", "/api/audit", Some(&viewer), "").await.0, StatusCode::FORBIDDEN);
+
+        // What reached the planner and the robot, and the audit log of it all.
+        let commands = lock(&r.backend.commands).clone();
+        assert_eq!(
+            commands,
+            [
+                "start IT-0001 sweep=true by op",
+                "start IT-0001 sweep=true by op",
+                "estop true by viewer",
+                "estop false by op",
+                "abort EX-1 by op"
+            ]
+        );
+        let audit = r.gateway.audit_log(50);
+        let actions: Vec<(String, String, String)> =
+            audit.iter().rev().map(|e| (e.user.clone(), e.action.clone(), e.outcome.clone())).collect();
+        assert!(actions.contains(&("op".into(), "exam.start".into(), "ok".into())), "{actions:?}");
+        assert!(actions.iter().any(|a| a.1 == "exam.start" && a.2.starts_with("refused: an exam is already running")));
+        assert!(actions.contains(&("viewer".into(), "estop.engage".into(), "ok".into())));
+        assert!(actions.iter().any(|a| a.0 == "op" && a.1 == "login" && a.2.contains("wrong")));
+        assert!(audit.iter().all(|e| e.t_ns == 1_000_000_000_000));
+
+        // Logout ends the session; sessions expire when idle.
+        assert_eq!(r.call("POST", "/api/logout", Some(&viewer), "").await.0, StatusCode::OK);
+        assert_eq!(r.call("GET", "/api/session", Some(&viewer), "").await.0, StatusCode::UNAUTHORIZED);
+        r.advance(AuthSettings::default().idle_timeout_s + 1.0);
+        let (s, _, b) = r.call("GET", "/api/session", Some(&op), "").await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED);
+        assert!(b["error"].as_str().unwrap().contains("expired"));
+    }
+
+    #[tokio::test]
+    async fn bad_input_gets_a_json_4xx_never_a_500() {
+        let r = rig();
+        let op = r.login("op", "operator password").await;
+        let cases: [(&str, &str, &str, StatusCode, &str); 9] = [
+            ("POST", "/api/login", "not json", StatusCode::BAD_REQUEST, "invalid JSON"),
+            ("POST", "/api/login", r#"{"username":"op"}"#, StatusCode::BAD_REQUEST, "password"),
+            (
+                "POST",
+                "/api/exams",
+                r#"{"patient_pseudonym":"John Smith"}"#,
+                StatusCode::BAD_REQUEST,
+                "patient_pseudonym",
+            ),
+            ("POST", "/api/exams", r#"{"patient_pseudonym":"P1","speed":9}"#, StatusCode::BAD_REQUEST, "speed"),
+            ("POST", "/api/exams", r#"{"patient_pseudonym":"P1","sweep":"yes"}"#, StatusCode::BAD_REQUEST, "sweep"),
+            ("POST", "/api/exams/..%2Fetc/abort", "", StatusCode::BAD_REQUEST, "malformed"),
+            ("GET", "/api/exams/EX-1/recording.mcap", "", StatusCode::NOT_FOUND, "no recording"),
+            ("GET", "/api/nothing", "", StatusCode::NOT_FOUND, "no such API route"),
+            ("DELETE", "/api/exams", "", StatusCode::METHOD_NOT_ALLOWED, "method not allowed"),
+        ];
+        for (method, uri, body, status, says) in cases {
+            let (s, _, b) = r.call(method, uri, Some(&op), body).await;
+            assert_eq!(s, status, "{method} {uri} {body}: {b}");
+            assert!(b["error"].as_str().is_some_and(|e| e.contains(says)), "{method} {uri}: {b}");
+        }
+        let huge = format!(r#"{{"patient_pseudonym":"{}"}}"#, "P".repeat(MAX_BODY_BYTES));
+        let (s, _, b) = r.call("POST", "/api/exams", Some(&op), &huge).await;
+        assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE, "{b}");
+        assert!(b["error"].is_string());
+        r.backend.down.store(true, Ordering::Relaxed);
+        let (s, _, b) = r.call("POST", "/api/exams", Some(&op), r#"{"patient_pseudonym":"P1"}"#).await;
+        assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE);
+        assert!(b["error"].as_str().unwrap().contains("did not answer"));
+    }
+
+    #[tokio::test]
+    async fn failed_logins_are_rate_limited_until_they_age_out() {
+        let r = rig();
+        let wrong = r#"{"username":"op","password":"not the password"}"#;
+        for _ in 0..AuthSettings::default().max_failures {
+            assert_eq!(r.call("POST", "/api/login", None, wrong).await.0, StatusCode::UNAUTHORIZED);
+        }
+        let right = r#"{"username":"op","password":"operator password"}"#;
+        let (s, h, b) = r.call("POST", "/api/login", None, right).await;
+        assert_eq!(s, StatusCode::TOO_MANY_REQUESTS, "even the right password: {b}");
+        assert!(h.get(header::RETRY_AFTER).is_some() && b["retry_after_s"].as_f64().unwrap() > 0.0);
+        r.advance(AuthSettings::default().window_s + 1.0);
+        assert_eq!(r.call("POST", "/api/login", None, right).await.0, StatusCode::OK);
+    }
+
+    #[tokio::test]
+    async fn the_openapi_document_lists_every_route_and_every_route_answers() {
+        let r = rig();
+        let (s, _, doc) = r.call("GET", "/api/openapi.json", None, "").await;
+        assert_eq!(s, StatusCode::OK);
+        assert_eq!(doc["openapi"], "3.1.0");
+        let paths = doc["paths"].as_object().unwrap();
+        assert_eq!(paths.values().map(|p| p.as_object().unwrap().len()).sum::<usize>(), ROUTES.len());
+        let op = r.login("op", "operator password").await;
+        for (method, path) in ROUTES {
+            assert!(paths.get(path).and_then(|p| p.get(method)).is_some(), "{method} {path} undocumented");
+            let uri = path.replace("{id}", "EX-1");
+            let body = if uri == "/api/exams" && method == "post" { r#"{"patient_pseudonym":"P2"}"# } else { "{}" };
+            let (s, _, b) = r.call(&method.to_uppercase(), &uri, Some(&op), body).await;
+            assert!(
+                !matches!(s, StatusCode::METHOD_NOT_ALLOWED | StatusCode::INTERNAL_SERVER_ERROR)
+                    && !b["error"].as_str().is_some_and(|e| e.contains("no such API route")),
+                "{method} {uri}: {s} {b}"
+            );
+        }
+        assert_eq!(r.call("GET", "/api/health", None, "").await.2["services"]["planner"], true);
+    }
+}

@@ -1,0 +1,289 @@
+//! Accounts and the audit log in SQLite (WAL): passwords stored as argon2id PHC strings (salt
+//! from the OS), roles `viewer` and `operator`, and one audit row per command with who, when
+//! and what came of it. Pure of the network; time comes in as an argument.
+
+use std::path::Path;
+
+use argon2::Argon2;
+use argon2::password_hash::rand_core::OsRng;
+use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
+use rusqlite::{Connection, OptionalExtension, params};
+
+/// Schema version this code writes (`PRAGMA user_version`).
+pub const SCHEMA_VERSION: i32 = 1;
+
+/// Shortest accepted password, characters.
+pub const MIN_PASSWORD_CHARS: usize = 10;
+
+/// What a user may do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Watch: live data, exams, reports; and the e-stop, which everyone may press.
+    Viewer,
+    /// Also start and abort exams and reset the e-stop.
+    Operator,
+}
+
+impl Role {
+    /// The stored name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Viewer => "viewer",
+            Role::Operator => "operator",
+        }
+    }
+
+    /// Parses a stored or typed name.
+    pub fn parse(s: &str) -> Result<Role, UserError> {
+        match s {
+            "viewer" => Ok(Role::Viewer),
+            "operator" => Ok(Role::Operator),
+            other => Err(UserError::Invalid(format!("role {other:?}: use \"viewer\" or \"operator\""))),
+        }
+    }
+}
+
+/// An authenticated user.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct User {
+    /// Login name.
+    pub name: String,
+    /// Role.
+    pub role: Role,
+}
+
+/// One audit row.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct AuditEntry {
+    /// When, ns since the epoch.
+    pub t_ns: i64,
+    /// Who (a login name).
+    pub user: String,
+    /// What, e.g. `exam.start`, `estop.engage`, `login`.
+    pub action: String,
+    /// Its argument, e.g. the pseudonym or the exam id.
+    pub detail: String,
+    /// What came of it: `ok`, `refused: …`, `failed: …`.
+    pub outcome: String,
+}
+
+/// What went wrong with the account store; the message names it.
+#[derive(Debug, thiserror::Error)]
+pub enum UserError {
+    /// The database.
+    #[error("user database: {0}")]
+    Db(#[from] rusqlite::Error),
+    /// A bad name, password or role.
+    #[error("{0}")]
+    Invalid(String),
+    /// The name is taken.
+    #[error("user {0:?} exists already")]
+    Exists(String),
+    /// The database was written by a newer version.
+    #[error("user database schema {found} is newer than this gateway's ({SCHEMA_VERSION})")]
+    NewerSchema {
+        /// The file's version.
+        found: i32,
+    },
+    /// Hashing failed.
+    #[error("password hashing: {0}")]
+    Hash(String),
+}
+
+/// Checks a login name: 1–64 of `A–Z a–z 0–9 . _ -`.
+pub fn check_name(name: &str) -> Result<(), UserError> {
+    let ok = (1..=64).contains(&name.len())
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(UserError::Invalid(format!("user name {name:?}: 1–64 letters, digits, '.', '_' or '-'")))
+    }
+}
+
+fn check_password(password: &str) -> Result<(), UserError> {
+    let n = password.chars().count();
+    if n < MIN_PASSWORD_CHARS {
+        return Err(UserError::Invalid(format!("password: at least {MIN_PASSWORD_CHARS} characters, got {n}")));
+    }
+    if password.len() > 1024 {
+        return Err(UserError::Invalid("password: at most 1024 bytes".into()));
+    }
+    Ok(())
+}
+
+/// The account store.
+pub struct UserStore {
+    conn: Connection,
+    /// Verified against when the user does not exist, so that a wrong name takes as long as a
+    /// wrong password.
+    decoy: String,
+}
+
+impl UserStore {
+    /// Opens (creating) the file at `path`.
+    pub fn open(path: &Path) -> Result<UserStore, UserError> {
+        let conn = Connection::open(path)?;
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        Self::with(conn)
+    }
+
+    /// A store in memory (tests).
+    pub fn in_memory() -> Result<UserStore, UserError> {
+        Self::with(Connection::open_in_memory()?)
+    }
+
+    fn with(conn: Connection) -> Result<UserStore, UserError> {
+        conn.busy_timeout(std::time::Duration::from_secs(2))?;
+        let version: i32 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+        if version > SCHEMA_VERSION {
+            return Err(UserError::NewerSchema { found: version });
+        }
+        if version < 1 {
+            conn.execute_batch(
+                "CREATE TABLE users (
+                    name TEXT PRIMARY KEY,
+                    role TEXT NOT NULL,
+                    hash TEXT NOT NULL,
+                    created_ns INTEGER NOT NULL
+                 );
+                 CREATE TABLE audit (
+                    id INTEGER PRIMARY KEY,
+                    t_ns INTEGER NOT NULL,
+                    user TEXT NOT NULL,
+                    action TEXT NOT NULL,
+                    detail TEXT NOT NULL,
+                    outcome TEXT NOT NULL
+                 );
+                 PRAGMA user_version = 1;",
+            )?;
+        }
+        let decoy = hash("decoy password, never a user's")?;
+        Ok(UserStore { conn, decoy })
+    }
+
+    /// Creates `name` with `role` and `password`.
+    pub fn add(&mut self, name: &str, role: Role, password: &str, now_ns: i64) -> Result<(), UserError> {
+        check_name(name)?;
+        check_password(password)?;
+        let h = hash(password)?;
+        let inserted = self.conn.execute(
+            "INSERT OR IGNORE INTO users (name, role, hash, created_ns) VALUES (?1, ?2, ?3, ?4)",
+            params![name, role.as_str(), h, now_ns],
+        )?;
+        if inserted == 0 {
+            return Err(UserError::Exists(name.into()));
+        }
+        Ok(())
+    }
+
+    /// The user when `password` is theirs; `None` for a wrong name or password (the same work
+    /// either way).
+    pub fn verify(&self, name: &str, password: &str) -> Result<Option<User>, UserError> {
+        let row: Option<(String, String)> = self
+            .conn
+            .query_row("SELECT role, hash FROM users WHERE name = ?1", [name], |r| Ok((r.get(0)?, r.get(1)?)))
+            .optional()?;
+        let (role, stored) = match &row {
+            Some((role, h)) => (Some(role.as_str()), h.as_str()),
+            None => (None, self.decoy.as_str()),
+        };
+        let parsed = PasswordHash::new(stored).map_err(|e| UserError::Hash(e.to_string()))?;
+        let matches = Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok();
+        match (role, matches) {
+            (Some(role), true) => Ok(Some(User { name: name.into(), role: Role::parse(role)? })),
+            _ => Ok(None),
+        }
+    }
+
+    /// How many users have `role`.
+    pub fn count(&self, role: Role) -> Result<usize, UserError> {
+        let n: i64 =
+            self.conn.query_row("SELECT COUNT(*) FROM users WHERE role = ?1", [role.as_str()], |r| r.get(0))?;
+        Ok(usize::try_from(n).unwrap_or(0))
+    }
+
+    /// Appends an audit row.
+    pub fn audit(&self, e: &AuditEntry) -> Result<(), UserError> {
+        self.conn.execute(
+            "INSERT INTO audit (t_ns, user, action, detail, outcome) VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![e.t_ns, e.user, e.action, e.detail, e.outcome],
+        )?;
+        Ok(())
+    }
+
+    /// The latest `limit` audit rows, newest first.
+    pub fn audit_log(&self, limit: usize) -> Result<Vec<AuditEntry>, UserError> {
+        let mut q =
+            self.conn.prepare("SELECT t_ns, user, action, detail, outcome FROM audit ORDER BY id DESC LIMIT ?1")?;
+        let rows = q.query_map([i64::try_from(limit).unwrap_or(i64::MAX)], |r| {
+            Ok(AuditEntry {
+                t_ns: r.get(0)?,
+                user: r.get(1)?,
+                action: r.get(2)?,
+                detail: r.get(3)?,
+                outcome: r.get(4)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+    }
+}
+
+fn hash(password: &str) -> Result<String, UserError> {
+    let salt = SaltString::generate(&mut OsRng);
+    Argon2::default()
+        .hash_password(password.as_bytes(), &salt)
+        .map(|h| h.to_string())
+        .map_err(|e| UserError::Hash(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn passwords_verify_only_for_their_user_and_are_not_stored() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("users.sqlite");
+        {
+            let mut s = UserStore::open(&path).unwrap();
+            s.add("dr.rossi", Role::Operator, "correct horse battery", 1).unwrap();
+            s.add("nurse-1", Role::Viewer, "another long secret", 2).unwrap();
+            assert!(matches!(s.add("dr.rossi", Role::Viewer, "whatever it is", 3), Err(UserError::Exists(_))));
+        }
+        let s = UserStore::open(&path).unwrap();
+        let u = s.verify("dr.rossi", "correct horse battery").unwrap().unwrap();
+        assert_eq!(u, User { name: "dr.rossi".into(), role: Role::Operator });
+        assert_eq!(s.verify("dr.rossi", "correct horse batterY").unwrap(), None);
+        assert_eq!(s.verify("nobody", "correct horse battery").unwrap(), None);
+        assert_eq!(s.verify("nurse-1", "another long secret").unwrap().unwrap().role, Role::Viewer);
+        assert_eq!((s.count(Role::Operator).unwrap(), s.count(Role::Viewer).unwrap()), (1, 1));
+        let stored: String =
+            s.conn.query_row("SELECT hash FROM users WHERE name = 'dr.rossi'", [], |r| r.get(0)).unwrap();
+        assert!(stored.starts_with("$argon2id$") && !stored.contains("horse"), "{stored}");
+    }
+
+    #[test]
+    fn bad_names_passwords_and_schemas_are_named() {
+        let mut s = UserStore::in_memory().unwrap();
+        let e = s.add("a b", Role::Viewer, "long enough pw", 1).unwrap_err().to_string();
+        assert!(e.contains("user name"), "{e}");
+        let e = s.add("ok", Role::Viewer, "short", 1).unwrap_err().to_string();
+        assert!(e.contains("at least 10"), "{e}");
+        assert!(Role::parse("admin").unwrap_err().to_string().contains("viewer"));
+        s.audit(&AuditEntry {
+            t_ns: 5,
+            user: "ok".into(),
+            action: "exam.start".into(),
+            detail: "P-1".into(),
+            outcome: "ok".into(),
+        })
+        .unwrap();
+        assert_eq!(s.audit_log(10).unwrap()[0].action, "exam.start");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("u.sqlite");
+        Connection::open(&path).unwrap().execute_batch("PRAGMA user_version = 9;").unwrap();
+        assert!(matches!(UserStore::open(&path), Err(UserError::NewerSchema { found: 9 })));
+    }
+}
