@@ -209,6 +209,7 @@ fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
         ("recorder", "deploy/recorder/service.toml"),
         ("mpc", "deploy/mpc/service.toml"),
         ("tracker", "deploy/tracker/service.toml"),
+        ("gateway", "deploy/gateway/service.toml"),
     ] {
         let print = |extra: &[&str]| {
             let o = std::process::Command::new(AORTA)

@@ -8,6 +8,7 @@
 //! * [`validate`] — [`Validate`] for every message; [`decode`] is what every subscriber uses, so
 //!   nothing malformed reaches a controller.
 
+pub mod json;
 pub mod keys;
 pub mod samples;
 pub mod validate;

@@ -58,26 +58,6 @@ fn request(command: v1::exam_command::Command) -> v1::ExamCommand {
     }
 }
 
-fn report_json(r: &v1::ExamReport) -> serde_json::Value {
-    let outcome = v1::ExamOutcome::try_from(r.outcome).map_or("unknown".into(), |o| format!("{o:?}").to_lowercase());
-    let class = v1::AortaClassification::try_from(r.classification).map_or("unknown".into(), |c| format!("{c:?}"));
-    serde_json::json!({
-        "exam_id": r.exam_id,
-        "patient_pseudonym": r.patient_pseudonym,
-        "outcome": outcome,
-        "reason": r.reason,
-        "mec_diameter_mm": r.mec_diameter_mm,
-        "ellipse_minor_mm": r.ellipse_minor_mm,
-        "classification": class,
-        "recommendation": r.recommendation,
-        "max_force_n": r.max_force_n,
-        "iterations": r.iterations,
-        "duration_s": r.finished_ns.saturating_sub(r.started_ns) as f64 * 1e-9,
-        "max_diameter_mm": r.max_diameter_mm,
-        "sweep": r.sweep.iter().map(|s| serde_json::json!({"position_mm": s.position_mm, "ellipse_minor_mm": s.ellipse_minor_mm})).collect::<Vec<_>>(),
-    })
-}
-
 pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
     let (node_args, command, wait) = match cmd {
         ExamCommand::Start { patient, sweep, wait, timeout_s, node } => {
@@ -130,7 +110,7 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
             tokio::select! {
                 _ = tokio::time::sleep_until(deadline) => anyhow::bail!("no report for {} within {timeout_s} s", reply.exam_id),
                 Some(r) = reports.recv() => if r.exam_id == reply.exam_id {
-                    println!("{}", serde_json::to_string_pretty(&report_json(&r))?);
+                    println!("{}", serde_json::to_string_pretty(&aorta_proto::json::exam_report(&r))?);
                     node.close().await;
                     let measured = r.outcome == v1::ExamOutcome::Measured as i32;
                     if !measured {

@@ -8,6 +8,7 @@
 mod bench;
 mod exam;
 mod exam_cmd;
+mod gateway;
 mod mpc;
 mod perception;
 mod plots;
@@ -60,8 +61,8 @@ enum Command {
     Mpc(MpcArgs),
     /// The human tracker service.
     Tracker(aorta_runtime::NodeArgs),
-    /// The dashboard gateway service.
-    Gateway(aorta_runtime::NodeArgs),
+    /// The dashboard gateway service, or its accounts (`aorta gateway user add`).
+    Gateway(GatewayArgs),
     /// The MCAP recorder service.
     Recorder(aorta_runtime::NodeArgs),
 }
@@ -80,6 +81,15 @@ struct RobotArgs {
 struct PerceptionArgs {
     #[command(subcommand)]
     tool: Option<perception::PerceptionTool>,
+    #[command(flatten)]
+    node: aorta_runtime::NodeArgs,
+}
+
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+struct GatewayArgs {
+    #[command(subcommand)]
+    tool: Option<gateway::GatewayTool>,
     #[command(flatten)]
     node: aorta_runtime::NodeArgs,
 }
@@ -114,7 +124,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Mpc(MpcArgs { tool: Some(t), .. }) => mpc::run(t),
         Command::Mpc(MpcArgs { tool: None, node }) => services::run(services::Service::Mpc, node),
         Command::Tracker(a) => services::run(services::Service::Tracker, a),
-        Command::Gateway(a) => services::run(services::Service::Gateway, a),
+        Command::Gateway(GatewayArgs { tool: Some(t), .. }) => gateway::run(t),
+        Command::Gateway(GatewayArgs { tool: None, node }) => services::run(services::Service::Gateway, node),
         Command::Recorder(a) => services::run(services::Service::Recorder, a),
     };
     match result {

@@ -40,7 +40,7 @@ pub struct UpArgs {
     /// Log filter passed to every service.
     #[arg(long, default_value = "info")]
     log: String,
-    /// Dashboard port announced in the table (the gateway's HTTP port).
+    /// The gateway's HTTP port on 127.0.0.1.
     #[arg(long, default_value_t = 8080)]
     dashboard_port: u16,
 }
@@ -201,6 +201,9 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
             // Same host as the robot: frames through shared memory, zero-copy.
             own.extend(["--set".to_owned(), "service.frames=shm".to_owned()]);
         }
+        if s == Service::Gateway {
+            own.extend(["--set".to_owned(), format!("service.listen=127.0.0.1:{}", args.dashboard_port)]);
+        }
         procs.push(spawn(&exe, s.name(), s.status(), &own, &args.log_dir)?);
     }
 
@@ -241,7 +244,23 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
         started.elapsed().as_secs_f64(),
         args.log_dir.display()
     );
-    println!("dashboard: http://127.0.0.1:{}/  (served once the gateway lands, issue #8)", args.dashboard_port);
+    println!(
+        "gateway: REST API on http://127.0.0.1:{}/api (OpenAPI: /api/openapi.json; dashboard pages: issue #8)",
+        args.dashboard_port
+    );
+    // The gateway's first start made an operator: show its credentials once, then forget them.
+    let first = aorta_gateway::service::first_operator_file(std::path::Path::new(
+        &aorta_gateway::service::Settings::default().database,
+    ));
+    if let Ok(text) = std::fs::read_to_string(&first) {
+        println!("first dashboard operator (shown once; add users with `aorta gateway user add`):");
+        for line in text.lines() {
+            println!("  {line}");
+        }
+        if let Err(e) = std::fs::remove_file(&first) {
+            eprintln!("aorta up: cannot remove {}: {e}", first.display());
+        }
+    }
     println!("Ctrl-C stops everything.");
 
     let code = loop {

@@ -1,6 +1,7 @@
-//! Accounts and the audit log in SQLite (WAL): passwords stored as argon2id PHC strings (salt
-//! from the OS), roles `viewer` and `operator`, and one audit row per command with who, when
-//! and what came of it. Pure of the network; time comes in as an argument.
+//! The gateway's SQLite file (WAL): accounts — passwords stored as argon2id PHC strings (salt
+//! from the OS), roles `viewer` and `operator` —, one audit row per command with who, when and
+//! what came of it, and the exam reports seen ([`ExamHistory`]). Pure of the network; time
+//! comes in as an argument.
 
 use std::path::Path;
 
@@ -124,9 +125,8 @@ pub struct UserStore {
 impl UserStore {
     /// Opens (creating) the file at `path`.
     pub fn open(path: &Path) -> Result<UserStore, UserError> {
-        let conn = Connection::open(path)?;
-        conn.pragma_update(None, "journal_mode", "WAL")?;
-        Self::with(conn)
+        let decoy = hash("decoy password, never a user's")?;
+        Ok(UserStore { conn: connect(path)?, decoy })
     }
 
     /// A store in memory (tests).
@@ -135,30 +135,7 @@ impl UserStore {
     }
 
     fn with(conn: Connection) -> Result<UserStore, UserError> {
-        conn.busy_timeout(std::time::Duration::from_secs(2))?;
-        let version: i32 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
-        if version > SCHEMA_VERSION {
-            return Err(UserError::NewerSchema { found: version });
-        }
-        if version < 1 {
-            conn.execute_batch(
-                "CREATE TABLE users (
-                    name TEXT PRIMARY KEY,
-                    role TEXT NOT NULL,
-                    hash TEXT NOT NULL,
-                    created_ns INTEGER NOT NULL
-                 );
-                 CREATE TABLE audit (
-                    id INTEGER PRIMARY KEY,
-                    t_ns INTEGER NOT NULL,
-                    user TEXT NOT NULL,
-                    action TEXT NOT NULL,
-                    detail TEXT NOT NULL,
-                    outcome TEXT NOT NULL
-                 );
-                 PRAGMA user_version = 1;",
-            )?;
-        }
+        migrate(&conn)?;
         let decoy = hash("decoy password, never a user's")?;
         Ok(UserStore { conn, decoy })
     }
@@ -230,6 +207,91 @@ impl UserStore {
     }
 }
 
+/// Opens `path` in WAL mode with the current schema.
+fn connect(path: &Path) -> Result<Connection, UserError> {
+    let conn = Connection::open(path)?;
+    conn.pragma_update(None, "journal_mode", "WAL")?;
+    migrate(&conn)?;
+    Ok(conn)
+}
+
+fn migrate(conn: &Connection) -> Result<(), UserError> {
+    conn.busy_timeout(std::time::Duration::from_secs(2))?;
+    let version: i32 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+    if version > SCHEMA_VERSION {
+        return Err(UserError::NewerSchema { found: version });
+    }
+    if version < 1 {
+        conn.execute_batch(
+            "BEGIN;
+             CREATE TABLE users (
+                name TEXT PRIMARY KEY,
+                role TEXT NOT NULL,
+                hash TEXT NOT NULL,
+                created_ns INTEGER NOT NULL
+             );
+             CREATE TABLE audit (
+                id INTEGER PRIMARY KEY,
+                t_ns INTEGER NOT NULL,
+                user TEXT NOT NULL,
+                action TEXT NOT NULL,
+                detail TEXT NOT NULL,
+                outcome TEXT NOT NULL
+             );
+             CREATE TABLE exams (
+                exam_id TEXT PRIMARY KEY,
+                finished_ns INTEGER NOT NULL,
+                report TEXT NOT NULL
+             );
+             PRAGMA user_version = 1;
+             COMMIT;",
+        )?;
+    }
+    Ok(())
+}
+
+/// The exam reports the gateway has seen (`exam/report`), as JSON.
+pub struct ExamHistory {
+    conn: Connection,
+}
+
+impl ExamHistory {
+    /// Opens (creating) the gateway's file at `path`.
+    pub fn open(path: &Path) -> Result<ExamHistory, UserError> {
+        Ok(ExamHistory { conn: connect(path)? })
+    }
+
+    /// A history in memory (tests).
+    pub fn in_memory() -> Result<ExamHistory, UserError> {
+        let conn = Connection::open_in_memory()?;
+        migrate(&conn)?;
+        Ok(ExamHistory { conn })
+    }
+
+    /// Records (or replaces) the report of `exam_id`.
+    pub fn record(&self, exam_id: &str, finished_ns: i64, report: &serde_json::Value) -> Result<(), UserError> {
+        self.conn.execute(
+            "INSERT OR REPLACE INTO exams (exam_id, finished_ns, report) VALUES (?1, ?2, ?3)",
+            params![exam_id, finished_ns, report.to_string()],
+        )?;
+        Ok(())
+    }
+
+    /// The latest `limit` reports, newest first.
+    pub fn list(&self, limit: usize) -> Result<Vec<serde_json::Value>, UserError> {
+        let mut q = self.conn.prepare("SELECT report FROM exams ORDER BY finished_ns DESC LIMIT ?1")?;
+        let rows = q.query_map([i64::try_from(limit).unwrap_or(i64::MAX)], |r| r.get::<_, String>(0))?;
+        Ok(rows.filter_map(Result::ok).filter_map(|t| serde_json::from_str(&t).ok()).collect())
+    }
+
+    /// The report of `exam_id`.
+    pub fn get(&self, exam_id: &str) -> Result<Option<serde_json::Value>, UserError> {
+        let t: Option<String> =
+            self.conn.query_row("SELECT report FROM exams WHERE exam_id = ?1", [exam_id], |r| r.get(0)).optional()?;
+        Ok(t.and_then(|t| serde_json::from_str(&t).ok()))
+    }
+}
+
 fn hash(password: &str) -> Result<String, UserError> {
     let salt = SaltString::generate(&mut OsRng);
     Argon2::default()
@@ -285,5 +347,22 @@ mod tests {
         let path = dir.path().join("u.sqlite");
         Connection::open(&path).unwrap().execute_batch("PRAGMA user_version = 9;").unwrap();
         assert!(matches!(UserStore::open(&path), Err(UserError::NewerSchema { found: 9 })));
+    }
+
+    #[test]
+    fn the_history_keeps_reports_newest_first_next_to_the_users() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gateway.sqlite");
+        let mut users = UserStore::open(&path).unwrap();
+        let h = ExamHistory::open(&path).unwrap();
+        h.record("EX-1", 10, &serde_json::json!({"exam_id": "EX-1"})).unwrap();
+        h.record("EX-2", 20, &serde_json::json!({"exam_id": "EX-2", "outcome": "measured"})).unwrap();
+        users.add("op", Role::Operator, "operator password", 1).unwrap();
+        let again = ExamHistory::open(&path).unwrap();
+        let ids: Vec<String> =
+            again.list(10).unwrap().iter().map(|r| r["exam_id"].as_str().unwrap().to_owned()).collect();
+        assert_eq!(ids, ["EX-2", "EX-1"]);
+        assert_eq!(again.get("EX-2").unwrap().unwrap()["outcome"], "measured");
+        assert!(again.get("EX-3").unwrap().is_none());
     }
 }
