@@ -218,11 +218,26 @@ fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
     let dir = tempfile::tempdir().expect("tempdir");
     let port = free_port();
     let port_s = port.to_string();
+    let http_port = free_port();
     let logs = dir.path().join("logs");
     let logs_s = logs.display().to_string();
     let mut up = Proc::spawn(
         AORTA,
-        &["up", "--port", &port_s, "--site", "it", "--cell", "up", "--log-dir", &logs_s, "--start-timeout-s", "30"],
+        &[
+            "up",
+            "--port",
+            &port_s,
+            "--site",
+            "it",
+            "--cell",
+            "up",
+            "--log-dir",
+            &logs_s,
+            "--start-timeout-s",
+            "30",
+            "--dashboard-port",
+            &http_port.to_string(),
+        ],
         dir.path(),
         "up",
     );
@@ -241,7 +256,14 @@ fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
         })
         .collect();
     assert_eq!(pids.len(), 8, "router + 7 services in the table:\n{table}");
-    assert!(table.contains("dashboard: http://127.0.0.1:"), "{table}");
+    assert!(table.contains(&format!("gateway: REST API on http://127.0.0.1:{http_port}/api")), "{table}");
+    assert!(table.contains("first dashboard operator") && table.contains("password: "), "{table}");
+    // The gateway answers HTTP on its port, with every service's liveliness.
+    let mut http = std::net::TcpStream::connect(("127.0.0.1", http_port)).expect("gateway HTTP");
+    std::io::Write::write_all(&mut http, b"GET /api/health HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n").unwrap();
+    let mut reply = String::new();
+    std::io::Read::read_to_string(&mut http, &mut reply).unwrap();
+    assert!(reply.starts_with("HTTP/1.1 200") && reply.contains("\"planner\":true"), "{reply}");
 
     let out = Command::new(AORTA)
         .args(["status", "--connect", &format!("tcp/127.0.0.1:{port}"), "--site", "it", "--cell", "up", "--json"])

@@ -4,8 +4,9 @@
 //! * [`auth`] — sessions with CSRF tokens, login rate limiting.
 //! * [`api`] — the REST API (axum) over a [`api::Backend`], with its OpenAPI document.
 //!
-//! The service that serves the dashboard's assets and WebSocket streams over zenoh is still the
-//! skeleton of issue #8; the library parts above are in place and tested.
+//! * [`service`] — the `aorta gateway` process: the API over zenoh.
+//!
+//! Still to come (issue #8): the dashboard's pages and the WebSocket streams of live data.
 
 pub mod api;
 pub mod auth;
@@ -13,4 +14,4 @@ pub mod service;
 pub mod users;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "skeleton (issue #8)";
+pub const STATUS: &str = "REST API (login, roles, CSRF, exams, e-stop, history, recordings); dashboard pages: issue #8";
