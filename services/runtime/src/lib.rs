@@ -38,18 +38,3 @@ pub fn now_ns() -> u64 {
         .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
         .unwrap_or(0)
 }
-
-/// Runs a service whose capability has not landed yet: it joins the network, declares its
-/// liveliness token and says plainly, once, that it does nothing else.
-pub async fn run_skeleton(
-    service: &str,
-    status: &str,
-    config: &NodeConfig,
-    shutdown: Shutdown,
-) -> Result<(), RuntimeError> {
-    let node = Node::start(service, config, shutdown.clone()).await?;
-    tracing::warn!(service, "{status}: this process only announces itself on the network");
-    shutdown.wait().await;
-    node.close().await;
-    Ok(())
-}
