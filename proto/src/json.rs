@@ -28,6 +28,124 @@ pub fn exam_report(r: &v1::ExamReport) -> Value {
     })
 }
 
+fn v3(v: &Option<v1::Vector3>) -> Value {
+    v.as_ref().map_or(Value::Null, |v| json!([v.x, v.y, v.z]))
+}
+
+fn norm(v: &Option<v1::Vector3>) -> f64 {
+    v.as_ref().map_or(0.0, |v| (v.x * v.x + v.y * v.y + v.z * v.z).sqrt())
+}
+
+fn stamp(h: &Option<v1::Header>) -> u64 {
+    h.as_ref().map_or(0, |h| h.stamp_ns)
+}
+
+fn lower<E: std::fmt::Debug>(e: Result<E, prost::UnknownEnumValue>) -> String {
+    e.map_or("unknown".into(), |e| format!("{e:?}").to_lowercase())
+}
+
+/// A perception measurement (DESIGN §4 `perception/aorta`).
+pub fn aorta_measurement(m: &v1::AortaMeasurement) -> Value {
+    let p2 = |p: &Option<v1::Point2>| p.as_ref().map_or(Value::Null, |p| json!([p.x, p.y]));
+    json!({
+        "stamp_ns": stamp(&m.header),
+        "frame_seq": m.frame_seq,
+        "detected": m.detected,
+        "center_px": p2(&m.center_px),
+        "offset_mm": p2(&m.offset_mm),
+        "mec_diameter_mm": m.mec_diameter_mm,
+        "ellipse_minor_mm": m.ellipse_minor_mm,
+        "confidence": m.confidence,
+        "latency_ms": m.latency_ms,
+    })
+}
+
+/// The planner's exam status (`planner/status`); the state by name (`searching`, `done`, …).
+pub fn exam_status(s: &v1::ExamStatus) -> Value {
+    let state = lower(v1::ExamState::try_from(s.state));
+    json!({
+        "stamp_ns": stamp(&s.header),
+        "exam_id": s.exam_id,
+        "state": state,
+        "level": s.level,
+        "layer": s.layer,
+        "iteration": s.iteration,
+        "cost": s.cost,
+        "elapsed_s": s.elapsed_s,
+        "message": s.message,
+    })
+}
+
+/// Speed and separation monitoring (`mpc/safety`).
+pub fn safety_status(s: &v1::SafetyStatus) -> Value {
+    json!({
+        "stamp_ns": stamp(&s.header),
+        "human_present": s.human_present,
+        "min_distance_m": s.min_distance_m,
+        "protective_separation_m": s.protective_separation_m,
+        "speed_limit_m_s": s.speed_limit_m_s,
+        "ee_speed_m_s": s.ee_speed_m_s,
+        "clamp_count": s.clamp_count,
+    })
+}
+
+/// The MPC's diagnostics (`mpc/diag`), one object per layer.
+pub fn mpc_diagnostics(d: &v1::MpcDiagnostics) -> Value {
+    let layers: Vec<Value> = d
+        .layers
+        .iter()
+        .map(|l| {
+            json!({
+                "layer": l.layer, "solve_time_s": l.solve_time_s, "iterations": l.iterations,
+                "cost": l.cost, "timeouts": l.timeouts, "status": l.status,
+            })
+        })
+        .collect();
+    json!({
+        "stamp_ns": stamp(&d.header),
+        "layers": layers,
+        "commanding": d.commanding,
+        "reason": d.reason,
+        "clamp_count": d.clamp_count,
+    })
+}
+
+/// What a person watching needs of the robot state (`robot/state`): mode by name, faults, the
+/// TCP position, its speed, the contact force's magnitude and the cap the robot enforces.
+pub fn robot_state(r: &v1::RobotState) -> Value {
+    let faults: Vec<Value> = r.faults.iter().map(|f| json!({ "code": f.code, "message": f.message })).collect();
+    let mode = lower(v1::RobotMode::try_from(r.mode));
+    json!({
+        "stamp_ns": stamp(&r.header),
+        "mode": mode,
+        "faults": faults,
+        "driver": r.driver,
+        "tcp_position_m": v3(&r.ee_pose.as_ref().and_then(|p| p.position.clone())),
+        "ee_speed_m_s": norm(&r.ee_twist.as_ref().and_then(|t| t.linear.clone())),
+        "contact_force_n": norm(&r.contact_wrench.as_ref().and_then(|w| w.force.clone())),
+        "force_cap_n": r.force_cap_n,
+    })
+}
+
+/// An e-stop event (`estop`).
+pub fn estop(e: &v1::EStop) -> Value {
+    json!({ "stamp_ns": stamp(&e.header), "engaged": e.engaged, "source": e.source, "reason": e.reason })
+}
+
+/// The robot service's counters (`robot/diag`).
+pub fn robot_diagnostics(d: &v1::RobotDiagnostics) -> Value {
+    json!({
+        "stamp_ns": stamp(&d.header),
+        "driver": d.driver,
+        "loop_period_p99_s": d.loop_period_p99_s,
+        "loop_overruns": d.loop_overruns,
+        "commands_rejected": d.commands_rejected,
+        "speed_clamps": d.speed_clamps,
+        "watchdog_holds": d.watchdog_holds,
+        "force_cap_holds": d.force_cap_holds,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -45,5 +163,21 @@ mod tests {
         let j = exam_report(&r);
         assert_eq!((j["outcome"].as_str(), j["classification"].as_str()), (Some("measured"), Some("AneurysmSmall")));
         assert!((j["duration_s"].as_f64().unwrap() - 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn live_views_name_enums_and_reduce_vectors() {
+        let r = v1::RobotState {
+            header: Some(v1::Header { stamp_ns: 7, seq: 1, frame_id: String::new() }),
+            mode: v1::RobotMode::Estop as i32,
+            contact_wrench: Some(v1::Wrench { force: Some(v1::Vector3 { x: 3.0, y: 0.0, z: 4.0 }), torque: None }),
+            ..Default::default()
+        };
+        let j = robot_state(&r);
+        assert_eq!((j["mode"].as_str(), j["stamp_ns"].as_u64()), (Some("estop"), Some(7)));
+        assert!((j["contact_force_n"].as_f64().unwrap() - 5.0).abs() < 1e-12);
+        assert!(j["tcp_position_m"].is_null(), "no pose: null, not zeros");
+        let s = exam_status(&v1::ExamStatus { state: v1::ExamState::Refining as i32, ..Default::default() });
+        assert_eq!(s["state"].as_str(), Some("refining"));
     }
 }

@@ -8,23 +8,32 @@
 //! and the session's CSRF token in `X-CSRF-Token`; starting and aborting exams and resetting
 //! the e-stop need the `operator` role, engaging the e-stop any logged-in user; every command is
 //! written to the audit log with the user, the time and its outcome.
+//!
+//! Live data: `GET /api/live` upgrades to a WebSocket of the allow-listed streams of
+//! [`crate::live`] (session cookie and a same-origin `Origin` required). Every other path
+//! outside `/api` is the dashboard: the built assets in the web root.
 
 use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
 
-use axum::body::Bytes;
+use axum::body::{Body, Bytes};
 use axum::extract::rejection::BytesRejection;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade, rejection::WebSocketUpgradeRejection};
 use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Extension, Json, Router};
 use serde_json::{Value, json};
+use tokio::sync::{broadcast, mpsc};
 
 use crate::auth::{AuthSettings, LoginLimiter, Session, Sessions};
+use crate::live::{LiveFrame, LiveTopic, MAX_REQUEST_BYTES, error_frame, parse_request};
 use crate::users::{AuditEntry, Role, UserStore};
 
 /// The session cookie's name.
@@ -65,6 +74,21 @@ pub trait Backend: Send + Sync + 'static {
     fn recording(&self, exam_id: &str) -> Option<PathBuf>;
     /// Service health (liveliness of each service).
     fn health(&self) -> Value;
+    /// A receiver of `topic`'s frames (the backend subscribes on first use).
+    fn live(&self, topic: LiveTopic) -> BoxFuture<'_, Result<broadcast::Receiver<Arc<LiveFrame>>, String>>;
+    /// The best frame (JPEG with the overlay) of an exam, when one was kept.
+    fn best_frame(&self, exam_id: &str) -> Option<Vec<u8>>;
+}
+
+/// Counters of the live streams, shown in `/api/health`.
+#[derive(Debug, Default)]
+pub struct LiveCounters {
+    /// Pages connected now.
+    pub connected: AtomicU64,
+    /// Requests refused (not on the allow-list, malformed, binary).
+    pub rejected: AtomicU64,
+    /// Frames a slow page did not get (the newest are sent, old ones dropped).
+    pub dropped: AtomicU64,
 }
 
 /// Seconds since the epoch, as the state's owner measures them.
@@ -77,6 +101,8 @@ pub struct Gateway {
     limiter: Mutex<LoginLimiter>,
     backend: Arc<dyn Backend>,
     clock: Clock,
+    web_root: PathBuf,
+    live: LiveCounters,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -84,15 +110,28 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 impl Gateway {
-    /// The state for [`router`].
-    pub fn new(users: UserStore, auth: AuthSettings, backend: Arc<dyn Backend>, clock: Clock) -> Arc<Gateway> {
+    /// The state for [`router`]; the dashboard's built assets are in `web_root`.
+    pub fn new(
+        users: UserStore,
+        auth: AuthSettings,
+        backend: Arc<dyn Backend>,
+        clock: Clock,
+        web_root: PathBuf,
+    ) -> Arc<Gateway> {
         Arc::new(Gateway {
             users: Mutex::new(users),
             sessions: Mutex::new(Sessions::new(auth)),
             limiter: Mutex::new(LoginLimiter::new(auth)),
             backend,
             clock,
+            web_root,
+            live: LiveCounters::default(),
         })
+    }
+
+    /// The live streams' counters.
+    pub fn live_counters(&self) -> &LiveCounters {
+        &self.live
     }
 
     fn now_s(&self) -> f64 {
@@ -381,29 +420,210 @@ async fn recording(State(g): State<Arc<Gateway>>, Path(id): Path<String>, header
         .backend
         .recording(&id)
         .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no recording of {id}")))?;
-    let bytes = tokio::fs::read(&path)
-        .await
-        .map_err(|e| ApiError::new(StatusCode::NOT_FOUND, format!("recording of {id} unreadable: {e}")))?;
-    let disposition = format!("attachment; filename=\"{id}.mcap\"");
-    let mut r = (StatusCode::OK, bytes).into_response();
+    let unreadable = |e: std::io::Error| ApiError::new(StatusCode::NOT_FOUND, format!("recording of {id} unreadable: {e}"));
+    let file = tokio::fs::File::open(&path).await.map_err(unreadable)?;
+    let length = file.metadata().await.map_err(unreadable)?.len();
+    // Streamed in chunks: recordings are tens of megabytes.
+    let mut r = Body::from_stream(tokio_util::io::ReaderStream::new(file)).into_response();
     let h = r.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
-    if let Ok(v) = HeaderValue::from_str(&disposition) {
+    h.insert(header::CONTENT_LENGTH, HeaderValue::from(length));
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{id}.mcap\"")) {
         h.insert(header::CONTENT_DISPOSITION, v);
     }
     Ok(r)
 }
 
+async fn best_frame(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
+    session(&g, &headers)?;
+    check_exam_id(&id)?;
+    let jpeg = g.backend.best_frame(&id).ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no frame kept for {id}")))?;
+    Ok(([(header::CONTENT_TYPE, "image/jpeg"), (header::CACHE_CONTROL, "private, max-age=3600")], jpeg).into_response())
+}
+
+/// A browser's `Origin` must be this server (no other site may open a stream with the cookie).
+fn same_origin(headers: &HeaderMap) -> Result<(), ApiError> {
+    let Some(origin) = headers.get(header::ORIGIN) else { return Ok(()) };
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or_default();
+    let origin_host = origin.to_str().ok().and_then(|o| o.split_once("://")).map(|(_, h)| h);
+    if origin_host.is_some_and(|o| !host.is_empty() && o == host) {
+        Ok(())
+    } else {
+        Err(ApiError::new(StatusCode::FORBIDDEN, format!("origin {origin:?} is not this gateway ({host})")))
+    }
+}
+
+/// How often an open stream checks that its session is still alive.
+const SESSION_CHECK: Duration = Duration::from_secs(2);
+/// Frames queued per page before the oldest are dropped.
+const PAGE_QUEUE: usize = 256;
+
+async fn live(
+    State(g): State<Arc<Gateway>>,
+    headers: HeaderMap,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> ApiResult {
+    let (token, s) = session(&g, &headers)?;
+    same_origin(&headers)?;
+    let ws = ws.map_err(|e| {
+        ApiError::new(StatusCode::BAD_REQUEST, format!("/api/live is a WebSocket: {}", e.body_text()))
+    })?;
+    tracing::info!(user = %s.user, "live stream opened");
+    Ok(ws.max_message_size(MAX_REQUEST_BYTES).on_upgrade(move |socket| stream(g, socket, token)))
+}
+
+fn message(f: &LiveFrame) -> Message {
+    match f {
+        LiveFrame::Text(t) => Message::Text(t.clone().into()),
+        LiveFrame::Binary(b) => Message::Binary(Bytes::from(b.clone())),
+    }
+}
+
+/// Forwards one topic to a page's queue; a full queue drops (and counts) the frame.
+async fn forward(g: Arc<Gateway>, mut rx: broadcast::Receiver<Arc<LiveFrame>>, tx: mpsc::Sender<Arc<LiveFrame>>) {
+    loop {
+        match rx.recv().await {
+            Ok(f) => match tx.try_send(f) {
+                Ok(()) => {}
+                Err(mpsc::error::TrySendError::Full(_)) => {
+                    g.live.dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(mpsc::error::TrySendError::Closed(_)) => return,
+            },
+            Err(broadcast::error::RecvError::Lagged(n)) => {
+                g.live.dropped.fetch_add(n, Ordering::Relaxed);
+            }
+            Err(broadcast::error::RecvError::Closed) => return,
+        }
+    }
+}
+
+/// One page's stream: its requests in, its topics' frames out, until it leaves or its session
+/// ends.
+async fn stream(g: Arc<Gateway>, mut socket: WebSocket, token: String) {
+    g.live.connected.fetch_add(1, Ordering::Relaxed);
+    let (tx, mut rx) = mpsc::channel::<Arc<LiveFrame>>(PAGE_QUEUE);
+    let mut forwards: Vec<tokio::task::JoinHandle<()>> = Vec::new();
+    let mut check = tokio::time::interval(SESSION_CHECK);
+    loop {
+        let reply = tokio::select! {
+            m = socket.recv() => match m {
+                Some(Ok(Message::Text(t))) => match parse_request(t.as_str()) {
+                    Ok(topics) => {
+                        forwards.drain(..).for_each(|f| f.abort());
+                        let mut names = Vec::new();
+                        let mut failed = Vec::new();
+                        for t in topics {
+                            match g.backend.live(t).await {
+                                Ok(brx) => {
+                                    forwards.push(tokio::spawn(forward(g.clone(), brx, tx.clone())));
+                                    names.push(t.name());
+                                }
+                                Err(e) => failed.push(format!("{}: {e}", t.name())),
+                            }
+                        }
+                        Some(LiveFrame::Text(json!({ "subscribed": names, "failed": failed }).to_string()))
+                    }
+                    Err(e) => {
+                        g.live.rejected.fetch_add(1, Ordering::Relaxed);
+                        Some(error_frame(&e))
+                    }
+                },
+                Some(Ok(Message::Binary(_))) => {
+                    g.live.rejected.fetch_add(1, Ordering::Relaxed);
+                    Some(error_frame("pages send text requests only: {\"subscribe\": [names]}"))
+                }
+                Some(Ok(Message::Ping(_) | Message::Pong(_))) => None,
+                Some(Ok(Message::Close(_)) | Err(_)) | None => break,
+            },
+            Some(f) = rx.recv() => Some((*f).clone()),
+            _ = check.tick() => {
+                if lock(&g.sessions).touch(&token, g.now_s()).is_none() {
+                    let _ = socket.send(message(&error_frame("session ended: log in again"))).await;
+                    break;
+                }
+                None
+            }
+        };
+        if let Some(f) = reply
+            && socket.send(message(&f)).await.is_err()
+        {
+            break;
+        }
+    }
+    forwards.into_iter().for_each(|f| f.abort());
+    g.live.connected.fetch_sub(1, Ordering::Relaxed);
+}
+
+fn content_type(path: &str) -> &'static str {
+    match path.rsplit_once('.').map(|(_, e)| e) {
+        Some("html") => "text/html; charset=utf-8",
+        Some("js") => "text/javascript; charset=utf-8",
+        Some("css") => "text/css; charset=utf-8",
+        Some("svg") => "image/svg+xml",
+        Some("png") => "image/png",
+        Some("ico") => "image/x-icon",
+        Some("json" | "map") => "application/json",
+        Some("woff2") => "font/woff2",
+        _ => "application/octet-stream",
+    }
+}
+
+/// The dashboard: the built assets under the web root, `index.html` at `/`.
+async fn dashboard(State(g): State<Arc<Gateway>>, method: Method, uri: Uri) -> Response {
+    let path = uri.path();
+    if path == "/api" || path.starts_with("/api/") {
+        return ApiError::new(StatusCode::NOT_FOUND, "no such API route (see /api/openapi.json)").into_response();
+    }
+    if method != Method::GET && method != Method::HEAD {
+        return ApiError::new(StatusCode::METHOD_NOT_ALLOWED, "the dashboard's pages are read with GET").into_response();
+    }
+    let rel = if path == "/" { "index.html" } else { path.trim_start_matches('/') };
+    let safe = rel.split('/').all(|seg| !seg.is_empty() && !seg.starts_with('.')) && !rel.contains('\\');
+    if !safe {
+        return ApiError::new(StatusCode::NOT_FOUND, format!("no page {path}")).into_response();
+    }
+    match tokio::fs::read(g.web_root.join(rel)).await {
+        Ok(bytes) => {
+            // Hashed asset names never change; the page itself is always fetched fresh.
+            let cache = if rel.starts_with("assets/") { "public, max-age=31536000, immutable" } else { "no-cache" };
+            let headers = [
+                (header::CONTENT_TYPE, content_type(rel)),
+                (header::CACHE_CONTROL, cache),
+                (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
+                (header::X_FRAME_OPTIONS, "DENY"),
+                (
+                    header::CONTENT_SECURITY_POLICY,
+                    "default-src 'self'; img-src 'self' blob: data:; style-src 'self' 'unsafe-inline'; connect-src 'self'",
+                ),
+            ];
+            (headers, bytes).into_response()
+        }
+        Err(_) if rel == "index.html" => ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!(
+                "the dashboard is not built in {}: run services/gateway/web/build (or set service.web_root)",
+                g.web_root.display()
+            ),
+        )
+        .into_response(),
+        Err(_) => ApiError::new(StatusCode::NOT_FOUND, format!("no page {path}")).into_response(),
+    }
+}
+
 async fn health(State(g): State<Arc<Gateway>>) -> Response {
-    Json(g.backend.health()).into_response()
+    let mut h = g.backend.health();
+    let c = &g.live;
+    h["live"] = json!({
+        "connected": c.connected.load(Ordering::Relaxed),
+        "rejected": c.rejected.load(Ordering::Relaxed),
+        "dropped": c.dropped.load(Ordering::Relaxed),
+    });
+    Json(h).into_response()
 }
 
 async fn openapi() -> Response {
     Json(openapi_document()).into_response()
-}
-
-async fn not_found() -> ApiError {
-    ApiError::new(StatusCode::NOT_FOUND, "no such API route (see /api/openapi.json)")
 }
 
 async fn method_not_allowed() -> ApiError {
@@ -411,7 +631,7 @@ async fn method_not_allowed() -> ApiError {
 }
 
 /// The API's routes (method, path), as the OpenAPI document lists them.
-pub const ROUTES: [(&str, &str); 13] = [
+pub const ROUTES: [(&str, &str); 15] = [
     ("post", "/api/login"),
     ("post", "/api/logout"),
     ("get", "/api/session"),
@@ -420,11 +640,13 @@ pub const ROUTES: [(&str, &str); 13] = [
     ("get", "/api/exams/{id}"),
     ("post", "/api/exams/{id}/abort"),
     ("get", "/api/exams/{id}/recording.mcap"),
+    ("get", "/api/exams/{id}/best-frame.jpg"),
     ("post", "/api/estop"),
     ("post", "/api/estop/reset"),
     ("get", "/api/health"),
     ("get", "/api/openapi.json"),
     ("get", "/api/audit"),
+    ("get", "/api/live"),
 ];
 
 async fn audit(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
@@ -443,12 +665,14 @@ pub fn router(gateway: Arc<Gateway>) -> Router {
         .route("/api/exams/{id}", get(get_exam))
         .route("/api/exams/{id}/abort", post(abort_exam))
         .route("/api/exams/{id}/recording.mcap", get(recording))
+        .route("/api/exams/{id}/best-frame.jpg", get(best_frame))
         .route("/api/estop", post(estop_engage))
         .route("/api/estop/reset", post(estop_reset))
         .route("/api/health", get(health))
         .route("/api/openapi.json", get(openapi))
         .route("/api/audit", get(audit))
-        .fallback(not_found)
+        .route("/api/live", get(live))
+        .fallback(dashboard)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .with_state(gateway)
@@ -492,11 +716,15 @@ pub fn openapi_document() -> Value {
                 "parameters": [id, csrf[0]], "responses": { "202": ok("aborting"), "400": err, "401": err, "403": err, "409": err, "503": err } } },
             "/api/exams/{id}/recording.mcap": { "get": { "summary": "The exam's MCAP recording", "security": [{ "session": [] }], "parameters": [id],
                 "responses": { "200": { "description": "MCAP", "content": { "application/octet-stream": {} } }, "401": err, "404": err } } },
+            "/api/exams/{id}/best-frame.jpg": { "get": { "summary": "The exam's best frame: the preview with the overlay of its most confident measurement", "security": [{ "session": [] }], "parameters": [id],
+                "responses": { "200": { "description": "JPEG", "content": { "image/jpeg": {} } }, "401": err, "404": err } } },
             "/api/estop": { "post": { "summary": "Engage the e-stop (any logged-in user)", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("engaged"), "401": err, "403": err, "503": err } } },
             "/api/estop/reset": { "post": { "summary": "Ask the robot to reset a latched e-stop (operator)", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("reset requested"), "401": err, "403": err, "503": err } } },
             "/api/health": { "get": { "summary": "Liveliness of every service", "responses": { "200": ok("{services: {...}}") } } },
             "/api/openapi.json": { "get": { "summary": "This document", "responses": { "200": ok("OpenAPI 3.1") } } },
-            "/api/audit": { "get": { "summary": "The latest 200 audit rows (operator)", "security": [{ "session": [] }], "responses": { "200": ok("{audit: [...]}"), "401": err, "403": err } } }
+            "/api/audit": { "get": { "summary": "The latest 200 audit rows (operator)", "security": [{ "session": [] }], "responses": { "200": ok("{audit: [...]}"), "401": err, "403": err } } },
+            "/api/live": { "get": { "summary": "WebSocket of live streams: send {\"subscribe\": [names]} (robot/state, us/preview, perception/aorta, planner/status, mpc/safety, mpc/diag, estop, robot/diag, health); telemetry arrives as JSON {topic, data}, previews as binary (u32 LE header length, JSON header, JPEG)",
+                "security": [{ "session": [] }], "responses": { "101": ok("switching to WebSocket"), "400": err, "401": err, "403": err } } }
         }
     })
 }
@@ -556,6 +784,12 @@ mod tests {
         fn health(&self) -> Value {
             json!({ "services": { "planner": true } })
         }
+        fn live(&self, _: LiveTopic) -> BoxFuture<'_, Result<broadcast::Receiver<Arc<LiveFrame>>, String>> {
+            Box::pin(async { Err("no live data in this test".into()) })
+        }
+        fn best_frame(&self, id: &str) -> Option<Vec<u8>> {
+            (id == "EX-1").then(|| vec![0xff, 0xd8, 0xff])
+        }
     }
 
     struct Rig {
@@ -563,6 +797,7 @@ mod tests {
         backend: Arc<Recorder>,
         gateway: Arc<Gateway>,
         clock: Arc<AtomicU64>,
+        _web: tempfile::TempDir,
     }
 
     fn rig() -> Rig {
@@ -572,13 +807,19 @@ mod tests {
         let backend = Arc::new(Recorder::default());
         let clock = Arc::new(AtomicU64::new(1000f64.to_bits()));
         let c = clock.clone();
+        let web = tempfile::tempdir().unwrap();
+        std::fs::create_dir(web.path().join("assets")).unwrap();
+        std::fs::write(web.path().join("index.html"), "<!doctype html><title>aorta</title>").unwrap();
+        std::fs::write(web.path().join("assets/app-1234.js"), "console.log(1)").unwrap();
+        std::fs::write(web.path().join(".secret"), "hidden").unwrap();
         let gateway = Gateway::new(
             users,
             AuthSettings::default(),
             backend.clone(),
             Arc::new(move || f64::from_bits(c.load(Ordering::Relaxed))),
+            web.path().to_owned(),
         );
-        Rig { app: router(gateway.clone()), backend, gateway, clock }
+        Rig { app: router(gateway.clone()), backend, gateway, clock, _web: web }
     }
 
     impl Rig {
@@ -594,6 +835,18 @@ mod tests {
             auth: Option<&(String, String)>,
             body: &str,
         ) -> (StatusCode, HeaderMap, Value) {
+            let (status, headers, bytes) = self.raw(method, uri, auth, body, &[]).await;
+            (status, headers, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+        }
+
+        async fn raw(
+            &self,
+            method: &str,
+            uri: &str,
+            auth: Option<&(String, String)>,
+            body: &str,
+            extra: &[(&str, &str)],
+        ) -> (StatusCode, HeaderMap, Bytes) {
             let mut req = Request::builder().method(method).uri(uri).header(header::CONTENT_TYPE, "application/json");
             if let Some((cookie, csrf)) = auth {
                 req = req.header(header::COOKIE, format!("theme=dark; {SESSION_COOKIE}={cookie}"));
@@ -601,10 +854,12 @@ mod tests {
                     req = req.header(CSRF_HEADER, csrf);
                 }
             }
+            for (k, v) in extra {
+                req = req.header(*k, *v);
+            }
             let r = self.app.clone().oneshot(req.body(Body::from(body.to_owned())).unwrap()).await.unwrap();
             let (status, headers) = (r.status(), r.headers().clone());
-            let bytes = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
-            (status, headers, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+            (status, headers, axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap())
         }
 
         /// Logs in; returns (cookie token, csrf).
@@ -762,6 +1017,46 @@ mod tests {
                 "{method} {uri}: {s} {b}"
             );
         }
-        assert_eq!(r.call("GET", "/api/health", None, "").await.2["services"]["planner"], true);
+        let h = r.call("GET", "/api/health", None, "").await.2;
+        assert_eq!((h["services"]["planner"].as_bool(), h["live"]["connected"].as_u64()), (Some(true), Some(0)));
+    }
+
+    #[tokio::test]
+    async fn the_dashboard_is_served_from_the_web_root_and_nothing_else_is() {
+        let r = rig();
+        let (s, h, b) = r.raw("GET", "/", None, "", &[]).await;
+        assert_eq!((s, h[header::CONTENT_TYPE].to_str().unwrap()), (StatusCode::OK, "text/html; charset=utf-8"));
+        assert!(String::from_utf8_lossy(&b).contains("<title>aorta</title>"));
+        assert!(h[header::CONTENT_SECURITY_POLICY].to_str().unwrap().contains("default-src 'self'"));
+        let (s, h, _) = r.raw("GET", "/assets/app-1234.js", None, "", &[]).await;
+        assert_eq!(s, StatusCode::OK);
+        assert!(h[header::CACHE_CONTROL].to_str().unwrap().contains("immutable"));
+        for bad in ["/.secret", "/assets/../.secret", "/assets//app-1234.js", "/nothing.js", "/%2e%2e/etc/passwd"] {
+            let (s, h, _) = r.raw("GET", bad, None, "", &[]).await;
+            assert_eq!(s, StatusCode::NOT_FOUND, "{bad}");
+            assert_eq!(h[header::CONTENT_TYPE], "application/json", "{bad}: a JSON error");
+        }
+        assert_eq!(r.call("POST", "/index.html", None, "").await.0, StatusCode::METHOD_NOT_ALLOWED);
+        std::fs::remove_file(r._web.path().join("index.html")).unwrap();
+        let (s, _, b) = r.call("GET", "/", None, "").await;
+        assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE);
+        assert!(b["error"].as_str().unwrap().contains("web/build"), "{b}");
+    }
+
+    #[tokio::test]
+    async fn live_streams_and_best_frames_need_a_session_and_the_same_origin() {
+        let r = rig();
+        assert_eq!(r.call("GET", "/api/live", None, "").await.0, StatusCode::UNAUTHORIZED);
+        let viewer = r.login("viewer", "viewer password").await;
+        let auth = Some(&viewer);
+        let (s, _, b) = r.raw("GET", "/api/live", auth, "", &[("origin", "http://evil.example"), ("host", "127.0.0.1:8080")]).await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{}", String::from_utf8_lossy(&b));
+        let (s, _, b) = r.raw("GET", "/api/live", auth, "", &[("origin", "http://127.0.0.1:8080"), ("host", "127.0.0.1:8080")]).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "same origin, but not an upgrade");
+        assert!(String::from_utf8_lossy(&b).contains("WebSocket"));
+        let (s, h, b) = r.raw("GET", "/api/exams/EX-1/best-frame.jpg", auth, "", &[]).await;
+        assert_eq!((s, h[header::CONTENT_TYPE].to_str().unwrap(), &b[..]), (StatusCode::OK, "image/jpeg", &[0xff, 0xd8, 0xff][..]));
+        assert_eq!(r.call("GET", "/api/exams/EX-2/best-frame.jpg", auth, "").await.0, StatusCode::NOT_FOUND);
+        assert_eq!(r.call("GET", "/api/exams/EX-1/best-frame.jpg", None, "").await.0, StatusCode::UNAUTHORIZED);
     }
 }

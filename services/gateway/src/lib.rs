@@ -2,16 +2,19 @@
 //!
 //! * [`users`] — accounts (argon2id hashes) and the audit log in SQLite.
 //! * [`auth`] — sessions with CSRF tokens, login rate limiting.
-//! * [`api`] — the REST API (axum) over a [`api::Backend`], with its OpenAPI document.
+//! * [`api`] — the REST API (axum) over a [`api::Backend`], with its OpenAPI document, the
+//!   live WebSocket and the dashboard's assets.
+//! * [`live`] — the live streams' allow-list, request and frames; the report's best frame.
+//! * [`service`] — the `aorta gateway` process: all of it over zenoh.
 //!
-//! * [`service`] — the `aorta gateway` process: the API over zenoh.
-//!
-//! Still to come (issue #8): the dashboard's pages and the WebSocket streams of live data.
+//! The dashboard itself (TypeScript, Vite, uPlot) is in `web/`; `web/build` builds it into
+//! `web/dist`, which the gateway serves.
 
 pub mod api;
 pub mod auth;
+pub mod live;
 pub mod service;
 pub mod users;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "REST API (login, roles, CSRF, exams, e-stop, history, recordings); dashboard pages: issue #8";
+pub const STATUS: &str = "dashboard (live preview, plots, exam panel, e-stop, history), REST API, WebSocket streams";

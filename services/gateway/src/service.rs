@@ -4,22 +4,30 @@
 //!   answer is the reply); the e-stop buttons put `estop` messages (source: the user).
 //! * History: every `exam/report` is kept in the gateway's SQLite file; recordings are read from
 //!   the recorder's folder on this host.
-//! * Health: the liveliness tokens of the cell, refreshed every second.
+//! * Health: the liveliness tokens of the cell, as they come and go (a dead service shows at
+//!   once), and on the `health` live stream on every change and every second.
+//! * Live streams: a topic is subscribed the first time a page asks for it and then fanned out
+//!   to every page (one JSON or binary frame built per sample, only while a page listens).
+//!   `planner/status`, `perception/aorta` and `us/preview` are followed from the start to keep
+//!   each exam's best frame for its report.
+//! * The dashboard: the built assets in `web_root`.
 //! * On first start, when no operator exists, one is created with a random password, written
 //!   to `first-operator.txt` next to the database (mode 0600) for `aorta up` to print once.
-//!
-//! The dashboard's assets and WebSocket streams are the rest of issue #8.
 
+use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
-use aorta_proto::{Topic, v1};
-use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown, TypedPublisher};
+use aorta_proto::{Topic, json as views, v1};
+use aorta_proto::WireMessage;
+use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown, Subscription, TypedPublisher};
 use serde_json::{Value, json};
+use tokio::sync::broadcast;
 
 use crate::api::{Backend, BoxFuture, CommandOutcome, Gateway, router};
 use crate::auth::{AuthSettings, token};
+use crate::live::{BestFrame, LiveFrame, LiveTopic, preview_frame, telemetry_frame};
 use crate::users::{ExamHistory, Role, UserStore};
 
 /// Liveliness name of this service (`alive/gateway`).
@@ -40,6 +48,9 @@ pub struct Settings {
     pub recordings: String,
     /// How long the planner may take to answer a command, s.
     pub query_timeout_s: f64,
+    /// The dashboard's built assets (`index.html`, `assets/`); empty: `services/gateway/web/dist`
+    /// of the source tree this binary was built from (what `aorta up` builds).
+    pub web_root: String,
     /// Sessions and login rate limits.
     pub auth: AuthSettings,
 }
@@ -51,6 +62,7 @@ impl Default for Settings {
             database: ".aorta/gateway.sqlite".into(),
             recordings: ".aorta/recordings".into(),
             query_timeout_s: 5.0,
+            web_root: String::new(),
             auth: AuthSettings::default(),
         }
     }
@@ -70,7 +82,20 @@ impl Settings {
         }
         self.auth.validate().map_err(|e| format!("service.{e}"))
     }
+
+    /// Where the dashboard's assets are.
+    pub fn web_root(&self) -> PathBuf {
+        if self.web_root.is_empty() { default_web_root() } else { PathBuf::from(&self.web_root) }
+    }
 }
+
+/// The source tree's dashboard build (`services/gateway/web/dist`).
+pub fn default_web_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("web").join("dist")
+}
+
+/// Frames buffered per live topic before a slow page lags (and drops the oldest).
+const LIVE_CAPACITY: usize = 64;
 
 fn now_ns() -> u64 {
     aorta_runtime::now_ns()
@@ -80,14 +105,32 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
+type LiveSender = broadcast::Sender<Arc<LiveFrame>>;
+
 /// The system over zenoh.
 struct ZenohBackend {
     node: Node,
     estop: TypedPublisher<v1::EStop>,
     history: Mutex<ExamHistory>,
     recordings: PathBuf,
-    alive: Arc<Mutex<Vec<String>>>,
+    alive: Arc<Mutex<BTreeSet<String>>>,
     query_timeout: Duration,
+    best: Arc<Mutex<BestFrame>>,
+    /// Per live topic: its fan-out and, once subscribed, the zenoh subscription.
+    live: tokio::sync::Mutex<HashMap<LiveTopic, (LiveSender, Option<Subscription>)>>,
+}
+
+/// Sends `frame()` to the pages listening on `tx`; builds nothing when none is.
+fn fan_out(tx: &LiveSender, frame: impl FnOnce() -> LiveFrame) {
+    if tx.receiver_count() > 0 {
+        let _ = tx.send(Arc::new(frame()));
+    }
+}
+
+fn health_json(alive: &BTreeSet<String>) -> Value {
+    let services: serde_json::Map<String, Value> =
+        SERVICES.iter().map(|s| ((*s).to_owned(), json!(alive.contains(*s)))).collect();
+    json!({ "services": services })
 }
 
 impl ZenohBackend {
@@ -103,6 +146,72 @@ impl ZenohBackend {
             .await
             .map_err(|e| e.to_string())?;
         Ok(CommandOutcome { accepted: reply.accepted, exam_id: reply.exam_id, message: reply.message })
+    }
+
+    /// The fan-out of `topic` (made on first use).
+    async fn sender(&self, topic: LiveTopic) -> LiveSender {
+        let mut live = self.live.lock().await;
+        live.entry(topic).or_insert_with(|| (broadcast::channel(LIVE_CAPACITY).0, None)).0.clone()
+    }
+
+    /// Subscribes `topic` (once) and returns a receiver of its frames.
+    async fn open(&self, topic: LiveTopic) -> Result<broadcast::Receiver<Arc<LiveFrame>>, RuntimeError> {
+        let mut live = self.live.lock().await;
+        let (tx, sub) = live.entry(topic).or_insert_with(|| (broadcast::channel(LIVE_CAPACITY).0, None));
+        if sub.is_none() && topic != LiveTopic::Health {
+            *sub = Some(self.subscribe(topic, tx.clone()).await?);
+        }
+        Ok(tx.subscribe())
+    }
+
+    async fn subscribe(&self, topic: LiveTopic, tx: LiveSender) -> Result<Subscription, RuntimeError> {
+        let best = self.best.clone();
+        match topic {
+            LiveTopic::RobotState => self.forward(Topic::RobotState, topic, tx, views::robot_state).await,
+            LiveTopic::SafetyStatus => self.forward(Topic::SafetyStatus, topic, tx, views::safety_status).await,
+            LiveTopic::MpcDiagnostics => self.forward(Topic::MpcDiagnostics, topic, tx, views::mpc_diagnostics).await,
+            LiveTopic::EStop => self.forward(Topic::EStop, topic, tx, views::estop).await,
+            LiveTopic::RobotDiagnostics => {
+                self.forward(Topic::RobotDiagnostics, topic, tx, views::robot_diagnostics).await
+            }
+            LiveTopic::ExamStatus => {
+                self.node
+                    .subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| {
+                        let data = views::exam_status(&m);
+                        lock(&best).status(&m.exam_id, data["state"].as_str().unwrap_or_default());
+                        fan_out(&tx, || telemetry_frame(topic, data));
+                    })
+                    .await
+            }
+            LiveTopic::AortaMeasurement => {
+                self.node
+                    .subscribe(Topic::AortaMeasurement, move |m: v1::AortaMeasurement| {
+                        lock(&best).measurement(m.frame_seq, m.detected, m.confidence);
+                        fan_out(&tx, || telemetry_frame(topic, views::aorta_measurement(&m)));
+                    })
+                    .await
+            }
+            LiveTopic::UltrasoundPreview => {
+                self.node
+                    .subscribe(Topic::UltrasoundPreview, move |m: v1::UltrasoundPreview| {
+                        lock(&best).preview(m.frame_seq, &m.jpeg);
+                        let stamp = m.header.as_ref().map_or(0, |h| h.stamp_ns);
+                        fan_out(&tx, || preview_frame(stamp, m.frame_seq, m.width, m.height, &m.jpeg));
+                    })
+                    .await
+            }
+            LiveTopic::Health => Err(RuntimeError::Config(ConfigError::Invalid("health is the gateway's own".into()))),
+        }
+    }
+
+    async fn forward<M: WireMessage>(
+        &self,
+        key: Topic,
+        topic: LiveTopic,
+        tx: LiveSender,
+        view: fn(&M) -> Value,
+    ) -> Result<Subscription, RuntimeError> {
+        self.node.subscribe(key, move |m: M| fan_out(&tx, || telemetry_frame(topic, view(&m)))).await
     }
 }
 
@@ -149,10 +258,15 @@ impl Backend for ZenohBackend {
     }
 
     fn health(&self) -> Value {
-        let alive = lock(&self.alive).clone();
-        let services: serde_json::Map<String, Value> =
-            SERVICES.iter().map(|s| ((*s).to_owned(), json!(alive.iter().any(|a| a == s)))).collect();
-        json!({ "services": services })
+        health_json(&lock(&self.alive))
+    }
+
+    fn live(&self, topic: LiveTopic) -> BoxFuture<'_, Result<broadcast::Receiver<Arc<LiveFrame>>, String>> {
+        Box::pin(async move { self.open(topic).await.map_err(|e| e.to_string()) })
+    }
+
+    fn best_frame(&self, exam_id: &str) -> Option<Vec<u8>> {
+        lock(&self.history).best_frame(exam_id).ok().flatten()
     }
 }
 
@@ -212,36 +326,62 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         .map_err(|e| invalid(format!("service.listen = {}: {e}", s.listen)))?;
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let estop = node.publisher::<v1::EStop>(Topic::EStop).await?;
-    let alive: Arc<Mutex<Vec<String>>> = Arc::default();
     let backend = Arc::new(ZenohBackend {
         node,
         estop,
         history: Mutex::new(history),
         recordings: PathBuf::from(&s.recordings),
-        alive: alive.clone(),
+        alive: Arc::default(),
         query_timeout: Duration::from_secs_f64(s.query_timeout_s),
+        best: Arc::default(),
+        live: tokio::sync::Mutex::default(),
     });
+    // Followed from the start: they make each exam's best frame.
+    for t in [LiveTopic::ExamStatus, LiveTopic::AortaMeasurement, LiveTopic::UltrasoundPreview] {
+        drop(backend.open(t).await?);
+    }
     let b = backend.clone();
     let _reports = backend
         .node
         .subscribe(Topic::ExamReport, move |r: v1::ExamReport| {
             let finished = i64::try_from(r.finished_ns).unwrap_or(i64::MAX);
-            if let Err(e) = lock(&b.history).record(&r.exam_id, finished, &aorta_proto::json::exam_report(&r)) {
+            let best = lock(&b.best).take(&r.exam_id);
+            if let Err(e) = lock(&b.history).record(&r.exam_id, finished, &views::exam_report(&r), best.as_deref()) {
                 tracing::error!("exam history: {e}");
             }
         })
         .await?;
-    let gateway = Gateway::new(users, s.auth, backend.clone(), Arc::new(|| now_ns() as f64 * 1e-9));
+    let health_tx = backend.sender(LiveTopic::Health).await;
+    let (alive, tx) = (backend.alive.clone(), health_tx.clone());
+    let _liveliness = backend
+        .node
+        .session()
+        .liveliness()
+        .declare_subscriber(backend.node.keys().alive_all())
+        .history(true)
+        .callback(move |sample| {
+            if let Some((_, _, service)) = aorta_proto::KeySpace::parse_alive(sample.key_expr().as_str()) {
+                let mut a = lock(&alive);
+                if sample.kind() == zenoh::sample::SampleKind::Put {
+                    a.insert(service.to_owned());
+                } else {
+                    a.remove(service);
+                }
+                let h = health_json(&a);
+                fan_out(&tx, || telemetry_frame(LiveTopic::Health, h));
+            }
+        })
+        .await
+        .map_err(|e| invalid(format!("liveliness subscriber: {e}")))?;
+    let gateway = Gateway::new(users, s.auth, backend.clone(), Arc::new(|| now_ns() as f64 * 1e-9), s.web_root());
     let app = router(gateway).into_make_service_with_connect_info::<std::net::SocketAddr>();
-    tracing::info!(listen = %s.listen, "gateway ready: REST API on http://{}/api", s.listen);
+    tracing::info!(listen = %s.listen, web_root = %s.web_root().display(), "gateway ready: dashboard on http://{}/", s.listen);
     let health = {
         let (b, stop) = (backend.clone(), shutdown.clone());
         tokio::spawn(async move {
             loop {
-                match b.node.alive_services(Duration::from_millis(300)).await {
-                    Ok(names) => *lock(&alive) = names,
-                    Err(e) => tracing::warn!("liveliness: {e}"),
-                }
+                let h = b.health();
+                fan_out(&health_tx, || telemetry_frame(LiveTopic::Health, h));
                 tokio::select! {
                     _ = stop.wait() => break,
                     _ = tokio::time::sleep(Duration::from_secs(1)) => {}
@@ -255,7 +395,9 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         tracing::error!("http server: {e}");
     }
     health.abort();
+    drop(_liveliness);
     drop(_reports);
+    backend.live.lock().await.clear();
     if let Ok(b) = Arc::try_unwrap(backend) {
         b.node.close().await;
     }

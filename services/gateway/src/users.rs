@@ -11,7 +11,7 @@ use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, Salt
 use rusqlite::{Connection, OptionalExtension, params};
 
 /// Schema version this code writes (`PRAGMA user_version`).
-pub const SCHEMA_VERSION: i32 = 1;
+pub const SCHEMA_VERSION: i32 = 2;
 
 /// Shortest accepted password, characters.
 pub const MIN_PASSWORD_CHARS: usize = 10;
@@ -247,6 +247,15 @@ fn migrate(conn: &Connection) -> Result<(), UserError> {
              COMMIT;",
         )?;
     }
+    if version < 2 {
+        // v2: the report page's best frame (the preview JPEG with its overlay).
+        conn.execute_batch(
+            "BEGIN;
+             ALTER TABLE exams ADD COLUMN best_jpeg BLOB;
+             PRAGMA user_version = 2;
+             COMMIT;",
+        )?;
+    }
     Ok(())
 }
 
@@ -268,13 +277,28 @@ impl ExamHistory {
         Ok(ExamHistory { conn })
     }
 
-    /// Records (or replaces) the report of `exam_id`.
-    pub fn record(&self, exam_id: &str, finished_ns: i64, report: &serde_json::Value) -> Result<(), UserError> {
+    /// Records (or replaces) the report of `exam_id` and its best frame (a JPEG), if any.
+    pub fn record(
+        &self,
+        exam_id: &str,
+        finished_ns: i64,
+        report: &serde_json::Value,
+        best_jpeg: Option<&[u8]>,
+    ) -> Result<(), UserError> {
         self.conn.execute(
-            "INSERT OR REPLACE INTO exams (exam_id, finished_ns, report) VALUES (?1, ?2, ?3)",
-            params![exam_id, finished_ns, report.to_string()],
+            "INSERT OR REPLACE INTO exams (exam_id, finished_ns, report, best_jpeg) VALUES (?1, ?2, ?3, ?4)",
+            params![exam_id, finished_ns, report.to_string(), best_jpeg],
         )?;
         Ok(())
+    }
+
+    /// The best frame of `exam_id` (JPEG), when one was kept.
+    pub fn best_frame(&self, exam_id: &str) -> Result<Option<Vec<u8>>, UserError> {
+        let b: Option<Option<Vec<u8>>> = self
+            .conn
+            .query_row("SELECT best_jpeg FROM exams WHERE exam_id = ?1", [exam_id], |r| r.get(0))
+            .optional()?;
+        Ok(b.flatten())
     }
 
     /// The latest `limit` reports, newest first.
@@ -355,8 +379,8 @@ mod tests {
         let path = dir.path().join("gateway.sqlite");
         let mut users = UserStore::open(&path).unwrap();
         let h = ExamHistory::open(&path).unwrap();
-        h.record("EX-1", 10, &serde_json::json!({"exam_id": "EX-1"})).unwrap();
-        h.record("EX-2", 20, &serde_json::json!({"exam_id": "EX-2", "outcome": "measured"})).unwrap();
+        h.record("EX-1", 10, &serde_json::json!({"exam_id": "EX-1"}), None).unwrap();
+        h.record("EX-2", 20, &serde_json::json!({"exam_id": "EX-2", "outcome": "measured"}), Some(b"jpeg")).unwrap();
         users.add("op", Role::Operator, "operator password", 1).unwrap();
         let again = ExamHistory::open(&path).unwrap();
         let ids: Vec<String> =
@@ -364,5 +388,26 @@ mod tests {
         assert_eq!(ids, ["EX-2", "EX-1"]);
         assert_eq!(again.get("EX-2").unwrap().unwrap()["outcome"], "measured");
         assert!(again.get("EX-3").unwrap().is_none());
+        assert_eq!(again.best_frame("EX-2").unwrap().as_deref(), Some(&b"jpeg"[..]));
+        assert_eq!(again.best_frame("EX-1").unwrap(), None);
+    }
+
+    #[test]
+    fn a_version_1_file_is_migrated_keeping_its_reports() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v1.sqlite");
+        let c = Connection::open(&path).unwrap();
+        c.execute_batch(
+            "CREATE TABLE users (name TEXT PRIMARY KEY, role TEXT NOT NULL, hash TEXT NOT NULL, created_ns INTEGER NOT NULL);
+             CREATE TABLE audit (id INTEGER PRIMARY KEY, t_ns INTEGER NOT NULL, user TEXT NOT NULL, action TEXT NOT NULL, detail TEXT NOT NULL, outcome TEXT NOT NULL);
+             CREATE TABLE exams (exam_id TEXT PRIMARY KEY, finished_ns INTEGER NOT NULL, report TEXT NOT NULL);
+             INSERT INTO exams VALUES ('EX-OLD', 1, '{\"exam_id\": \"EX-OLD\"}');
+             PRAGMA user_version = 1;",
+        )
+        .unwrap();
+        drop(c);
+        let h = ExamHistory::open(&path).unwrap();
+        assert_eq!(h.get("EX-OLD").unwrap().unwrap()["exam_id"], "EX-OLD");
+        assert_eq!(h.best_frame("EX-OLD").unwrap(), None);
     }
 }
