@@ -221,7 +221,7 @@ fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
     let http_port = free_port();
     let logs = dir.path().join("logs");
     let logs_s = logs.display().to_string();
-    let mut up = Proc::spawn(
+    let mut up = Proc::spawn_in(
         AORTA,
         &[
             "up",
@@ -237,6 +237,8 @@ fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
             "30",
             "--dashboard-port",
             &http_port.to_string(),
+            // The browser test (dashboard.rs) builds the dashboard; two builds must not race.
+            "--no-dashboard-build",
         ],
         dir.path(),
         "up",
@@ -256,7 +258,7 @@ fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
         })
         .collect();
     assert_eq!(pids.len(), 8, "router + 7 services in the table:\n{table}");
-    assert!(table.contains(&format!("gateway: REST API on http://127.0.0.1:{http_port}/api")), "{table}");
+    assert!(table.contains(&format!("dashboard: http://127.0.0.1:{http_port}/")), "{table}");
     assert!(table.contains("first dashboard operator") && table.contains("password: "), "{table}");
     // The gateway answers HTTP on its port, with every service's liveliness.
     let mut http = std::net::TcpStream::connect(("127.0.0.1", http_port)).expect("gateway HTTP");

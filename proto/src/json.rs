@@ -120,9 +120,9 @@ pub fn robot_state(r: &v1::RobotState) -> Value {
         "mode": mode,
         "faults": faults,
         "driver": r.driver,
-        "tcp_position_m": v3(&r.ee_pose.as_ref().and_then(|p| p.position.clone())),
-        "ee_speed_m_s": norm(&r.ee_twist.as_ref().and_then(|t| t.linear.clone())),
-        "contact_force_n": norm(&r.contact_wrench.as_ref().and_then(|w| w.force.clone())),
+        "tcp_position_m": v3(&r.ee_pose.as_ref().and_then(|p| p.position)),
+        "ee_speed_m_s": norm(&r.ee_twist.as_ref().and_then(|t| t.linear)),
+        "contact_force_n": norm(&r.contact_wrench.as_ref().and_then(|w| w.force)),
         "force_cap_n": r.force_cap_n,
     })
 }

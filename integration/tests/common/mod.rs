@@ -24,11 +24,21 @@ impl Proc {
         Self::spawn_env(bin, args, dir, name, &[])
     }
 
+    /// Like [`Proc::spawn`], running in `dir` (what it writes to relative paths stays there).
+    pub fn spawn_in(bin: &str, args: &[&str], dir: &Path, name: &str) -> Proc {
+        Self::start(Command::new(bin).current_dir(dir), args, dir, name, &[])
+    }
+
     pub fn spawn_env(bin: &str, args: &[&str], dir: &Path, name: &str, env: &[(&str, &str)]) -> Proc {
+        Self::start(&mut Command::new(bin), args, dir, name, env)
+    }
+
+    fn start(command: &mut Command, args: &[&str], dir: &Path, name: &str, env: &[(&str, &str)]) -> Proc {
+        let bin = command.get_program().to_string_lossy().into_owned();
         let log = dir.join(format!("{name}.log"));
         let out = std::fs::File::create(&log).expect("log file");
         let err = out.try_clone().expect("log file");
-        let child = Command::new(bin)
+        let child = command
             .args(args)
             .envs(env.iter().copied())
             .stdin(Stdio::null())
@@ -61,6 +71,19 @@ impl Proc {
             std::thread::sleep(Duration::from_millis(10));
         }
         None
+    }
+}
+
+/// A supervisor such as `aorta up`, stopped with SIGTERM when dropped (a SIGKILL would leave
+/// its children running), then killed if it has not exited within 5 s.
+pub struct Graceful(pub Proc);
+
+impl Drop for Graceful {
+    fn drop(&mut self) {
+        if self.0.still_running() {
+            self.0.signal(rustix::process::Signal::TERM);
+            let _ = self.0.wait_exit(Duration::from_secs(5));
+        }
     }
 }
 

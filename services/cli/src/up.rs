@@ -4,6 +4,9 @@
 //! same binary connected to it, waits until every liveliness token `alive/<service>` is seen,
 //! prints the service table, and then supervises: Ctrl-C (or SIGTERM) stops everything within
 //! 2 s; a child that dies stops the rest and makes `aorta up` exit non-zero naming it.
+//!
+//! Before it starts anything it builds the dashboard (`services/gateway/web/build`) when the
+//! build is missing or older than its sources.
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -43,6 +46,63 @@ pub struct UpArgs {
     /// The gateway's HTTP port on 127.0.0.1.
     #[arg(long, default_value_t = 8080)]
     dashboard_port: u16,
+    /// A setting for one service, `SERVICE.KEY=VALUE` (repeatable), e.g.
+    /// `--set tracker.service.scenario=services/tracker/scenarios/reaching_human.toml`.
+    #[arg(long = "set", value_name = "SERVICE.KEY=VALUE")]
+    settings: Vec<String>,
+    /// Do not build the dashboard, even when its build is missing or stale.
+    #[arg(long)]
+    no_dashboard_build: bool,
+}
+
+/// Splits `SERVICE.KEY=VALUE` into the service and its `KEY=VALUE`.
+fn service_setting(s: &str) -> anyhow::Result<(Service, String)> {
+    let (service, setting) = s
+        .split_once('.')
+        .filter(|(_, kv)| kv.contains('='))
+        .with_context(|| format!("--set {s:?}: expected SERVICE.KEY=VALUE, e.g. tracker.service.rate_hz=50"))?;
+    let svc = Service::ALL.into_iter().find(|x| x.name() == service).with_context(|| {
+        let names: Vec<&str> = Service::ALL.iter().map(|x| x.name()).collect();
+        format!("--set {s:?}: no service {service:?} (one of {})", names.join(", "))
+    })?;
+    Ok((svc, setting.to_owned()))
+}
+
+/// Newest modification time of the files under `path` (node_modules and dist excluded).
+fn newest(path: &std::path::Path) -> Option<std::time::SystemTime> {
+    let meta = std::fs::metadata(path).ok()?;
+    if meta.is_file() {
+        return meta.modified().ok();
+    }
+    std::fs::read_dir(path)
+        .ok()?
+        .filter_map(Result::ok)
+        .filter(|e| !matches!(e.file_name().to_str(), Some("node_modules" | "dist")))
+        .filter_map(|e| newest(&e.path()))
+        .max()
+}
+
+/// Builds the dashboard when its build is missing or older than its sources.
+fn build_dashboard() -> anyhow::Result<()> {
+    let dist = aorta_gateway::service::default_web_root();
+    let Some(web) = dist.parent() else { return Ok(()) };
+    let script = web.join("build");
+    if !script.is_file() {
+        return Ok(());
+    }
+    let built = std::fs::metadata(dist.join("index.html")).and_then(|m| m.modified()).ok();
+    if built.is_some_and(|b| newest(web).is_none_or(|src| src <= b)) {
+        return Ok(());
+    }
+    println!("aorta up: building the dashboard ({}) …", script.display());
+    let status =
+        std::process::Command::new(&script).status().with_context(|| format!("cannot run {}", script.display()))?;
+    if !status.success() {
+        bail!(
+            "the dashboard build failed ({status}); fix it or run with --no-dashboard-build (the gateway then answers 503 on /)"
+        );
+    }
+    Ok(())
 }
 
 struct Proc {
@@ -129,6 +189,10 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     if let Err(e) = std::net::TcpListener::bind(("127.0.0.1", args.port)) {
         bail!("cannot use 127.0.0.1:{}: {e} (is another `aorta up` or zenohd running? pick another --port)", args.port);
     }
+    let settings = args.settings.iter().map(|s| service_setting(s)).collect::<anyhow::Result<Vec<_>>>()?;
+    if !args.no_dashboard_build {
+        build_dashboard()?;
+    }
     std::fs::create_dir_all(&args.log_dir).with_context(|| format!("cannot create {}", args.log_dir.display()))?;
     let exe = std::env::current_exe().context("cannot find the aorta executable")?;
     let endpoint = format!("tcp/127.0.0.1:{}", args.port);
@@ -204,6 +268,9 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
         if s == Service::Gateway {
             own.extend(["--set".to_owned(), format!("service.listen=127.0.0.1:{}", args.dashboard_port)]);
         }
+        for (_, kv) in settings.iter().filter(|(svc, _)| *svc == s) {
+            own.extend(["--set".to_owned(), kv.clone()]);
+        }
         procs.push(spawn(&exe, s.name(), s.status(), &own, &args.log_dir)?);
     }
 
@@ -245,8 +312,8 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
         args.log_dir.display()
     );
     println!(
-        "gateway: REST API on http://127.0.0.1:{}/api (OpenAPI: /api/openapi.json; dashboard pages: issue #8)",
-        args.dashboard_port
+        "dashboard: http://127.0.0.1:{port}/  (REST API under /api, OpenAPI at /api/openapi.json)",
+        port = args.dashboard_port
     );
     // The gateway's first start made an operator: show its credentials once, then forget them.
     let first = aorta_gateway::service::first_operator_file(std::path::Path::new(
@@ -286,4 +353,19 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     stop_all(&mut procs).await;
     println!("stopped in {:.2} s", stopping.elapsed().as_secs_f64());
     Ok(code)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn per_service_settings_name_a_service_and_a_key() {
+        let (svc, kv) = service_setting("tracker.service.scenario=a.toml").unwrap();
+        assert_eq!((svc, kv.as_str()), (Service::Tracker, "service.scenario=a.toml"));
+        assert!(service_setting("robot=1").unwrap_err().to_string().contains("SERVICE.KEY=VALUE"));
+        assert!(service_setting("tracker.service.rate_hz").unwrap_err().to_string().contains("SERVICE.KEY=VALUE"));
+        let e = service_setting("dashboard.service.x=1").unwrap_err().to_string();
+        assert!(e.contains("no service \"dashboard\"") && e.contains("gateway"), "{e}");
+    }
 }

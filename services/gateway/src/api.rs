@@ -420,7 +420,8 @@ async fn recording(State(g): State<Arc<Gateway>>, Path(id): Path<String>, header
         .backend
         .recording(&id)
         .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no recording of {id}")))?;
-    let unreadable = |e: std::io::Error| ApiError::new(StatusCode::NOT_FOUND, format!("recording of {id} unreadable: {e}"));
+    let unreadable =
+        |e: std::io::Error| ApiError::new(StatusCode::NOT_FOUND, format!("recording of {id} unreadable: {e}"));
     let file = tokio::fs::File::open(&path).await.map_err(unreadable)?;
     let length = file.metadata().await.map_err(unreadable)?.len();
     // Streamed in chunks: recordings are tens of megabytes.
@@ -437,7 +438,10 @@ async fn recording(State(g): State<Arc<Gateway>>, Path(id): Path<String>, header
 async fn best_frame(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
     session(&g, &headers)?;
     check_exam_id(&id)?;
-    let jpeg = g.backend.best_frame(&id).ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no frame kept for {id}")))?;
+    let jpeg = g
+        .backend
+        .best_frame(&id)
+        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no frame kept for {id}")))?;
     Ok(([(header::CONTENT_TYPE, "image/jpeg"), (header::CACHE_CONTROL, "private, max-age=3600")], jpeg).into_response())
 }
 
@@ -465,9 +469,8 @@ async fn live(
 ) -> ApiResult {
     let (token, s) = session(&g, &headers)?;
     same_origin(&headers)?;
-    let ws = ws.map_err(|e| {
-        ApiError::new(StatusCode::BAD_REQUEST, format!("/api/live is a WebSocket: {}", e.body_text()))
-    })?;
+    let ws =
+        ws.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, format!("/api/live is a WebSocket: {}", e.body_text())))?;
     tracing::info!(user = %s.user, "live stream opened");
     Ok(ws.max_message_size(MAX_REQUEST_BYTES).on_upgrade(move |socket| stream(g, socket, token)))
 }
@@ -576,7 +579,8 @@ async fn dashboard(State(g): State<Arc<Gateway>>, method: Method, uri: Uri) -> R
         return ApiError::new(StatusCode::NOT_FOUND, "no such API route (see /api/openapi.json)").into_response();
     }
     if method != Method::GET && method != Method::HEAD {
-        return ApiError::new(StatusCode::METHOD_NOT_ALLOWED, "the dashboard's pages are read with GET").into_response();
+        return ApiError::new(StatusCode::METHOD_NOT_ALLOWED, "the dashboard's pages are read with GET")
+            .into_response();
     }
     let rel = if path == "/" { "index.html" } else { path.trim_start_matches('/') };
     let safe = rel.split('/').all(|seg| !seg.is_empty() && !seg.starts_with('.')) && !rel.contains('\\');
@@ -1049,13 +1053,19 @@ mod tests {
         assert_eq!(r.call("GET", "/api/live", None, "").await.0, StatusCode::UNAUTHORIZED);
         let viewer = r.login("viewer", "viewer password").await;
         let auth = Some(&viewer);
-        let (s, _, b) = r.raw("GET", "/api/live", auth, "", &[("origin", "http://evil.example"), ("host", "127.0.0.1:8080")]).await;
+        let (s, _, b) =
+            r.raw("GET", "/api/live", auth, "", &[("origin", "http://evil.example"), ("host", "127.0.0.1:8080")]).await;
         assert_eq!(s, StatusCode::FORBIDDEN, "{}", String::from_utf8_lossy(&b));
-        let (s, _, b) = r.raw("GET", "/api/live", auth, "", &[("origin", "http://127.0.0.1:8080"), ("host", "127.0.0.1:8080")]).await;
+        let (s, _, b) = r
+            .raw("GET", "/api/live", auth, "", &[("origin", "http://127.0.0.1:8080"), ("host", "127.0.0.1:8080")])
+            .await;
         assert_eq!(s, StatusCode::BAD_REQUEST, "same origin, but not an upgrade");
         assert!(String::from_utf8_lossy(&b).contains("WebSocket"));
         let (s, h, b) = r.raw("GET", "/api/exams/EX-1/best-frame.jpg", auth, "", &[]).await;
-        assert_eq!((s, h[header::CONTENT_TYPE].to_str().unwrap(), &b[..]), (StatusCode::OK, "image/jpeg", &[0xff, 0xd8, 0xff][..]));
+        assert_eq!(
+            (s, h[header::CONTENT_TYPE].to_str().unwrap(), &b[..]),
+            (StatusCode::OK, "image/jpeg", &[0xff, 0xd8, 0xff][..])
+        );
         assert_eq!(r.call("GET", "/api/exams/EX-2/best-frame.jpg", auth, "").await.0, StatusCode::NOT_FOUND);
         assert_eq!(r.call("GET", "/api/exams/EX-1/best-frame.jpg", None, "").await.0, StatusCode::UNAUTHORIZED);
     }

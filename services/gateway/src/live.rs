@@ -93,7 +93,8 @@ pub fn parse_request(text: &str) -> Result<Vec<LiveTopic>, String> {
     if text.len() > MAX_REQUEST_BYTES {
         return Err(format!("request of {} bytes; at most {MAX_REQUEST_BYTES}", text.len()));
     }
-    let r: Request = serde_json::from_str(text).map_err(|e| format!("request must be {{\"subscribe\": [names]}}: {e}"))?;
+    let r: Request =
+        serde_json::from_str(text).map_err(|e| format!("request must be {{\"subscribe\": [names]}}: {e}"))?;
     if r.subscribe.len() > MAX_TOPICS {
         return Err(format!("{} topics asked for; at most {MAX_TOPICS}", r.subscribe.len()));
     }
@@ -205,7 +206,7 @@ mod tests {
         }
         assert!(parse_request("subscribe mpc/safety").unwrap_err().contains("request must be"));
         assert!(parse_request(r#"{"subscribe": [], "publish": []}"#).unwrap_err().contains("publish"));
-        let many = format!(r#"{{"subscribe": [{}]}}"#, vec!["\"health\""; 10].join(","));
+        let many = format!(r#"{{"subscribe": [{}]}}"#, ["\"health\""; 10].join(","));
         assert!(parse_request(&many).unwrap_err().contains("at most"));
         assert!(parse_request(&" ".repeat(MAX_REQUEST_BYTES + 1)).unwrap_err().contains("bytes"));
         for t in LiveTopic::ALL {

@@ -19,8 +19,8 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
-use aorta_proto::{Topic, json as views, v1};
 use aorta_proto::WireMessage;
+use aorta_proto::{Topic, json as views, v1};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown, Subscription, TypedPublisher};
 use serde_json::{Value, json};
 use tokio::sync::broadcast;
@@ -249,7 +249,10 @@ impl Backend for ZenohBackend {
     }
 
     fn exam(&self, exam_id: &str) -> Option<Value> {
-        lock(&self.history).get(exam_id).ok().flatten()
+        let history = lock(&self.history);
+        let mut report = history.get(exam_id).ok().flatten()?;
+        report["best_frame"] = json!(history.best_frame(exam_id).ok().flatten().is_some());
+        Some(report)
     }
 
     fn recording(&self, exam_id: &str) -> Option<PathBuf> {

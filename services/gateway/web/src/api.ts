@@ -1,0 +1,89 @@
+// REST calls to the gateway: the session cookie travels by itself; every state-changing request
+// carries the session's CSRF token (from the login reply or GET /api/session).
+
+export interface Session {
+  user: string;
+  role: "viewer" | "operator";
+  csrf: string;
+}
+
+export class ApiError extends Error {
+  constructor(
+    public status: number,
+    message: string,
+  ) {
+    super(message);
+  }
+}
+
+let csrf = "";
+
+async function call<T>(method: string, path: string, body?: unknown): Promise<T> {
+  const headers: Record<string, string> = {};
+  if (body !== undefined) headers["content-type"] = "application/json";
+  if (method !== "GET") headers["x-csrf-token"] = csrf;
+  const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  const text = await r.text();
+  let json: unknown = null;
+  try {
+    json = text ? JSON.parse(text) : null;
+  } catch {
+    throw new ApiError(r.status, `${method} ${path}: not JSON (${r.status})`);
+  }
+  if (!r.ok) {
+    const msg = (json as { error?: string } | null)?.error ?? `${method} ${path}: HTTP ${r.status}`;
+    throw new ApiError(r.status, msg);
+  }
+  return json as T;
+}
+
+export async function session(): Promise<Session | null> {
+  try {
+    const s = await call<Session>("GET", "/api/session");
+    csrf = s.csrf;
+    return s;
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 401) return null;
+    throw e;
+  }
+}
+
+export async function login(username: string, password: string): Promise<Session> {
+  const s = await call<Session>("POST", "/api/login", { username, password });
+  csrf = s.csrf;
+  return s;
+}
+
+export const logout = () => call<unknown>("POST", "/api/logout");
+
+export interface Started {
+  exam_id: string;
+  message: string;
+}
+export const startExam = (patient_pseudonym: string, sweep: boolean) =>
+  call<Started>("POST", "/api/exams", { patient_pseudonym, sweep });
+export const abortExam = (id: string) => call<Started>("POST", `/api/exams/${encodeURIComponent(id)}/abort`);
+export const estop = () => call<unknown>("POST", "/api/estop");
+export const resetEstop = () => call<unknown>("POST", "/api/estop/reset");
+
+export interface Report {
+  exam_id: string;
+  patient_pseudonym: string;
+  outcome: string;
+  reason: string;
+  mec_diameter_mm: number;
+  ellipse_minor_mm: number;
+  classification: string;
+  recommendation: string;
+  max_force_n: number;
+  iterations: number;
+  started_ns: number;
+  finished_ns: number;
+  duration_s: number;
+  max_diameter_mm: number;
+  sweep: { position_mm: number; ellipse_minor_mm: number }[];
+  best_frame?: boolean;
+}
+export const exams = () => call<{ exams: Report[] }>("GET", "/api/exams");
+export const exam = (id: string) => call<Report>("GET", `/api/exams/${encodeURIComponent(id)}`);
+export const health = () => call<{ services: Record<string, boolean> }>("GET", "/api/health");

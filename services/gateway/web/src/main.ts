@@ -1,0 +1,411 @@
+// The dashboard: login, the live page (preview, plots, exam panel, health), history and reports.
+// Hash routes: #/login, #/live, #/history, #/report/<exam id>.
+
+import "./style.css";
+import * as api from "./api";
+import { LiveClient } from "./live";
+import { LivePlot } from "./plots";
+
+const $ = <T extends HTMLElement>(sel: string, root: ParentNode = document) => root.querySelector(sel) as T;
+const page = $<HTMLElement>("#page");
+let me: api.Session | null = null;
+let live: LiveClient | null = null;
+let frameLoop = 0;
+
+function el<K extends keyof HTMLElementTagNameMap>(tag: K, attrs: Record<string, string> = {}, text = "") {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  if (text) e.textContent = text;
+  return e;
+}
+
+function banner(message: string, kind: "info" | "error" = "error") {
+  const b = $<HTMLElement>("#banner");
+  b.textContent = message;
+  b.className = kind;
+  b.hidden = !message;
+}
+
+/// Goes to `hash`, re-rendering even when it is the current one.
+function go(hash: string) {
+  if (location.hash === hash) void route();
+  else location.hash = hash;
+}
+
+const fmt = (v: unknown, digits = 1) => (typeof v === "number" && Number.isFinite(v) ? v.toFixed(digits) : "—");
+
+async function guarded(what: string, f: () => Promise<unknown>) {
+  try {
+    await f();
+  } catch (e) {
+    banner(`${what}: ${(e as Error).message}`);
+  }
+}
+
+// ---------- header: who, navigation, the e-stop (always there once logged in) ----------
+
+function header() {
+  const logged = me !== null;
+  $<HTMLElement>("#nav").hidden = !logged;
+  $<HTMLButtonElement>("#estop").hidden = !logged;
+  const who = $<HTMLElement>("#who");
+  who.replaceChildren();
+  if (me) {
+    who.append(`${me.user} (${me.role}) `);
+    const out = el("button", { type: "button", id: "logout", class: "link" }, "log out");
+    out.onclick = () =>
+      guarded("log out", async () => {
+        await api.logout();
+        me = null;
+        go("#/login");
+      });
+    who.append(out);
+  }
+}
+
+$<HTMLButtonElement>("#estop").onclick = () =>
+  guarded("e-stop", async () => {
+    await api.estop();
+    banner("E-stop sent: the robot stops and stays stopped until an operator resets it.", "info");
+  });
+
+// ---------- login ----------
+
+function loginPage() {
+  const form = el("form", { id: "login", class: "card narrow" });
+  form.innerHTML = `
+    <h1>Log in</h1>
+    <label>User <input name="username" autocomplete="username" required></label>
+    <label>Password <input name="password" type="password" autocomplete="current-password" required></label>
+    <button type="submit">Log in</button>`;
+  form.onsubmit = (ev) => {
+    ev.preventDefault();
+    const data = new FormData(form);
+    guarded("log in", async () => {
+      me = await api.login(String(data.get("username")), String(data.get("password")));
+      banner("");
+      go("#/live");
+    });
+  };
+  page.replaceChildren(form);
+}
+
+// ---------- live ----------
+
+interface LiveView {
+  plots: Record<"diameter" | "distance" | "speed" | "force", LivePlot>;
+  latest: Record<string, any>;
+}
+declare global {
+  interface Window {
+    __aorta: { live: LiveClient | null; view: LiveView | null };
+  }
+}
+window.__aorta = { live: null, view: null };
+
+function livePage() {
+  page.innerHTML = `
+  <div class="grid">
+    <section class="card preview">
+      <h2>Ultrasound <span id="frame" class="muted"></span></h2>
+      <canvas id="us" width="512" height="512" aria-label="live ultrasound with the segmentation overlay"></canvas>
+      <div class="tiles">
+        <div class="tile big"><span>Diameter</span><b id="diameter">—</b><small>mm (enclosing circle)</small></div>
+        <div class="tile"><span>Obliquity-corrected</span><b id="minor">—</b><small>mm</small></div>
+        <div class="tile"><span>Offset from centre</span><b id="offset">—</b><small>mm</small></div>
+        <div class="tile"><span>Confidence</span><b id="confidence">—</b></div>
+      </div>
+    </section>
+    <section class="card exam">
+      <h2>Exam</h2>
+      <dl class="state">
+        <dt>State</dt><dd id="exam-state">—</dd>
+        <dt>Exam</dt><dd id="exam-id">—</dd>
+        <dt>Level / layer</dt><dd id="exam-level">—</dd>
+        <dt>Iteration</dt><dd id="exam-iteration">—</dd>
+        <dt>Cost</dt><dd id="exam-cost">—</dd>
+        <dt>Elapsed</dt><dd id="exam-elapsed">—</dd>
+        <dt>Message</dt><dd id="exam-message">—</dd>
+      </dl>
+      <form id="start">
+        <label>Patient pseudonym <input name="pseudonym" value="DEMO-01" pattern="[A-Za-z0-9_\\-]{1,64}" required></label>
+        <label class="check"><input type="checkbox" name="sweep"> sweep along the aorta</label>
+        <div class="buttons">
+          <button type="submit" id="start-exam">Start exam</button>
+          <button type="button" id="abort-exam" class="warn">Abort</button>
+        </div>
+        <p id="role-note" class="muted" hidden>Starting, aborting and resetting the e-stop need the operator role.</p>
+      </form>
+      <h2>Robot</h2>
+      <dl class="state">
+        <dt>Mode</dt><dd id="robot-mode">—</dd>
+        <dt>Faults</dt><dd id="robot-faults">none</dd>
+        <dt>E-stop</dt><dd><span id="estop-state">—</span> <button type="button" id="estop-reset">Reset e-stop</button></dd>
+        <dt>MPC</dt><dd id="mpc">—</dd>
+      </dl>
+      <h2>Services <span id="link" class="muted"></span></h2>
+      <ul id="health" class="health"></ul>
+    </section>
+    <section class="card plots">
+      <div id="plot-diameter"></div>
+      <div id="plot-distance"></div>
+      <div id="plot-speed"></div>
+      <div id="plot-force"></div>
+    </section>
+  </div>`;
+
+  const plots = {
+    diameter: new LivePlot($("#plot-diameter"), "Aorta diameter", "mm", [
+      { label: "enclosing circle", stroke: "#4fc3f7" },
+      { label: "obliquity-corrected", stroke: "#ffd54f" },
+    ]),
+    distance: new LivePlot($("#plot-distance"), "Human–robot distance", "m", [
+      { label: "minimum distance", stroke: "#81c784" },
+      { label: "protective separation", stroke: "#e57373", dash: [6, 4] },
+    ]),
+    speed: new LivePlot($("#plot-speed"), "Probe speed", "mm/s", [
+      { label: "speed", stroke: "#4fc3f7", scale: 1000 },
+      { label: "limit", stroke: "#e57373", dash: [6, 4], scale: 1000 },
+    ]),
+    force: new LivePlot($("#plot-force"), "Contact force", "N", [
+      { label: "force", stroke: "#ba68c8" },
+      { label: "cap", stroke: "#e57373", dash: [6, 4] },
+    ]),
+  };
+  const view: LiveView = { plots, latest: {} };
+  window.__aorta.view = view;
+  const operator = me?.role === "operator";
+  for (const id of ["#start-exam", "#abort-exam", "#estop-reset"]) $<HTMLButtonElement>(id).disabled = !operator;
+  $<HTMLElement>("#role-note").hidden = operator;
+
+  const form = $<HTMLFormElement>("#start");
+  form.onsubmit = (ev) => {
+    ev.preventDefault();
+    const d = new FormData(form);
+    guarded("start", async () => {
+      const r = await api.startExam(String(d.get("pseudonym")), d.get("sweep") === "on");
+      banner(`Exam ${r.exam_id} started.`, "info");
+    });
+  };
+  $<HTMLButtonElement>("#abort-exam").onclick = () =>
+    guarded("abort", async () => {
+      const id = view.latest.status?.exam_id;
+      if (!id) throw new Error("no exam is running");
+      await api.abortExam(id);
+      banner(`Aborting ${id}.`, "info");
+    });
+  $<HTMLButtonElement>("#estop-reset").onclick = () =>
+    guarded("reset", async () => {
+      await api.resetEstop();
+      banner("E-stop reset requested.", "info");
+    });
+
+  const canvas = $<HTMLCanvasElement>("#us");
+  const ctx = canvas.getContext("2d")!;
+  let pendingPreview: { bitmap: ImageBitmap; stamp: number; seq: number } | null = null;
+
+  const c = new LiveClient();
+  live = c;
+  window.__aorta.live = c;
+  c.onConnection = (ok, why) => {
+    const link = document.querySelector("#link");
+    if (link) link.textContent = ok ? "" : why;
+  };
+  c.onRefused = (m) => banner(`live stream: ${m}`);
+  c.on("perception/aorta", (m) => {
+    view.latest.measurement = m;
+    // Stamped with its frame; published once segmented (latency_ms later).
+    plots.diameter.add(m.stamp_ns + m.latency_ms * 1e6, m.detected ? [m.mec_diameter_mm, m.ellipse_minor_mm] : [null, null]);
+  });
+  c.on("mpc/safety", (s) => {
+    view.latest.safety = s;
+    // Nobody in the cell: no distance to draw.
+    const d = s.human_present && Number.isFinite(s.min_distance_m) ? s.min_distance_m : null;
+    plots.distance.add(s.stamp_ns, [d, s.human_present ? s.protective_separation_m : null]);
+    plots.speed.add(s.stamp_ns, [s.ee_speed_m_s, s.speed_limit_m_s]);
+  });
+  c.on("robot/state", (r) => {
+    view.latest.robot = r;
+    plots.force.add(r.stamp_ns, [r.contact_force_n, r.force_cap_n]);
+  });
+  c.on("planner/status", (s) => (view.latest.status = s));
+  c.on("mpc/diag", (d) => (view.latest.mpc = d));
+  c.on("estop", (e) => (view.latest.estop = e));
+  c.on("health", (h) => (view.latest.health = h));
+  c.onPreview((h, jpeg) => {
+    createImageBitmap(jpeg).then((bitmap) => {
+      pendingPreview?.bitmap.close();
+      pendingPreview = { bitmap, stamp: h.stamp_ns, seq: h.frame_seq };
+    });
+  });
+  c.connect();
+  api.health().then((h) => (view.latest.health ??= h), () => {});
+
+  const text = (id: string, t: string) => {
+    const e = $<HTMLElement>(id);
+    if (e && e.textContent !== t) e.textContent = t;
+  };
+  const render = () => {
+    frameLoop = requestAnimationFrame(render);
+    c.stats.frame();
+    const L = view.latest;
+    if (pendingPreview) {
+      const p = pendingPreview;
+      pendingPreview = null;
+      if (canvas.width !== p.bitmap.width) canvas.width = p.bitmap.width;
+      if (canvas.height !== p.bitmap.height) canvas.height = p.bitmap.height;
+      ctx.drawImage(p.bitmap, 0, 0);
+      p.bitmap.close();
+      text("#frame", `frame ${p.seq}`);
+      c.stats.drawn("us/preview", p.stamp);
+    }
+    if (L.measurement) {
+      const m = L.measurement;
+      text("#diameter", m.detected ? fmt(m.mec_diameter_mm) : "not found");
+      text("#minor", m.detected ? fmt(m.ellipse_minor_mm) : "—");
+      text("#offset", m.detected && m.offset_mm ? `${fmt(m.offset_mm[0])}, ${fmt(m.offset_mm[1])}` : "—");
+      text("#confidence", fmt(m.confidence, 2));
+    }
+    if (L.status) {
+      const s = L.status;
+      text("#exam-state", s.state);
+      text("#exam-id", s.exam_id || "—");
+      text("#exam-level", `${s.level} / ${s.layer}`);
+      text("#exam-iteration", String(s.iteration));
+      text("#exam-cost", fmt(s.cost, 3));
+      text("#exam-elapsed", `${fmt(s.elapsed_s)} s`);
+      text("#exam-message", s.message || "—");
+    }
+    if (L.robot) {
+      const r = L.robot;
+      text("#robot-mode", r.mode);
+      $<HTMLElement>("#robot-mode").className = r.mode === "estop" ? "alarm" : r.mode === "hold" ? "warn" : "";
+      text("#robot-faults", r.faults.length ? r.faults.map((f: any) => f.code).join(", ") : "none");
+      text("#estop-state", r.mode === "estop" ? "ENGAGED" : "clear");
+      document.body.classList.toggle("stopped", r.mode === "estop");
+    }
+    if (L.mpc) text("#mpc", L.mpc.commanding ? "commanding" : `holding: ${L.mpc.reason || "idle"}`);
+    if (L.health) {
+      const ul = $<HTMLElement>("#health");
+      const want = Object.entries(L.health.services as Record<string, boolean>)
+        .map(([s, up]) => `${s}:${up}`)
+        .join(" ");
+      if (ul.dataset.state !== want) {
+        ul.dataset.state = want;
+        ul.replaceChildren(
+          ...Object.entries(L.health.services as Record<string, boolean>).map(([s, up]) => {
+            const li = el("li", { class: up ? "up" : "down", "data-service": s }, `${s} ${up ? "alive" : "DOWN"}`);
+            return li;
+          }),
+        );
+      }
+    }
+    const drawn: [LivePlot, string][] = [
+      [plots.diameter, "perception/aorta"],
+      [plots.distance, "mpc/safety"],
+      [plots.force, "robot/state"],
+    ];
+    plots.speed.draw();
+    for (const [p, topic] of drawn) {
+      const stamp = p.draw();
+      if (stamp) c.stats.drawn(topic, stamp);
+    }
+  };
+  frameLoop = requestAnimationFrame(render);
+}
+
+// ---------- history and reports ----------
+
+async function historyPage() {
+  page.innerHTML = `<section class="card"><h1>Exam history</h1><table id="exams"><thead><tr>
+    <th>Finished</th><th>Exam</th><th>Patient</th><th>Outcome</th><th>Diameter (mm)</th><th>Classification</th></tr></thead><tbody></tbody></table></section>`;
+  const { exams } = await api.exams();
+  const body = $<HTMLElement>("#exams tbody");
+  if (!exams.length) body.innerHTML = `<tr><td colspan="6" class="muted">no exams yet</td></tr>`;
+  for (const r of exams) {
+    const tr = el("tr", { "data-exam": r.exam_id });
+    const link = el("a", { href: `#/report/${encodeURIComponent(r.exam_id)}` }, r.exam_id);
+    const cells = [
+      new Date(r.finished_ns / 1e6).toLocaleString(),
+      link,
+      r.patient_pseudonym,
+      r.outcome,
+      r.outcome === "measured" ? fmt(r.ellipse_minor_mm) : "—",
+      r.outcome === "measured" ? r.classification : "—",
+    ];
+    for (const c of cells) {
+      const td = el("td");
+      td.append(c);
+      tr.append(td);
+    }
+    body.append(tr);
+  }
+}
+
+async function reportPage(id: string) {
+  const r = await api.exam(id);
+  const measured = r.outcome === "measured";
+  page.innerHTML = `<section class="card report"><h1>Report <span class="muted" id="report-id"></span></h1>
+    <div class="report-grid"><dl class="state" id="report"></dl><figure id="best"></figure></div>
+    <div id="sweep"></div>
+    <p><a id="mcap" href="/api/exams/${encodeURIComponent(id)}/recording.mcap" download>Download the recording (MCAP)</a></p></section>`;
+  $<HTMLElement>("#report-id").textContent = r.exam_id;
+  const rows: [string, string][] = [
+    ["Patient", r.patient_pseudonym],
+    ["Outcome", r.outcome + (r.reason ? ` — ${r.reason}` : "")],
+    ["Diameter (obliquity-corrected)", measured ? `${fmt(r.ellipse_minor_mm)} mm` : "—"],
+    ["Diameter (enclosing circle)", measured ? `${fmt(r.mec_diameter_mm)} mm` : "—"],
+    ["Classification", measured ? r.classification : "—"],
+    ["Recommendation", r.recommendation || "—"],
+    ["Largest contact force", `${fmt(r.max_force_n)} N`],
+    ["Iterations", String(r.iterations)],
+    ["Duration", `${fmt(r.duration_s)} s`],
+  ];
+  if (r.sweep.length) rows.push(["Largest diameter along the sweep", `${fmt(r.max_diameter_mm)} mm`]);
+  const dl = $<HTMLElement>("#report");
+  for (const [k, v] of rows) dl.append(el("dt", {}, k), el("dd", { "data-field": k }, v));
+  const fig = $<HTMLElement>("#best");
+  if (r.best_frame) {
+    fig.append(
+      el("img", { src: `/api/exams/${encodeURIComponent(id)}/best-frame.jpg`, alt: "best frame with the segmentation overlay" }),
+      el("figcaption", {}, "Best frame: the most confident measurement, with its enclosing circle"),
+    );
+  } else fig.append(el("figcaption", { class: "muted" }, "no frame kept for this exam"));
+  if (r.sweep.length) {
+    const t = el("table");
+    t.innerHTML = "<thead><tr><th>Position (mm)</th><th>Diameter (mm)</th></tr></thead>";
+    const tb = el("tbody");
+    for (const s of r.sweep) tb.append(Object.assign(el("tr"), { innerHTML: `<td>${fmt(s.position_mm)}</td><td>${fmt(s.ellipse_minor_mm)}</td>` }));
+    t.append(tb);
+    $<HTMLElement>("#sweep").append(el("h2", {}, "Sweep"), t);
+  }
+}
+
+// ---------- routing ----------
+
+async function route() {
+  cancelAnimationFrame(frameLoop);
+  live?.close();
+  live = null;
+  window.__aorta.live = null;
+  window.__aorta.view = null;
+  if (me === null) me = await api.session();
+  banner("");
+  header();
+  const [, name, arg] = location.hash.split("/");
+  if (!me) return loginPage();
+  try {
+    if (name === "history") await historyPage();
+    else if (name === "report" && arg) await reportPage(decodeURIComponent(arg));
+    else livePage();
+    document.querySelectorAll("#nav a").forEach((a) => a.classList.toggle("here", (a as HTMLAnchorElement).hash === `#/${name}`));
+  } catch (e) {
+    if (e instanceof api.ApiError && e.status === 401) {
+      me = null;
+      go("#/login");
+    } else banner((e as Error).message);
+  }
+}
+
+window.addEventListener("hashchange", () => void route());
+void route();
