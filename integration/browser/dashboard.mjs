@@ -90,7 +90,18 @@ async function login(page, user, password) {
   await page.waitForSelector("#us");
 }
 
+/// Presses start; fails with the page's message when the planner refuses.
+async function startExam(page) {
+  await page.click("#start-exam");
+  await waitFor(page, () =>
+    /^(searching|refining|measuring)$/.test(document.querySelector("#exam-state")?.textContent ?? "") ||
+    document.querySelector("#banner.error:not([hidden])"));
+  const refused = await page.$eval("#banner", (b) => (b.classList.contains("error") && !b.hidden ? b.textContent : ""));
+  if (refused) throw new Error(`the start was refused: ${refused}`);
+}
+
 let summary = null;
+let examId = "";
 let liveSince = 0;
 try {
   const page = await newPage({ width: 1440, height: 1000 });
@@ -111,8 +122,8 @@ try {
 
   await doing("start an exam: the diameter and its plot update", async () => {
     await page.fill("input[name=pseudonym]", args.patient);
-    await page.click("#start-exam");
-    await waitFor(page, () => /^(searching|refining|measuring)$/.test(document.querySelector("#exam-state")?.textContent ?? ""));
+    await startExam(page);
+    examId = await page.evaluate(() => window.__aorta.view.latest.status.exam_id);
     await waitFor(page, () => /^\d+\.\d$/.test(document.querySelector("#diameter")?.textContent ?? ""), undefined, 60000);
     await waitFor(page, () => window.__aorta.view.plots.diameter.range(0) > 0 && window.__aorta.view.plots.diameter.length > 20, undefined, 60000);
     await waitFor(page, () => document.querySelector("#frame")?.textContent?.startsWith("frame "));
@@ -127,9 +138,7 @@ try {
     await snap(page, "human-approaching");
   });
 
-  let examId = "";
   await doing("the exam finishes and reports a diameter", async () => {
-    examId = await page.evaluate(() => window.__aorta.view.latest.status.exam_id);
     // The planner's report lands in the history (the live state returns to idle after it).
     let report = null;
     for (const until = Date.now() + 180000; !report && Date.now() < until; await page.waitForTimeout(500)) {
@@ -165,8 +174,7 @@ try {
     await page.click("#nav a[href='#/live']");
     await page.waitForSelector("#start-exam");
     await waitFor(page, () => document.querySelector("#exam-state")?.textContent !== "—");
-    await page.click("#start-exam");
-    await waitFor(page, () => /^(searching|refining|measuring)$/.test(document.querySelector("#exam-state")?.textContent ?? ""));
+    await startExam(page);
     await page.click("#abort-exam");
     await waitFor(page, () => document.querySelector("#exam-state")?.textContent === "aborted", undefined, 30000);
     await snap(page, "aborted");

@@ -110,7 +110,7 @@ function livePage() {
       <h2>Ultrasound <span id="frame" class="muted"></span></h2>
       <canvas id="us" width="512" height="512" aria-label="live ultrasound with the segmentation overlay"></canvas>
       <div class="tiles">
-        <div class="tile big"><span>Diameter</span><b id="diameter">—</b><small>mm (enclosing circle)</small></div>
+        <div class="tile big"><span>Diameter</span><b id="diameter">—</b><small id="diameter-note">mm (enclosing circle)</small></div>
         <div class="tile"><span>Obliquity-corrected</span><b id="minor">—</b><small>mm</small></div>
         <div class="tile"><span>Offset from centre</span><b id="offset">—</b><small>mm</small></div>
         <div class="tile"><span>Confidence</span><b id="confidence">—</b></div>
@@ -261,7 +261,8 @@ function livePage() {
     }
     if (L.measurement) {
       const m = L.measurement;
-      text("#diameter", m.detected ? fmt(m.mec_diameter_mm) : "not found");
+      text("#diameter", m.detected ? fmt(m.mec_diameter_mm) : "—");
+      text("#diameter-note", m.detected ? "mm (enclosing circle)" : "no aorta in view");
       text("#minor", m.detected ? fmt(m.ellipse_minor_mm) : "—");
       text("#offset", m.detected && m.offset_mm ? `${fmt(m.offset_mm[0])}, ${fmt(m.offset_mm[1])}` : "—");
       text("#confidence", fmt(m.confidence, 2));

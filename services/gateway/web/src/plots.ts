@@ -1,5 +1,10 @@
 // Live time series on uPlot: a fixed time window, new samples appended, drawn at most once per
-// animation frame (the page calls `draw` from its frame loop).
+// animation frame (the page calls `draw` from its frame loop). Samples closer than `BUCKET_S`
+// to the previous point replace it: 60 s over a few hundred pixels shows ~0.1 s per pixel, and
+// fewer points keep each redraw cheap.
+
+/// Shortest spacing of stored points, s.
+const BUCKET_S = 0.04;
 
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
@@ -16,6 +21,7 @@ export class LivePlot {
   private cols: (number | null)[][];
   private dirty = false;
   private lastStamp = 0;
+  private bucketStart = -Infinity;
 
   constructor(
     host: HTMLElement,
@@ -45,10 +51,18 @@ export class LivePlot {
   /// One sample at `stamp_ns` (epoch ns): one value per series, null for a gap.
   add(stamp_ns: number, values: (number | null)[]) {
     const t = stamp_ns / 1e9;
-    this.cols[0].push(t);
+    const n = this.cols[0].length;
+    const replace = n > 0 && t - this.bucketStart < BUCKET_S;
+    if (replace) this.cols[0][n - 1] = t;
+    else {
+      this.cols[0].push(t);
+      this.bucketStart = t;
+    }
     values.forEach((v, i) => {
       const ok = v !== null && Number.isFinite(v);
-      this.cols[i + 1].push(ok ? (v as number) * (this.series[i].scale ?? 1) : null);
+      const y = ok ? (v as number) * (this.series[i].scale ?? 1) : null;
+      if (replace) this.cols[i + 1][n - 1] = y;
+      else this.cols[i + 1].push(y);
     });
     const x = this.cols[0] as number[];
     let drop = 0;
