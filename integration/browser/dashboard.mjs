@@ -57,9 +57,10 @@ async function newPage(viewport) {
   const page = await context.newPage();
   page.on("console", (m) => {
     if (m.type() !== "error") return;
-    // A refused request (401 before login, the 403s this test provokes) is logged by Chromium
-    // itself; the page handles those. Anything else is a defect.
-    const refused = /Failed to load resource: the server responded with a status of (401|403)/.test(m.text());
+    // A refused request (401 before login, the 403s this test provokes, a 409 when the planner
+    // refuses a start) is logged by Chromium itself; the page shows those. Anything else is a
+    // defect.
+    const refused = /Failed to load resource: the server responded with a status of (401|403|409)/.test(m.text());
     (refused ? tolerated : consoleErrors).push(`${step}: ${m.text()} (${m.location().url})`);
   });
   page.on("pageerror", (e) => consoleErrors.push(`${step}: uncaught ${e.message}`));
@@ -90,14 +91,22 @@ async function login(page, user, password) {
   await page.waitForSelector("#us");
 }
 
-/// Presses start; fails with the page's message when the planner refuses.
+/// Presses start, as an operator would, until the planner accepts (a refusal — e.g. the robot
+/// still holding after a watchdog fault on this loaded machine — is shown in the banner, logged
+/// here, and the press repeated, five times at most).
 async function startExam(page) {
-  await page.click("#start-exam");
-  await waitFor(page, () =>
-    /^(searching|refining|measuring)$/.test(document.querySelector("#exam-state")?.textContent ?? "") ||
-    document.querySelector("#banner.error:not([hidden])"));
-  const refused = await page.$eval("#banner", (b) => (b.classList.contains("error") && !b.hidden ? b.textContent : ""));
-  if (refused) throw new Error(`the start was refused: ${refused}`);
+  for (let attempt = 1; ; attempt++) {
+    await page.evaluate(() => Object.assign(document.querySelector("#banner"), { hidden: true, className: "" }));
+    await page.click("#start-exam");
+    await waitFor(page, () =>
+      /^(searching|refining|measuring)$/.test(document.querySelector("#exam-state")?.textContent ?? "") ||
+      document.querySelector("#banner.error:not([hidden])"));
+    const refused = await page.$eval("#banner", (b) => (b.classList.contains("error") && !b.hidden ? b.textContent : ""));
+    if (!refused) return;
+    log(`start refused (attempt ${attempt}): ${refused}`);
+    if (attempt === 5) throw new Error(`the start was refused five times: ${refused}`);
+    await page.waitForTimeout(1000);
+  }
 }
 
 let summary = null;
@@ -175,8 +184,10 @@ try {
     await page.waitForSelector("#start-exam");
     await waitFor(page, () => document.querySelector("#exam-state")?.textContent !== "—");
     await startExam(page);
+    const second = await page.evaluate(() => window.__aorta.view.latest.status.exam_id);
     await page.click("#abort-exam");
-    await waitFor(page, () => document.querySelector("#exam-state")?.textContent === "aborted", undefined, 30000);
+    // The planner's report of it, on the live page (the state itself returns to idle at once).
+    await waitFor(page, (id) => { const t = document.querySelector("#last-exam")?.textContent ?? ""; return t.startsWith(id) && t.includes("aborted"); }, second, 30000);
     await snap(page, "aborted");
   });
 

@@ -727,7 +727,7 @@ pub fn openapi_document() -> Value {
             "/api/health": { "get": { "summary": "Liveliness of every service", "responses": { "200": ok("{services: {...}}") } } },
             "/api/openapi.json": { "get": { "summary": "This document", "responses": { "200": ok("OpenAPI 3.1") } } },
             "/api/audit": { "get": { "summary": "The latest 200 audit rows (operator)", "security": [{ "session": [] }], "responses": { "200": ok("{audit: [...]}"), "401": err, "403": err } } },
-            "/api/live": { "get": { "summary": "WebSocket of live streams: send {\"subscribe\": [names]} (robot/state, us/preview, perception/aorta, planner/status, mpc/safety, mpc/diag, estop, robot/diag, health); telemetry arrives as JSON {topic, data}, previews as binary (u32 LE header length, JSON header, JPEG)",
+            "/api/live": { "get": { "summary": "WebSocket of live streams: send {\"subscribe\": [names]} (robot/state, us/preview, perception/aorta, planner/status, exam/report, mpc/safety, mpc/diag, estop, robot/diag, health); telemetry arrives as JSON {topic, data}, previews as binary (u32 LE header length, JSON header, JPEG)",
                 "security": [{ "session": [] }], "responses": { "101": ok("switching to WebSocket"), "400": err, "401": err, "403": err } } }
         }
     })

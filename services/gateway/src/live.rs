@@ -27,6 +27,8 @@ pub enum LiveTopic {
     AortaMeasurement,
     /// `planner/status`, 5 Hz.
     ExamStatus,
+    /// `exam/report`, once per exam (the page shows the last outcome).
+    ExamReport,
     /// `mpc/safety` (distance, protective separation, speed and its limit), 66 Hz.
     SafetyStatus,
     /// `mpc/diag`, 10 Hz.
@@ -41,11 +43,12 @@ pub enum LiveTopic {
 
 impl LiveTopic {
     /// The allow-list, in the order pages usually want them.
-    pub const ALL: [LiveTopic; 9] = [
+    pub const ALL: [LiveTopic; 10] = [
         LiveTopic::RobotState,
         LiveTopic::UltrasoundPreview,
         LiveTopic::AortaMeasurement,
         LiveTopic::ExamStatus,
+        LiveTopic::ExamReport,
         LiveTopic::SafetyStatus,
         LiveTopic::MpcDiagnostics,
         LiveTopic::EStop,
@@ -60,6 +63,7 @@ impl LiveTopic {
             LiveTopic::UltrasoundPreview => "us/preview",
             LiveTopic::AortaMeasurement => "perception/aorta",
             LiveTopic::ExamStatus => "planner/status",
+            LiveTopic::ExamReport => "exam/report",
             LiveTopic::SafetyStatus => "mpc/safety",
             LiveTopic::MpcDiagnostics => "mpc/diag",
             LiveTopic::EStop => "estop",
@@ -206,7 +210,7 @@ mod tests {
         }
         assert!(parse_request("subscribe mpc/safety").unwrap_err().contains("request must be"));
         assert!(parse_request(r#"{"subscribe": [], "publish": []}"#).unwrap_err().contains("publish"));
-        let many = format!(r#"{{"subscribe": [{}]}}"#, ["\"health\""; 10].join(","));
+        let many = format!(r#"{{"subscribe": [{}]}}"#, ["\"health\""; MAX_TOPICS + 1].join(","));
         assert!(parse_request(&many).unwrap_err().contains("at most"));
         assert!(parse_request(&" ".repeat(MAX_REQUEST_BYTES + 1)).unwrap_err().contains("bytes"));
         for t in LiveTopic::ALL {

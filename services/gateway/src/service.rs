@@ -171,6 +171,7 @@ impl ZenohBackend {
             LiveTopic::SafetyStatus => self.forward(Topic::SafetyStatus, topic, tx, views::safety_status).await,
             LiveTopic::MpcDiagnostics => self.forward(Topic::MpcDiagnostics, topic, tx, views::mpc_diagnostics).await,
             LiveTopic::EStop => self.forward(Topic::EStop, topic, tx, views::estop).await,
+            LiveTopic::ExamReport => self.forward(Topic::ExamReport, topic, tx, views::exam_report).await,
             LiveTopic::RobotDiagnostics => {
                 self.forward(Topic::RobotDiagnostics, topic, tx, views::robot_diagnostics).await
             }

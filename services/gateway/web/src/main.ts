@@ -126,6 +126,7 @@ function livePage() {
         <dt>Cost</dt><dd id="exam-cost">—</dd>
         <dt>Elapsed</dt><dd id="exam-elapsed">—</dd>
         <dt>Message</dt><dd id="exam-message">—</dd>
+        <dt>Last exam</dt><dd id="last-exam">—</dd>
       </dl>
       <form id="start">
         <label>Patient pseudonym <input name="pseudonym" value="DEMO-01" pattern="[A-Za-z0-9_\\-]{1,64}" required></label>
@@ -229,6 +230,14 @@ function livePage() {
     plots.force.add(r.stamp_ns, [r.contact_force_n, r.force_cap_n]);
   });
   c.on("planner/status", (s) => (view.latest.status = s));
+  c.on("exam/report", (r) => {
+    view.latest.report = r;
+    const dd = document.querySelector("#last-exam");
+    if (!dd) return;
+    const what = r.outcome === "measured" ? `measured ${fmt(r.ellipse_minor_mm)} mm (${r.classification})` : r.outcome;
+    const link = el("a", { href: `#/report/${encodeURIComponent(r.exam_id)}` }, r.exam_id);
+    dd.replaceChildren(link, `: ${what}${r.reason ? ` — ${r.reason}` : ""}`);
+  });
   c.on("mpc/diag", (d) => (view.latest.mpc = d));
   c.on("estop", (e) => (view.latest.estop = e));
   c.on("health", (h) => (view.latest.health = h));
