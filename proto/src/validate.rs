@@ -384,6 +384,24 @@ impl Validate for v1::AortaMeasurement {
         range(p.field("confidence"), self.confidence, 0.0, 1.0, "")?;
         range(p.field("latency_ms"), self.latency_ms, 0.0, 60_000.0, " ms")?;
         if !self.detected {
+            // Nothing to measure, but nothing non-finite either (found by fuzz/messages).
+            let scalars = [
+                ("mec_diameter_mm", self.mec_diameter_mm),
+                ("ellipse_major_mm", self.ellipse_major_mm),
+                ("ellipse_minor_mm", self.ellipse_minor_mm),
+                ("ellipse_angle_rad", self.ellipse_angle_rad),
+            ];
+            for (name, v) in scalars {
+                finite(p.field(name), v)?;
+            }
+            for (name, q) in
+                [("center_px", &self.center_px), ("center_mm", &self.center_mm), ("offset_mm", &self.offset_mm)]
+            {
+                if let Some(q) = q {
+                    finite(p.field(name), q.x)?;
+                    finite(p.field(name), q.y)?;
+                }
+            }
             return Ok(());
         }
         let side = f64::from(MAX_FRAME_SIDE_PX);

@@ -168,6 +168,11 @@ fn ranges_are_enforced() {
 fn undetected_measurement_needs_no_geometry() {
     let m = v1::AortaMeasurement { header: samples::header(1, 1), detected: false, ..Default::default() };
     m.validate().expect("no detection, no geometry");
+    // ... but nothing non-finite either (fuzz/messages found a NaN angle passing).
+    let nan = v1::AortaMeasurement { ellipse_angle_rad: f64::NAN, ..m.clone() };
+    assert_names(&rejected(&nan), "AortaMeasurement.ellipse_angle_rad");
+    let inf = v1::AortaMeasurement { offset_mm: Some(v1::Point2 { x: 0.0, y: f64::INFINITY }), ..m };
+    assert_names(&rejected(&inf), "AortaMeasurement.offset_mm");
 }
 
 #[test]
