@@ -132,9 +132,3 @@ fn the_dashboard_watches_and_drives_an_exam_in_a_real_browser() {
     let shots = std::fs::read_dir(&artifacts).expect("artifacts").filter_map(Result::ok).count();
     assert!(shots >= 11, "a screenshot per step in {}", artifacts.display());
 }
-
-fn tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
-}

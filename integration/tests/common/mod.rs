@@ -94,6 +94,13 @@ impl Drop for Proc {
     }
 }
 
+/// The last `lines` lines of a log file.
+pub fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
 pub fn router(port: u16, site: &str, cell: &str, dir: &Path) -> Proc {
     let listen = format!("tcp/127.0.0.1:{port}");
     Proc::spawn(AORTA, &["router", "--listen", &listen, "--site", site, "--cell", cell], dir, &format!("router-{port}"))

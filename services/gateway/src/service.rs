@@ -158,15 +158,16 @@ impl ZenohBackend {
     async fn open(&self, topic: LiveTopic) -> Result<broadcast::Receiver<Arc<LiveFrame>>, RuntimeError> {
         let mut live = self.live.lock().await;
         let (tx, sub) = live.entry(topic).or_insert_with(|| (broadcast::channel(LIVE_CAPACITY).0, None));
-        if sub.is_none() && topic != LiveTopic::Health {
-            *sub = Some(self.subscribe(topic, tx.clone()).await?);
+        if sub.is_none() {
+            *sub = self.subscribe(topic, tx.clone()).await?;
         }
         Ok(tx.subscribe())
     }
 
-    async fn subscribe(&self, topic: LiveTopic, tx: LiveSender) -> Result<Subscription, RuntimeError> {
+    /// The zenoh subscription feeding `topic` (none for `health`, which the gateway makes).
+    async fn subscribe(&self, topic: LiveTopic, tx: LiveSender) -> Result<Option<Subscription>, RuntimeError> {
         let best = self.best.clone();
-        match topic {
+        let sub = match topic {
             LiveTopic::RobotState => self.forward(Topic::RobotState, topic, tx, views::robot_state).await,
             LiveTopic::SafetyStatus => self.forward(Topic::SafetyStatus, topic, tx, views::safety_status).await,
             LiveTopic::MpcDiagnostics => self.forward(Topic::MpcDiagnostics, topic, tx, views::mpc_diagnostics).await,
@@ -201,8 +202,9 @@ impl ZenohBackend {
                     })
                     .await
             }
-            LiveTopic::Health => Err(RuntimeError::Config(ConfigError::Invalid("health is the gateway's own".into()))),
-        }
+            LiveTopic::Health => return Ok(None),
+        };
+        sub.map(Some)
     }
 
     async fn forward<M: WireMessage>(
