@@ -250,3 +250,37 @@ pub async fn start_exam(node: &aorta_runtime::Node, pseudonym: &str) -> String {
     }
     panic!("the planner never accepted an exam");
 }
+
+/// `aorta certs --out <dir> [args]`, asserting success.
+pub fn certs(dir: &Path, args: &[&str]) {
+    let out = Command::new(AORTA).arg("certs").arg("--out").arg(dir).args(args).output().expect("aorta certs");
+    assert!(out.status.success(), "aorta certs {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A client configuration of `identity` reaching the router at `endpoint` over mutual TLS
+/// with the certificates in `certs`.
+pub fn tls_client_config(certs: &Path, identity: &str, endpoint: &str, site: &str, cell: &str) -> NodeConfig {
+    let mut c = NodeConfig { site: site.into(), cell: cell.into(), ..Default::default() };
+    c.zenoh.connect = vec![endpoint.to_owned()];
+    c.zenoh.reconnect_max_ms = 500;
+    c.zenoh.tls = Some(aorta_runtime::config::TlsSettings {
+        root_ca_certificate: certs.join("ca.pem"),
+        certificate: certs.join(format!("{identity}.pem")),
+        private_key: certs.join(format!("{identity}.key")),
+        mutual: true,
+    });
+    c
+}
+
+/// The `[zenoh.tls]` section (and site/cell) of a service TOML for `identity`, as a file in `dir`.
+pub fn tls_service_toml(dir: &Path, certs: &Path, identity: &str, site: &str, cell: &str, extra: &str) -> PathBuf {
+    let path = dir.join(format!("{identity}.toml"));
+    let text = format!(
+        "site = \"{site}\"\ncell = \"{cell}\"\n\n[zenoh.tls]\nroot_ca_certificate = \"{ca}\"\ncertificate = \"{c}\"\nprivate_key = \"{k}\"\nmutual = true\n{extra}",
+        ca = certs.join("ca.pem").display(),
+        c = certs.join(format!("{identity}.pem")).display(),
+        k = certs.join(format!("{identity}.key")).display(),
+    );
+    std::fs::write(&path, text).expect("service toml");
+    path
+}

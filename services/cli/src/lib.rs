@@ -3,9 +3,11 @@
 //! * `aorta up` — the whole system on 127.0.0.1 (router + every service as child processes).
 //! * `aorta status` — live services as seen from the zenoh network.
 //! * `aorta router|robot|perception|planner|mpc|tracker|gateway|recorder` — one service.
+//! * `aorta certs` — the clinic's CA and per-identity TLS certificates.
 //! * `aorta bench transport` — zenoh round-trip latency and throughput, as JSON.
 
 mod bench;
+mod certs;
 mod exam;
 mod exam_cmd;
 mod gateway;
@@ -49,6 +51,8 @@ enum Command {
     /// Benchmarks that print JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// The clinic's TLS certificates: a CA and one certificate per zenoh identity.
+    Certs(certs::CertsArgs),
     /// The zenoh router (configured from deploy/router/*.json5).
     Router(aorta_runtime::NodeArgs),
     /// The screening-robot service, or a kinematics tool (`aorta robot fk|jacobian`).
@@ -115,6 +119,7 @@ pub fn main() -> std::process::ExitCode {
         Command::SimulateCohort(a) => exam::run_cohort(a),
         Command::Replay(a) => replay::run(a),
         Command::Bench(b) => bench::run(b),
+        Command::Certs(a) => certs::run(a),
         Command::Router(a) => services::run_router(a),
         Command::Robot(RobotArgs { tool: Some(t), .. }) => robot::run(t),
         Command::Robot(RobotArgs { tool: None, node }) => services::run(services::Service::Robot, node),

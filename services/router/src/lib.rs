@@ -5,9 +5,13 @@
 //! [`LOOPBACK_JSON5`], i.e. `deploy/router/loopback.json5`) is the base; `zenoh.listen` /
 //! `zenoh.connect` override its endpoints when non-empty, `zenoh.mode` is always `router`.
 
+/// Access control with certificate common names as subjects.
+pub mod acl;
+/// The clinic CA and per-identity certificates (`aorta certs`).
+pub mod certs;
 pub mod service;
 
-use aorta_runtime::{Mode, NodeConfig};
+use aorta_runtime::{Mode, ServiceConfig};
 
 /// `deploy/router/loopback.json5`, the default router configuration.
 pub const LOOPBACK_JSON5: &str = include_str!("../../../deploy/router/loopback.json5");
@@ -16,8 +20,8 @@ pub const LOOPBACK_JSON5: &str = include_str!("../../../deploy/router/loopback.j
 pub const STATUS: &str = "zenoh router";
 
 /// Default configuration of `aorta router`: router mode, listening on the loopback endpoint.
-pub fn default_config() -> NodeConfig {
-    let mut c = NodeConfig::default();
+pub fn default_config() -> ServiceConfig<service::Settings> {
+    let mut c = ServiceConfig::<service::Settings>::default();
     c.zenoh.mode = Mode::Router;
     c.zenoh.connect.clear();
     c.zenoh.listen = vec![aorta_runtime::config::LOOPBACK_ROUTER.to_owned()];

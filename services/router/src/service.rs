@@ -1,25 +1,81 @@
 //! The `aorta router` process.
 
-use aorta_runtime::{Mode, NoSettings, Node, RuntimeError, ServiceConfig, Shutdown};
+use aorta_runtime::{ConfigError, Mode, Node, RuntimeError, ServiceConfig, Shutdown};
+use serde::{Deserialize, Serialize};
 
 /// Liveliness name of the router (`alive/router`).
 pub const NAME: &str = "router";
 
-/// Settings of the `[service]` table (none).
-pub type Settings = NoSettings;
+/// Settings of the router's `[service]` table.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Settings {
+    /// Enforce [`crate::acl::access_control`] for this router's cell: default deny, grants by
+    /// the clients' certificate common names. Needs `tls/` listen endpoints only and mutual
+    /// TLS (`[zenoh.tls] mutual = true`), or a client without a certificate would be "anyone".
+    pub access_control: bool,
+}
+
+impl Settings {
+    /// Checks the settings against the node part of the configuration.
+    pub fn check(&self, config: &ServiceConfig<Settings>) -> Result<(), ConfigError> {
+        if !self.access_control {
+            return Ok(());
+        }
+        let z = &config.zenoh;
+        if !z.tls.as_ref().is_some_and(|t| t.mutual) {
+            return Err(ConfigError::Invalid(
+                "service.access_control needs [zenoh.tls] with mutual = true (subjects are certificate common names)"
+                    .to_owned(),
+            ));
+        }
+        if z.listen.is_empty() {
+            return Err(ConfigError::Invalid(
+                "service.access_control needs explicit tls/ listen endpoints (zenoh.listen)".to_owned(),
+            ));
+        }
+        if let Some(e) = z.listen.iter().find(|e| !e.starts_with("tls/")) {
+            return Err(ConfigError::Invalid(format!(
+                "service.access_control: listen endpoint {e:?} is not tls/ (clients there would have no identity)"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The zenoh configuration of the router: the json5 base (`zenoh.config_file`, else the
+/// embedded loopback file), the settings over it, and the access control when enabled.
+pub fn zenoh_config(config: &ServiceConfig<Settings>) -> Result<zenoh::Config, ConfigError> {
+    config.service.check(config)?;
+    let mut config = config.clone();
+    config.zenoh.mode = Mode::Router;
+    let base = match config.zenoh.config_file.take() {
+        Some(path) => zenoh::Config::from_file(&path)
+            .map_err(|e| ConfigError::File { path: path.clone(), message: e.to_string() })?,
+        None => zenoh::Config::from_json5(crate::LOOPBACK_JSON5)
+            .map_err(|e| ConfigError::Invalid(format!("embedded loopback.json5: {e}")))?,
+    };
+    let mut c = config.zenoh_config_over(Some(base))?;
+    if config.service.access_control {
+        let acl = crate::acl::access_control(&config.keys());
+        c.insert_json5("access_control", &acl.to_string())
+            .map_err(|e| ConfigError::Invalid(format!("access_control: {e}")))?;
+    }
+    Ok(c)
+}
 
 /// Runs the router until `shutdown`.
 pub async fn run(mut config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<(), RuntimeError> {
     config.zenoh.mode = Mode::Router;
-    let base = match &config.zenoh.config_file {
-        Some(_) => None,
-        None => Some(
-            zenoh::Config::from_json5(crate::LOOPBACK_JSON5)
-                .map_err(|e| RuntimeError::Zenoh(format!("embedded loopback.json5: {e}")))?,
-        ),
-    };
-    let node = Node::start_with_base(NAME, &config, base, shutdown.clone()).await?;
-    tracing::info!(listen = ?config.zenoh.listen, config_file = ?config.zenoh.config_file, "router listening");
+    let zconfig = zenoh_config(&config)?;
+    let file = config.zenoh.config_file.take();
+    let node = Node::start_with_base(NAME, &config, Some(zconfig), shutdown.clone()).await?;
+    tracing::info!(
+        listen = ?config.zenoh.listen,
+        config_file = ?file,
+        access_control = config.service.access_control,
+        "router listening"
+    );
     shutdown.wait().await;
     node.close().await;
     Ok(())
