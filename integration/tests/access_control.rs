@@ -91,7 +91,8 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
         let monitor = Node::start("monitor", &as_identity("monitor"), Shutdown::new()).await.unwrap();
         let states: Latest<v1::RobotState> = Arc::default();
         let s = states.clone();
-        let _s = monitor.subscribe(Topic::RobotState, move |m: v1::RobotState| s.lock().unwrap().push(m)).await.unwrap();
+        let _s =
+            monitor.subscribe(Topic::RobotState, move |m: v1::RobotState| s.lock().unwrap().push(m)).await.unwrap();
         eventually(Duration::from_secs(30), "robot state through the TLS router", || last(&states).is_some()).await;
         assert!(router.still_running(), "{}", router.log_text());
 
@@ -145,8 +146,7 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
 
         // exam/command: a stand-in planner answers; the gateway gets its reply, others nothing.
         let planner = Node::start("planner", &as_identity("planner"), Shutdown::new()).await.unwrap();
-        let mut requests =
-            planner.queryable::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, 8).await.unwrap();
+        let mut requests = planner.queryable::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, 8).await.unwrap();
         let seen = Arc::new(Mutex::new(Vec::<String>::new()));
         let seen_by_planner = seen.clone();
         tokio::spawn(async move {

@@ -3,8 +3,6 @@
 //! client: a page is refused what is not on the allow-list, receives telemetry as JSON and
 //! previews as binary frames, and sees a killed service go down at once.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use aorta_proto::{Topic, samples, v1};
@@ -12,130 +10,8 @@ use aorta_runtime::{Node, Shutdown};
 use serde_json::{Value, json};
 
 mod common;
+use common::web::{Frame, Ws, http, login};
 use common::*;
-
-/// One HTTP/1.1 request; returns (status, headers, body).
-fn http(port: u16, request: &str) -> (u16, String, String) {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connect");
-    s.write_all(request.as_bytes()).expect("write");
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).expect("read");
-    let (head, body) = reply.split_once("\r\n\r\n").unwrap_or((&reply, ""));
-    let status = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    (status, head.to_owned(), body.to_owned())
-}
-
-/// Logs in; returns the session cookie (`name=value`).
-fn login(port: u16, user: &str, password: &str) -> String {
-    let body = json!({ "username": user, "password": password }).to_string();
-    let (status, head, reply) = http(
-        port,
-        &format!(
-            "POST /api/login HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-            body.len()
-        ),
-    );
-    assert_eq!(status, 200, "{head}\n{reply}");
-    let cookie = head.lines().find_map(|l| l.strip_prefix("set-cookie: ")).expect("cookie");
-    cookie.split(';').next().expect("name=value").to_owned()
-}
-
-/// The client side of a WebSocket: masked text frames out, frames in.
-struct Ws {
-    reader: BufReader<TcpStream>,
-    writer: TcpStream,
-}
-
-enum Frame {
-    Text(Value),
-    Binary(Vec<u8>),
-}
-
-impl Ws {
-    fn open(port: u16, cookie: &str, origin: &str) -> Result<Ws, String> {
-        let mut s = TcpStream::connect(("127.0.0.1", port)).map_err(|e| e.to_string())?;
-        s.set_read_timeout(Some(Duration::from_secs(10))).map_err(|e| e.to_string())?;
-        write!(
-            s,
-            "GET /api/live HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
-             Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\nOrigin: {origin}\r\nCookie: {cookie}\r\n\r\n"
-        )
-        .map_err(|e| e.to_string())?;
-        let mut reader = BufReader::new(s.try_clone().map_err(|e| e.to_string())?);
-        let mut status = String::new();
-        reader.read_line(&mut status).map_err(|e| e.to_string())?;
-        let mut head = status.clone();
-        loop {
-            let mut line = String::new();
-            reader.read_line(&mut line).map_err(|e| e.to_string())?;
-            head.push_str(&line);
-            if line == "\r\n" || line.is_empty() {
-                break;
-            }
-        }
-        if !status.contains(" 101 ") {
-            return Err(head);
-        }
-        Ok(Ws { reader, writer: s })
-    }
-
-    fn send(&mut self, text: &str) {
-        let mask = [0x37, 0xfa, 0x21, 0x3d];
-        let payload = text.as_bytes();
-        let mut frame = vec![0x81];
-        match payload.len() {
-            n if n < 126 => frame.push(0x80 | n as u8),
-            n => {
-                frame.push(0x80 | 126);
-                frame.extend_from_slice(&(n as u16).to_be_bytes());
-            }
-        }
-        frame.extend_from_slice(&mask);
-        frame.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
-        self.writer.write_all(&frame).expect("ws send");
-    }
-
-    fn recv(&mut self) -> Frame {
-        loop {
-            let mut h = [0u8; 2];
-            self.reader.read_exact(&mut h).expect("ws frame header");
-            let len = match h[1] & 0x7f {
-                126 => {
-                    let mut b = [0u8; 2];
-                    self.reader.read_exact(&mut b).expect("len16");
-                    u64::from(u16::from_be_bytes(b))
-                }
-                127 => {
-                    let mut b = [0u8; 8];
-                    self.reader.read_exact(&mut b).expect("len64");
-                    u64::from_be_bytes(b)
-                }
-                n => u64::from(n),
-            };
-            let mut payload = vec![0u8; len as usize];
-            self.reader.read_exact(&mut payload).expect("ws payload");
-            match h[0] & 0x0f {
-                1 => return Frame::Text(serde_json::from_slice(&payload).expect("JSON text frame")),
-                2 => return Frame::Binary(payload),
-                8 => panic!("the gateway closed the stream: {}", String::from_utf8_lossy(&payload)),
-                _ => {}
-            }
-        }
-    }
-
-    /// The next text frame `pick` accepts, within `timeout`.
-    fn text_until(&mut self, timeout: Duration, what: &str, pick: impl Fn(&Value) -> bool) -> Value {
-        let deadline = Instant::now() + timeout;
-        loop {
-            assert!(Instant::now() < deadline, "no {what} within {timeout:?}");
-            if let Frame::Text(v) = self.recv()
-                && pick(&v)
-            {
-                return v;
-            }
-        }
-    }
-}
 
 #[test]
 fn pages_get_allow_listed_streams_json_and_jpeg_and_see_a_dead_service_at_once() {
@@ -162,14 +38,18 @@ fn pages_get_allow_listed_streams_json_and_jpeg_and_see_a_dead_service_at_once()
         }
         let password = std::fs::read_to_string(dir.path().join("first-operator.txt")).expect("first operator");
         let password = password.lines().find_map(|l| l.strip_prefix("password: ")).expect("password").to_owned();
-        let cookie = login(http_port, "operator", &password);
+        let cookie = login("127.0.0.1", http_port, "operator", &password).cookie;
 
-        let refused = Ws::open(http_port, &cookie, "http://evil.example").err().expect("cross-origin refused");
+        let refused =
+            Ws::open("127.0.0.1", http_port, &cookie, "http://evil.example").err().expect("cross-origin refused");
         assert!(refused.contains(" 403 "), "{refused}");
-        assert!(Ws::open(http_port, "aorta_session=forged", &format!("http://127.0.0.1:{http_port}")).is_err());
+        assert!(
+            Ws::open("127.0.0.1", http_port, "aorta_session=forged", &format!("http://127.0.0.1:{http_port}")).is_err()
+        );
 
         let origin = format!("http://127.0.0.1:{http_port}");
-        let mut ws = tokio::task::block_in_place(|| Ws::open(http_port, &cookie, &origin)).expect("upgrade");
+        let mut ws =
+            tokio::task::block_in_place(|| Ws::open("127.0.0.1", http_port, &cookie, &origin)).expect("upgrade");
         tokio::task::block_in_place(|| {
             ws.send(r#"{"subscribe": ["robot/cmd/twist"]}"#);
             let e = ws.text_until(Duration::from_secs(5), "refusal", |v| v.get("error").is_some());
@@ -226,7 +106,8 @@ fn pages_get_allow_listed_streams_json_and_jpeg_and_see_a_dead_service_at_once()
         let seen = killed.elapsed();
         println!("tracker killed → shown down on the page after {:.0} ms", seen.as_secs_f64() * 1e3);
         assert!(seen < Duration::from_secs(2), "down only after {seen:?}");
-        let (_, _, health) = http(http_port, "GET /api/health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n");
+        let (_, _, health) =
+            http("127.0.0.1", http_port, "GET /api/health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n");
         let h: Value = serde_json::from_str(&health).expect("health JSON");
         assert!(h["live"]["rejected"].as_u64() >= Some(1) && h["live"]["connected"].as_u64() >= Some(1), "{h}");
         node.close().await;

@@ -7,6 +7,8 @@ use std::time::{Duration, Instant};
 
 use aorta_runtime::NodeConfig;
 
+pub mod web;
+
 pub const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
 
 pub fn free_port() -> u16 {

@@ -51,7 +51,11 @@ fn write(path: &Path, text: &str, mode: u32, force: bool) -> anyhow::Result<()> 
         options.create_new(true);
     }
     let mut f = options.open(path).with_context(|| {
-        if path.exists() { format!("{} exists (use --force to replace it)", path.display()) } else { format!("cannot create {}", path.display()) }
+        if path.exists() {
+            format!("{} exists (use --force to replace it)", path.display())
+        } else {
+            format!("cannot create {}", path.display())
+        }
     })?;
     f.write_all(text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
 }
@@ -62,20 +66,36 @@ fn write_pair(out: &Path, name: &str, c: &IssuedCertificate, force: bool) -> any
 }
 
 pub fn run(args: CertsArgs) -> anyhow::Result<ExitCode> {
-    let identities =
-        if args.identities.is_empty() { DEFAULT_IDENTITIES.iter().map(|s| (*s).to_owned()).collect() } else { args.identities };
-    let settings = CertSettings { ca_common_name: args.ca_name, identities, router_names: args.router_names, validity_days: args.days };
+    let identities = if args.identities.is_empty() {
+        DEFAULT_IDENTITIES.iter().map(|s| (*s).to_owned()).collect()
+    } else {
+        args.identities
+    };
+    let settings = CertSettings {
+        ca_common_name: args.ca_name,
+        identities,
+        router_names: args.router_names,
+        validity_days: args.days,
+    };
     settings.check()?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let (ca_pem, ca_key) = (args.out.join("ca.pem"), args.out.join("ca.key"));
     let existing = match (ca_pem.exists(), ca_key.exists()) {
         (true, true) => Some(ExistingCa {
-            certificate_pem: std::fs::read_to_string(&ca_pem).with_context(|| format!("cannot read {}", ca_pem.display()))?,
-            private_key_pem: std::fs::read_to_string(&ca_key).with_context(|| format!("cannot read {}", ca_key.display()))?,
+            certificate_pem: std::fs::read_to_string(&ca_pem)
+                .with_context(|| format!("cannot read {}", ca_pem.display()))?,
+            private_key_pem: std::fs::read_to_string(&ca_key)
+                .with_context(|| format!("cannot read {}", ca_key.display()))?,
         }),
         (false, false) => None,
-        (true, false) => bail!("{} exists without {}: restore the CA key or start a new folder", ca_pem.display(), ca_key.display()),
-        (false, true) => bail!("{} exists without {}: restore the CA certificate or start a new folder", ca_key.display(), ca_pem.display()),
+        (true, false) => {
+            bail!("{} exists without {}: restore the CA key or start a new folder", ca_pem.display(), ca_key.display())
+        }
+        (false, true) => bail!(
+            "{} exists without {}: restore the CA certificate or start a new folder",
+            ca_key.display(),
+            ca_pem.display()
+        ),
     };
     if !args.force {
         for id in &settings.identities {
@@ -91,15 +111,26 @@ pub fn run(args: CertsArgs) -> anyhow::Result<ExitCode> {
     match &set.new_ca {
         Some(ca) => {
             write_pair(&args.out, "ca", ca, false)?;
-            println!("new CA {:?}: {} (keep ca.key offline once the PCs have their files)", settings.ca_common_name, ca_pem.display());
+            println!(
+                "new CA {:?}: {} (keep ca.key offline once the PCs have their files)",
+                settings.ca_common_name,
+                ca_pem.display()
+            );
         }
         None => println!("using the CA in {}", ca_pem.display()),
     }
     for c in &set.certificates {
         write_pair(&args.out, &c.identity, c, args.force)?;
-        let extra = if c.identity == "router" { format!("  names: {}", settings.router_names.join(", ")) } else { String::new() };
+        let extra = if c.identity == "router" {
+            format!("  names: {}", settings.router_names.join(", "))
+        } else {
+            String::new()
+        };
         println!("{:<12} {}/{}.pem  {}.key{extra}", c.identity, args.out.display(), c.identity, c.identity);
     }
-    println!("valid for {} days; copy ca.pem and one identity's pair to each PC ([zenoh.tls] in its service.toml)", settings.validity_days);
+    println!(
+        "valid for {} days; copy ca.pem and one identity's pair to each PC ([zenoh.tls] in its service.toml)",
+        settings.validity_days
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -159,7 +159,6 @@ impl Date {
     fn plus_days(self, days: i64) -> Date {
         Date::from_unix_days(self.unix_days() + days)
     }
-
 }
 
 fn san(name: &str) -> Result<SanType, CertError> {
@@ -208,7 +207,8 @@ pub fn issue(settings: &CertSettings, existing: Option<&ExistingCa>, today: Date
     let days = i64::from(settings.validity_days);
     let (issuer, new_ca) = match existing {
         Some(ca) => {
-            let key = KeyPair::from_pem(&ca.private_key_pem).map_err(|e| CertError::BadCa(format!("private key: {e}")))?;
+            let key =
+                KeyPair::from_pem(&ca.private_key_pem).map_err(|e| CertError::BadCa(format!("private key: {e}")))?;
             check_key_matches(ca, &key)?;
             let issuer = Issuer::from_ca_cert_pem(&ca.certificate_pem, key)
                 .map_err(|e| CertError::BadCa(format!("certificate: {e}")))?;
@@ -218,7 +218,8 @@ pub fn issue(settings: &CertSettings, existing: Option<&ExistingCa>, today: Date
             let key = key_pair()?;
             let mut p = params(&settings.ca_common_name, from, days * 10);
             p.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
-            p.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
+            p.key_usages =
+                vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
             let cert = p.self_signed(&key)?;
             let issued = IssuedCertificate {
                 identity: settings.ca_common_name.clone(),
@@ -328,7 +329,10 @@ mod tests {
         assert!(set.new_ca.is_none());
         let ca_cert = parse(&ca.certificate_pem);
         let leaf = parse(&set.certificates[0].certificate_pem);
-        leaf.parse_x509().expect("leaf").verify_signature(Some(ca_cert.parse_x509().expect("ca").public_key())).expect("same CA");
+        leaf.parse_x509()
+            .expect("leaf")
+            .verify_signature(Some(ca_cert.parse_x509().expect("ca").public_key()))
+            .expect("same CA");
 
         let other = issue(&CertSettings::default(), None, TODAY).expect("other").new_ca.expect("CA");
         let mixed = ExistingCa { certificate_pem: ca.certificate_pem, private_key_pem: other.private_key_pem };

@@ -72,6 +72,11 @@ fn qos_for(topic: Topic) -> Qos {
         Topic::ExamReport | Topic::ExamCommand => {
             Qos { congestion: CongestionControl::Block, priority: Priority::DataHigh, express: false }
         }
+        // Raw frames and previews are the bulk of the traffic: below everything else, so a
+        // congested link drops frames before robot state.
+        Topic::UltrasoundFrame | Topic::UltrasoundPreview => {
+            Qos { congestion: CongestionControl::Drop, priority: Priority::DataLow, express: false }
+        }
         _ => Qos { congestion: CongestionControl::Drop, priority: Priority::Data, express: false },
     }
 }
