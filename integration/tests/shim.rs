@@ -142,3 +142,75 @@ fn c_robot_controller_runs_on_the_shim_against_the_rust_services() {
     assert_eq!(field("rejected"), 2, "both bad twists counted: {stdout}");
     assert!(stderr.contains("e-stop engaged by it (shim test)"), "{stderr}");
 }
+
+/// The exam of `planner_service.rs` with the robot service replaced by the C controller: it
+/// moves the probe from the MPC's twists and reads its force sensor from a simulated abdomen
+/// (P017's skin plane and stiffness), `aorta sim scanner` images P017 at the pose the C
+/// controller publishes, and perception, tracker, mpc and planner run as always.
+#[test]
+fn a_whole_exam_runs_with_the_c_controller_as_the_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let exe = dir.path().join("robot_controller");
+    compile(&exe);
+    let _turn = exam_turn();
+    let port = free_port();
+    let (site, cell) = ("it", "shim-exam");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let _router = router(port, site, cell, dir.path());
+    // Navel (skin) at z = 0.25 m and P017's 0.45 N/mm, as the sim robot's defaults place it.
+    let controller = Proc::spawn(
+        &exe.display().to_string(),
+        &[&endpoint, site, cell, "300", "0.25", "0.45"],
+        dir.path(),
+        "controller",
+    );
+    let _scanner = Proc::spawn(
+        AORTA,
+        &["sim", "scanner", "--connect", &endpoint, "--site", site, "--cell", cell],
+        dir.path(),
+        "scanner",
+    );
+    let _perception = service("perception", port, site, cell, &[], dir.path());
+    let _tracker = service("tracker", port, site, cell, &[], dir.path());
+    let _mpc = service("mpc", port, site, cell, &[], dir.path());
+    let db = dir.path().join("exams.sqlite");
+    let planner = planner(port, site, cell, &db, dir.path());
+
+    let report = rt().block_on(async {
+        let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
+        let (_r, mut reports) = node.subscribe_queue::<v1::ExamReport>(Topic::ExamReport, 4).await.unwrap();
+        let (_s, states) = node.subscribe_latest::<v1::RobotState>(Topic::RobotState).await.unwrap();
+        let id = start_exam(&node, "SHIM-EXAM").await;
+        let report = tokio::time::timeout(Duration::from_secs(150), async {
+            loop {
+                if let Some(r) = reports.recv().await
+                    && r.exam_id == id
+                {
+                    return r;
+                }
+            }
+        })
+        .await
+        .unwrap_or_else(|_| panic!("no report within 150 s:\n{}", tail(&dir.path().join("planner.log"), 30)));
+        let s = states.borrow().clone().expect("robot state");
+        assert_eq!(s.driver, "shim", "the robot on the network is the C controller");
+        node.close().await;
+        report
+    });
+    println!(
+        "exam on the C controller: {:?}, MEC {:.2} mm, minor {:.2} mm, {} iterations, max force {:.1} N, {:.1} s",
+        v1::ExamOutcome::try_from(report.outcome),
+        report.mec_diameter_mm,
+        report.ellipse_minor_mm,
+        report.iterations,
+        report.max_force_n,
+        (report.finished_ns - report.started_ns) as f64 * 1e-9
+    );
+    assert_eq!(report.outcome, v1::ExamOutcome::Measured as i32, "{report:?}\n{}", planner.log_text());
+    // P017's aorta is 20.6–20.7 mm across (its file); the sim robot's exams read 20.4–20.8 on
+    // the minor axis (simulate-exam, seeds 1–4).
+    assert!((report.ellipse_minor_mm - 20.6).abs() < 1.5, "{report:?}");
+    assert!(report.max_force_n > 1.0 && report.max_force_n <= 20.0 * 1.25, "{report:?}");
+    let mut controller = controller;
+    assert!(controller.still_running(), "{}", controller.log_text());
+}

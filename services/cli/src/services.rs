@@ -101,6 +101,11 @@ where
     serve(name, config, body)
 }
 
+/// `aorta sim scanner`.
+pub fn run_scanner(args: &NodeArgs) -> anyhow::Result<ExitCode> {
+    run_with(aorta_robot::scanner::NAME, args, aorta_robot::scanner::run)
+}
+
 pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
     let name = service.name();
     match service {

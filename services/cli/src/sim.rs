@@ -9,6 +9,9 @@ use aorta_sim::{Patient, ProbePose, ScannerSettings, Simulator, cohort};
 
 #[derive(clap::Subcommand)]
 pub enum SimCommand {
+    /// The simulated patient and ultrasound machine for an external robot (the C shim, UDP):
+    /// renders `us/frame` at the probe pose it publishes on `robot/state`.
+    Scanner(aorta_runtime::NodeArgs),
     /// Write N seeded virtual patients (aorta.patient.v1) and cohort.csv.
     Cohort {
         /// Cohort seed.
@@ -57,6 +60,7 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
             frame_cmd(&patient, &probe, force, time, settings.as_deref(), &out)
         }
         SimCommand::Gallery { out } => gallery_cmd(&out),
+        SimCommand::Scanner(args) => crate::services::run_scanner(&args),
     }
 }
 

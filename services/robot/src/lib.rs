@@ -19,6 +19,7 @@
 pub mod control;
 pub mod driver;
 pub mod kinematics;
+pub mod scanner;
 pub mod service;
 pub mod udp;
 pub mod wire;

@@ -555,18 +555,8 @@ fn scanner_loop(
             g.0 += t0.elapsed().as_secs_f64();
             g.1 += 1;
         }
-        let m = v1::UltrasoundFrame {
-            header: Some(v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() }),
-            width: frame.width as u32,
-            height: frame.height as u32,
-            mm_per_px: frame.mm_per_px,
-            depth_mm: settings.depth_mm,
-            frequency_mhz: settings.frequency_mhz,
-            gain_db: settings.gain_db,
-            dynamic_range_db: settings.dynamic_range_db,
-            probe_pose: req.tcp,
-            pixels: frame.pixels,
-        };
+        let header = v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() };
+        let m = crate::scanner::frame_message(frame, &settings, header, req.tcp);
         if let Some(p) = &shm
             && let Err(e) = p.send(&FrameHeader::of(&m), &m.pixels)
         {

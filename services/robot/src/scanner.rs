@@ -1,0 +1,241 @@
+//! The simulated patient and ultrasound machine for a robot this service does not simulate
+//! (`aorta sim scanner`): a vendor controller on the C shim, or the UDP driver's external arm.
+//!
+//! It follows the probe pose that robot publishes on `robot/state`, computes the tissue
+//! indentation and indenting force there from the patient model ([`PatientWorld`]), and renders
+//! `us/frame` with the same simulator the sim driver uses — what the ultrasound machine and the
+//! patient on the table are for a real arm. States older than `max_state_age_s` give no frames
+//! (the scanner does not image a probe it has lost track of).
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use aorta_proto::{Topic, v1};
+use aorta_runtime::{RuntimeError, ServiceConfig, Shutdown};
+use aorta_sim::{Frame, Patient, ScannerSettings, Simulator};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use tokio::sync::mpsc;
+
+use crate::service::EXAMPLE_PATIENT;
+use crate::wire;
+use crate::world::PatientWorld;
+
+/// Liveliness name (`alive/scanner`).
+pub const NAME: &str = "scanner";
+
+/// Settings of `aorta sim scanner` (`[service]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScannerServiceSettings {
+    /// `aorta.patient.v1` file; empty: the built-in example patient P017.
+    pub patient: String,
+    /// The navel in the robot base frame, m (patient head towards +x, supine).
+    pub navel_m: [f64; 3],
+    /// `us/frame` rate, Hz.
+    pub frame_rate_hz: f64,
+    /// A robot state older than this gives no frame, s.
+    pub max_state_age_s: f64,
+    /// Simulator threads.
+    pub scanner_threads: usize,
+    /// The simulated scanner.
+    pub scanner: ScannerSettings,
+}
+
+impl Default for ScannerServiceSettings {
+    fn default() -> Self {
+        Self {
+            patient: String::new(),
+            navel_m: [0.55, 0.0, 0.25],
+            frame_rate_hz: 30.0,
+            max_state_age_s: 0.1,
+            scanner_threads: 1,
+            scanner: ScannerSettings::default(),
+        }
+    }
+}
+
+impl ScannerServiceSettings {
+    /// Checks every value, naming the first bad one.
+    pub fn check(&self) -> Result<(), String> {
+        if !self.navel_m.iter().all(|v| v.is_finite()) {
+            return Err(format!("service.navel_m = {:?}: must be finite", self.navel_m));
+        }
+        if !(self.frame_rate_hz > 0.0 && self.frame_rate_hz <= 60.0) {
+            return Err(format!("service.frame_rate_hz = {}: use (0, 60]", self.frame_rate_hz));
+        }
+        if !(self.max_state_age_s > 0.0 && self.max_state_age_s <= 1.0) {
+            return Err(format!("service.max_state_age_s = {}: use (0, 1]", self.max_state_age_s));
+        }
+        if !(1..=16).contains(&self.scanner_threads) {
+            return Err(format!("service.scanner_threads = {}: use 1 to 16", self.scanner_threads));
+        }
+        self.scanner.validate().map_err(|e| format!("service.scanner: {e}"))
+    }
+
+    fn world(&self) -> Result<PatientWorld, String> {
+        let patient = if self.patient.is_empty() {
+            Patient::from_json(EXAMPLE_PATIENT).map_err(|e| format!("built-in patient: {e}"))?
+        } else {
+            Patient::load(&PathBuf::from(&self.patient)).map_err(|e| format!("service.patient: {e}"))?
+        };
+        Ok(PatientWorld::new(patient, Vector3::from(self.navel_m)))
+    }
+}
+
+/// The wire frame of a rendered `frame`, stamped with the robot state it was imaged at.
+pub fn frame_message(
+    frame: Frame,
+    settings: &ScannerSettings,
+    header: v1::Header,
+    probe_pose: Option<v1::Pose>,
+) -> v1::UltrasoundFrame {
+    v1::UltrasoundFrame {
+        header: Some(header),
+        width: frame.width as u32,
+        height: frame.height as u32,
+        mm_per_px: frame.mm_per_px,
+        depth_mm: settings.depth_mm,
+        frequency_mhz: settings.frequency_mhz,
+        gain_db: settings.gain_db,
+        dynamic_range_db: settings.dynamic_range_db,
+        probe_pose,
+        pixels: frame.pixels,
+    }
+}
+
+/// Renders the frame for the robot `state` at time `now_ns`, or `None` when the state is older
+/// than `max_age_s`.
+pub fn image(
+    sim: &mut Simulator,
+    world: &PatientWorld,
+    state: &v1::RobotState,
+    now_ns: u64,
+    max_age_s: f64,
+    seq: u64,
+) -> Option<v1::UltrasoundFrame> {
+    let stamp = state.header.as_ref().map_or(0, |h| h.stamp_ns);
+    if now_ns.saturating_sub(stamp) as f64 * 1e-9 > max_age_s {
+        return None;
+    }
+    let tcp = wire::pose(&state.ee_pose);
+    let t_s = wire::ns_to_s(now_ns);
+    let probe = world.sim_probe_pose(&tcp, t_s);
+    let force = world.indenting_force_n(&tcp, t_s);
+    let frame = sim.render_patient(&world.patient, &probe, force, t_s);
+    let header = v1::Header { stamp_ns: now_ns, seq, frame_id: "probe".into() };
+    Some(frame_message(frame, sim.settings(), header, state.ee_pose))
+}
+
+/// Runs `aorta sim scanner` until `shutdown`.
+pub async fn run(config: ServiceConfig<ScannerServiceSettings>, shutdown: Shutdown) -> Result<(), RuntimeError> {
+    let s = config.service.clone();
+    let invalid = |e: String| RuntimeError::Config(aorta_runtime::ConfigError::Invalid(e));
+    s.check().map_err(invalid)?;
+    let world = s.world().map_err(invalid)?;
+    let mut sim = Simulator::new(s.scanner.clone())
+        .map_err(|e| invalid(format!("service.scanner: {e}")))?
+        .with_threads(s.scanner_threads);
+    let node = aorta_runtime::Node::start(NAME, &config, shutdown.clone()).await?;
+    let frames = node.publisher::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
+    let latest: Arc<Mutex<Option<v1::RobotState>>> = Arc::default();
+    let l = latest.clone();
+    let _states = node
+        .subscribe(Topic::RobotState, move |m: v1::RobotState| {
+            if let Ok(mut g) = l.lock() {
+                *g = Some(m);
+            }
+        })
+        .await?;
+    tracing::info!(rate_hz = s.frame_rate_hz, "scanner ready: imaging the robot's probe pose");
+
+    // Rendering takes milliseconds: its own thread, frames handed to the publisher.
+    let (tx, mut rx) = mpsc::channel::<v1::UltrasoundFrame>(2);
+    let stop = shutdown.clone();
+    let period = Duration::from_secs_f64(1.0 / s.frame_rate_hz);
+    let renderer = std::thread::spawn(move || {
+        let (mut seq, mut next) = (0u64, Instant::now());
+        while !stop.is_triggered() {
+            next += period;
+            let state = latest.lock().ok().and_then(|g| g.clone());
+            if let Some(frame) =
+                state.and_then(|st| image(&mut sim, &world, &st, aorta_runtime::now_ns(), s.max_state_age_s, seq + 1))
+            {
+                seq += 1;
+                if tx.try_send(frame).is_err() && tx.is_closed() {
+                    break;
+                }
+            }
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        }
+    });
+    loop {
+        tokio::select! {
+            _ = shutdown.wait() => break,
+            f = rx.recv() => match f {
+                Some(f) => {
+                    if let Err(e) = frames.put(&f).await {
+                        tracing::warn!("us/frame not sent: {e}");
+                    }
+                }
+                None => break,
+            },
+        }
+    }
+    drop(rx);
+    let _ = renderer.join();
+    node.close().await;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state_at(pose: &nalgebra::Isometry3<f64>, stamp_ns: u64) -> v1::RobotState {
+        v1::RobotState {
+            header: Some(v1::Header { stamp_ns, seq: 1, frame_id: "base".into() }),
+            ee_pose: wire::to_pose(pose),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn images_the_reported_pose_and_not_a_stale_one() {
+        let s = ScannerServiceSettings::default();
+        s.check().expect("defaults are valid");
+        let world = s.world().expect("world");
+        let mut sim = Simulator::new(s.scanner.clone()).expect("simulator");
+        let now = 1_800_000_000_000_000_000;
+        // 10 mm into the abdomen over the navel: the aorta is in the image.
+        let pressed = world.probe_pose_above(0.0, 20.0, 10.0);
+        let f = image(&mut sim, &world, &state_at(&pressed, now), now, 0.1, 7).expect("a frame");
+        assert_eq!((f.width, f.height), (512, 512));
+        assert_eq!(f.pixels.len(), 512 * 512);
+        assert_eq!(f.header.as_ref().map(|h| h.seq), Some(7));
+        assert_eq!(f.probe_pose, wire::to_pose(&pressed));
+        assert!(aorta_proto::Validate::validate(&f).is_ok(), "a valid wire frame");
+        let mean =
+            |f: &v1::UltrasoundFrame| f.pixels.iter().map(|p| f64::from(*p)).sum::<f64>() / f.pixels.len() as f64;
+        // In the air above the skin the probe sees nothing.
+        let lifted = world.probe_pose_above(0.0, 20.0, -30.0);
+        let air = image(&mut sim, &world, &state_at(&lifted, now), now, 0.1, 8).expect("a frame");
+        assert!(mean(&f) > 5.0 * mean(&air).max(0.2), "tissue {} vs air {}", mean(&f), mean(&air));
+        // A state older than max_state_age_s: no frame.
+        assert!(image(&mut sim, &world, &state_at(&pressed, now - 200_000_000), now, 0.1, 9).is_none());
+    }
+
+    #[test]
+    fn bad_settings_are_named() {
+        let bad = |f: fn(&mut ScannerServiceSettings)| {
+            let mut s = ScannerServiceSettings::default();
+            f(&mut s);
+            s.check().expect_err("refused")
+        };
+        assert!(bad(|s| s.frame_rate_hz = 0.0).contains("frame_rate_hz"));
+        assert!(bad(|s| s.navel_m[2] = f64::NAN).contains("navel_m"));
+        assert!(bad(|s| s.max_state_age_s = 5.0).contains("max_state_age_s"));
+        assert!(bad(|s| s.scanner_threads = 0).contains("scanner_threads"));
+    }
+}
