@@ -2,6 +2,7 @@
 //! `aorta router` with `service.access_control = true`, the sim robot, and test nodes holding
 //! the certificates of different identities. A denied put is dropped silently at the router
 //! (the publisher sees `Ok`), so every check observes the receiving side.
+#![allow(clippy::unwrap_used)]
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};

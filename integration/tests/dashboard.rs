@@ -14,10 +14,6 @@ use std::time::{Duration, Instant};
 mod common;
 use common::*;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_owned()
-}
-
 fn chromium() -> String {
     std::env::var("AORTA_CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into())
 }

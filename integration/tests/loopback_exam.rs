@@ -4,6 +4,7 @@
 //! protobuf schemas it embeds, the planner's SQLite file has the record — and with the
 //! tracker's scripted person reaching over the bed, the probe never touches them and keeps to
 //! the speed limits.
+#![allow(clippy::unwrap_used)]
 
 use std::path::Path;
 use std::process::Command;
@@ -19,10 +20,6 @@ mod common;
 use common::*;
 
 const CELL: &str = "exam";
-
-fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repo")
-}
 
 /// `aorta up` in `dir` on `port`, once every service is alive.
 fn up(dir: &Path, port: u16, extra: &[&str]) -> Graceful {

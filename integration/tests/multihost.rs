@@ -11,6 +11,7 @@
 //! exam resumes); perception killed mid-exam (the planner pauses) and restarted (the exam
 //! completes); the planner killed with SIGKILL (the record reads `interrupted`); the router
 //! restarted (every service reconnects by itself).
+#![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -92,7 +93,7 @@ impl Drop for Clinic {
 
 /// `deploy/sysctl/90-aorta.conf`, as every clinic PC has it, applied inside namespace `ns`.
 fn apply_sysctl(ns: &str) {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let repo = repo();
     let conf = repo.join("deploy/sysctl/90-aorta.conf");
     let out = Command::new("ip").args(["netns", "exec", ns, "sysctl", "-p"]).arg(&conf).output().expect("sysctl");
     assert!(out.status.success(), "sysctl -p {}: {}", conf.display(), String::from_utf8_lossy(&out.stderr));
@@ -112,7 +113,7 @@ fn host_dir(root: &Path, certs: &Path, host: &str, identities: &[&str]) -> PathB
 }
 
 fn profile(host: &str, service: &str) -> String {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let repo = repo();
     repo.join(format!("deploy/clinic/{host}/{service}.toml")).display().to_string()
 }
 

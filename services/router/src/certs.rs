@@ -294,8 +294,10 @@ mod tests {
 
     #[test]
     fn a_new_set_has_a_ca_and_one_verified_certificate_per_identity() {
-        let mut s = CertSettings::default();
-        s.router_names = vec!["10.77.0.1".into(), "router.clinic.example".into()];
+        let s = CertSettings {
+            router_names: vec!["10.77.0.1".into(), "router.clinic.example".into()],
+            ..CertSettings::default()
+        };
         let set = issue(&s, None, TODAY).expect("issued");
         let ca_pem = parse(&set.new_ca.as_ref().expect("new CA").certificate_pem);
         let ca = ca_pem.parse_x509().expect("CA");
