@@ -112,8 +112,9 @@ async function startExam(page) {
 let summary = null;
 let examId = "";
 let liveSince = 0;
+let page = null;
 try {
-  const page = await newPage({ width: 1440, height: 1000 });
+  page = await newPage({ width: 1440, height: 1000 });
 
   await doing("the login page", async () => {
     await page.goto(args.url + "/");
@@ -234,6 +235,9 @@ try {
 } catch (e) {
   console.error(`dashboard test FAILED at "${step}": ${e.message}`);
   if (consoleErrors.length) console.error(`console errors:\n  ${consoleErrors.join("\n  ")}`);
+  if (tolerated.length) console.error(`refusals Chromium logged:\n  ${tolerated.join("\n  ")}`);
+  // What the page showed when it failed.
+  if (page) await snap(page, "failed").catch(() => {});
   await browser.close();
   process.exit(1);
 }

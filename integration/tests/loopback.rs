@@ -217,38 +217,11 @@ fn pid_alive(pid: i32) -> bool {
 fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
     let dir = tempfile::tempdir().expect("tempdir");
     let port = free_port();
-    let port_s = port.to_string();
     let http_port = free_port();
     let logs = dir.path().join("logs");
     let logs_s = logs.display().to_string();
-    let mut up = Proc::spawn_in(
-        AORTA,
-        &[
-            "up",
-            "--port",
-            &port_s,
-            "--site",
-            "it",
-            "--cell",
-            "up",
-            "--log-dir",
-            &logs_s,
-            "--start-timeout-s",
-            "30",
-            "--dashboard-port",
-            &http_port.to_string(),
-            // The browser test (dashboard.rs) builds the dashboard; two builds must not race.
-            "--no-dashboard-build",
-        ],
-        dir.path(),
-        "up",
-    );
-    let deadline = Instant::now() + Duration::from_secs(40);
-    while !up.log_text().contains("services alive") {
-        assert!(up.still_running(), "aorta up exited:\n{}", up.log_text());
-        assert!(Instant::now() < deadline, "aorta up not ready:\n{}", up.log_text());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut up = aorta_up(dir.path(), port, http_port, "up", &["--log-dir", &logs_s]);
+    let up = &mut up.0;
     let table = up.log_text();
     let pids: Vec<i32> = table
         .lines()

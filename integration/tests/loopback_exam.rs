@@ -21,32 +21,8 @@ use common::*;
 
 const CELL: &str = "exam";
 
-/// `aorta up` in `dir` on `port`, once every service is alive.
 fn up(dir: &Path, port: u16, extra: &[&str]) -> Graceful {
-    let (port_s, http) = (port.to_string(), free_port().to_string());
-    let mut args = vec![
-        "up",
-        "--port",
-        &port_s,
-        "--site",
-        "it",
-        "--cell",
-        CELL,
-        "--dashboard-port",
-        &http,
-        "--start-timeout-s",
-        "60",
-        "--no-dashboard-build",
-    ];
-    args.extend_from_slice(extra);
-    let mut up = Graceful(Proc::spawn_in(AORTA, &args, dir, "up"));
-    let deadline = Instant::now() + Duration::from_secs(90);
-    while !up.0.log_text().contains("services alive") {
-        assert!(up.0.still_running(), "aorta up exited:\n{}", up.0.log_text());
-        assert!(Instant::now() < deadline, "aorta up not ready:\n{}", up.0.log_text());
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    up
+    aorta_up(dir, port, free_port(), CELL, extra)
 }
 
 /// `aorta exam start --wait` against the cell on `port`: the report JSON it prints.

@@ -101,6 +101,24 @@ impl Drop for Proc {
     }
 }
 
+/// `aorta up` in `dir` (site `it`, cell `cell`, router on `port`, dashboard on `http_port`,
+/// without building the dashboard: the browser test does, and two builds must not race) with
+/// `extra` flags; returns once it reports every service alive.
+pub fn aorta_up(dir: &Path, port: u16, http_port: u16, cell: &str, extra: &[&str]) -> Graceful {
+    let (port_s, http_s) = (port.to_string(), http_port.to_string());
+    let mut args = vec!["up", "--port", &port_s, "--site", "it", "--cell", cell, "--dashboard-port", &http_s];
+    args.extend_from_slice(&["--start-timeout-s", "60", "--no-dashboard-build"]);
+    args.extend_from_slice(extra);
+    let mut up = Graceful(Proc::spawn_in(AORTA, &args, dir, "up"));
+    let deadline = Instant::now() + Duration::from_secs(90);
+    while !up.0.log_text().contains("services alive") {
+        assert!(up.0.still_running(), "aorta up exited:\n{}", up.0.log_text());
+        assert!(Instant::now() < deadline, "aorta up not ready:\n{}", up.0.log_text());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    up
+}
+
 /// The last `lines` lines of a log file.
 pub fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
