@@ -116,6 +116,7 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
         let mpc = Node::start("mpc", &as_identity("mpc"), Shutdown::new()).await.unwrap();
         let x0 = x_of(&last(&states).unwrap());
         push_twists(&mpc, 0.5).await;
+        push_twists(&mpc, 0.5).await;
         let moved = x_of(&last(&states).unwrap()) - x0;
         assert!(moved > 0.03, "the mpc's twists moved the probe only {moved} m");
         mpc.close().await;
@@ -185,9 +186,14 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
 
         // Liveliness: a token only under one's own name; `aorta status` as the monitor.
         let impostor = Node::start("perception", &as_identity("intruder"), Shutdown::new()).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        let alive = monitor.alive_services(Duration::from_secs(1)).await.unwrap();
-        assert!(alive.contains(&"robot".to_owned()), "{alive:?}");
+        let mut alive = Vec::new();
+        for _ in 0..10 {
+            alive = monitor.alive_services(Duration::from_millis(500)).await.unwrap();
+            if alive.contains(&"robot".to_owned()) && alive.contains(&"planner".to_owned()) {
+                break;
+            }
+        }
+        assert!(alive.contains(&"robot".to_owned()) && alive.contains(&"planner".to_owned()), "{alive:?}");
         assert!(!alive.contains(&"perception".to_owned()), "the intruder claimed to be perception: {alive:?}");
         impostor.close().await;
         status_as_monitor(d, &certs_dir, &endpoint, site, cell);

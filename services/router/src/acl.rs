@@ -7,9 +7,10 @@
 //!
 //! * a **publication** of topic T by P: `put` ingress from P and `put` egress to every
 //!   identity that subscribes to T;
-//! * a **subscription**: `declare_subscriber` ingress from the subscriber (publishers see
-//!   `declare_subscriber` egress for the topics they publish, so their writers know someone
-//!   listens);
+//! * a **subscription**: `declare_subscriber` ingress from the subscriber; every client is told
+//!   which keys have subscribers, so its writer sends and a forbidden put is refused at the
+//!   router's ingress (not only by the client's own write-side filter, which a modified client
+//!   would skip);
 //! * an **exam command**: `query` ingress from the querier, `query` egress to the answerer,
 //!   `reply` the other way, `declare_queryable` ingress from the answerer and egress to the
 //!   queriers;
@@ -163,24 +164,22 @@ fn subscription_keys(keys: &KeySpace, g: &Grant) -> Vec<String> {
     }
 }
 
-/// Topics some identity receives from publishers of `topics` — i.e. the subscribers' side.
-fn subscribed_by_anyone(topic: Topic) -> bool {
-    GRANTS.iter().any(|g| g.subscribes.contains(&topic))
-}
-
 /// The `access_control` section of the router's zenoh configuration for the cell `keys`.
 pub fn access_control(keys: &KeySpace) -> Value {
     let mut b = PolicyBuilder { rules: Vec::new(), policies: Vec::new() };
     let mut subjects = vec![json!({ "id": "anyone" })];
     let estop = vec![keys.topic(Topic::EStop)];
     b.allow("anyone", "ingress", &["put", "declare_subscriber"], estop.clone());
-    b.allow("anyone", "egress", &["put", "declare_subscriber"], estop);
+    b.allow("anyone", "egress", &["put"], estop);
+    // Which keys have subscribers is no secret (DESIGN §4 lists them): telling every client
+    // lets its writer send, so a put it may not make is refused here, at the router's ingress,
+    // rather than only by its own write-side filter — the check that holds against a modified
+    // client too, and the one the tests exercise.
+    b.allow("anyone", "egress", &["declare_subscriber"], Topic::ALL.iter().map(|t| keys.topic(*t)).collect());
     for g in GRANTS {
         let s = g.identity;
         subjects.push(json!({ "id": s, "cert_common_names": [s] }));
         b.allow(s, "ingress", &["put"], keys_of(keys, g.publishes));
-        let heard: Vec<Topic> = g.publishes.iter().copied().filter(|t| subscribed_by_anyone(*t)).collect();
-        b.allow(s, "egress", &["declare_subscriber"], keys_of(keys, &heard));
         b.allow(s, "ingress", &["declare_subscriber"], subscription_keys(keys, g));
         b.allow(s, "egress", &["put"], subscription_keys(keys, g));
         b.allow(s, "ingress", &["query"], keys_of(keys, g.queries));
