@@ -155,15 +155,20 @@ fn start_exam_via_gateway(s: &Session, pseudonym: &str) -> String {
     }
 }
 
-/// The exam's report from the gateway's history, once it has one.
-fn wait_report(s: &Session, id: &str, timeout: Duration) -> Value {
+/// The exam's report from the gateway's history, once it has one; the planner's log (in
+/// `planner_dir`) when it has none in time.
+fn wait_report(s: &Session, id: &str, timeout: Duration, planner_dir: &Path) -> Value {
     let deadline = Instant::now() + timeout;
     loop {
         let (status, r) = api(DASHBOARD_IP, 8080, s, "GET", &format!("/api/exams/{id}"), None);
         if status == 200 {
             return r;
         }
-        assert!(Instant::now() < deadline, "no report of {id} within {timeout:?}: {status} {r}");
+        assert!(
+            Instant::now() < deadline,
+            "no report of {id} within {timeout:?}: {status} {r}\n--- planner.log\n{}",
+            tail(&planner_dir.join("planner.log"), 40)
+        );
         std::thread::sleep(Duration::from_millis(250));
     }
 }
@@ -263,7 +268,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
 
         // 2. A full exam, commanded through the dashboard's API.
         let id = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-1"));
-        let report = tokio::task::block_in_place(|| wait_report(&session, &id, Duration::from_secs(120)));
+        let report = tokio::task::block_in_place(|| wait_report(&session, &id, Duration::from_secs(120), &control_dir));
         assert_eq!(report["outcome"], "measured", "{report}");
         let d_mm = report["mec_diameter_mm"].as_f64().unwrap_or(f64::NAN);
         println!("exam 1 across hosts: {} mm, {}", d_mm, report["classification"]);
@@ -334,7 +339,8 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         })
         .await;
         perception = start(&clinic, "vision-pc", &vision_dir, "perception");
-        let report = tokio::task::block_in_place(|| wait_report(&session, &id2, Duration::from_secs(180)));
+        let report =
+            tokio::task::block_in_place(|| wait_report(&session, &id2, Duration::from_secs(180), &control_dir));
         assert_eq!(report["outcome"], "measured", "{report}");
         println!("exam 2 (link cut + perception restart): {} mm", report["mec_diameter_mm"]);
 
