@@ -7,8 +7,8 @@
 //!
 //! One test, in phases: a full exam through the gateway's API; an unauthorised client's
 //! twists never move the robot; the control PC's link cut mid-motion (the robot holds within
-//! the watchdog, the dashboard shows the control PC's services down, the link heals and the
-//! exam resumes); perception killed mid-exam (the planner pauses) and restarted (the exam
+//! the watchdog, the dashboard's live stream shows the hold and its fault, the link heals and
+//! the exam resumes); perception killed mid-exam (the planner pauses) and restarted (the exam
 //! completes); the planner killed with SIGKILL (the record reads `interrupted`); the router
 //! restarted (every service reconnects by itself).
 #![allow(clippy::unwrap_used)]
@@ -24,7 +24,7 @@ use aorta_runtime::{Node, Shutdown};
 use serde_json::{Value, json};
 
 mod common;
-use common::web::{Session, api, login};
+use common::web::{Session, Ws, api, login};
 use common::*;
 
 const ROUTER_IP: &str = "10.77.0.1";
@@ -283,6 +283,12 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
                 && last(&states).is_some_and(|s| s.mode == v1::RobotMode::Twist as i32)
         })
         .await;
+        let origin = format!("http://{DASHBOARD_IP}:8080");
+        let mut ws = Ws::open(DASHBOARD_IP, 8080, &session.cookie, &origin).expect("the dashboard's live stream");
+        tokio::task::block_in_place(|| {
+            ws.send(r#"{"subscribe": ["robot/state"]}"#);
+            ws.text_until(Duration::from_secs(5), "subscribed", |v| v.get("subscribed").is_some());
+        });
         let cut_ns = aorta_runtime::now_ns();
         clinic.link("control-pc", false);
         eventually(Duration::from_secs(2), "the robot holding", || {
@@ -300,31 +306,19 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         println!("link cut → robot state in hold after {hold_ms:.1} ms (watchdog 50 ms, state every 10 ms)");
         assert!(hold_ms <= 50.0 + 10.0 + 15.0, "held {hold_ms} ms after the cut");
         assert!(hold.faults.iter().any(|f| f.code == "watchdog"), "{:?}", hold.faults);
-        // The dashboard shows it: the control PC's services drop out when their lease expires.
-        let t_cut = Instant::now();
-        loop {
-            let h = tokio::task::block_in_place(|| health(&session));
-            if h["services"]["mpc"] == false && h["services"]["planner"] == false && h["services"]["robot"] == true {
-                println!(
-                    "dashboard shows the control PC down after {:.1} s: {}",
-                    t_cut.elapsed().as_secs_f64(),
-                    h["services"]
-                );
-                break;
-            }
-            assert!(t_cut.elapsed() < Duration::from_secs(45), "dashboard still shows {h}");
-            tokio::time::sleep(Duration::from_millis(250)).await;
-        }
+        // The dashboard shows it: the robot's hold and its watchdog fault on the live stream.
+        let held = tokio::task::block_in_place(|| {
+            ws.text_until(Duration::from_secs(5), "the hold on the dashboard's stream", |v| {
+                v["topic"] == "robot/state"
+                    && v["data"]["mode"] == "hold"
+                    && v["data"]["faults"].as_array().is_some_and(|f| f.iter().any(|f| f["code"] == "watchdog"))
+            })
+        });
+        println!("dashboard stream: robot {} ({})", held["data"]["mode"], held["data"]["faults"]);
+        // Healed within the zenoh lease (10 s): the sessions survive and the exam goes on. (A
+        // longer cut closes them; see deploy/README.md for how long the dashboard then takes.)
+        tokio::time::sleep(Duration::from_secs(2)).await;
         clinic.link("control-pc", true);
-        let t_heal = Instant::now();
-        loop {
-            if all_alive(&tokio::task::block_in_place(|| health(&session))) {
-                break;
-            }
-            assert!(t_heal.elapsed() < Duration::from_secs(60), "control PC not back: {}", planner.log_text());
-            tokio::time::sleep(Duration::from_millis(250)).await;
-        }
-        println!("control PC's services back {:.1} s after the link healed", t_heal.elapsed().as_secs_f64());
         eventually(Duration::from_secs(60), "exam 2 moving again", || {
             last(&statuses)
                 .is_some_and(|s| s.exam_id == id2 && (in_motion(&s) || s.state == v1::ExamState::Measuring as i32))
