@@ -80,3 +80,38 @@ pub async fn run(mut config: ServiceConfig<Settings>, shutdown: Shutdown) -> Res
     node.close().await;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aorta_runtime::config::TlsSettings;
+
+    fn acl_config(listen: &[&str], mutual: bool) -> ServiceConfig<Settings> {
+        let mut c = crate::default_config();
+        c.service.access_control = true;
+        c.zenoh.listen = listen.iter().map(|s| (*s).to_owned()).collect();
+        c.zenoh.tls = Some(TlsSettings {
+            root_ca_certificate: "certs/ca.pem".into(),
+            certificate: "certs/router.pem".into(),
+            private_key: "certs/router.key".into(),
+            mutual,
+        });
+        c
+    }
+
+    #[test]
+    fn access_control_needs_mutual_tls_on_every_listen_endpoint() {
+        let err = |c: &ServiceConfig<Settings>| zenoh_config(c).expect_err("refused").to_string();
+        assert!(err(&acl_config(&["tls/0.0.0.0:7447"], false)).contains("mutual = true"));
+        assert!(err(&acl_config(&["tls/0.0.0.0:7447", "tcp/127.0.0.1:7447"], true)).contains("\"tcp/127.0.0.1:7447\""));
+        let mut no_tls = acl_config(&["tls/0.0.0.0:7447"], true);
+        no_tls.zenoh.tls = None;
+        assert!(err(&no_tls).contains("[zenoh.tls]"));
+        let ok = zenoh_config(&acl_config(&["tls/0.0.0.0:7447"], true)).expect("valid");
+        assert_eq!(ok.get_json("access_control/enabled").expect("acl"), "true");
+        assert_eq!(ok.get_json("access_control/default_permission").expect("acl"), "\"deny\"");
+        // Loopback: no access control unless asked for.
+        let plain = zenoh_config(&crate::default_config()).expect("loopback");
+        assert_ne!(plain.get_json("access_control/enabled").unwrap_or_default(), "true");
+    }
+}
