@@ -45,20 +45,6 @@ fn exam(port: u16, pseudonym: &str) -> Value {
     }
 }
 
-/// `aorta simulate-exam` of the built-in patient P017 with the MPC in the loop, as `aorta up` runs it.
-fn simulated(dir: &Path, seed: u32) -> Value {
-    let out = dir.join(format!("sim-{seed}.json"));
-    let o = Command::new(AORTA)
-        .args(["simulate-exam", "--with-mpc", "--seed", &seed.to_string(), "--patient"])
-        .arg(repo().join("services/sim/examples/P017.json"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("aorta simulate-exam");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_slice(&std::fs::read(&out).expect("report")).expect("JSON")
-}
-
 fn f(v: &Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"))
 }
@@ -73,27 +59,9 @@ fn an_exam_over_zenoh_agrees_with_the_simulation_and_is_recorded_and_stored() {
     assert_eq!(report["outcome"], "measured", "{report}");
     let id = report["exam_id"].as_str().expect("exam_id").to_owned();
 
-    // The same patient in-process, three seeds (probe placement and breathing phase): their
-    // spread is the measurement noise the zenoh exam is compared within.
-    let sims: Vec<Value> = (1..=3).map(|seed| simulated(dir.path(), seed)).collect();
-    let mean = |key: &str| sims.iter().map(|s| f(s, key)).sum::<f64>() / sims.len() as f64;
-    let spread = |key: &str| {
-        let v: Vec<f64> = sims.iter().map(|s| f(s, key)).collect();
-        v.iter().copied().fold(f64::MIN, f64::max) - v.iter().copied().fold(f64::MAX, f64::min)
-    };
-    let (mec, minor) = (f(&report, "mec_diameter_mm"), f(&report, "ellipse_minor_mm"));
-    let (sim_mec, sim_minor) = (mean("diameter_mm"), mean("diameter_minor_mm"));
-    println!(
-        "over zenoh: MEC {mec:.2} mm, minor {minor:.2} mm; simulate-exam (3 seeds): MEC {sim_mec:.2} ± {:.2}, minor {sim_minor:.2} ± {:.2}; truth {:.2}",
-        spread("diameter_mm") / 2.0,
-        spread("diameter_minor_mm") / 2.0,
-        f(&sims[0]["truth"], "diameter_mm")
-    );
-    // MEC varies by ≈ 1 mm between seeds (speckle, breathing phase), the minor axis by ≈ 0.3 mm.
-    assert!((mec - sim_mec).abs() <= 1.5, "MEC {mec} vs simulated {sim_mec}");
-    assert!((minor - sim_minor).abs() <= 1.0, "minor axis {minor} vs simulated {sim_minor}");
-    let class = report["classification"].as_str().unwrap_or_default().to_lowercase();
-    assert!(sims.iter().all(|s| s["classification"] == class.as_str()), "{class} vs {:?}", sims[0]["classification"]);
+    let reference = SimulatedReference::run(dir.path());
+    println!("over zenoh: {}", reference.assert_agrees(&report));
+    let mec = f(&report, "mec_diameter_mm");
 
     // The planner's record, from its SQLite file.
     let rec = ExamStore::open(&dir.path().join(".aorta/exams.sqlite")).unwrap().get(&id).unwrap();

@@ -201,6 +201,9 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         ("dashboard-host", DASHBOARD_IP),
     ];
     let _turn = exam_turn();
+    // What the exams over the clinic's network are compared with, computed before the clinic
+    // starts so it does not compete with the services for the CPU.
+    let reference = SimulatedReference::run(root.path());
     let clinic = Clinic::build(&hosts);
     let d = |host: &str, ids: &[&str]| host_dir(root.path(), &certs_dir, host, ids);
     let router_dir = d("router-host", &["router"]);
@@ -242,7 +245,12 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         let monitor = Node::start("monitor", &as_identity("monitor"), Shutdown::new()).await.unwrap();
         let states: Log<v1::RobotState> = Arc::default();
         let statuses: Log<v1::ExamStatus> = Arc::default();
-        let (s, st) = (states.clone(), statuses.clone());
+        let commands: Log<v1::TwistCommand> = Arc::default();
+        let (s, st, c) = (states.clone(), statuses.clone(), commands.clone());
+        let _c = monitor
+            .subscribe(Topic::TwistCommand, move |m: v1::TwistCommand| c.lock().unwrap().push(m))
+            .await
+            .unwrap();
         let _s =
             monitor.subscribe(Topic::RobotState, move |m: v1::RobotState| s.lock().unwrap().push(m)).await.unwrap();
         let _st =
@@ -270,9 +278,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         let id = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-1"));
         let report = tokio::task::block_in_place(|| wait_report(&session, &id, Duration::from_secs(120), &control_dir));
         assert_eq!(report["outcome"], "measured", "{report}");
-        let d_mm = report["mec_diameter_mm"].as_f64().unwrap_or(f64::NAN);
-        println!("exam 1 across hosts: {} mm, {}", d_mm, report["classification"]);
-        assert!((19.0..=22.5).contains(&d_mm), "{report}");
+        println!("exam 1 across hosts: {}", reference.assert_agrees(&report));
         let mcap = dash_dir.join(format!("data/recordings/{id}.mcap"));
         eventually(Duration::from_secs(40), "the recording on the dashboard host", || mcap.is_file()).await;
 
@@ -302,9 +308,25 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
             .find(|s| s.mode == v1::RobotMode::Hold as i32 && s.header.as_ref().is_some_and(|h| h.stamp_ns > cut_ns))
             .cloned()
             .expect("a hold after the cut");
-        let hold_ms = (hold.header.as_ref().unwrap().stamp_ns - cut_ns) as f64 * 1e-6;
-        println!("link cut → robot state in hold after {hold_ms:.1} ms (watchdog 50 ms, state every 10 ms)");
-        assert!(hold_ms <= 50.0 + 10.0 + 15.0, "held {hold_ms} ms after the cut");
+        let hold_ns = hold.header.as_ref().unwrap().stamp_ns;
+        // The last twist the mpc got through (the monitor sees what the router forwards).
+        let last_twist_ns = commands
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|c| c.header.as_ref().map(|h| h.stamp_ns))
+            .filter(|t| *t < hold_ns)
+            .max()
+            .expect("twists before the hold");
+        let hold_ms = (hold_ns - cut_ns) as f64 * 1e-6;
+        let after_twist_ms = (hold_ns - last_twist_ns) as f64 * 1e-6;
+        println!(
+            "link cut → robot state in hold after {hold_ms:.1} ms, {after_twist_ms:.1} ms after the last twist's stamp (watchdog 50 ms)"
+        );
+        // The watchdog's 50 ms run from the twist's arrival; allow 10 ms for its way there.
+        assert!(after_twist_ms <= 50.0 + 10.0, "held {after_twist_ms} ms after the last twist");
+        // The cut itself is `ip link set down` in another process, a few ms after `cut_ns`.
+        assert!(hold_ms <= 50.0 + 15.0, "held {hold_ms} ms after the cut");
         assert!(hold.faults.iter().any(|f| f.code == "watchdog"), "{:?}", hold.faults);
         // The dashboard shows it: the robot's hold and its watchdog fault on the live stream.
         let held = tokio::task::block_in_place(|| {
@@ -336,7 +358,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         let report =
             tokio::task::block_in_place(|| wait_report(&session, &id2, Duration::from_secs(180), &control_dir));
         assert_eq!(report["outcome"], "measured", "{report}");
-        println!("exam 2 (link cut + perception restart): {} mm", report["mec_diameter_mm"]);
+        println!("exam 2 (link cut + perception restart): {}", reference.assert_agrees(&report));
 
         // 5. The planner killed with SIGKILL mid-exam: the record survives and reads interrupted.
         let id3 = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-3"));

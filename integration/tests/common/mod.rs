@@ -309,3 +309,74 @@ pub fn tls_service_toml(dir: &Path, certs: &Path, identity: &str, site: &str, ce
     std::fs::write(&path, text).expect("service toml");
     path
 }
+
+/// `aorta simulate-exam --with-mpc` of the built-in patient P017 (the one every simulated robot
+/// profile scans) for seeds 1–3 — probe placement and breathing phase — in parallel: the
+/// measurement noise an exam over zenoh is compared within.
+pub struct SimulatedReference {
+    pub mec_mm: Vec<f64>,
+    pub minor_mm: Vec<f64>,
+    pub classification: Vec<String>,
+    pub truth_mm: f64,
+}
+
+impl SimulatedReference {
+    pub fn run(dir: &Path) -> SimulatedReference {
+        let runs: Vec<_> = (1..=3u32)
+            .map(|seed| {
+                let out = dir.join(format!("sim-{seed}.json"));
+                let child = Command::new(AORTA)
+                    .args(["simulate-exam", "--with-mpc", "--seed", &seed.to_string(), "--patient"])
+                    .arg(repo().join("services/sim/examples/P017.json"))
+                    .arg("--out")
+                    .arg(&out)
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::piped())
+                    .spawn()
+                    .expect("aorta simulate-exam");
+                (out, child)
+            })
+            .collect();
+        let reports: Vec<serde_json::Value> = runs
+            .into_iter()
+            .map(|(out, child)| {
+                let o = child.wait_with_output().expect("aorta simulate-exam");
+                assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+                serde_json::from_slice(&std::fs::read(&out).expect("report")).expect("JSON")
+            })
+            .collect();
+        let f = |v: &serde_json::Value, key: &str| v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
+        SimulatedReference {
+            mec_mm: reports.iter().map(|r| f(r, "diameter_mm")).collect(),
+            minor_mm: reports.iter().map(|r| f(r, "diameter_minor_mm")).collect(),
+            classification: reports.iter().map(|r| r["classification"].as_str().unwrap_or_default().into()).collect(),
+            truth_mm: f(&reports[0]["truth"], "diameter_mm"),
+        }
+    }
+
+    /// Asserts an exam report (the planner's JSON) agrees with the simulation: MEC within
+    /// 1.5 mm and the minor axis within 1.0 mm of the seeds' mean — MEC varies by ≈ 1 mm between
+    /// seeds (speckle, breathing phase), the minor axis by ≈ 0.3 mm — and the same class.
+    /// Returns a line describing the comparison.
+    pub fn assert_agrees(&self, report: &serde_json::Value) -> String {
+        let f = |key: &str| report[key].as_f64().unwrap_or_else(|| panic!("{key} in {report}"));
+        let (mec, minor) = (f("mec_diameter_mm"), f("ellipse_minor_mm"));
+        let (sim_mec, mec_half) = mean_half_spread(&self.mec_mm);
+        let (sim_minor, minor_half) = mean_half_spread(&self.minor_mm);
+        let line = format!(
+            "MEC {mec:.2} mm, minor {minor:.2} mm; simulate-exam (3 seeds): MEC {sim_mec:.2} ± {mec_half:.2}, minor {sim_minor:.2} ± {minor_half:.2}; truth {:.2}",
+            self.truth_mm
+        );
+        assert!((mec - sim_mec).abs() <= 1.5, "{line}\n{report}");
+        assert!((minor - sim_minor).abs() <= 1.0, "{line}\n{report}");
+        let class = report["classification"].as_str().unwrap_or_default().to_lowercase();
+        assert!(self.classification.iter().all(|c| *c == class), "{class} vs {:?}", self.classification);
+        line
+    }
+}
+
+fn mean_half_spread(v: &[f64]) -> (f64, f64) {
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), x| (lo.min(*x), hi.max(*x)));
+    (mean, (hi - lo) / 2.0)
+}

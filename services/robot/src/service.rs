@@ -2,7 +2,7 @@
 //! [`crate::control`] core.
 //!
 //! * **control thread** — the 1 kHz loop: drains commands, steps the driver, hands a state to
-//!   the publisher every 10 ms, a scan request to the scanner thread every 33 ms and diagnostics
+//!   the publisher every 10 ms (and at once on a mode change), a scan request to the scanner thread every 33 ms and diagnostics
 //!   every second. Sleeps to absolute deadlines, so periods do not drift.
 //! * **scanner thread** (sim driver) — renders `us/frame` from the simulator at the probe pose and
 //!   contact force of the request; a slow render drops frames, never control periods. Frames go
@@ -448,6 +448,7 @@ fn control_loop(
     let mut frames_requested = 0u64;
     let mut d_rejected_logged = 0u64;
     let mut faults_logged: Vec<&'static str> = Vec::new();
+    let mut last_mode = None;
     while !stop.load(Ordering::Relaxed) {
         let (woke, dt) = pacer.wait();
         stats.record(dt);
@@ -469,7 +470,10 @@ fn control_loop(
             faults_logged.clone_from(&out.faults);
         }
         tick += 1;
-        if tick.is_multiple_of(cfg.state_every) {
+        // A mode change (a hold, an e-stop) is published at once, not at the next 10 ms slot:
+        // the planner and the dashboard learn of it within a tick of the transition.
+        let mode_changed = last_mode.replace(out.mode) != Some(out.mode);
+        if tick.is_multiple_of(cfg.state_every) || mode_changed {
             state_seq += 1;
             let m = wire::robot_state(out, driver.joint_names(), stamp_ns, state_seq, driver.name());
             let _ = out_tx.try_send(Outbound::State(Box::new(m)));
