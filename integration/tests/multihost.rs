@@ -279,6 +279,8 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         let report = tokio::task::block_in_place(|| wait_report(&session, &id, Duration::from_secs(120), &control_dir));
         assert_eq!(report["outcome"], "measured", "{report}");
         println!("exam 1 across hosts: {}", reference.assert_agrees(&report));
+        // The planner takes raw frames only while refining and measuring: the record has one.
+        assert_eq!(report["best_frame"], true, "{report}");
         let mcap = dash_dir.join(format!("data/recordings/{id}.mcap"));
         eventually(Duration::from_secs(40), "the recording on the dashboard host", || mcap.is_file()).await;
 

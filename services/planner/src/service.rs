@@ -2,11 +2,11 @@
 //!
 //! * `exam/command` (queryable): start / abort / resume, answered with the exam id or a clear
 //!   refusal (an exam is already running, the e-stop is latched, no robot state, bad pseudonym).
-//! * Inputs: `robot/state`, `perception/aorta`, `us/frame` (the best frame for the record),
-//!   `estop`. A robot or perception outage pauses the exam — and so does a robot holding on its
-//!   twist watchdog while the MPC moves the probe (the MPC's twists stopped); it resumes when
-//!   they are back, and is aborted (probe retracted) if they stay away longer than
-//!   `pause_timeout_s`. Any other robot hold aborts the exam, naming the fault.
+//! * Inputs: `robot/state`, `perception/aorta`, `estop` and `us/frame` (the best frame for the
+//!   record; subscribed only while refining and measuring). A robot or perception outage pauses
+//!   the exam — and so does a robot holding on its twist watchdog while the MPC moves the probe
+//!   (the MPC's twists stopped); it resumes when they are back, and is aborted (probe retracted)
+//!   if they stay away longer than `pause_timeout_s`. Any other robot hold aborts the exam, naming the fault.
 //! * Outputs with `motion = "mpc"` (the default, DESIGN §2): `planner/reference` (10 Hz), a
 //!   straight line at ≤ 2 cm/s from the robot's impedance equilibrium to the exam's target, which
 //!   the MPC turns into twists — kept up after the exam until the probe has retracted; and
@@ -19,12 +19,14 @@
 //!   planner that died are marked `interrupted` when the next one starts.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use aorta_perception::segment::Measurement;
 use aorta_proto::{Topic, v1};
 use aorta_runtime::{ConfigError, Node, PendingQuery, RuntimeError, ServiceConfig, Shutdown};
 use nalgebra::Isometry3;
+use tokio::sync::watch;
 
 use crate::classify::Classification;
 use crate::exam::{AortaSample, Exam, ExamResult, Outcome, Phase, RobotSample, Transition};
@@ -230,6 +232,12 @@ fn reply(accepted: bool, exam_id: &str, message: impl Into<String>) -> v1::ExamR
 }
 
 impl Planner {
+    /// Whether the exam is where its best frame is taken (refining and measuring at the final
+    /// pose), so the service subscribes to raw frames.
+    fn wants_raw_frames(&self) -> bool {
+        self.running.as_ref().is_some_and(|r| matches!(r.exam.phase(), Phase::Refining | Phase::Measuring))
+    }
+
     fn fresh_robot(&self, now: f64) -> Option<v1::RobotState> {
         self.robot
             .borrow()
@@ -486,7 +494,9 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let (_robot_sub, robot) = node.subscribe_latest::<v1::RobotState>(Topic::RobotState).await?;
     let (_estop_sub, estop) = node.subscribe_latest::<v1::EStop>(Topic::EStop).await?;
-    let (_frame_sub, frame) = node.subscribe_latest::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
+    let (frame_tx, frame) = watch::channel(None);
+    let frame_tx = Arc::new(frame_tx);
+    let mut frame_sub = None;
     let (_meas_sub, mut measurements) =
         node.subscribe_queue::<v1::AortaMeasurement>(Topic::AortaMeasurement, 256).await?;
     let mut commands = node.queryable::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, 16).await?;
@@ -533,6 +543,22 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         }
         let now = now_s();
         let events = planner.step(now, batch);
+        // Raw frames (30/s of ≈ 256 KiB) only while the best frame can be taken: subscribing all
+        // the time loads the robot's link to the router with traffic nobody uses.
+        if planner.wants_raw_frames() != frame_sub.is_some() {
+            frame_sub = if frame_sub.is_some() {
+                frame_tx.send_replace(None);
+                None
+            } else {
+                let tx = frame_tx.clone();
+                node.subscribe(Topic::UltrasoundFrame, move |m: v1::UltrasoundFrame| {
+                    tx.send_replace(Some(m));
+                })
+                .await
+                .inspect_err(|e| tracing::warn!("us/frame subscription failed (retried next tick): {e}"))
+                .ok()
+            };
+        }
         seq += 1;
         let mut out = Outputs { impedance: &impedance, reference: &reference, status: &status, reports: &reports, seq };
         if let Err(e) = publish(
