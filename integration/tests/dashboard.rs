@@ -62,6 +62,8 @@ fn the_dashboard_watches_and_drives_an_exam_in_a_real_browser() {
             "60",
             "--set",
             &format!("tracker.service.scenario={}", scenario.display()),
+            "--set",
+            &format!("gateway.service.web_root={}", web_root().display()),
         ],
         dir.path(),
         "up",

@@ -22,7 +22,9 @@ fn pages_get_allow_listed_streams_json_and_jpeg_and_see_a_dead_service_at_once()
     let db = dir.path().join("gateway.sqlite");
     let listen = format!("service.listen=127.0.0.1:{http_port}");
     let database = format!("service.database={}", db.display());
-    let _gateway = service("gateway", port, site, cell, &["--set", &listen, "--set", &database], dir.path());
+    let web = format!("service.web_root={}", web_root().display());
+    let _gateway =
+        service("gateway", port, site, cell, &["--set", &listen, "--set", &database, "--set", &web], dir.path());
     let tracker = service("tracker", port, site, cell, &[], dir.path());
 
     rt().block_on(async {

@@ -5,8 +5,11 @@
 use std::process::Command;
 
 const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
-const PROBLEM: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../services/mpc/examples/problem.json");
-const MODULATE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../services/mpc/examples/modulate.json");
+mod common;
+
+fn example_file(file: &str) -> std::path::PathBuf {
+    common::repo().join("services/mpc/examples").join(file)
+}
 
 fn run(args: &[&str], file: &std::path::Path) -> (bool, serde_json::Value, String) {
     let out = Command::new(AORTA).args(args).arg(file).output().unwrap();
@@ -15,7 +18,7 @@ fn run(args: &[&str], file: &std::path::Path) -> (bool, serde_json::Value, Strin
 }
 
 fn example() -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(PROBLEM).unwrap()).unwrap()
+    serde_json::from_str(&std::fs::read_to_string(example_file("problem.json")).unwrap()).unwrap()
 }
 
 fn solve(problem: &serde_json::Value) -> (bool, serde_json::Value, String) {
@@ -105,7 +108,7 @@ fn bad_problems_name_the_field() {
 
 #[test]
 fn modulate_reports_the_geometry_of_the_example() {
-    let (ok, out, err) = run(&["mpc", "modulate", "--input"], std::path::Path::new(MODULATE));
+    let (ok, out, err) = run(&["mpc", "modulate", "--input"], &example_file("modulate.json"));
     assert!(ok, "{err}");
     // Robot axis x = 0.5, z 0.3…0.42; sphere at (0.7, 0.05, 0.3), r 0.05; robot r 0.04.
     let l = (0.2f64 * 0.2 + 0.05 * 0.05).sqrt();

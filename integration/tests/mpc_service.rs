@@ -56,7 +56,7 @@ fn zero_twists_without_a_reference_motion_with_one_and_stale_tracks_stop_it() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let (site, cell) = ("it", "mpc-service");
-    let sphere = concat!(env!("CARGO_MANIFEST_DIR"), "/../services/tracker/scenarios/sphere.toml");
+    let sphere = repo().join("services/tracker/scenarios/sphere.toml").display().to_string();
     let _router = router(port, site, cell, dir.path());
     let _robot = service("robot", port, site, cell, &["--set", "service.shm_frames=false"], dir.path());
     let mut tracker =

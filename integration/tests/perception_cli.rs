@@ -5,7 +5,11 @@
 use std::process::Command;
 
 const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
-const EXAMPLE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../services/sim/examples/P017.json");
+mod common;
+
+fn example_patient() -> String {
+    common::repo().join("services/sim/examples/P017.json").display().to_string()
+}
 
 fn geometry(mask: &std::path::Path) -> (bool, serde_json::Value, String) {
     let out = Command::new(AORTA).args(["perception", "geometry", "--mask"]).arg(mask).output().unwrap();
@@ -20,7 +24,7 @@ fn geometry_of_simulated_masks_matches_the_true_section() {
     for (probe, oblique) in [("0,0,0,0,0,0", false), ("0,0,0,0,0,35", true)] {
         let out = dir.path().join("f.png");
         let status = Command::new(AORTA)
-            .args(["sim", "frame", "--patient", EXAMPLE, "--probe", probe, "--force", "8", "--out"])
+            .args(["sim", "frame", "--patient", &example_patient(), "--probe", probe, "--force", "8", "--out"])
             .arg(&out)
             .status()
             .unwrap();
@@ -186,10 +190,7 @@ fn train_eval_and_infer_commands() {
         &p("full"),
     ]);
     assert!(ok, "{err}");
-    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../services/perception/models/aorta-unet")
-        .display()
-        .to_string();
+    let shipped = common::repo().join("services/perception/models/aorta-unet").display().to_string();
     let (ok, out, err) = run(&["perception", "eval", "--data", &p("full"), "--model", &shipped, "--split", "train"]);
     assert!(ok, "{err}");
     let e: serde_json::Value = serde_json::from_str(&out).unwrap();

@@ -182,7 +182,7 @@ fn shared_memory_frames_are_measured_and_a_missing_model_recovers_when_it_appear
         assert!(alive.iter().any(|s| s == "perception"), "{alive:?}");
 
         // The model appears: measurements start, from shared-memory frames.
-        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../services/perception/models/aorta-unet");
+        let shipped = repo().join("services/perception/models/aorta-unet");
         std::fs::create_dir_all(&model_dir).unwrap();
         for f in ["model.json", "weights.bpk"] {
             std::fs::copy(shipped.join(f), model_dir.join(f)).unwrap();

@@ -203,7 +203,7 @@ fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
 
 #[test]
 fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let root = repo();
     for (svc, file) in [
         ("planner", "deploy/planner/service.toml"),
         ("recorder", "deploy/recorder/service.toml"),
@@ -216,7 +216,7 @@ fn deploy_files_document_the_defaults_and_bad_settings_are_named() {
                 .arg(svc)
                 .args(extra)
                 .arg("--print-config")
-                .current_dir(root)
+                .current_dir(&root)
                 .output()
                 .unwrap();
             assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

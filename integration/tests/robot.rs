@@ -400,7 +400,7 @@ fn udp_driver_commands_an_external_controller_through_the_safety_layer() {
 #[test]
 fn deploy_robot_configs_load() {
     for (file, driver) in [("deploy/robot/sim.toml", "sim"), ("deploy/robot/udp.toml", "udp")] {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(file);
+        let path = repo().join(file);
         let out = Command::new(AORTA).args(["robot", "--config"]).arg(&path).arg("--print-config").output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(out.status.success(), "{file}: {}", String::from_utf8_lossy(&out.stderr));

@@ -14,8 +14,6 @@ use aorta_runtime::{Node, Shutdown};
 mod common;
 use common::*;
 
-const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-
 /// The directory holding `libaorta_shim.so` (Cargo builds it as a dependency of this package,
 /// next to this test binary).
 fn shim_lib_dir() -> PathBuf {
@@ -33,8 +31,8 @@ fn compile(out: &Path) {
     let lib = shim_lib_dir();
     let status = Command::new("gcc")
         .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I"])
-        .arg(Path::new(REPO).join("services/shim/include"))
-        .arg(Path::new(REPO).join("services/shim/examples/robot_controller.c"))
+        .arg(repo().join("services/shim/include"))
+        .arg(repo().join("services/shim/examples/robot_controller.c"))
         .arg("-L")
         .arg(&lib)
         .arg(format!("-Wl,-rpath,{}", lib.display()))

@@ -7,7 +7,11 @@ use std::path::Path;
 use std::process::Command;
 
 const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
-const P017: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../services/sim/examples/P017.json");
+mod common;
+
+fn p017() -> std::path::PathBuf {
+    common::repo().join("services/sim/examples/P017.json")
+}
 
 fn simulate(patient: &Path, extra: &[&str], out: &Path) -> (bool, String) {
     let o = Command::new(AORTA)
@@ -30,7 +34,7 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a.json"), dir.path().join("b.json"));
     for out in [&a, &b] {
-        let (ok, err) = simulate(Path::new(P017), &["--seed", "3"], out);
+        let (ok, err) = simulate(&p017(), &["--seed", "3"], out);
         assert!(ok, "{err}");
     }
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same inputs, same report");
@@ -84,7 +88,7 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
 fn with_the_mpc_between_planner_and_robot_the_exam_still_measures() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("mpc.json");
-    let (ok, err) = simulate(Path::new(P017), &["--with-mpc", "--seed", "3"], &out);
+    let (ok, err) = simulate(&p017(), &["--with-mpc", "--seed", "3"], &out);
     assert!(ok, "{err}");
     let r = report(&out);
     assert_eq!(r["detected"], true, "{r}");
@@ -97,14 +101,14 @@ fn with_the_mpc_between_planner_and_robot_the_exam_still_measures() {
     assert!(speed > 0.01 && speed <= 0.25, "moved, within v_max: {speed}");
     assert_eq!(mpc["clamps"], 0);
     let plain = dir.path().join("plain.json");
-    assert!(simulate(Path::new(P017), &["--seed", "3"], &plain).0);
+    assert!(simulate(&p017(), &["--seed", "3"], &plain).0);
     assert!(report(&plain)["mpc"].is_null(), "no MPC section without --with-mpc");
 }
 
 #[test]
 fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let dir = tempfile::tempdir().unwrap();
-    let mut p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(P017).unwrap()).unwrap();
+    let mut p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p017()).unwrap()).unwrap();
     // A 38 mm saccular bulge 40 mm caudal of the navel; the section the exam starts on is normal.
     p["id"] = "P017-bulge".into();
     p["aorta"]["centerline_mm"] = serde_json::json!([
@@ -157,10 +161,10 @@ fn bad_inputs_are_refused_with_what_is_wrong() {
     assert!(!ok && err.contains("bmi"), "{err}");
     let settings = dir.path().join("exam.toml");
     std::fs::write(&settings, "[grid]\nlayers = 0\n").unwrap();
-    let (ok, err) = simulate(Path::new(P017), &["--settings", settings.to_str().unwrap()], &out);
+    let (ok, err) = simulate(&p017(), &["--settings", settings.to_str().unwrap()], &out);
     assert!(!ok && err.contains("grid.layers"), "{err}");
     std::fs::write(&settings, "[grid]\nlayer = 2\n").unwrap();
-    let (ok, err) = simulate(Path::new(P017), &["--settings", settings.to_str().unwrap()], &out);
+    let (ok, err) = simulate(&p017(), &["--settings", settings.to_str().unwrap()], &out);
     assert!(!ok && err.contains("layer"), "{err}");
     assert!(!out.exists(), "no report is written for a refused exam");
 }

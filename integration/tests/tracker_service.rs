@@ -11,8 +11,6 @@ use aorta_runtime::{Node, Shutdown};
 mod common;
 use common::*;
 
-const SCENARIOS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../services/tracker/scenarios");
-
 fn position(c: &v1::Capsule) -> [f64; 3] {
     let p = c.pose.as_ref().and_then(|p| p.position.as_ref()).unwrap();
     [p.x, p.y, p.z]
@@ -23,8 +21,9 @@ fn the_sphere_and_the_reaching_human_are_published_at_their_rate() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let _router = router(port, "it", "trk", dir.path());
-    let sphere = format!("service.scenario={SCENARIOS}/sphere.toml");
-    let human = format!("service.scenario={SCENARIOS}/reaching_human.toml");
+    let scenarios = repo().join("services/tracker/scenarios");
+    let sphere = format!("service.scenario={}", scenarios.join("sphere.toml").display());
+    let human = format!("service.scenario={}", scenarios.join("reaching_human.toml").display());
     rt().block_on(async {
         let node = Node::start("probe", &client_config(port, "it", "trk"), Shutdown::new()).await.unwrap();
         let got: Arc<Mutex<Vec<v1::HumanState>>> = Arc::default();

@@ -12,8 +12,19 @@ pub mod web;
 pub const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
 
 /// The repository's root.
+///
+/// From the variable `cargo test` sets when it runs the test, not the path compiled in: a test
+/// binary reused from another checkout (a shared `CARGO_TARGET_DIR`) must read this checkout's
+/// files.
 pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_owned()
+    let manifest =
+        std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), PathBuf::from);
+    manifest.parent().expect("repository root").to_owned()
+}
+
+/// The dashboard build of this checkout, for a gateway started by a test.
+pub fn web_root() -> PathBuf {
+    repo().join("services/gateway/web/dist")
 }
 
 pub fn free_port() -> u16 {
@@ -106,8 +117,9 @@ impl Drop for Proc {
 /// `extra` flags; returns once it reports every service alive.
 pub fn aorta_up(dir: &Path, port: u16, http_port: u16, cell: &str, extra: &[&str]) -> Graceful {
     let (port_s, http_s) = (port.to_string(), http_port.to_string());
+    let web = format!("gateway.service.web_root={}", web_root().display());
     let mut args = vec!["up", "--port", &port_s, "--site", "it", "--cell", cell, "--dashboard-port", &http_s];
-    args.extend_from_slice(&["--start-timeout-s", "60", "--no-dashboard-build"]);
+    args.extend_from_slice(&["--start-timeout-s", "60", "--no-dashboard-build", "--set", &web]);
     args.extend_from_slice(extra);
     let mut up = Graceful(Proc::spawn_in(AORTA, &args, dir, "up"));
     let deadline = Instant::now() + Duration::from_secs(90);

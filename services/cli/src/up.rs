@@ -82,9 +82,9 @@ fn newest(path: &std::path::Path) -> Option<std::time::SystemTime> {
         .max()
 }
 
-/// Builds the dashboard when its build is missing or older than its sources.
-fn build_dashboard() -> anyhow::Result<()> {
-    let dist = aorta_gateway::service::default_web_root();
+/// Builds the dashboard the gateway will serve from `dist` when that is a source checkout's
+/// build (`web/build` beside it) and missing or older than its sources.
+fn build_dashboard(dist: &std::path::Path) -> anyhow::Result<()> {
     let Some(web) = dist.parent() else { return Ok(()) };
     let script = web.join("build");
     if !script.is_file() {
@@ -191,7 +191,14 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     }
     let settings = args.settings.iter().map(|s| service_setting(s)).collect::<anyhow::Result<Vec<_>>>()?;
     if !args.no_dashboard_build {
-        build_dashboard()?;
+        // The gateway's web root: a `--set gateway.service.web_root=…`, else its default.
+        let web_root = settings
+            .iter()
+            .filter(|(svc, _)| *svc == Service::Gateway)
+            .filter_map(|(_, kv)| kv.strip_prefix("service.web_root="))
+            .next_back()
+            .map_or_else(aorta_gateway::service::default_web_root, PathBuf::from);
+        build_dashboard(&web_root)?;
     }
     std::fs::create_dir_all(&args.log_dir).with_context(|| format!("cannot create {}", args.log_dir.display()))?;
     let exe = std::env::current_exe().context("cannot find the aorta executable")?;

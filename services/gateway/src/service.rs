@@ -49,7 +49,8 @@ pub struct Settings {
     /// How long the planner may take to answer a command, s.
     pub query_timeout_s: f64,
     /// The dashboard's built assets (`index.html`, `assets/`); empty: `services/gateway/web/dist`
-    /// of the source tree this binary was built from (what `aorta up` builds).
+    /// of the source checkout in the working directory, else of the one this binary was built
+    /// from (what `aorta up` builds). See [`default_web_root`].
     pub web_root: String,
     /// Sessions and login rate limits.
     pub auth: AuthSettings,
@@ -89,9 +90,18 @@ impl Settings {
     }
 }
 
-/// The source tree's dashboard build (`services/gateway/web/dist`).
+/// The dashboard build of a source checkout (`services/gateway/web/dist`): the checkout in the
+/// working directory when there is one (`aorta up` run from the repository, as the README
+/// does), else the one this binary was built from. The working directory comes first because a
+/// build reused from another checkout (a shared `CARGO_TARGET_DIR`) keeps that checkout's path,
+/// which may be gone or hold another version of the dashboard.
 pub fn default_web_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("web").join("dist")
+    let in_checkout = |root: &Path| root.join("services/gateway/web/build").is_file();
+    let here = std::env::current_dir().ok().filter(|d| in_checkout(d));
+    // services/gateway → the repository root.
+    let built_from = || Path::new(env!("CARGO_MANIFEST_DIR")).ancestors().nth(2).unwrap_or(Path::new(".")).to_owned();
+    let root = here.unwrap_or_else(built_from);
+    root.join("services/gateway/web/dist")
 }
 
 /// Frames buffered per live topic before a slow page lags (and drops the oldest).

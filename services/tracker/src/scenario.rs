@@ -440,7 +440,7 @@ mod tests {
 
     #[test]
     fn the_shipped_scenarios_load() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        let dir = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("run by cargo test")).join("scenarios");
         for f in ["sphere.toml", "reaching_human.toml"] {
             let s = Scenario::load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
             assert!(!s.capsules_at(1.0).is_empty());

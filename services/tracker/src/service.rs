@@ -104,7 +104,8 @@ mod tests {
     #[test]
     fn messages_validate_and_carry_the_world_geometry() {
         assert!(Settings::default().scenario().unwrap().capsules_at(1.0).is_empty(), "default: nobody");
-        let sphere = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/sphere.toml");
+        let sphere = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("run by cargo test"))
+            .join("scenarios/sphere.toml");
         let scenario = Settings { scenario: sphere.display().to_string(), ..Settings::default() }.scenario().unwrap();
         let msg = human_state(&scenario.capsules_at(1.0), 5, 1);
         msg.validate().unwrap();
