@@ -1,4 +1,4 @@
-//! Mutual TLS and the router's access control on 127.0.0.1: certificates from `aorta certs`,
+//! Mutual TLS and the router's access control on 127.0.0.1, over zenoh's QUIC and TLS links: certificates from `aorta certs`,
 //! `aorta router` with `service.access_control = true`, the sim robot, and test nodes holding
 //! the certificates of different identities. A denied put is dropped silently at the router
 //! (the publisher sees `Ok`), so every check observes the receiving side.
@@ -48,8 +48,20 @@ async fn can_open(config: &NodeConfig) -> bool {
     }
 }
 
+/// The clinic's transport: zenoh's QUIC link (TLS 1.3 inside QUIC; deploy/clinic uses it).
 #[test]
-fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
+fn over_quic_only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
+    only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams("quic");
+}
+
+/// zenoh's TLS-over-TCP link, with the same certificates and policy.
+#[test]
+fn over_tls_only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
+    only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams("tls");
+}
+
+fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams(protocol: &str) {
+    let _turn = exam_turn();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let (site, cell) = ("it", "acl");
@@ -60,7 +72,7 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams() {
     certs(&foreign, &["--identity", "mpc"]);
 
     let port = free_port();
-    let endpoint = format!("tls/127.0.0.1:{port}");
+    let endpoint = format!("{protocol}/127.0.0.1:{port}");
     let router_toml = tls_service_toml(d, &certs_dir, "router", site, cell, "\n[service]\naccess_control = true\n");
     let mut router = Proc::spawn(
         AORTA,

@@ -1,16 +1,18 @@
 //! The clinic deployment across hosts: Linux network namespaces (made here; needs root, as CI
 //! has) joined by veth pairs on a bridge, each running its `deploy/clinic/<host>/` profiles
 //! unchanged — router host (10.77.0.1), robot PC, vision PC, control PC (planner, mpc,
-//! tracker), dashboard host (gateway, recorder) — over mutual TLS with the router's access
-//! control, certificates from `aorta certs`. This test's own process is a sixth host
+//! tracker), dashboard host (gateway, recorder) — over mutual TLS (zenoh's QUIC link) with the
+//! router's access control, certificates from `aorta certs`. This test's own process is a sixth host
 //! (10.77.0.200) holding the `monitor` and `intruder` certificates and a dashboard session.
 //!
 //! One test, in phases: a full exam through the gateway's API; an unauthorised client's
 //! twists never move the robot; the control PC's link cut mid-motion (the robot holds within
 //! the watchdog, the dashboard's live stream shows the hold and its fault, the link heals and
 //! the exam resumes); perception killed mid-exam (the planner pauses) and restarted (the exam
-//! completes); the planner killed with SIGKILL (the record reads `interrupted`); the router
-//! restarted (every service reconnects by itself).
+//! completes); the control PC's cable out past the zenoh lease (the dashboard shows its
+//! services down, they come back by themselves, the paused exam resumes and is measured); the
+//! planner killed with SIGKILL (the record reads `interrupted`); the router restarted (every
+//! service reconnects by itself).
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -238,7 +240,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         std::thread::sleep(Duration::from_millis(200));
     }
     println!("all 7 services alive on 5 hosts after {:.1} s", t0.elapsed().as_secs_f64());
-    let endpoint = format!("tls/{ROUTER_IP}:7447");
+    let endpoint = format!("quic/{ROUTER_IP}:7447");
     let as_identity = |id: &str| tls_client_config(&certs_dir, id, &endpoint, "clinic", "cell0");
 
     rt().block_on(async {
@@ -327,8 +329,8 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         );
         // The watchdog's 50 ms run from the twist's arrival; allow 10 ms for its way there.
         assert!(after_twist_ms <= 50.0 + 10.0, "held {after_twist_ms} ms after the last twist");
-        // The cut itself is `ip link set down` in another process, a few ms after `cut_ns`.
-        assert!(hold_ms <= 50.0 + 15.0, "held {hold_ms} ms after the cut");
+        // (From `cut_ns` it reads longer by however long `ip link set down`, another process,
+        // takes to cut: 0–20 ms here. What the robot guarantees is counted from the last twist.)
         assert!(hold.faults.iter().any(|f| f.code == "watchdog"), "{:?}", hold.faults);
         // The dashboard shows it: the robot's hold and its watchdog fault on the live stream.
         let held = tokio::task::block_in_place(|| {
@@ -339,8 +341,8 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
             })
         });
         println!("dashboard stream: robot {} ({})", held["data"]["mode"], held["data"]["faults"]);
-        // Healed within the zenoh lease (10 s): the sessions survive and the exam goes on. (A
-        // longer cut closes them; see deploy/README.md for how long the dashboard then takes.)
+        // Healed within the zenoh lease (10 s): the sessions survive and the exam goes on (a
+        // longer cut follows in phase 5).
         tokio::time::sleep(Duration::from_secs(2)).await;
         clinic.link("control-pc", true);
         eventually(Duration::from_secs(60), "exam 2 moving again", || {
@@ -362,7 +364,43 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         assert_eq!(report["outcome"], "measured", "{report}");
         println!("exam 2 (link cut + perception restart): {}", reference.assert_agrees(&report));
 
-        // 5. The planner killed with SIGKILL mid-exam: the record survives and reads interrupted.
+        // 5. The control PC's cable out for longer than the zenoh lease (10 s): the dashboard
+        // shows its services down, they reconnect by themselves once it is back, and the paused
+        // exam resumes where it was and is measured.
+        let id_long = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-LONG"));
+        eventually(Duration::from_secs(60), "the exam moving the probe", || {
+            last(&statuses).is_some_and(|s| s.exam_id == id_long && in_motion(&s))
+        })
+        .await;
+        let control_pc = ["planner", "mpc", "tracker"];
+        let cut = Instant::now();
+        clinic.link("control-pc", false);
+        loop {
+            let h = tokio::task::block_in_place(|| health(&session));
+            if control_pc.iter().all(|s| h["services"][*s] == false) {
+                break;
+            }
+            assert!(cut.elapsed() < Duration::from_secs(30), "the control PC still shown alive: {h}");
+            tokio::time::sleep(Duration::from_millis(250)).await;
+        }
+        let shown_down_s = cut.elapsed().as_secs_f64();
+        tokio::time::sleep(Duration::from_secs(14).saturating_sub(cut.elapsed())).await;
+        clinic.link("control-pc", true);
+        let healed = Instant::now();
+        while !all_alive(&tokio::task::block_in_place(|| health(&session))) {
+            assert!(healed.elapsed() < Duration::from_secs(30), "the control PC did not come back");
+            tokio::time::sleep(Duration::from_millis(250)).await;
+        }
+        let back_s = healed.elapsed().as_secs_f64();
+        let report =
+            tokio::task::block_in_place(|| wait_report(&session, &id_long, Duration::from_secs(180), &control_dir));
+        assert_eq!(report["outcome"], "measured", "{report}");
+        println!(
+            "14 s cut: control PC shown down after {shown_down_s:.1} s, back {back_s:.1} s after the heal; exam: {}",
+            reference.assert_agrees(&report)
+        );
+
+        // 6. The planner killed with SIGKILL mid-exam: the record survives and reads interrupted.
         let id3 = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-3"));
         eventually(Duration::from_secs(60), "exam 3 running", || {
             last(&statuses).is_some_and(|s| s.exam_id == id3 && in_motion(&s))
@@ -384,7 +422,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
 
-        // 6. The router restarted: every service reconnects by itself.
+        // 7. The router restarted: every service reconnects by itself.
         router.signal(rustix::process::Signal::KILL);
         router.wait_exit(Duration::from_secs(5)).expect("router killed");
         let gone = states.lock().unwrap().len();

@@ -567,9 +567,12 @@ impl Exam {
     /// Resumes a paused exam: the interrupted observation starts again from its move.
     pub fn resume(&mut self, t_s: f64) {
         let Some(phase) = self.paused_from.take() else { return };
-        // Paused time does not count against the time limit.
-        if let Some(last) = self.result.transitions.last() {
-            self.started_s += t_s - last.t_s;
+        // Paused time counts neither against the time limit nor as approach progress: the
+        // probe held its target, so the descent goes on from the depth it had reached.
+        let paused_s = self.result.transitions.last().map_or(0.0, |last| (t_s - last.t_s).max(0.0));
+        self.started_s += paused_s;
+        if let Stage::Approach { since_s } = &mut self.stage {
+            *since_s += paused_s;
         }
         self.transition(t_s, phase, "resumed");
         if let Some(p) = self.pending.as_mut() {
@@ -1020,6 +1023,38 @@ mod tests {
             });
         }
         assert!(exam.result().unwrap().failure.as_deref().unwrap().contains("no skin contact"));
+    }
+
+    #[test]
+    fn a_pause_during_the_approach_neither_ends_it_nor_skips_depth() {
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        let air = |t_s: f64| RobotSample {
+            t_s,
+            pose: Isometry3::identity(),
+            speed_m_s: 0.0,
+            angular_speed_rad_s: 0.0,
+            contact_force_n: 0.0,
+        };
+        let depth_mm = |e: &Exam| e.target().pose.translation.vector.z * 1000.0;
+        for i in 1..=100 {
+            exam.on_robot(&air(f64::from(i) * 0.01));
+        }
+        let before = depth_mm(&exam);
+        assert!((before - 15.0).abs() < 0.6, "1 s at 15 mm/s: {before} mm");
+        // A 30 s outage (longer than the whole approach may take), then the robot is back.
+        exam.pause(1.0, "robot state stale");
+        exam.resume(31.0);
+        exam.on_robot(&air(31.01));
+        assert_eq!(exam.phase(), Phase::Searching, "{:?}", exam.result().and_then(|r| r.failure.clone()));
+        assert!((depth_mm(&exam) - before).abs() < 0.6, "no jump in depth: {} mm", depth_mm(&exam));
+        // The skin 20 mm down: contact, and the grid search starts there.
+        for i in 2..=200 {
+            let t = 31.0 + f64::from(i) * 0.01;
+            let touching = depth_mm(&exam) >= 20.0;
+            exam.on_robot(&RobotSample { contact_force_n: if touching { 2.0 } else { 0.0 }, ..air(t) });
+        }
+        assert!(exam.result().is_none_or(|r| r.failure.is_none()), "{:?}", exam.result());
+        assert!(matches!(exam.stage, Stage::Search { .. }), "{:?}", exam.stage);
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! The router's access control: who may publish, subscribe, query and answer what (DESIGN §9).
 //!
 //! Subjects are the common names of the clients' TLS certificates ([`crate::certs`]), so the
-//! policy only means something on a router that listens on `tls/` endpoints with mutual TLS
-//! (the router refuses to start otherwise). Default: deny, in both directions. From the
+//! policy only means something on a router that listens on `quic/` or `tls/` endpoints with
+//! mutual TLS (the router refuses to start otherwise). Default: deny, in both directions. From the
 //! [`GRANTS`] table the router allows, per identity and for its own cell's keys only:
 //!
 //! * a **publication** of topic T by P: `put` ingress from P and `put` egress to every

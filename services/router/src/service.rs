@@ -11,8 +11,8 @@ pub const NAME: &str = "router";
 #[serde(deny_unknown_fields, default)]
 pub struct Settings {
     /// Enforce [`crate::acl::access_control`] for this router's cell: default deny, grants by
-    /// the clients' certificate common names. Needs `tls/` listen endpoints only and mutual
-    /// TLS (`[zenoh.tls] mutual = true`), or a client without a certificate would be "anyone".
+    /// the clients' certificate common names. Needs `quic/` (or `tls/`) listen endpoints only and
+    /// mutual TLS (`[zenoh.tls] mutual = true`), or a client without a certificate would be "anyone".
     pub access_control: bool,
 }
 
@@ -31,12 +31,12 @@ impl Settings {
         }
         if z.listen.is_empty() {
             return Err(ConfigError::Invalid(
-                "service.access_control needs explicit tls/ listen endpoints (zenoh.listen)".to_owned(),
+                "service.access_control needs explicit quic/ or tls/ listen endpoints (zenoh.listen)".to_owned(),
             ));
         }
-        if let Some(e) = z.listen.iter().find(|e| !e.starts_with("tls/")) {
+        if let Some(e) = z.listen.iter().find(|e| !(e.starts_with("quic/") || e.starts_with("tls/"))) {
             return Err(ConfigError::Invalid(format!(
-                "service.access_control: listen endpoint {e:?} is not tls/ (clients there would have no identity)"
+                "service.access_control: listen endpoint {e:?} is neither quic/ nor tls/ (clients there would have no identity)"
             )));
         }
         Ok(())
@@ -107,6 +107,9 @@ mod tests {
         let mut no_tls = acl_config(&["tls/0.0.0.0:7447"], true);
         no_tls.zenoh.tls = None;
         assert!(err(&no_tls).contains("[zenoh.tls]"));
+        assert!(err(&acl_config(&["quic/0.0.0.0:7447", "udp/0.0.0.0:7448"], true)).contains("\"udp/0.0.0.0:7448\""));
+        zenoh_config(&acl_config(&["quic/0.0.0.0:7447", "tls/0.0.0.0:7448"], true))
+            .expect("QUIC and TLS both carry identities");
         let ok = zenoh_config(&acl_config(&["tls/0.0.0.0:7447"], true)).expect("valid");
         assert_eq!(ok.get_json("access_control/enabled").expect("acl"), "true");
         assert_eq!(ok.get_json("access_control/default_permission").expect("acl"), "\"deny\"");

@@ -15,7 +15,7 @@
 //! reconnect_max_ms = 4000
 //! # config_file = "deploy/router/loopback.json5"   # optional zenoh json5 base
 //!
-//! [zenoh.tls]               # optional; needed for tls/ endpoints
+//! [zenoh.tls]               # optional; needed for quic/ and tls/ endpoints
 //! root_ca_certificate = "certs/ca.pem"
 //! certificate = "certs/robot.pem"
 //! private_key = "certs/robot.key"
@@ -116,7 +116,10 @@ impl Mode {
     }
 }
 
-/// TLS files for `tls/` endpoints (zenoh's rustls transport).
+/// Certificates for `quic/` and `tls/` endpoints (TLS 1.3 with rustls; zenoh's QUIC transport
+/// takes the same files). Between hosts use `quic/`: zenoh 1.10.2's `tls/` link reads and
+/// writes one rustls connection from two tasks at once (eclipse-zenoh/zenoh#2557), which fails
+/// writes with "handshake not complete" and can crash the process (deploy/README.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TlsSettings {
@@ -155,7 +158,7 @@ pub struct ZenohSettings {
     /// override it, `connect` / `listen` override it when non-empty.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub config_file: Option<PathBuf>,
-    /// TLS files, needed for `tls/` endpoints.
+    /// Certificates, needed for `quic/` and `tls/` endpoints.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tls: Option<TlsSettings>,
 }
@@ -415,7 +418,7 @@ where
                     "zenoh endpoint {e:?} has no protocol: write e.g. tcp/127.0.0.1:7447"
                 )));
             }
-            if e.starts_with("tls/") && z.tls.is_none() {
+            if (e.starts_with("tls/") || e.starts_with("quic/")) && z.tls.is_none() {
                 return Err(ConfigError::Invalid(format!("zenoh endpoint {e:?} needs a [zenoh.tls] section")));
             }
         }
