@@ -39,6 +39,10 @@ struct Args {
     /// Zenoh router port of the soaked system.
     #[arg(long, default_value_t = 17447)]
     port: u16,
+    /// Keep the recorder's MCAP files (≈ 70 MB per exam: 30 minutes fill ≈ 14 GB); by default
+    /// their count and size go into the summary and the files are deleted.
+    #[arg(long)]
+    keep_recordings: bool,
 }
 
 /// Sequence-number bookkeeping of one topic at the subscriber.
@@ -251,6 +255,14 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let exit = up.wait()?;
     let mut summary = result?;
     summary["aorta_up_exit"] = json!(exit.code());
+    let recordings = args.dir.join(".aorta/recordings");
+    let sizes: Vec<u64> = std::fs::read_dir(&recordings)
+        .map(|d| d.filter_map(Result::ok).filter_map(|e| e.metadata().ok()).map(|m| m.len()).collect())
+        .unwrap_or_default();
+    summary["recordings"] = json!({ "files": sizes.len(), "bytes": sizes.iter().sum::<u64>(), "kept": args.keep_recordings });
+    if !args.keep_recordings && recordings.is_dir() {
+        std::fs::remove_dir_all(&recordings).with_context(|| format!("cannot delete {}", recordings.display()))?;
+    }
     let text = serde_json::to_string_pretty(&summary)?;
     println!("{text}");
     if let Some(parent) = args.out.parent() {
