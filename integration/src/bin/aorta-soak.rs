@@ -259,7 +259,8 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let sizes: Vec<u64> = std::fs::read_dir(&recordings)
         .map(|d| d.filter_map(Result::ok).filter_map(|e| e.metadata().ok()).map(|m| m.len()).collect())
         .unwrap_or_default();
-    summary["recordings"] = json!({ "files": sizes.len(), "bytes": sizes.iter().sum::<u64>(), "kept": args.keep_recordings });
+    summary["recordings"] =
+        json!({ "files": sizes.len(), "bytes": sizes.iter().sum::<u64>(), "kept": args.keep_recordings });
     if !args.keep_recordings && recordings.is_dir() {
         std::fs::remove_dir_all(&recordings).with_context(|| format!("cannot delete {}", recordings.display()))?;
     }
