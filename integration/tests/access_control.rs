@@ -147,16 +147,19 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams(pro
         // Any authenticated identity may engage (and reset) the e-stop.
         let intruder = Node::start("intruder", &as_identity("intruder"), Shutdown::new()).await.unwrap();
         let estops = intruder.publisher::<v1::EStop>(Topic::EStop).await.unwrap();
-        estops.put(&estop(true, "acl test")).await.unwrap();
-        eventually(Duration::from_secs(3), "e-stop from any identity", || {
-            last(&states).is_some_and(|s| s.mode == v1::RobotMode::Estop as i32)
-        })
-        .await;
-        estops.put(&estop(false, "acl test")).await.unwrap();
-        eventually(Duration::from_secs(3), "reset", || {
-            last(&states).is_some_and(|s| s.mode == v1::RobotMode::Idle as i32)
-        })
-        .await;
+        // Repeated until seen, like a held button: a session this new may not yet know that the
+        // robot subscribes (the router's declarations follow the session by a moment), and a put
+        // before that never leaves the publisher.
+        for (engaged, mode, what) in
+            [(true, v1::RobotMode::Estop, "e-stop from any identity"), (false, v1::RobotMode::Idle, "reset")]
+        {
+            let deadline = Instant::now() + Duration::from_secs(3);
+            while !last(&states).is_some_and(|s| s.mode == mode as i32) {
+                assert!(Instant::now() < deadline, "timed out waiting for {what}");
+                estops.put(&estop(engaged, "acl test")).await.unwrap();
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
 
         // exam/command: a stand-in planner answers; the gateway gets its reply, others nothing.
         let planner = Node::start("planner", &as_identity("planner"), Shutdown::new()).await.unwrap();
