@@ -154,7 +154,7 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams(pro
             [(true, v1::RobotMode::Estop, "e-stop from any identity"), (false, v1::RobotMode::Idle, "reset")]
         {
             let deadline = Instant::now() + Duration::from_secs(3);
-            while !last(&states).is_some_and(|s| s.mode == mode as i32) {
+            while last(&states).is_none_or(|s| s.mode != mode as i32) {
                 assert!(Instant::now() < deadline, "timed out waiting for {what}");
                 estops.put(&estop(engaged, "acl test")).await.unwrap();
                 tokio::time::sleep(Duration::from_millis(100)).await;
