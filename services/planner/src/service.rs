@@ -6,7 +6,8 @@
 //!   record; subscribed only while refining and measuring). A robot or perception outage pauses
 //!   the exam — and so does a robot holding on its twist watchdog while the MPC moves the probe
 //!   (the MPC's twists stopped); it resumes when they are back, and is aborted (probe retracted)
-//!   if they stay away longer than `pause_timeout_s`. Any other robot hold aborts the exam, naming the fault.
+//!   if they stay away longer than `pause_timeout_s`. Any other robot hold aborts the exam,
+//!   naming the fault.
 //! * Outputs with `motion = "mpc"` (the default, DESIGN §2): `planner/reference` (10 Hz), a
 //!   straight line at ≤ 2 cm/s from the robot's impedance equilibrium to the exam's target, which
 //!   the MPC turns into twists — kept up after the exam until the probe has retracted; and
