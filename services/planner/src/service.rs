@@ -498,6 +498,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let (frame_tx, frame) = watch::channel(None);
     let frame_tx = Arc::new(frame_tx);
     let mut frame_sub = None;
+    let mut frame_sub_failing = false;
     let (_meas_sub, mut measurements) =
         node.subscribe_queue::<v1::AortaMeasurement>(Topic::AortaMeasurement, 256).await?;
     let mut commands = node.queryable::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, 16).await?;
@@ -556,9 +557,15 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
                     tx.send_replace(Some(m));
                 })
                 .await
-                .inspect_err(|e| tracing::warn!("us/frame subscription failed (retried next tick): {e}"))
+                .inspect_err(|e| {
+                    // Retried every tick: say so once per outage, not 100 times a second.
+                    if !frame_sub_failing {
+                        tracing::warn!("us/frame subscription failed (retrying every tick): {e}");
+                    }
+                })
                 .ok()
             };
+            frame_sub_failing = planner.wants_raw_frames() && frame_sub.is_none();
         }
         seq += 1;
         let mut out = Outputs { impedance: &impedance, reference: &reference, status: &status, reports: &reports, seq };

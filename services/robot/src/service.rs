@@ -2,8 +2,9 @@
 //! [`crate::control`] core.
 //!
 //! * **control thread** — the 1 kHz loop: drains commands, steps the driver, hands a state to
-//!   the publisher every 10 ms (and at once on a mode change), a scan request to the scanner thread every 33 ms and diagnostics
-//!   every second. Sleeps to absolute deadlines, so periods do not drift.
+//!   the publisher every 10 ms (and at once on a mode change), a scan request to the scanner
+//!   thread every 33 ms and diagnostics every second. Sleeps to absolute deadlines, so periods
+//!   do not drift.
 //! * **scanner thread** (sim driver) — renders `us/frame` from the simulator at the probe pose and
 //!   contact force of the request; a slow render drops frames, never control periods. Frames go
 //!   out on zenoh and, zero-copy, in shared memory for a perception on the same host
