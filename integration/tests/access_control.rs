@@ -220,7 +220,7 @@ fn only_the_mpc_identity_moves_the_robot_and_only_the_gateway_commands_exams(pro
 }
 
 fn command_from(who: &str) -> v1::ExamCommand {
-    let mut c = start_request("acl-test");
+    let mut c = start_request("ACL-0001");
     c.requested_by = who.into();
     c
 }

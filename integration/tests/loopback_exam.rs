@@ -138,7 +138,7 @@ fn with_a_person_reaching_in_the_exam_has_no_collision_and_keeps_the_speed_limit
             node.subscribe(Topic::SafetyStatus, move |m: v1::SafetyStatus| s.lock().unwrap().push(m)).await.unwrap();
         let _t =
             node.subscribe(Topic::TwistCommand, move |m: v1::TwistCommand| t.lock().unwrap().push(m)).await.unwrap();
-        let report = tokio::task::spawn_blocking(move || exam(port, "LOOP-REACH")).await.unwrap();
+        let report = tokio::task::spawn_blocking(move || exam(port, "LOOP-2")).await.unwrap();
         node.close().await;
         report
     });

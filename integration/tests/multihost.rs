@@ -367,7 +367,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         // 5. The control PC's cable out for longer than the zenoh lease (10 s): the dashboard
         // shows its services down, they reconnect by themselves once it is back, and the paused
         // exam resumes where it was and is measured.
-        let id_long = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-LONG"));
+        let id_long = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-5"));
         eventually(Duration::from_secs(60), "the exam moving the probe", || {
             last(&statuses).is_some_and(|s| s.exam_id == id_long && in_motion(&s))
         })

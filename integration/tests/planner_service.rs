@@ -155,7 +155,7 @@ fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
             .await
             .unwrap();
         // No perception service: the exam pauses when frames are wanted and none are measured.
-        let id = start_exam(&node, "IT-KILL").await;
+        let id = start_exam(&node, "IT-0021").await;
         eventually(Duration::from_secs(30), "the exam pausing without perception", || *paused.lock().unwrap()).await;
         // Perception comes back: the exam resumes by itself.
         let resumed: Arc<Mutex<bool>> = Default::default();
@@ -195,7 +195,7 @@ fn a_planner_killed_mid_exam_leaves_a_record_read_as_interrupted() {
         assert!(rec.finished_ns.is_some() && rec.reason.as_deref().is_some_and(|r| r.contains("planner stopped")));
         assert!(second.log_text().contains("interrupted"), "{}", second.log_text());
         // The restarted planner takes new exams.
-        let next = start_exam(&node, "IT-AFTER").await;
+        let next = start_exam(&node, "IT-0022").await;
         assert_ne!(next, id);
         node.close().await;
     });
@@ -250,14 +250,14 @@ fn aorta_exam_start_wait_prints_the_report_and_abort_without_an_exam_is_refused(
             .unwrap()
     };
     // The planner needs a moment for the robot's first state: retry while it says so.
-    let mut out = exam(&["start", "--patient", "IT-CLI", "--wait", "--timeout-s", "120"]);
+    let mut out = exam(&["start", "--patient", "IT-0023", "--wait", "--timeout-s", "120"]);
     for _ in 0..50 {
         let err = String::from_utf8_lossy(&out.stderr).into_owned();
         if out.status.success() || !(err.contains("robot state") || err.contains("no reply")) {
             break;
         }
         std::thread::sleep(Duration::from_millis(300));
-        out = exam(&["start", "--patient", "IT-CLI", "--wait", "--timeout-s", "120"]);
+        out = exam(&["start", "--patient", "IT-0023", "--wait", "--timeout-s", "120"]);
     }
     let err = String::from_utf8_lossy(&out.stderr);
     let faults = |p: &Proc| p.log_text().lines().filter(|l| l.contains("WARN")).collect::<Vec<_>>().join("\n");
@@ -265,7 +265,7 @@ fn aorta_exam_start_wait_prints_the_report_and_abort_without_an_exam_is_refused(
     assert!(out.status.success(), "{err}\n{}", logs());
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["outcome"], "measured", "{report}\n{}", logs());
-    assert_eq!(report["patient_pseudonym"], "IT-CLI");
+    assert_eq!(report["patient_pseudonym"], "IT-0023");
     assert!(err.contains("Measuring"), "progress lines on stderr: {err}");
     let out = exam(&["abort"]);
     assert!(!out.status.success());

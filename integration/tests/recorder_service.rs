@@ -41,7 +41,7 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         // The recorder must be subscribed before the exam starts.
         eventually(Duration::from_secs(20), "the recorder", || recorder.log_text().contains("recorder ready")).await;
         tokio::time::sleep(Duration::from_millis(500)).await;
-        let id = start_exam(&node, "IT-REC").await;
+        let id = start_exam(&node, "IT-0011").await;
         eventually(Duration::from_secs(180), "the exam report", || !reports.lock().unwrap().is_empty()).await;
         eventually(Duration::from_secs(10), "the recording closed", || {
             recorder.log_text().contains("recording closed")
@@ -108,7 +108,7 @@ fn exams_are_recorded_replayed_and_survive_a_recorder_crash() {
         assert_eq!(got.lock().unwrap().1, 0, "commands are never replayed");
 
         // A recorder killed mid-exam leaves a readable file.
-        let second = start_exam(&node, "IT-REC-2").await;
+        let second = start_exam(&node, "IT-0012").await;
         eventually(Duration::from_secs(20), "the second recording", || recordings(&rec_dir).len() == 2).await;
         tokio::time::sleep(Duration::from_millis(1500)).await;
         recorder.signal(rustix::process::Signal::KILL);

@@ -178,7 +178,7 @@ fn a_whole_exam_runs_with_the_c_controller_as_the_robot() {
         let node = Node::start("tester", &client_config(port, site, cell), Shutdown::new()).await.unwrap();
         let (_r, mut reports) = node.subscribe_queue::<v1::ExamReport>(Topic::ExamReport, 4).await.unwrap();
         let (_s, states) = node.subscribe_latest::<v1::RobotState>(Topic::RobotState).await.unwrap();
-        let id = start_exam(&node, "SHIM-EXAM").await;
+        let id = start_exam(&node, "SHIM-0001").await;
         let report = tokio::time::timeout(Duration::from_secs(150), async {
             loop {
                 if let Some(r) = reports.recv().await

@@ -447,15 +447,32 @@ impl Validate for v1::ExamStatus {
     }
 }
 
-/// A patient pseudonym: 1–64 characters of `[A-Za-z0-9_-]` (never a name: DESIGN §9).
+/// The pseudonym format, as error messages state it.
+pub const PSEUDONYM_FORMAT: &str =
+    "a site prefix of 1–12 capital letters, an optional '-', then 1–12 digits (e.g. IT-0001, P017) — never a name";
+
+/// A patient pseudonym (DESIGN §9): a site prefix of 1–12 capital letters `A–Z`, an optional
+/// `-`, then 1–12 digits — `IT-0001`, `CLINIC-42`, `P017`. The shape is narrow on purpose: a
+/// name (`JohnSmith`, `Max-Mustermann`, `Mueller_Hans_1957-03-12`) has lower-case letters,
+/// separators or no digits, and is refused wherever a pseudonym is read.
+pub fn is_pseudonym(s: &str) -> bool {
+    let b = s.as_bytes();
+    let prefix = b.iter().take_while(|c| c.is_ascii_uppercase()).count();
+    let rest = &b[prefix..];
+    let digits = rest.strip_prefix(b"-").unwrap_or(rest);
+    (1..=12).contains(&prefix) && (1..=12).contains(&digits.len()) && digits.iter().all(u8::is_ascii_digit)
+}
+
+/// Checks a pseudonym (see [`is_pseudonym`]); the error names `field` and the expected format.
 pub fn validate_pseudonym(field: &str, s: &str) -> Result<(), ValidationError> {
-    let ok = !s.is_empty() && s.len() <= 64 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok {
+    if is_pseudonym(s) {
         Ok(())
     } else {
+        let shown: String = s.chars().take(32).collect();
+        let more = if s.chars().count() > 32 { "…" } else { "" };
         Err(ValidationError::Invalid {
             field: field.to_owned(),
-            reason: "a pseudonym is 1–64 characters from [A-Za-z0-9_-]".into(),
+            reason: format!("{shown:?}{more} is not a pseudonym: {PSEUDONYM_FORMAT}"),
         })
     }
 }
@@ -472,11 +489,16 @@ impl Validate for v1::ExamCommand {
                 validate_pseudonym(&ps.field("patient_pseudonym").s(), &s.patient_pseudonym)?;
                 if let Some(o) = &s.options {
                     let po = ps.field("options");
+                    // 0 means "the planner's configured value"; anything else is the value itself.
                     range(po.field("sweep_length_mm"), o.sweep_length_mm, 0.0, 300.0, " mm")?;
-                    if o.sweep {
-                        range(po.field("sweep_step_mm"), o.sweep_step_mm, 1.0, 100.0, " mm")?;
-                    } else {
-                        range(po.field("sweep_step_mm"), o.sweep_step_mm, 0.0, 100.0, " mm")?;
+                    if o.sweep_step_mm != 0.0 {
+                        range(
+                            po.field("sweep_step_mm"),
+                            o.sweep_step_mm,
+                            1.0,
+                            100.0,
+                            " mm (or 0: the planner's default)",
+                        )?;
                     }
                 }
                 Ok(())

@@ -262,3 +262,50 @@ proptest! {
         let _ = decode::<v1::HumanState>(&bytes);
     }
 }
+
+#[test]
+fn names_are_not_pseudonyms_and_the_error_says_what_is() {
+    for ok in ["IT-0001", "P017", "CLINIC-42", "SOAK-0007", "ABCDEFGHIJKL-123456789012"] {
+        assert!(aorta_proto::validate::is_pseudonym(ok), "{ok}");
+    }
+    // The names a probe of the running system got accepted, and other shapes of a name.
+    for name in [
+        "JohnSmith",
+        "Max-Mustermann",
+        "Mueller_Hans_1957-03-12",
+        "John Smith",
+        "it-0001",
+        "IT-",
+        "IT--1",
+        "-0001",
+        "0001",
+        "ABCDEFGHIJKLM-1",
+        "IT-0001x",
+        "",
+    ] {
+        assert!(!aorta_proto::validate::is_pseudonym(name), "{name}");
+        let mut c = samples::exam_command_start();
+        if let Some(v1::exam_command::Command::Start(s)) = c.command.as_mut() {
+            s.patient_pseudonym = name.into();
+        }
+        let e = rejected(&c).to_string();
+        assert!(e.starts_with("ExamCommand.start.patient_pseudonym") && e.contains("e.g. IT-0001"), "{e}");
+    }
+}
+
+#[test]
+fn a_sweep_with_the_planners_defaults_is_a_valid_start() {
+    // The dashboard and `aorta exam start --sweep` send 0 for "the planner's configured value".
+    let mut c = samples::exam_command_start();
+    let set = |c: &mut v1::ExamCommand, o: v1::ExamOptions| {
+        if let Some(v1::exam_command::Command::Start(s)) = c.command.as_mut() {
+            s.options = Some(o);
+        }
+    };
+    set(&mut c, v1::ExamOptions { sweep: true, sweep_length_mm: 0.0, sweep_step_mm: 0.0 });
+    c.validate().expect("sweep with the planner's defaults");
+    for bad in [0.5, 101.0, f64::NAN, -1.0] {
+        set(&mut c, v1::ExamOptions { sweep: true, sweep_length_mm: 0.0, sweep_step_mm: bad });
+        assert_names(&rejected(&c), "ExamCommand.start.options.sweep_step_mm");
+    }
+}

@@ -131,6 +131,26 @@ pub fn aorta_up(dir: &Path, port: u16, http_port: u16, cell: &str, extra: &[&str
     up
 }
 
+/// The first operator's password, as `aorta up` printed it once.
+pub fn up_operator_password(up: &Graceful) -> String {
+    let text = up.0.log_text();
+    text.lines()
+        .find_map(|l| l.trim().strip_prefix("password: "))
+        .unwrap_or_else(|| panic!("aorta up printed no first operator:\n{text}"))
+        .to_owned()
+}
+
+/// The pid of `service` in the table `aorta up` printed.
+pub fn up_pid(up: &Graceful, service: &str) -> i32 {
+    let text = up.0.log_text();
+    text.lines()
+        .find_map(|l| {
+            let mut w = l.split_whitespace();
+            (w.next() == Some(service)).then(|| w.next().and_then(|p| p.parse().ok())).flatten()
+        })
+        .unwrap_or_else(|| panic!("no pid of {service} in:\n{text}"))
+}
+
 /// The last `lines` lines of a log file.
 pub fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();

@@ -1,5 +1,5 @@
 //! `aorta exam start|abort|resume`: commands to the planner's `exam/command` queryable from a
-//! terminal (the dashboard of issue #8 sends the same messages). `start --wait` follows the exam's
+//! terminal (the dashboard sends the same messages). `start --wait` follows the exam's
 //! status and prints its report as JSON.
 
 use std::process::ExitCode;
@@ -7,13 +7,14 @@ use std::time::Duration;
 
 use anyhow::Context;
 use aorta_proto::{Topic, v1};
-use aorta_runtime::{Node, NodeArgs, NodeConfig, Shutdown};
+use aorta_runtime::{Node, NodeArgs, Shutdown};
 
 #[derive(clap::Subcommand)]
 pub enum ExamCommand {
     /// Start an exam on the probe where it is now.
     Start {
-        /// The patient's pseudonym (1–64 characters of A–Z, a–z, 0–9, '-', '_'; never a name).
+        /// The patient's pseudonym: a site prefix of 1–12 capital letters, an optional '-', then
+        /// 1–12 digits (e.g. IT-0001); never a name.
         #[arg(long)]
         patient: String,
         /// Sweep cranio-caudally after measuring.
@@ -77,7 +78,7 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
     {
         anyhow::bail!("--timeout-s {t}: must be a positive number of seconds");
     }
-    let Some(config) = crate::services::load_config(NodeConfig::default(), &node_args)? else {
+    let Some(config) = crate::services::load_config(crate::services::tool_defaults(), &node_args)? else {
         return Ok(ExitCode::SUCCESS);
     };
     aorta_runtime::init_logging("warn,zenoh=error");
@@ -91,6 +92,7 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
             })
             .await?;
         let (_status_sub, mut status) = node.subscribe_latest::<v1::ExamStatus>(Topic::ExamStatus).await?;
+        let (_alive_watch, alive) = node.watch_alive().await?;
         let reply = node
             .query::<v1::ExamCommand, v1::ExamReply>(Topic::ExamCommand, &request(command), Duration::from_secs(5))
             .await
@@ -106,6 +108,8 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         };
         let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(timeout_s);
+        let (watching, mut planner_seen) = (tokio::time::Instant::now(), false);
+        let mut check = tokio::time::interval(Duration::from_millis(200));
         loop {
             tokio::select! {
                 _ = tokio::time::sleep_until(deadline) => anyhow::bail!("no report for {} within {timeout_s} s", reply.exam_id),
@@ -119,8 +123,25 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
                     }
                     return Ok(if measured { ExitCode::SUCCESS } else { ExitCode::FAILURE });
                 },
+                _ = check.tick() => {
+                    // The planner's token goes when it dies: no report will come. (Tokens arrive
+                    // one by one at first: missing counts once it was seen, or after 3 s.)
+                    let has = alive.borrow().contains(aorta_planner::service::NAME);
+                    planner_seen |= has;
+                    if !has && (planner_seen || watching.elapsed() > Duration::from_secs(3)) {
+                        node.close().await;
+                        anyhow::bail!(
+                            "the planner stopped during {} (its liveliness token is gone): no report will come; \
+                             a restarted planner marks the exam interrupted",
+                            reply.exam_id
+                        );
+                    }
+                }
                 Ok(()) = status.changed() => {
-                    if let Some(s) = status.borrow_and_update().as_ref().filter(|s| !s.message.is_empty()) {
+                    // Only this exam's lines: another cell's tool or an earlier exam's last status
+                    // may share the key.
+                    let this = |s: &&v1::ExamStatus| !s.message.is_empty() && s.exam_id == reply.exam_id;
+                    if let Some(s) = status.borrow_and_update().as_ref().filter(this) {
                         let state = v1::ExamState::try_from(s.state).map_or("?".into(), |x| format!("{x:?}"));
                         eprintln!("[{:6.1} s] {state:<10} level {} layer {} c = {:5.1}  {}", s.elapsed_s, s.level, s.layer, s.cost, s.message);
                     }

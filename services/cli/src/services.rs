@@ -53,6 +53,18 @@ impl Service {
     }
 }
 
+/// How long a command-line tool tries to open its zenoh session before it says why it cannot,
+/// s (`zenoh.open_timeout_s`; services keep trying).
+pub const TOOL_OPEN_TIMEOUT_S: f64 = 10.0;
+
+/// The defaults of a command-line tool's node: those of a service, but giving up opening the
+/// session after [`TOOL_OPEN_TIMEOUT_S`].
+pub fn tool_defaults() -> aorta_runtime::NodeConfig {
+    let mut c = aorta_runtime::NodeConfig::default();
+    c.zenoh.open_timeout_s = TOOL_OPEN_TIMEOUT_S;
+    c
+}
+
 /// Loads the layered configuration; `Ok(None)` when `--print-config` printed it.
 pub fn load_config<S>(defaults: ServiceConfig<S>, args: &NodeArgs) -> anyhow::Result<Option<ServiceConfig<S>>>
 where

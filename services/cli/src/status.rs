@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use aorta_proto::KeySpace;
-use aorta_runtime::{NodeArgs, NodeConfig};
+use aorta_runtime::NodeArgs;
 
 #[derive(clap::Args)]
 pub struct StatusArgs {
@@ -23,16 +23,25 @@ pub struct StatusArgs {
 }
 
 pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
-    let Some(config) = crate::services::load_config(NodeConfig::default(), &args.node)? else {
+    let Some(config) = crate::services::load_config(crate::services::tool_defaults(), &args.node)? else {
         return Ok(ExitCode::SUCCESS);
     };
     aorta_runtime::init_logging("warn,zenoh=error");
     let rt = crate::services::runtime()?;
     rt.block_on(async move {
         let zconfig = config.zenoh_config()?;
-        let session = zenoh::open(zconfig)
+        let t = config.zenoh.open_timeout_s;
+        let limit = Duration::from_secs_f64(if t > 0.0 { t } else { 86_400.0 });
+        let session = tokio::time::timeout(limit, zenoh::open(zconfig))
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))
+            .map_err(|_| {
+                anyhow::anyhow!(
+                    "no answer within {:.0} s: is the router running, and does it accept another session? \
+                     (it accepts at most transport.unicast.max_sessions)",
+                    limit.as_secs_f64()
+                )
+            })
+            .and_then(|r| r.map_err(|e| anyhow::anyhow!("{e}")))
             .with_context(|| format!("cannot reach the zenoh network at {:?}", config.zenoh.connect))?;
         let selector = if args.all { KeySpace::alive_everywhere() } else { config.keys().alive_all() };
         let tokens =

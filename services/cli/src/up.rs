@@ -3,7 +3,10 @@
 //! Starts `aorta router` on `tcp/127.0.0.1:<port>` and every service as a child process of the
 //! same binary connected to it, waits until every liveliness token `alive/<service>` is seen,
 //! prints the service table, and then supervises: Ctrl-C (or SIGTERM) stops everything within
-//! 2 s; a child that dies stops the rest and makes `aorta up` exit non-zero naming it.
+//! 2 s; a child that dies is restarted with a growing delay (0.5 s, 1 s, 2 s … 8 s) while the
+//! others — the gateway, its dashboard and its e-stop included — keep running. A service that
+//! dies `--max-restarts` times within 5 minutes is left down (the dashboard shows it red) and
+//! `aorta up` exits non-zero at Ctrl-C; `--max-restarts 0` stops everything at the first death.
 //!
 //! Before it starts anything it builds the dashboard (`services/gateway/web/build`) when the
 //! build is missing or older than its sources.
@@ -53,6 +56,42 @@ pub struct UpArgs {
     /// Do not build the dashboard, even when its build is missing or stale.
     #[arg(long)]
     no_dashboard_build: bool,
+    /// Restarts of one service within 5 minutes before it is left down; 0 stops everything when
+    /// any service dies.
+    #[arg(long, default_value_t = 5)]
+    max_restarts: usize,
+}
+
+/// When a service that died is started again: after 0.5 s, then twice as long each time up to
+/// 8 s, at most `max_restarts` times within `window`.
+#[derive(Clone, Debug)]
+struct RestartPolicy {
+    max_restarts: usize,
+    window: Duration,
+    first_delay: Duration,
+    max_delay: Duration,
+}
+
+impl RestartPolicy {
+    fn new(max_restarts: usize) -> Self {
+        Self {
+            max_restarts,
+            window: Duration::from_secs(300),
+            first_delay: Duration::from_millis(500),
+            max_delay: Duration::from_secs(8),
+        }
+    }
+
+    /// The delay before restarting a service that died at `now`, having been restarted at
+    /// `earlier` (which it prunes to the window); `None`: leave it down.
+    fn delay(&self, earlier: &mut Vec<Instant>, now: Instant) -> Option<Duration> {
+        earlier.retain(|t| now.saturating_duration_since(*t) < self.window);
+        if earlier.len() >= self.max_restarts {
+            return None;
+        }
+        let doublings = u32::try_from(earlier.len()).unwrap_or(u32::MAX).min(16);
+        Some(self.first_delay.saturating_mul(1 << doublings).min(self.max_delay))
+    }
 }
 
 /// Splits `SERVICE.KEY=VALUE` into the service and its `KEY=VALUE`.
@@ -105,11 +144,51 @@ fn build_dashboard(dist: &std::path::Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Where a supervised child is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Life {
+    Running,
+    /// Died; started again at this instant.
+    Restarting(Instant),
+    /// Died too often: left down.
+    Abandoned,
+}
+
 struct Proc {
     name: &'static str,
     status: &'static str,
     child: Child,
     log: PathBuf,
+    args: Vec<String>,
+    life: Life,
+    /// When it was restarted (within the policy's window).
+    restarts: Vec<Instant>,
+}
+
+fn start_child(
+    exe: &PathBuf,
+    name: &str,
+    args: &[String],
+    log: &std::path::Path,
+    append: bool,
+) -> anyhow::Result<Child> {
+    let out = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
+        .open(log)
+        .with_context(|| format!("cannot create {}", log.display()))?;
+    let err = out.try_clone()?;
+    Command::new(exe)
+        .arg(name)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))
 }
 
 fn spawn(
@@ -120,18 +199,20 @@ fn spawn(
     log_dir: &std::path::Path,
 ) -> anyhow::Result<Proc> {
     let log = log_dir.join(format!("{name}.log"));
-    let out = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
-    let err = out.try_clone()?;
-    let child = Command::new(exe)
-        .arg(name)
-        .args(args)
-        .stdin(std::process::Stdio::null())
-        .stdout(out)
-        .stderr(err)
-        .kill_on_drop(true)
-        .spawn()
-        .with_context(|| format!("cannot start {name}"))?;
-    Ok(Proc { name, status, child, log })
+    let child = start_child(exe, name, args, &log, false)?;
+    Ok(Proc { name, status, child, log, args: args.to_vec(), life: Life::Running, restarts: Vec::new() })
+}
+
+/// Starts `p` again, its log appended to.
+fn respawn(exe: &PathBuf, p: &mut Proc, now: Instant) -> anyhow::Result<()> {
+    use std::io::Write;
+    if let Ok(mut f) = std::fs::OpenOptions::new().append(true).open(&p.log) {
+        let _ = writeln!(f, "--- aorta up: restarting {} (restart {} within 5 min) ---", p.name, p.restarts.len() + 1);
+    }
+    p.child = start_child(exe, p.name, &p.args, &p.log, true)?;
+    p.restarts.push(now);
+    p.life = Life::Running;
+    Ok(())
 }
 
 fn tail(path: &std::path::Path, lines: usize) -> String {
@@ -169,9 +250,13 @@ async fn stop_all(procs: &mut [Proc]) {
     }
 }
 
-/// First child that has exited, with its status.
+/// First running child that has exited, with its status.
 fn exited(procs: &mut [Proc]) -> Option<(usize, std::process::ExitStatus)> {
-    procs.iter_mut().enumerate().find_map(|(i, p)| p.child.try_wait().ok().flatten().map(|s| (i, s)))
+    procs
+        .iter_mut()
+        .enumerate()
+        .filter(|(_, p)| p.life == Life::Running)
+        .find_map(|(i, p)| p.child.try_wait().ok().flatten().map(|s| (i, s)))
 }
 
 pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
@@ -337,19 +422,64 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     }
     println!("Ctrl-C stops everything.");
 
+    let policy = RestartPolicy::new(args.max_restarts);
     let code = loop {
         tokio::select! {
-            _ = shutdown.wait() => break ExitCode::SUCCESS,
+            _ = shutdown.wait() => {
+                let abandoned: Vec<&str> = procs.iter().filter(|p| p.life == Life::Abandoned).map(|p| p.name).collect();
+                if abandoned.is_empty() {
+                    break ExitCode::SUCCESS;
+                }
+                eprintln!("aorta up: left down after too many restarts: {}", abandoned.join(", "));
+                break ExitCode::FAILURE;
+            }
             Some((name, up)) = alive_rx.recv() => {
                 if !up {
                     eprintln!("aorta up: {name} lost its liveliness token");
                 }
             }
             _ = tick.tick() => {
-                if let Some((i, status)) = exited(&mut procs) {
-                    let (name, log) = (procs[i].name, procs[i].log.clone());
-                    eprintln!("aorta up: {name} exited ({status}); stopping everything. Last log lines ({}):\n{}", log.display(), tail(&log, 15));
+                let now = Instant::now();
+                let mut stop = false;
+                while let Some((i, status)) = exited(&mut procs) {
+                    let p = &mut procs[i];
+                    let last = tail(&p.log, 15);
+                    if policy.max_restarts == 0 {
+                        eprintln!("aorta up: {} exited ({status}); stopping everything. Last log lines ({}):\n{last}", p.name, p.log.display());
+                        p.life = Life::Abandoned;
+                        stop = true;
+                        continue;
+                    }
+                    match policy.delay(&mut p.restarts, now) {
+                        Some(delay) => {
+                            eprintln!(
+                                "aorta up: {} exited ({status}); restarting it in {:.1} s. Last log lines ({}):\n{last}",
+                                p.name, delay.as_secs_f64(), p.log.display()
+                            );
+                            p.life = Life::Restarting(now + delay);
+                        }
+                        None => {
+                            eprintln!(
+                                "aorta up: {} exited ({status}) after {} restarts within 5 min: left down, the rest keeps running \
+                                 (Ctrl-C stops everything). Last log lines ({}):\n{last}",
+                                p.name, policy.max_restarts, p.log.display()
+                            );
+                            p.life = Life::Abandoned;
+                        }
+                    }
+                }
+                if stop {
                     break ExitCode::FAILURE;
+                }
+                for p in procs.iter_mut() {
+                    if let Life::Restarting(at) = p.life && now >= at {
+                        if let Err(e) = respawn(&exe, p, now) {
+                            eprintln!("aorta up: {e:#}; {} left down", p.name);
+                            p.life = Life::Abandoned;
+                        } else {
+                            eprintln!("aorta up: {} restarted (pid {})", p.name, p.child.id().unwrap_or(0));
+                        }
+                    }
                 }
             }
         }
@@ -374,5 +504,29 @@ mod tests {
         assert!(service_setting("tracker.service.rate_hz").unwrap_err().to_string().contains("SERVICE.KEY=VALUE"));
         let e = service_setting("dashboard.service.x=1").unwrap_err().to_string();
         assert!(e.contains("no service \"dashboard\"") && e.contains("gateway"), "{e}");
+    }
+
+    #[test]
+    fn restarts_back_off_and_stop_after_the_limit_within_the_window() {
+        let policy = RestartPolicy::new(4);
+        let t0 = Instant::now();
+        let mut earlier = Vec::new();
+        let mut delays = Vec::new();
+        for k in 0..4 {
+            let now = t0 + Duration::from_secs(k);
+            delays.push(policy.delay(&mut earlier, now).unwrap().as_millis());
+            earlier.push(now);
+        }
+        assert_eq!(delays, [500, 1000, 2000, 4000]);
+        assert_eq!(policy.delay(&mut earlier, t0 + Duration::from_secs(5)), None, "4 restarts within 5 min");
+        // Five minutes later the old restarts no longer count.
+        assert_eq!(policy.delay(&mut earlier, t0 + Duration::from_secs(304)), Some(Duration::from_millis(500)));
+        let mut many: Vec<Instant> = Vec::new();
+        let long = RestartPolicy::new(100);
+        for k in 0..20 {
+            many.push(t0 + Duration::from_millis(k));
+        }
+        assert_eq!(long.delay(&mut many, t0 + Duration::from_secs(1)), Some(Duration::from_secs(8)), "capped");
+        assert_eq!(RestartPolicy::new(0).delay(&mut Vec::new(), t0), None);
     }
 }

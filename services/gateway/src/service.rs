@@ -5,7 +5,9 @@
 //! * History: every `exam/report` is kept in the gateway's SQLite file; recordings are read from
 //!   the recorder's folder on this host.
 //! * Health: the liveliness tokens of the cell, as they come and go (a dead service shows at
-//!   once), and on the `health` live stream on every change and every second.
+//!   once), and for robot, mpc and planner also the age of a stream they always publish (a
+//!   frozen one shows `silent` within about a second, long before its token's lease ends); on
+//!   the `health` live stream on every change and every second.
 //! * Live streams: a topic is subscribed the first time a page asks for it and then fanned out
 //!   to every page (one JSON or binary frame built per sample, only while a page listens).
 //!   `planner/status`, `perception/aorta` and `us/preview` are followed from the start to keep
@@ -124,6 +126,7 @@ struct ZenohBackend {
     history: Mutex<ExamHistory>,
     recordings: PathBuf,
     alive: Arc<Mutex<BTreeSet<String>>>,
+    heard: Heard,
     query_timeout: Duration,
     best: Arc<Mutex<BestFrame>>,
     /// Per live topic: its fan-out and, once subscribed, the zenoh subscription.
@@ -137,10 +140,36 @@ fn fan_out(tx: &LiveSender, frame: impl FnOnce() -> LiveFrame) {
     }
 }
 
-fn health_json(alive: &BTreeSet<String>) -> Value {
+/// Services judged by a stream as well as by their liveliness token: a frozen process (stopped,
+/// swapping, its CPU starved) keeps its token until its session's lease runs out (10 s), but
+/// its stream stops at once. `(service, the stream it always publishes, the age it is silent
+/// at, s)` — robot/state at 100 Hz, mpc/diag at 10 Hz, planner/status at 5 Hz.
+pub const HEARTBEATS: [(&str, Topic, f64); 3] =
+    [("robot", Topic::RobotState, 0.5), ("mpc", Topic::MpcDiagnostics, 1.0), ("planner", Topic::ExamStatus, 1.5)];
+
+/// When each heartbeat stream was last heard.
+type Heard = Arc<Mutex<HashMap<&'static str, std::time::Instant>>>;
+
+/// Health: `services` says for each service whether it is up (its token seen and, for the
+/// [`HEARTBEATS`], its stream fresh); `state` says `alive`, `silent` (token seen, stream stale)
+/// or `down` (no token); `stream_age_s` the heartbeats' ages (null: never heard).
+fn health_json(alive: &BTreeSet<String>, heard: &HashMap<&'static str, std::time::Instant>) -> Value {
+    let now = std::time::Instant::now();
+    let age = |s: &str| heard.get(s).map(|t| now.saturating_duration_since(*t).as_secs_f64());
+    let state = |s: &str| {
+        if !alive.contains(s) {
+            return "down";
+        }
+        match HEARTBEATS.iter().find(|h| h.0 == s) {
+            Some((_, _, max)) if age(s).is_none_or(|a| a > *max) => "silent",
+            _ => "alive",
+        }
+    };
     let services: serde_json::Map<String, Value> =
-        SERVICES.iter().map(|s| ((*s).to_owned(), json!(alive.contains(*s)))).collect();
-    json!({ "services": services })
+        SERVICES.iter().map(|s| ((*s).to_owned(), json!(state(s) == "alive"))).collect();
+    let states: serde_json::Map<String, Value> = SERVICES.iter().map(|s| ((*s).to_owned(), json!(state(s)))).collect();
+    let ages: serde_json::Map<String, Value> = HEARTBEATS.iter().map(|(s, _, _)| ((*s).to_owned(), json!(age(s)))).collect();
+    json!({ "services": services, "state": states, "stream_age_s": ages })
 }
 
 impl ZenohBackend {
@@ -274,7 +303,7 @@ impl Backend for ZenohBackend {
     }
 
     fn health(&self) -> Value {
-        health_json(&lock(&self.alive))
+        health_json(&lock(&self.alive), &lock(&self.heard))
     }
 
     fn live(&self, topic: LiveTopic) -> BoxFuture<'_, Result<broadcast::Receiver<Arc<LiveFrame>>, String>> {
@@ -348,6 +377,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         history: Mutex::new(history),
         recordings: PathBuf::from(&s.recordings),
         alive: Arc::default(),
+        heard: Arc::default(),
         query_timeout: Duration::from_secs_f64(s.query_timeout_s),
         best: Arc::default(),
         live: tokio::sync::Mutex::default(),
@@ -367,8 +397,23 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
             }
         })
         .await?;
+    // Heartbeats: only the arrival time matters, so the samples are not decoded.
+    let mut _heartbeats = Vec::new();
+    for (service, topic, _) in HEARTBEATS {
+        let heard = backend.heard.clone();
+        let sub = backend
+            .node
+            .session()
+            .declare_subscriber(backend.node.keys().topic(topic))
+            .callback(move |_| {
+                lock(&heard).insert(service, std::time::Instant::now());
+            })
+            .await
+            .map_err(|e| invalid(format!("{service} heartbeat subscriber: {e}")))?;
+        _heartbeats.push(sub);
+    }
     let health_tx = backend.sender(LiveTopic::Health).await;
-    let (alive, tx) = (backend.alive.clone(), health_tx.clone());
+    let (alive, heard, tx) = (backend.alive.clone(), backend.heard.clone(), health_tx.clone());
     let _liveliness = backend
         .node
         .session()
@@ -383,7 +428,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
                 } else {
                     a.remove(service);
                 }
-                let h = health_json(&a);
+                let h = health_json(&a, &lock(&heard));
                 fan_out(&tx, || telemetry_frame(LiveTopic::Health, h));
             }
         })
@@ -411,6 +456,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         tracing::error!("http server: {e}");
     }
     health.abort();
+    drop(_heartbeats);
     drop(_liveliness);
     drop(_reports);
     backend.live.lock().await.clear();
@@ -437,5 +483,25 @@ mod tests {
         let text = std::fs::read_to_string(first_operator_file(&db)).unwrap();
         assert!(text.contains(&password));
         assert_eq!(ensure_operator(&mut users, &db).unwrap(), None, "only when there is no operator");
+    }
+
+    #[test]
+    fn a_frozen_service_is_silent_though_its_token_is_seen() {
+        let alive: BTreeSet<String> = ["robot", "mpc", "planner", "perception"].map(String::from).into();
+        let now = std::time::Instant::now();
+        let heard = HashMap::from([
+            ("robot", now - Duration::from_secs(2)),
+            ("mpc", now),
+            ("planner", now - Duration::from_millis(200)),
+        ]);
+        let h = health_json(&alive, &heard);
+        assert_eq!(h["state"]["robot"], "silent", "{h}");
+        assert_eq!(h["services"]["robot"], false);
+        assert_eq!((h["state"]["mpc"].as_str(), h["state"]["planner"].as_str()), (Some("alive"), Some("alive")));
+        assert_eq!(h["state"]["perception"], "alive", "no heartbeat: its token decides");
+        assert_eq!(h["state"]["recorder"], "down");
+        assert!(h["stream_age_s"]["robot"].as_f64().unwrap() >= 2.0);
+        let never = health_json(&alive, &HashMap::new());
+        assert_eq!((never["state"]["robot"].as_str(), never["stream_age_s"]["robot"].is_null()), (Some("silent"), true));
     }
 }

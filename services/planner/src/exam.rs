@@ -270,7 +270,8 @@ pub struct Exam {
     best: Option<(PoseOffset, f64, usize)>,
 }
 
-/// Retract this far out of the body (along the beam, from the start pose) when the exam ends, mm.
+/// Retract this far out of the body (along the beam, from where the probe touched the skin)
+/// when the exam ends, mm; an exam that never touched the skin returns to where it began.
 pub const RETRACT_MM: f64 = 30.0;
 
 fn median(values: &mut [f64]) -> f64 {
@@ -600,10 +601,14 @@ impl Exam {
 
     fn finish(&mut self, t_s: f64, phase: Phase, message: String) {
         self.pending = None;
+        // Retract above the skin where it was touched; an exam that never touched it goes back
+        // to where it began. Retracting above an untouched start would climb RETRACT_MM with
+        // every such exam, until the next one starts out of reach of the skin.
+        let lift_mm = if self.approaching() { 0.0 } else { RETRACT_MM };
         self.stage = Stage::Finished;
         self.result.finished_s = t_s;
         self.result.level2_iterations = self.iteration;
-        let retract = PoseOffset([0.0, 0.0, -RETRACT_MM, 0.0, 0.0, 0.0]);
+        let retract = PoseOffset([0.0, 0.0, -lift_mm, 0.0, 0.0, 0.0]);
         self.target =
             Target { pose: retract.apply(&self.start), force_cap_n: self.target.force_cap_n, seq: self.target.seq + 1 };
         self.transition(t_s, phase, message);
@@ -993,6 +998,47 @@ mod tests {
         assert_eq!(*phases.last().unwrap(), Phase::Done);
         // Released: the last target is the retract pose, out of the body.
         assert!((exam.target().pose.translation.vector.z + RETRACT_MM / 1000.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn exams_aborted_before_touching_the_skin_do_not_climb() {
+        // Ten exams aborted during the approach, each starting where the last one left the
+        // probe, then one that reaches the skin: every start stays at the first one, and the
+        // last exam ends RETRACT_MM above the skin it touched.
+        let first = Isometry3::translation(0.0, 0.0, 0.284);
+        let mut start = first;
+        for i in 0..10 {
+            let mut exam = Exam::new(ExamSettings::default(), start, 0.0).unwrap();
+            for k in 1..=50 {
+                // Lowered for 0.5 s at the approach speed, no contact yet.
+                let t = f64::from(k) * 0.01;
+                exam.on_robot(&RobotSample {
+                    t_s: t,
+                    pose: exam.target().pose,
+                    speed_m_s: 0.0,
+                    angular_speed_rad_s: 0.0,
+                    contact_force_n: 0.0,
+                });
+            }
+            assert!(exam.approaching());
+            exam.abort(0.6, "operator");
+            start = exam.target().pose;
+            let climbed_mm = (first.inverse() * start).translation.vector.norm() * 1000.0;
+            assert!(climbed_mm < 1e-9, "exam {i} left the probe {climbed_mm:.1} mm from where the first began");
+        }
+        let mut exam = Exam::new(ExamSettings::default(), start, 0.0).unwrap();
+        let skin = PoseOffset([0.0, 0.0, 12.0, 0.0, 0.0, 0.0]).apply(&start);
+        exam.on_robot(&RobotSample {
+            t_s: 0.1,
+            pose: skin,
+            speed_m_s: 0.0,
+            angular_speed_rad_s: 0.0,
+            contact_force_n: 5.0,
+        });
+        assert!(!exam.approaching(), "in contact");
+        exam.abort(0.2, "operator");
+        let above_skin = skin.inverse() * exam.target().pose;
+        assert!((above_skin.translation.vector.z * 1000.0 + RETRACT_MM).abs() < 1e-9, "{above_skin}");
     }
 
     #[test]

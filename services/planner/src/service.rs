@@ -17,8 +17,12 @@
 //!   target, and no reference.
 //! * Also `planner/status` (5 Hz) and `exam/report` (once per exam).
 //! * Every exam is in the SQLite file `database` from its start; exams left `running` by a
-//!   planner that died are marked `interrupted` when the next one starts.
+//!   planner that died are marked `interrupted` when the next one starts, which also publishes
+//!   their `exam/report` (outcome aborted, reason "interrupted: …").
+//! * The cell's liveliness tokens: an outage's pause and abort reasons name the service and say
+//!   whether it is down (token gone) or alive but silent (frozen, overloaded, its link cut).
 
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -186,6 +190,22 @@ pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finish
     }
 }
 
+/// The `exam/report` of an exam a planner that died left running (found at the next start), so
+/// that whoever watches reports learns how it ended.
+fn interrupted_report(e: &crate::store::ExamRecord) -> v1::ExamReport {
+    let started_ns = u64::try_from(e.started_ns).unwrap_or(0);
+    v1::ExamReport {
+        header: header(1, "base"),
+        exam_id: e.id.clone(),
+        patient_pseudonym: e.pseudonym.clone(),
+        outcome: v1::ExamOutcome::Aborted as i32,
+        reason: "interrupted: the planner stopped during the exam (found running at its restart)".into(),
+        started_ns,
+        finished_ns: e.finished_ns.and_then(|t| u64::try_from(t).ok()).unwrap_or(started_ns).max(started_ns),
+        ..Default::default()
+    }
+}
+
 /// The input whose outage paused an exam.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Outage {
@@ -193,6 +213,32 @@ enum Outage {
     Perception,
     /// The robot holds on its twist watchdog: the MPC's twists stopped (`motion = "mpc"`).
     Twists,
+}
+
+impl Outage {
+    /// The service behind the input.
+    fn service(self) -> &'static str {
+        match self {
+            Outage::Robot => "robot",
+            Outage::Perception => "perception",
+            Outage::Twists => "mpc",
+        }
+    }
+
+    /// What happened, naming the service: down (its liveliness token is gone) or alive but silent.
+    fn explain(self, alive: bool) -> String {
+        let service = self.service();
+        match (self, alive) {
+            (Outage::Robot, false) => "the robot service is down (its liveliness token is gone)".into(),
+            (Outage::Robot, true) => "robot state stale: the robot service is alive but silent".into(),
+            (Outage::Perception, false) => "the perception service is down (its liveliness token is gone)".into(),
+            (Outage::Perception, true) => "no aorta measurements: the perception service is alive but silent".into(),
+            (Outage::Twists, false) => {
+                format!("the {service} service is down: the robot holds without fresh twists")
+            }
+            (Outage::Twists, true) => format!("the robot holds: no fresh twist from the {service} service"),
+        }
+    }
 }
 
 /// One running exam and what the service tracks around it.
@@ -208,8 +254,8 @@ struct Running {
     /// When frames were last wanted-and-missing checks began, s.
     frames_wanted_since: Option<f64>,
     last_measurement_s: f64,
-    /// When an outage paused the exam, and which input it was.
-    paused_since: Option<(f64, Outage)>,
+    /// When an outage paused the exam, which input it was and why (for the abort's reason).
+    paused_since: Option<(f64, Outage, String)>,
     /// The last frame measured while measuring, with its measurement (encoded once, at the end).
     best: Option<(v1::UltrasoundFrame, v1::AortaMeasurement)>,
 }
@@ -226,6 +272,8 @@ struct Planner {
     store_errors: u64,
     /// After an exam: its last target and until when its reference is kept up, s.
     parking: Option<(Isometry3<f64>, f64)>,
+    /// The cell's services whose liveliness token is seen now.
+    alive: watch::Receiver<BTreeSet<String>>,
 }
 
 fn reply(accepted: bool, exam_id: &str, message: impl Into<String>) -> v1::ExamReply {
@@ -346,6 +394,8 @@ impl Planner {
     fn step(&mut self, now: f64, measurements: Vec<v1::AortaMeasurement>) -> Vec<Transition> {
         let robot = self.fresh_robot(now);
         let estop = self.estop_engaged(robot.as_ref());
+        let alive = self.alive.clone();
+        let why = move |o: Outage| o.explain(alive.borrow().contains(o.service()));
         let s = &self.settings;
         let Some(r) = self.running.as_mut() else {
             if let Some(m) = measurements.into_iter().last() {
@@ -368,8 +418,9 @@ impl Planner {
                 let watchdog_only = !codes.is_empty() && codes.iter().all(|c| *c == "watchdog");
                 if s.motion == Motion::Mpc && watchdog_only {
                     if !r.exam.paused() {
-                        r.exam.pause(now, "the robot holds: no fresh twist (is the mpc service running?)");
-                        r.paused_since = Some((now, Outage::Twists));
+                        let why = why(Outage::Twists);
+                        r.exam.pause(now, &why);
+                        r.paused_since = Some((now, Outage::Twists, why));
                     }
                 } else {
                     r.exam.abort(now, &format!("the robot holds after a fault ({})", codes.join(", ")));
@@ -418,17 +469,19 @@ impl Planner {
             let since = *r.frames_wanted_since.get_or_insert(now);
             let silent = now - r.last_measurement_s.max(since) > s.perception_timeout_s;
             if silent && !r.exam.paused() && !finished {
-                r.exam.pause(now, "no aorta measurements: is perception running?");
-                r.paused_since = Some((now, Outage::Perception));
+                let why = why(Outage::Perception);
+                r.exam.pause(now, &why);
+                r.paused_since = Some((now, Outage::Perception, why));
             }
         } else {
             r.frames_wanted_since = None;
         }
         if robot.is_none() && !r.exam.paused() && !finished {
-            r.exam.pause(now, "robot state stale: is the robot service running?");
-            r.paused_since = Some((now, Outage::Robot));
+            let why = why(Outage::Robot);
+            r.exam.pause(now, &why);
+            r.paused_since = Some((now, Outage::Robot, why));
         }
-        if let Some((since, outage)) = r.paused_since {
+        if let Some((since, outage, reason)) = r.paused_since.clone() {
             let perception_back = now - r.last_measurement_s < s.perception_timeout_s;
             let twists_back = robot.as_ref().is_some_and(|x| x.mode != v1::RobotMode::Hold as i32);
             let back = match outage {
@@ -441,7 +494,7 @@ impl Planner {
                 r.paused_since = None;
                 r.frames_wanted_since = None;
             } else if now - since > s.pause_timeout_s {
-                r.exam.abort(now, &format!("inputs did not come back within {:.0} s", s.pause_timeout_s));
+                r.exam.abort(now, &format!("{reason}, and it did not come back within {:.0} s", s.pause_timeout_s));
                 r.paused_since = None;
             }
         }
@@ -492,6 +545,8 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     for id in &interrupted {
         tracing::warn!(exam = %id, "exam found running at start: marked interrupted");
     }
+    let mut interrupted: Vec<v1::ExamReport> =
+        interrupted.iter().filter_map(|id| store.get(id).ok()).map(|e| interrupted_report(&e)).collect();
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let (_robot_sub, robot) = node.subscribe_latest::<v1::RobotState>(Topic::RobotState).await?;
     let (_estop_sub, estop) = node.subscribe_latest::<v1::EStop>(Topic::EStop).await?;
@@ -506,6 +561,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let reference = node.publisher::<v1::ReferenceTrajectory>(Topic::ReferenceTrajectory).await?;
     let status = node.publisher::<v1::ExamStatus>(Topic::ExamStatus).await?;
     let reports = node.publisher::<v1::ExamReport>(Topic::ExamReport).await?;
+    let (_alive_watch, alive) = node.watch_alive().await?;
     tracing::info!(database = %path.display(), interrupted = interrupted.len(), "planner ready");
 
     let mut planner = Planner {
@@ -518,6 +574,7 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         last_measurement: None,
         store_errors: 0,
         parking: None,
+        alive,
     };
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -539,6 +596,15 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
             r.exam.abort(now_s(), "the planner is shutting down");
         }
         ticks += 1;
+        // Reports of exams a dead planner left running, once this session's declarations have
+        // reached the router (a put in the first moments of a session can precede them).
+        if ticks == 100 {
+            for report in interrupted.drain(..) {
+                if let Err(e) = reports.put(&report).await {
+                    tracing::warn!(exam = %report.exam_id, "report of the interrupted exam: {e}");
+                }
+            }
+        }
         let mut batch = Vec::new();
         while let Ok(m) = measurements.try_recv() {
             batch.push(m);
@@ -739,12 +805,15 @@ mod tests {
         robot: watch::Sender<Option<v1::RobotState>>,
         estop: watch::Sender<Option<v1::EStop>>,
         _frame: watch::Sender<Option<v1::UltrasoundFrame>>,
+        alive: watch::Sender<BTreeSet<String>>,
     }
 
     fn rig() -> Rig {
         let (robot, robot_rx) = watch::channel(None);
         let (estop, estop_rx) = watch::channel(None);
         let (frame, frame_rx) = watch::channel(None);
+        let every = ["robot", "perception", "mpc", "planner"].map(String::from).into_iter().collect();
+        let (alive, alive_rx) = watch::channel(every);
         let planner = Planner {
             settings: Settings { pause_timeout_s: 5.0, ..Settings::default() },
             store: ExamStore::in_memory().unwrap(),
@@ -755,8 +824,9 @@ mod tests {
             last_measurement: None,
             store_errors: 0,
             parking: None,
+            alive: alive_rx,
         };
-        Rig { planner, robot, estop, _frame: frame }
+        Rig { planner, robot, estop, _frame: frame, alive }
     }
 
     /// A robot state stamped `t_s`, pressing 3 N on the skin.
@@ -804,19 +874,30 @@ mod tests {
         r.planner.step(t0 + 0.01, Vec::new());
         assert!(r.planner.running.as_ref().is_some_and(|x| !x.exam.approaching()), "3 N: in contact");
 
-        // The robot falls silent: paused; back: resumed; silent for longer than the timeout: aborted.
-        r.planner.step(t0 + 1.0, Vec::new());
+        // The robot falls silent (frozen: its token is still seen): paused, naming it; back:
+        // resumed; gone (its token too) for longer than the timeout: aborted, naming it.
+        let events = r.planner.step(t0 + 1.0, Vec::new());
         assert!(r.planner.running.as_ref().unwrap().exam.paused());
+        assert!(events.iter().any(|e| e.message.contains("the robot service is alive but silent")), "{events:?}");
         r.robot.send_replace(Some(state(t0 + 1.5, 2, v1::RobotMode::Impedance)));
         let events = r.planner.step(t0 + 1.5, Vec::new());
         assert!(events.iter().any(|e| e.message == "resumed"), "{events:?}");
-        r.planner.step(t0 + 3.0, Vec::new());
+        r.alive.send_modify(|a| {
+            a.remove("robot");
+        });
+        let events = r.planner.step(t0 + 3.0, Vec::new());
         assert!(r.planner.running.as_ref().unwrap().exam.paused());
+        assert!(events.iter().any(|e| e.message.contains("the robot service is down")), "{events:?}");
         let events = r.planner.step(t0 + 9.0, Vec::new());
         assert!(
-            events.iter().any(|e| e.phase == Phase::Aborted && e.message.contains("did not come back")),
+            events.iter().any(|e| e.phase == Phase::Aborted
+                && e.message.contains("the robot service is down")
+                && e.message.contains("did not come back")),
             "{events:?}"
         );
+        r.alive.send_modify(|a| {
+            a.insert("robot".into());
+        });
 
         // A watchdog hold (the MPC's twists stopped) pauses the exam until twists are back;
         // any other hold aborts it, naming the fault.
@@ -830,9 +911,13 @@ mod tests {
             m.faults = vec![v1::RobotFault { code: code.into(), message: String::new() }];
             m
         };
+        r.alive.send_modify(|a| {
+            a.remove("mpc");
+        });
         r.robot.send_replace(Some(hold(11, "watchdog")));
         let events = r.planner.step(t + 0.01, Vec::new());
         assert!(r.planner.running.as_ref().unwrap().exam.paused(), "{events:?}");
+        assert!(events.iter().any(|e| e.message.contains("the mpc service is down")), "{events:?}");
         r.robot.send_replace(Some(state(t + 0.02, 12, v1::RobotMode::Twist)));
         let events = r.planner.step(t + 0.02, Vec::new());
         assert!(events.iter().any(|e| e.message == "resumed"), "{events:?}");

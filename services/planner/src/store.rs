@@ -33,6 +33,9 @@ pub enum StoreError {
     /// No exam with that id.
     #[error("no exam {0}")]
     NotFound(String),
+    /// The file could not be created or made private.
+    #[error("exam database file: {0}")]
+    File(#[from] std::io::Error),
 }
 
 fn sql(what: &'static str) -> impl FnOnce(rusqlite::Error) -> StoreError {
@@ -129,6 +132,8 @@ fn phase_name(t: &Transition) -> String {
 impl ExamStore {
     /// Opens (or creates) the database at `path`, in WAL mode, migrated to [`SCHEMA_VERSION`].
     pub fn open(path: &Path) -> Result<ExamStore, StoreError> {
+        // Pseudonyms and exam records: readable by the planner's user only.
+        aorta_runtime::files::private_database(path)?;
         let conn = Connection::open(path).map_err(sql("open"))?;
         ExamStore::init(conn)
     }
@@ -359,6 +364,12 @@ mod tests {
         assert!(matches!(store.finish("nope", 1, &finished_result(), None), Err(StoreError::NotFound(_))));
         let mode: String = store.conn.query_row("PRAGMA journal_mode", [], |r| r.get(0)).unwrap();
         assert_eq!(mode, "wal");
+        #[cfg(unix)]
+        for file in ["exams.sqlite", "exams.sqlite-wal", "exams.sqlite-shm"] {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(dir.path().join(file)).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o600, "{file} holds pseudonyms: owner only");
+        }
     }
 
     #[test]

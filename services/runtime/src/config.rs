@@ -13,6 +13,7 @@
 //! multicast_scouting = false
 //! reconnect_initial_ms = 250
 //! reconnect_max_ms = 4000
+//! open_timeout_s = 0        # give up opening the session after this long (0: keep trying)
 //! # config_file = "deploy/router/loopback.json5"   # optional zenoh json5 base
 //!
 //! [zenoh.tls]               # optional; needed for quic/ and tls/ endpoints
@@ -154,6 +155,11 @@ pub struct ZenohSettings {
     pub reconnect_initial_ms: u64,
     /// Longest wait between retries, ms.
     pub reconnect_max_ms: u64,
+    /// Give up opening the session after this long, s; 0 keeps trying (services: the router
+    /// may be restarting). Command-line tools default to 10 s, so that a router that is down
+    /// or refuses sessions (it accepts at most `transport.unicast.max_sessions`) gives an error
+    /// instead of a silent hang.
+    pub open_timeout_s: f64,
     /// Optional zenoh json5 configuration used as the base; `mode` and `multicast_scouting` always
     /// override it, `connect` / `listen` override it when non-empty.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -172,6 +178,7 @@ impl Default for ZenohSettings {
             multicast_scouting: false,
             reconnect_initial_ms: 250,
             reconnect_max_ms: 4000,
+            open_timeout_s: 0.0,
             config_file: None,
             tls: None,
         }
@@ -431,6 +438,12 @@ where
             return Err(ConfigError::Invalid(
                 "zenoh.reconnect_initial_ms must be > 0 and ≤ zenoh.reconnect_max_ms".into(),
             ));
+        }
+        if !(z.open_timeout_s.is_finite() && (0.0..=86_400.0).contains(&z.open_timeout_s)) {
+            return Err(ConfigError::Invalid(format!(
+                "zenoh.open_timeout_s = {} must be within [0, 86400] s (0: keep trying)",
+                z.open_timeout_s
+            )));
         }
         Ok(())
     }

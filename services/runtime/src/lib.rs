@@ -6,17 +6,19 @@
 //!   router is unreachable), the service's liveliness token `alive/<service>`, link monitoring
 //!   (`connected` / `disconnected`), and typed publishers, subscribers, queryables and queries that
 //!   encode, decode and validate protobuf messages and count what they reject.
+//! * [`files`] — private (0600) database files.
 //! * [`shutdown`] — graceful shutdown on SIGINT / SIGTERM.
 //! * [`stats`] — counters of received, rejected and published messages with rate-limited warnings.
 
 pub mod config;
+pub mod files;
 pub mod node;
 pub mod shm;
 pub mod shutdown;
 pub mod stats;
 
 pub use config::{ConfigError, Mode, NoSettings, NodeArgs, NodeConfig, ServiceConfig};
-pub use node::{LinkState, Node, PendingQuery, QueryError, RuntimeError, Subscription, TypedPublisher};
+pub use node::{AliveWatch, LinkState, Node, PendingQuery, QueryError, RuntimeError, Subscription, TypedPublisher};
 pub use shutdown::Shutdown;
 pub use stats::{NodeStats, TopicCounters};
 

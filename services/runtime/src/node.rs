@@ -9,6 +9,7 @@
 //! publishers refuse invalid messages, subscribers and queryables drop, count and (rate-limited)
 //! log them, so nothing malformed reaches service code.
 
+use std::collections::BTreeSet;
 use std::marker::PhantomData;
 use std::sync::Arc;
 use std::time::Duration;
@@ -38,6 +39,20 @@ pub enum RuntimeError {
     /// Shutdown was asked for before the node came up.
     #[error("shut down before the zenoh session opened")]
     ShutDown,
+    /// No session could be opened within `zenoh.open_timeout_s`.
+    #[error(
+        "no zenoh session to {endpoints} after {waited_s:.1} s ({last}): is the router running, and \
+         does it accept another session? (it accepts at most transport.unicast.max_sessions; \
+         `aorta status` from another shell shows what is connected)"
+    )]
+    Unreachable {
+        /// The endpoints tried.
+        endpoints: String,
+        /// How long it tried, s.
+        waited_s: f64,
+        /// The last error zenoh gave.
+        last: String,
+    },
 }
 
 fn zerr(e: impl std::fmt::Display) -> RuntimeError {
@@ -119,9 +134,26 @@ impl Node {
         let zconfig = config.zenoh_config_over(base)?;
         let mut wait = Duration::from_millis(config.zenoh.reconnect_initial_ms);
         let max_wait = Duration::from_millis(config.zenoh.reconnect_max_ms);
+        let began = tokio::time::Instant::now();
+        let limit = (config.zenoh.open_timeout_s > 0.0).then(|| Duration::from_secs_f64(config.zenoh.open_timeout_s));
+        let unreachable = |last: String| RuntimeError::Unreachable {
+            endpoints: config.zenoh.connect.join(", "),
+            waited_s: began.elapsed().as_secs_f64(),
+            last,
+        };
         let session = loop {
-            match zenoh::open(zconfig.clone()).await {
+            // zenoh::open itself can wait long on a router that takes the link but not the session.
+            let left = limit.map(|l| l.saturating_sub(began.elapsed()));
+            let opened = match left {
+                Some(left) => match tokio::time::timeout(left, zenoh::open(zconfig.clone())).await {
+                    Ok(r) => r,
+                    Err(_) => return Err(unreachable("no answer".into())),
+                },
+                None => zenoh::open(zconfig.clone()).await,
+            };
+            match opened {
                 Ok(s) => break s,
+                Err(e) if limit.is_some_and(|l| began.elapsed() + wait >= l) => return Err(unreachable(e.to_string())),
                 Err(e) if config.zenoh.mode == Mode::Client => {
                     tracing::warn!(
                         service,
@@ -245,6 +277,28 @@ impl Node {
             })
             .await?;
         Ok((sub, rx))
+    }
+
+    /// Follows the liveliness tokens of the cell: the receiver holds the names of the services
+    /// whose `alive/<service>` token is seen now (history included) and changes when one comes
+    /// or goes — a crashed service's token goes at once, a frozen one's only with its session's
+    /// lease.
+    pub async fn watch_alive(&self) -> Result<(AliveWatch, watch::Receiver<BTreeSet<String>>), RuntimeError> {
+        let (tx, rx) = watch::channel(BTreeSet::new());
+        let sub = self
+            .session
+            .liveliness()
+            .declare_subscriber(self.keys.alive_all())
+            .history(true)
+            .callback(move |sample| {
+                if let Some((_, _, service)) = KeySpace::parse_alive(sample.key_expr().as_str()) {
+                    let up = sample.kind() == zenoh::sample::SampleKind::Put;
+                    tx.send_if_modified(|a| if up { a.insert(service.to_owned()) } else { a.remove(service) });
+                }
+            })
+            .await
+            .map_err(zerr)?;
+        Ok((AliveWatch { _sub: sub }, rx))
     }
 
     /// Subscribes to `topic` into a bounded queue; messages arriving while it is full are dropped
@@ -426,6 +480,11 @@ async fn monitor_link(
             }
         }
     }
+}
+
+/// Keeps a liveliness subscription alive ([`Node::watch_alive`]); dropping it undeclares it.
+pub struct AliveWatch {
+    _sub: zenoh::pubsub::Subscriber<()>,
 }
 
 /// Keeps a subscription alive; dropping it undeclares the subscriber.

@@ -297,14 +297,17 @@ function livePage() {
     if (L.mpc) text("#mpc", L.mpc.commanding ? "commanding" : `holding: ${L.mpc.reason || "idle"}`);
     if (L.health) {
       const ul = $<HTMLElement>("#health");
+      // "silent": the token is seen but its stream stopped (a frozen process).
+      const states = (L.health.state ?? {}) as Record<string, string>;
+      const shown = (s: string, up: boolean) => (up ? "alive" : states[s] === "silent" ? "SILENT" : "DOWN");
       const want = Object.entries(L.health.services as Record<string, boolean>)
-        .map(([s, up]) => `${s}:${up}`)
+        .map(([s, up]) => `${s}:${shown(s, up)}`)
         .join(" ");
       if (ul.dataset.state !== want) {
         ul.dataset.state = want;
         ul.replaceChildren(
           ...Object.entries(L.health.services as Record<string, boolean>).map(([s, up]) => {
-            const li = el("li", { class: up ? "up" : "down", "data-service": s }, `${s} ${up ? "alive" : "DOWN"}`);
+            const li = el("li", { class: up ? "up" : "down", "data-service": s }, `${s} ${shown(s, up)}`);
             return li;
           }),
         );
