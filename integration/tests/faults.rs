@@ -167,7 +167,8 @@ fn crashed_services_are_restarted_named_and_survived() {
         let s = statuses.clone();
         let _s = node.subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| s.lock().unwrap().push(m)).await.unwrap();
 
-        // Perception killed mid-exam: restarted, the pause names it, the exam still measures.
+        // Perception frozen, then killed mid-exam: the pause names it, aorta up restarts it, the
+        // exam still measures.
         let id =
             tokio::task::block_in_place(|| start_via_api(http, &session, &json!({ "patient_pseudonym": "IT-0301" })));
         let searching = v1::ExamState::Searching as i32;
@@ -179,7 +180,16 @@ fn crashed_services_are_restarted_named_and_survived() {
                 .any(|m| m.exam_id == id && m.state == searching && m.message.contains("level 1"))
         })
         .await;
-        kill("perception", rustix::process::Signal::KILL, up_pid(&up, "perception"));
+        // Frozen first, so that the exam surely waits for frames while it is gone (a quick
+        // restart can fall between two observations), then killed.
+        let perception = up_pid(&up, "perception");
+        kill("perception", rustix::process::Signal::STOP, perception);
+        let paused = v1::ExamState::Paused as i32;
+        eventually(Duration::from_secs(20), "the exam paused for perception", || {
+            statuses.lock().unwrap().iter().any(|m| m.exam_id == id && m.state == paused)
+        })
+        .await;
+        kill("perception", rustix::process::Signal::KILL, perception);
         eventually(Duration::from_secs(30), "perception restarted", || restarted_pid("perception").is_some()).await;
         let (code, h) = tokio::task::block_in_place(|| api("127.0.0.1", http, &session, "GET", "/api/health", None));
         assert_eq!(code, 200, "the gateway stays up: {h}");
@@ -195,7 +205,7 @@ fn crashed_services_are_restarted_named_and_survived() {
         assert!(paused.iter().any(|m| m.contains("perception service")), "the pause names perception: {paused:?}");
         assert!(!paused.iter().any(|m| m.contains("shutting down")), "{paused:?}");
         println!(
-            "perception killed mid-exam: paused with {:?}, then measured {} mm",
+            "perception frozen, then killed mid-exam: paused with {:?}, then measured {} mm",
             paused.first(),
             report["mec_diameter_mm"]
         );
@@ -306,12 +316,20 @@ fn a_router_full_of_idle_sessions_gives_tools_a_clear_error() {
         }
         for args in [&["exam", "start", "--patient", "IT-0401"][..], &["status"][..]] {
             let began = Instant::now();
+            // Killed after 30 s: before, the tool retried for ever without a word.
             let out = tokio::task::block_in_place(|| {
-                Command::new(AORTA)
+                let mut child = Command::new(AORTA)
                     .args(args)
                     .args(["--connect", &listen, "--site", "it", "--cell", "full"])
-                    .output()
-                    .unwrap()
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()
+                    .unwrap();
+                while child.try_wait().unwrap().is_none() && began.elapsed() < Duration::from_secs(30) {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                let _ = child.kill();
+                child.wait_with_output().unwrap()
             });
             let took = began.elapsed();
             let err = String::from_utf8_lossy(&out.stderr);

@@ -81,7 +81,7 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
     let Some(config) = crate::services::load_config(crate::services::tool_defaults(), &node_args)? else {
         return Ok(ExitCode::SUCCESS);
     };
-    aorta_runtime::init_logging("warn,zenoh=error");
+    aorta_runtime::init_logging(crate::services::TOOL_LOG);
     let rt = crate::services::runtime()?;
     rt.block_on(async move {
         let node = Node::start("exam-cli", &config, Shutdown::new()).await?;

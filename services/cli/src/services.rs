@@ -53,6 +53,10 @@ impl Service {
     }
 }
 
+/// The log filter of command-line tools: warnings, without zenoh's per-attempt transport
+/// errors while it cannot open a session (the tool's own error says why, once).
+pub const TOOL_LOG: &str = "warn,zenoh=error,zenoh_transport=off";
+
 /// How long a command-line tool tries to open its zenoh session before it says why it cannot,
 /// s (`zenoh.open_timeout_s`; services keep trying).
 pub const TOOL_OPEN_TIMEOUT_S: f64 = 10.0;

@@ -26,7 +26,7 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
     let Some(config) = crate::services::load_config(crate::services::tool_defaults(), &args.node)? else {
         return Ok(ExitCode::SUCCESS);
     };
-    aorta_runtime::init_logging("warn,zenoh=error");
+    aorta_runtime::init_logging(crate::services::TOOL_LOG);
     let rt = crate::services::runtime()?;
     rt.block_on(async move {
         let zconfig = config.zenoh_config()?;
@@ -41,7 +41,14 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
                     limit.as_secs_f64()
                 )
             })
-            .and_then(|r| r.map_err(|e| anyhow::anyhow!("{e}")))
+            .and_then(|r| {
+                r.map_err(|e| {
+                    anyhow::anyhow!(
+                        "{e}: is the router running, and does it accept another session? (it accepts at most \
+                         transport.unicast.max_sessions)"
+                    )
+                })
+            })
             .with_context(|| format!("cannot reach the zenoh network at {:?}", config.zenoh.connect))?;
         let selector = if args.all { KeySpace::alive_everywhere() } else { config.keys().alive_all() };
         let tokens =

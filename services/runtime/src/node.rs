@@ -42,8 +42,7 @@ pub enum RuntimeError {
     /// No session could be opened within `zenoh.open_timeout_s`.
     #[error(
         "no zenoh session to {endpoints} after {waited_s:.1} s ({last}): is the router running, and \
-         does it accept another session? (it accepts at most transport.unicast.max_sessions; \
-         `aorta status` from another shell shows what is connected)"
+         does it accept another session? (it accepts at most transport.unicast.max_sessions)"
     )]
     Unreachable {
         /// The endpoints tried.
