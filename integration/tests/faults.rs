@@ -78,7 +78,7 @@ fn swept_exams_start_from_the_api_and_the_cli_and_aborted_exams_do_not_climb() {
         let node = Node::start("tester", &client_config(port, "it", cell), Shutdown::new()).await.unwrap();
         let (_r, robot) = node.subscribe_latest::<v1::RobotState>(Topic::RobotState).await.unwrap();
         let (_s, status) = node.subscribe_latest::<v1::ExamStatus>(Topic::ExamStatus).await.unwrap();
-        let height = || robot.borrow().as_ref().and_then(|r| r.ee_pose.clone()).and_then(|p| p.position).map(|p| p.z);
+        let height = || robot.borrow().as_ref().and_then(|r| r.ee_pose).and_then(|p| p.position).map(|p| p.z);
         let idle = || status.borrow().as_ref().is_some_and(|s| s.state == v1::ExamState::Idle as i32);
 
         // Ten exams aborted during the approach, each from wherever the last left the probe.
@@ -105,7 +105,7 @@ fn swept_exams_start_from_the_api_and_the_cli_and_aborted_exams_do_not_climb() {
                 api("127.0.0.1", http, &session, "POST", &format!("/api/exams/{id}/abort"), None)
             });
             assert_eq!(code, 202, "abort {id}: {r}");
-            eventually(Duration::from_secs(10), "the aborted exam's end", || idle()).await;
+            eventually(Duration::from_secs(10), "the aborted exam's end", &idle).await;
         }
         // The first exam may touch the skin within its 0.7 s (then it retracts 30 mm above it);
         // from then on every exam starts at the same height.
