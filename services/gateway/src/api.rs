@@ -4,10 +4,18 @@
 //! liveliness it has seen); time comes from the [`Clock`] in the state.
 //!
 //! Rules every handler follows: errors are JSON `{"error": "…"}` with a 4xx status naming what
-//! is wrong — bad input never gives a 500; state-changing requests need a live session cookie
-//! and the session's CSRF token in `X-CSRF-Token`; starting and aborting exams and resetting
-//! the e-stop need the `operator` role, engaging the e-stop any logged-in user; every command is
-//! written to the audit log with the user, the time and its outcome.
+//! is wrong — bad input never gives a 500; JSON bodies need `Content-Type: application/json`
+//! (else 415: a cross-site "simple request" cannot send it) and nothing after the value;
+//! state-changing requests need a live session cookie (exactly one) and the session's CSRF
+//! token in `X-CSRF-Token`; every authenticated request re-reads the user from the store, so a
+//! deleted user or a changed password ends the session at once and the role is the stored one;
+//! starting and aborting exams and resetting the e-stop need the `operator` role, engaging the
+//! e-stop any logged-in user; every command is written to the audit log with the user, the time
+//! and its outcome (bursts of identical login refusals as one row with a count). Every `/api`
+//! answer carries `Cache-Control: no-store`.
+//!
+//! Logins check passwords on tokio's blocking pool, a few at once ([`AuthSettings`]), never
+//! holding the user store's lock: a login flood does not slow the e-stop.
 //!
 //! Live data: `GET /api/live` upgrades to a WebSocket of the allow-listed streams of
 //! [`crate::live`] (session cookie and a same-origin `Origin` required). Every other path
@@ -17,22 +25,24 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use axum::body::{Body, Bytes};
 use axum::extract::rejection::BytesRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade, rejection::WebSocketUpgradeRejection};
-use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, State};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, Request, State};
 use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
+use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Extension, Json, Router};
 use serde_json::{Value, json};
-use tokio::sync::{broadcast, mpsc};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, broadcast, mpsc};
 
 use crate::auth::{AuthSettings, LoginLimiter, Session, Sessions};
+use crate::hashing::HashPool;
 use crate::live::{LiveFrame, LiveTopic, MAX_REQUEST_BYTES, error_frame, parse_request};
 use crate::users::{AuditEntry, Role, UserStore};
 
@@ -42,6 +52,8 @@ pub const SESSION_COOKIE: &str = "aorta_session";
 pub const CSRF_HEADER: &str = "x-csrf-token";
 /// Largest JSON body accepted, bytes.
 pub const MAX_BODY_BYTES: usize = 16 * 1024;
+/// Identical login refusals from one address within this long are one audit row, s.
+const AUDIT_BURST_S: f64 = 60.0;
 
 /// A boxed future (object-safe async in [`Backend`]).
 pub type BoxFuture<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
@@ -103,6 +115,12 @@ pub struct Gateway {
     clock: Clock,
     web_root: PathBuf,
     live: LiveCounters,
+    auth: AuthSettings,
+    /// Permits to check a password (`max_concurrent_hashes`).
+    hashes: Arc<Semaphore>,
+    hasher: HashPool,
+    /// Logins waiting for a permit.
+    waiting_logins: AtomicUsize,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -117,8 +135,9 @@ impl Gateway {
         backend: Arc<dyn Backend>,
         clock: Clock,
         web_root: PathBuf,
-    ) -> Arc<Gateway> {
-        Arc::new(Gateway {
+    ) -> std::io::Result<Arc<Gateway>> {
+        let hasher = HashPool::new(auth.max_concurrent_hashes)?;
+        Ok(Arc::new(Gateway {
             users: Mutex::new(users),
             sessions: Mutex::new(Sessions::new(auth)),
             limiter: Mutex::new(LoginLimiter::new(auth)),
@@ -126,7 +145,11 @@ impl Gateway {
             clock,
             web_root,
             live: LiveCounters::default(),
-        })
+            auth,
+            hashes: Arc::new(Semaphore::new(auth.max_concurrent_hashes)),
+            hasher,
+            waiting_logins: AtomicUsize::new(0),
+        }))
     }
 
     /// The live streams' counters.
@@ -138,15 +161,27 @@ impl Gateway {
         (self.clock)()
     }
 
-    fn audit(&self, user: &str, action: &str, detail: &str, outcome: &str) {
-        let e = AuditEntry {
+    fn entry(&self, user: &str, action: &str, detail: &str, outcome: &str) -> AuditEntry {
+        AuditEntry {
             t_ns: (self.now_s() * 1e9) as i64,
             user: user.into(),
             action: action.into(),
             detail: detail.into(),
             outcome: outcome.into(),
-        };
-        if let Err(err) = lock(&self.users).audit(&e) {
+            count: 1,
+        }
+    }
+
+    fn audit(&self, user: &str, action: &str, detail: &str, outcome: &str) {
+        if let Err(err) = lock(&self.users).audit(&self.entry(user, action, detail, outcome)) {
+            tracing::error!("audit log: {err}");
+        }
+    }
+
+    /// Audits an unauthenticated refusal; a burst of the same from one address is one row.
+    fn audit_refusal(&self, user: &str, action: &str, address: &str, outcome: &str) {
+        let since_ns = ((self.now_s() - AUDIT_BURST_S) * 1e9) as i64;
+        if let Err(err) = lock(&self.users).audit_coalesced(&self.entry(user, action, address, outcome), since_ns) {
             tracing::error!("audit log: {err}");
         }
     }
@@ -192,20 +227,53 @@ impl IntoResponse for ApiError {
 
 type ApiResult = Result<Response, ApiError>;
 
-fn cookie_token(headers: &HeaderMap) -> Option<String> {
-    headers.get_all(header::COOKIE).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(';')).find_map(|kv| {
-        let (k, v) = kv.trim().split_once('=')?;
-        (k == SESSION_COOKIE).then(|| v.to_owned())
-    })
+fn database_down(e: crate::users::UserError) -> ApiError {
+    tracing::error!("user database: {e}");
+    ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "the user database is unavailable")
 }
 
-/// The caller's live session, or 401.
+/// The session cookie's token; 400 when there are several (one may be a sibling site's,
+/// "cookie tossing", and which one wins must not be up to the browser).
+fn cookie_token(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+    let mut tokens =
+        headers.get_all(header::COOKIE).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(';')).filter_map(
+            |kv| kv.trim().split_once('=').filter(|(k, _)| *k == SESSION_COOKIE).map(|(_, v)| v.to_owned()),
+        );
+    let token = tokens.next();
+    if tokens.next().is_some() {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            format!("more than one {SESSION_COOKIE} cookie: clear this site's cookies and log in again"),
+        ));
+    }
+    Ok(token)
+}
+
+/// The caller's live session (marked used), or 401.
 fn session(g: &Gateway, headers: &HeaderMap) -> Result<(String, Session), ApiError> {
-    let token = cookie_token(headers).ok_or_else(|| ApiError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
+    let token = cookie_token(headers)?.ok_or_else(|| ApiError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
     let s = lock(&g.sessions)
         .touch(&token, g.now_s())
         .ok_or_else(|| ApiError::new(StatusCode::UNAUTHORIZED, "session expired or unknown: log in again"))?;
+    let s = current(g, &token, s)?;
     Ok((token, s))
+}
+
+/// `s` as the store has its user now (the CLI may change it from another process): the
+/// session ends (401) when the user is gone or their password changed; the role is the stored
+/// one.
+fn current(g: &Gateway, token: &str, mut s: Session) -> Result<Session, ApiError> {
+    let stored = lock(&g.users).user(&s.user).map_err(database_down)?;
+    let ended = match stored {
+        Some(u) if u.generation == s.generation => {
+            s.role = u.role;
+            return Ok(s);
+        }
+        Some(_) => format!("session ended: the password of {} was changed; log in again", s.user),
+        None => format!("session ended: user {} no longer exists", s.user),
+    };
+    lock(&g.sessions).remove(token);
+    Err(ApiError::new(StatusCode::UNAUTHORIZED, ended))
 }
 
 /// A live session whose CSRF token the request echoes, or 401/403.
@@ -226,28 +294,39 @@ fn operator(s: &Session, what: &str) -> Result<(), ApiError> {
     }
 }
 
-/// The JSON body as `T`: a body over [`MAX_BODY_BYTES`] or not `T` is a 4xx naming why.
-fn parse<T: serde::de::DeserializeOwned>(body: Result<Bytes, BytesRejection>) -> Result<T, ApiError> {
+/// The JSON body as `T`: another Content-Type (415), a body over [`MAX_BODY_BYTES`], not `T`
+/// or with anything after the value is a 4xx naming why.
+fn parse<T: serde::de::DeserializeOwned>(
+    headers: &HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<T, ApiError> {
+    let content_type = headers.get(header::CONTENT_TYPE).map(|v| String::from_utf8_lossy(v.as_bytes()));
+    let media = content_type.as_deref().and_then(|c| c.split(';').next()).unwrap_or_default();
+    if !media.trim().eq_ignore_ascii_case("application/json") {
+        let got = content_type.map_or_else(|| "none".to_owned(), |c| format!("{c:?}"));
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            format!("Content-Type must be application/json, got {got}"),
+        ));
+    }
     let body = body.map_err(|e| ApiError::new(e.status(), format!("request body: {}", e.body_text())))?;
     let mut de = serde_json::Deserializer::from_slice(&body);
-    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let at = e.path().to_string();
         let field = if at == "." { String::new() } else { format!(" at {at}") };
         ApiError::new(StatusCode::BAD_REQUEST, format!("invalid JSON body{field}: {}", e.inner()))
-    })
+    })?;
+    de.end().map_err(|e| {
+        ApiError::new(StatusCode::BAD_REQUEST, format!("invalid JSON body: {e} (nothing may follow the JSON value)"))
+    })?;
+    Ok(value)
 }
 
-/// A patient pseudonym as the planner accepts it: 1–64 of `A–Z a–z 0–9 - _`, never a name.
+/// A patient pseudonym as the planner accepts it ([`aorta_proto::validate::is_pseudonym`]):
+/// never a name.
 fn check_pseudonym(p: &str) -> Result<(), ApiError> {
-    let ok = (1..=64).contains(&p.len()) && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-    if ok {
-        Ok(())
-    } else {
-        Err(ApiError::new(
-            StatusCode::BAD_REQUEST,
-            format!("patient_pseudonym {p:?}: 1–64 letters, digits, '-' or '_' (a pseudonym, not a name)"),
-        ))
-    }
+    aorta_proto::validate::validate_pseudonym("patient_pseudonym", p)
+        .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, e.to_string()))
 }
 
 fn check_exam_id(id: &str) -> Result<(), ApiError> {
@@ -266,46 +345,91 @@ struct LoginBody {
     password: String,
 }
 
+/// A place in the queue of logins waiting to check a password; given up when dropped (also
+/// when the client goes away).
+struct Queued<'a>(&'a AtomicUsize);
+
+impl Drop for Queued<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// A permit to check a password: at once, or after waiting when fewer than
+/// `max_waiting_logins` are waiting already; `None` when they are.
+async fn hash_permit(g: &Gateway) -> Option<OwnedSemaphorePermit> {
+    if let Ok(p) = g.hashes.clone().try_acquire_owned() {
+        return Some(p);
+    }
+    let ahead = g.waiting_logins.fetch_add(1, Ordering::AcqRel);
+    let _queued = Queued(&g.waiting_logins);
+    if ahead >= g.auth.max_waiting_logins {
+        return None;
+    }
+    g.hashes.clone().acquire_owned().await.ok()
+}
+
 async fn login(
     State(g): State<Arc<Gateway>>,
     peer: Option<Extension<ConnectInfo<SocketAddr>>>,
+    headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> ApiResult {
-    let b: LoginBody = parse(body)?;
+    let b: LoginBody = parse(&headers, body)?;
     let now = g.now_s();
     let address = peer.map_or_else(|| "unknown".to_owned(), |Extension(ConnectInfo(a))| a.ip().to_string());
-    let keys = [format!("user:{}", b.username), format!("addr:{address}")];
-    {
-        let mut limiter = lock(&g.limiter);
-        if let Some(wait) = keys.iter().find_map(|k| limiter.retry_after_s(k, now)) {
-            drop(limiter);
-            g.audit(&b.username, "login", &address, "refused: rate limited");
+    // A quick read under the lock; the slow hash runs outside it, below.
+    let check = lock(&g.users).login_check(&b.username).map_err(database_down)?;
+    let begun = lock(&g.limiter).begin(&b.username, check.exists(), &address, now);
+    let attempt = match begun {
+        Ok(a) => a,
+        Err(wait) => {
+            g.audit_refusal(&b.username, "login", &address, "refused: rate limited");
             return Err(ApiError {
                 status: StatusCode::TOO_MANY_REQUESTS,
                 message: format!("too many failed logins: try again in {} s", wait.ceil()),
                 retry_after_s: Some(wait),
             });
         }
-    }
-    let verified = lock(&g.users).verify(&b.username, &b.password);
+    };
+    let Some(permit) = hash_permit(&g).await else {
+        lock(&g.limiter).abandon(attempt);
+        g.audit_refusal(&b.username, "login", &address, "refused: too many logins in progress");
+        return Err(ApiError {
+            status: StatusCode::SERVICE_UNAVAILABLE,
+            message: "too many logins in progress: try again".into(),
+            retry_after_s: Some(1.0),
+        });
+    };
+    let password = b.password;
+    // argon2 takes tens of milliseconds of CPU and 19 MiB: never on an async worker, and always
+    // on the same few threads (crate::hashing).
+    let verified = g
+        .hasher
+        .run(move || {
+            let _permit = permit;
+            check.verify(&password)
+        })
+        .await;
     let user = match verified {
-        Ok(Some(u)) => u,
-        Ok(None) => {
-            let mut limiter = lock(&g.limiter);
-            for k in &keys {
-                limiter.failed(k, now);
-            }
-            drop(limiter);
-            g.audit(&b.username, "login", &address, "refused: wrong user name or password");
+        Ok(Ok(Some(u))) => u,
+        Ok(Ok(None)) => {
+            drop(attempt); // counted as a failure when it began
+            g.audit_refusal(&b.username, "login", &address, "refused: wrong user name or password");
             return Err(ApiError::new(StatusCode::UNAUTHORIZED, "wrong user name or password"));
         }
+        Ok(Err(e)) => {
+            lock(&g.limiter).abandon(attempt);
+            return Err(database_down(e));
+        }
         Err(e) => {
-            tracing::error!("login: {e}");
-            return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "the user database is unavailable"));
+            lock(&g.limiter).abandon(attempt);
+            tracing::error!("login: the password check failed: {e}");
+            return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "the password check failed: try again"));
         }
     };
-    lock(&g.limiter).succeeded(&keys[0]);
-    let (token, s) = lock(&g.sessions).create(&user.name, user.role, now);
+    lock(&g.limiter).succeeded(attempt);
+    let (token, s) = lock(&g.sessions).create(&user.name, user.role, user.generation, g.now_s());
     g.audit(&user.name, "login", &address, "ok");
     let cookie = format!("{SESSION_COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/");
     let mut r = Json(session_json(&s)).into_response();
@@ -365,7 +489,7 @@ async fn start_exam(
 ) -> ApiResult {
     let (_, s) = changing(&g, &headers)?;
     operator(&s, "starting an exam")?;
-    let b: StartBody = parse(body)?;
+    let b: StartBody = parse(&headers, body)?;
     check_pseudonym(&b.patient_pseudonym)?;
     let r = g.backend.start_exam(b.patient_pseudonym.clone(), b.sweep, s.user.clone()).await;
     g.audit(&s.user, "exam.start", &b.patient_pseudonym, &outcome_text(&r));
@@ -442,7 +566,8 @@ async fn best_frame(State(g): State<Arc<Gateway>>, Path(id): Path<String>, heade
         .backend
         .best_frame(&id)
         .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no frame kept for {id}")))?;
-    Ok(([(header::CONTENT_TYPE, "image/jpeg"), (header::CACHE_CONTROL, "private, max-age=3600")], jpeg).into_response())
+    // Cache-Control: no-store, as every /api answer (see `no_store`).
+    Ok(([(header::CONTENT_TYPE, "image/jpeg")], jpeg).into_response())
 }
 
 /// A browser's `Origin` must be this server (no other site may open a stream with the cookie).
@@ -541,8 +666,15 @@ async fn stream(g: Arc<Gateway>, mut socket: WebSocket, token: String) {
             },
             Some(f) = rx.recv() => Some((*f).clone()),
             _ = check.tick() => {
-                if lock(&g.sessions).touch(&token, g.now_s()).is_none() {
-                    let _ = socket.send(message(&error_frame("session ended: log in again"))).await;
+                // Liveness only: stream traffic is not the user's use, so it must not keep the
+                // session from idling out.
+                let live = lock(&g.sessions).live(&token, g.now_s());
+                let ended = match live {
+                    None => Some("session ended: log in again".to_owned()),
+                    Some(s) => current(&g, &token, s).err().map(|e| e.message),
+                };
+                if let Some(why) = ended {
+                    let _ = socket.send(message(&error_frame(&why))).await;
                     break;
                 }
                 None
@@ -659,6 +791,18 @@ async fn audit(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
     Ok(Json(json!({ "audit": g.audit_log(200) })).into_response())
 }
 
+/// Every `/api` answer, errors and downloads included, is for its session only and changes:
+/// no cache (browser or proxy) may keep it. The dashboard's assets keep their own headers.
+async fn no_store(req: Request, next: Next) -> Response {
+    let path = req.uri().path();
+    let api = path == "/api" || path.starts_with("/api/");
+    let mut r = next.run(req).await;
+    if api {
+        r.headers_mut().insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    }
+    r
+}
+
 /// The API router over `gateway`.
 pub fn router(gateway: Arc<Gateway>) -> Router {
     Router::new()
@@ -679,6 +823,7 @@ pub fn router(gateway: Arc<Gateway>) -> Router {
         .fallback(dashboard)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(middleware::from_fn(no_store))
         .with_state(gateway)
 }
 
@@ -691,7 +836,7 @@ pub fn openapi_document() -> Value {
     json!({
         "openapi": "3.1.0",
         "info": { "title": "aorta gateway", "version": env!("CARGO_PKG_VERSION"),
-                  "description": "Watch and drive an aorta screening cell. State-changing requests need the session cookie and its CSRF token." },
+                  "description": "Watch and drive an aorta screening cell. State-changing requests need the session cookie (exactly one: several are a 400) and its CSRF token; JSON bodies need Content-Type: application/json (else 415). Every answer is Cache-Control: no-store." },
         "components": {
             "securitySchemes": { "session": { "type": "apiKey", "in": "cookie", "name": SESSION_COOKIE } },
             "schemas": {
@@ -700,20 +845,20 @@ pub fn openapi_document() -> Value {
                            "properties": { "username": { "type": "string" }, "password": { "type": "string" } } },
                 "Session": { "type": "object", "properties": { "user": { "type": "string" }, "role": { "enum": ["viewer", "operator"] }, "csrf": { "type": "string" } } },
                 "StartExam": { "type": "object", "required": ["patient_pseudonym"], "additionalProperties": false,
-                               "properties": { "patient_pseudonym": { "type": "string", "pattern": "^[A-Za-z0-9_-]{1,64}$" }, "sweep": { "type": "boolean" } } }
+                               "properties": { "patient_pseudonym": { "type": "string", "pattern": "^[A-Z]{1,12}-?[0-9]{1,12}$" }, "sweep": { "type": "boolean" } } }
             }
         },
         "paths": {
             "/api/login": { "post": { "summary": "Log in; sets the session cookie",
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Login" } } } },
                 "responses": { "200": { "description": "logged in", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Session" } } } },
-                               "400": err, "401": err, "429": err } } },
+                               "400": err, "401": err, "415": err, "429": err, "503": err } } },
             "/api/logout": { "post": { "summary": "Log out", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("logged out"), "401": err, "403": err } } },
             "/api/session": { "get": { "summary": "The caller's session and CSRF token", "security": [{ "session": [] }], "responses": { "200": ok("the session"), "401": err } } },
             "/api/exams": {
                 "post": { "summary": "Start an exam (operator)", "security": [{ "session": [] }], "parameters": csrf,
                           "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/StartExam" } } } },
-                          "responses": { "202": ok("started: {exam_id, message}"), "400": err, "401": err, "403": err, "409": err, "503": err } },
+                          "responses": { "202": ok("started: {exam_id, message}"), "400": err, "401": err, "403": err, "409": err, "415": err, "503": err } },
                 "get": { "summary": "Exams seen, newest first", "security": [{ "session": [] }], "responses": { "200": ok("{exams: [...]}"), "401": err } } },
             "/api/exams/{id}": { "get": { "summary": "An exam's report", "security": [{ "session": [] }], "parameters": [id], "responses": { "200": ok("the report"), "400": err, "401": err, "404": err } } },
             "/api/exams/{id}/abort": { "post": { "summary": "Abort an exam (operator)", "security": [{ "session": [] }],
@@ -726,7 +871,7 @@ pub fn openapi_document() -> Value {
             "/api/estop/reset": { "post": { "summary": "Ask the robot to reset a latched e-stop (operator)", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("reset requested"), "401": err, "403": err, "503": err } } },
             "/api/health": { "get": { "summary": "Liveliness of every service", "responses": { "200": ok("{services: {...}}") } } },
             "/api/openapi.json": { "get": { "summary": "This document", "responses": { "200": ok("OpenAPI 3.1") } } },
-            "/api/audit": { "get": { "summary": "The latest 200 audit rows (operator)", "security": [{ "session": [] }], "responses": { "200": ok("{audit: [...]}"), "401": err, "403": err } } },
+            "/api/audit": { "get": { "summary": "The latest 200 audit rows (operator)", "security": [{ "session": [] }], "responses": { "200": ok("{audit: [{t_ns, user, action, detail, outcome, count}]}"), "401": err, "403": err } } },
             "/api/live": { "get": { "summary": "WebSocket of live streams: send {\"subscribe\": [names]} (robot/state, us/preview, perception/aorta, planner/status, exam/report, mpc/safety, mpc/diag, estop, robot/diag, health); telemetry arrives as JSON {topic, data}, previews as binary (u32 LE header length, JSON header, JPEG)",
                 "security": [{ "session": [] }], "responses": { "101": ok("switching to WebSocket"), "400": err, "401": err, "403": err } } }
         }
@@ -738,7 +883,7 @@ mod tests {
     use super::*;
     use axum::body::Body;
     use axum::http::Request;
-    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
     use tower::ServiceExt;
 
     /// Records every command; `down` makes it fail like an unreachable planner.
@@ -805,7 +950,11 @@ mod tests {
     }
 
     fn rig() -> Rig {
-        let mut users = UserStore::in_memory().unwrap();
+        rig_with(UserStore::in_memory().unwrap(), AuthSettings::default())
+    }
+
+    /// A rig over `users` (with "op" and "viewer" added) and `auth`.
+    fn rig_with(mut users: UserStore, auth: AuthSettings) -> Rig {
         users.add("op", Role::Operator, "operator password", 1).unwrap();
         users.add("viewer", Role::Viewer, "viewer password", 1).unwrap();
         let backend = Arc::new(Recorder::default());
@@ -818,11 +967,12 @@ mod tests {
         std::fs::write(web.path().join(".secret"), "hidden").unwrap();
         let gateway = Gateway::new(
             users,
-            AuthSettings::default(),
+            auth,
             backend.clone(),
             Arc::new(move || f64::from_bits(c.load(Ordering::Relaxed))),
             web.path().to_owned(),
-        );
+        )
+        .unwrap();
         Rig { app: router(gateway.clone()), backend, gateway, clock, _web: web }
     }
 
@@ -851,7 +1001,10 @@ mod tests {
             body: &str,
             extra: &[(&str, &str)],
         ) -> (StatusCode, HeaderMap, Bytes) {
-            let mut req = Request::builder().method(method).uri(uri).header(header::CONTENT_TYPE, "application/json");
+            let mut req = Request::builder().method(method).uri(uri);
+            if !extra.iter().any(|(k, _)| k.eq_ignore_ascii_case("content-type")) {
+                req = req.header(header::CONTENT_TYPE, "application/json");
+            }
             if let Some((cookie, csrf)) = auth {
                 req = req.header(header::COOKIE, format!("theme=dark; {SESSION_COOKIE}={cookie}"));
                 if !csrf.is_empty() {
@@ -951,6 +1104,20 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn names_are_refused_as_pseudonyms_saying_what_is_expected() {
+        let r = rig();
+        let op = r.login("op", "operator password").await;
+        for name in ["JohnSmith", "Max-Mustermann", "Mueller_Hans_1957-03-12"] {
+            let body = json!({ "patient_pseudonym": name }).to_string();
+            let (s, _, b) = r.call("POST", "/api/exams", Some(&op), &body).await;
+            assert_eq!(s, StatusCode::BAD_REQUEST, "{name}: {b}");
+            let e = b["error"].as_str().unwrap_or_default();
+            assert!(e.contains("not a pseudonym") && e.contains("e.g. IT-0001"), "{e}");
+        }
+        assert!(lock(&r.backend.commands).is_empty(), "nothing reached the planner");
+    }
+
+    #[tokio::test]
     async fn bad_input_gets_a_json_4xx_never_a_500() {
         let r = rig();
         let op = r.login("op", "operator password").await;
@@ -986,19 +1153,281 @@ mod tests {
         assert!(b["error"].as_str().unwrap().contains("did not answer"));
     }
 
+    const RIGHT: &str = r#"{"username":"op","password":"operator password"}"#;
+    const WRONG: &str = r#"{"username":"op","password":"not the password"}"#;
+
     #[tokio::test]
-    async fn failed_logins_are_rate_limited_until_they_age_out() {
+    async fn failed_logins_back_off_and_the_right_password_works_after_the_backoff() {
         let r = rig();
-        let wrong = r#"{"username":"op","password":"not the password"}"#;
         for _ in 0..AuthSettings::default().max_failures {
-            assert_eq!(r.call("POST", "/api/login", None, wrong).await.0, StatusCode::UNAUTHORIZED);
+            assert_eq!(r.call("POST", "/api/login", None, WRONG).await.0, StatusCode::UNAUTHORIZED);
         }
-        let right = r#"{"username":"op","password":"operator password"}"#;
-        let (s, h, b) = r.call("POST", "/api/login", None, right).await;
+        let (s, h, b) = r.call("POST", "/api/login", None, RIGHT).await;
         assert_eq!(s, StatusCode::TOO_MANY_REQUESTS, "even the right password: {b}");
         assert!(h.get(header::RETRY_AFTER).is_some() && b["retry_after_s"].as_f64().unwrap() > 0.0);
-        r.advance(AuthSettings::default().window_s + 1.0);
-        assert_eq!(r.call("POST", "/api/login", None, right).await.0, StatusCode::OK);
+        r.advance(b["retry_after_s"].as_f64().unwrap());
+        assert_eq!(r.call("POST", "/api/login", None, RIGHT).await.0, StatusCode::OK);
+    }
+
+    /// `n` logins with `body`, each a task of its own, as parallel clients' would be; the
+    /// counter goes up as each one ends.
+    fn spawn_logins(
+        r: &Arc<Rig>,
+        n: usize,
+        body: &'static str,
+        ended: &Arc<AtomicUsize>,
+    ) -> Vec<tokio::task::JoinHandle<StatusCode>> {
+        (0..n)
+            .map(|_| {
+                let (r, ended) = (r.clone(), ended.clone());
+                tokio::spawn(async move {
+                    let s = r.call("POST", "/api/login", None, body).await.0;
+                    ended.fetch_add(1, Ordering::SeqCst);
+                    s
+                })
+            })
+            .collect()
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_estop_is_not_held_up_by_a_flood_of_logins() {
+        // Parallel logins of one name would be refused past max_failures (they count until they
+        // succeed): raised, so that all 16 check a password.
+        let r = Arc::new(rig_with(
+            UserStore::in_memory().unwrap(),
+            AuthSettings { max_failures: 100, ..AuthSettings::default() },
+        ));
+        let op = r.login("op", "operator password").await;
+        let ended = Arc::new(AtomicUsize::new(0));
+        let logins = spawn_logins(&r, 16, RIGHT, &ended);
+        // The e-stop is a request like the others: a task queued behind the logins.
+        let estop = {
+            let (r, ended) = (r.clone(), ended.clone());
+            tokio::spawn(async move {
+                let s = r.call("POST", "/api/estop", Some(&op), "").await.0;
+                (s, ended.load(Ordering::SeqCst))
+            })
+        };
+        let (status, logins_ended) = estop.await.unwrap();
+        assert_eq!(status, StatusCode::OK);
+        // Two hashes at a time: the last login ends after eight hash times, the e-stop needs
+        // none. (Hashing on the async workers under the store's lock, it came after ~14.)
+        assert!(logins_ended < 8, "the e-stop waited for {logins_ended} of 16 logins");
+        for l in logins {
+            assert_eq!(l.await.unwrap(), StatusCode::OK);
+        }
+        assert!(lock(&r.backend.commands).contains(&"estop true by op".to_owned()));
+    }
+
+    #[tokio::test]
+    async fn a_full_login_queue_is_answered_503_with_retry_after() {
+        let auth = AuthSettings { max_failures: 100, max_waiting_logins: 3, ..AuthSettings::default() };
+        let r = Arc::new(rig_with(UserStore::in_memory().unwrap(), auth));
+        // Every hashing permit taken: logins queue.
+        let permits = u32::try_from(auth.max_concurrent_hashes).unwrap();
+        let held = r.gateway.hashes.clone().acquire_many_owned(permits).await.unwrap();
+        let ended = Arc::new(AtomicUsize::new(0));
+        let queued = spawn_logins(&r, 3, RIGHT, &ended);
+        while r.gateway.waiting_logins.load(Ordering::SeqCst) < 3 {
+            tokio::task::yield_now().await;
+        }
+        let (s, h, b) = r.call("POST", "/api/login", None, RIGHT).await;
+        assert_eq!(
+            (s, b["error"].as_str()),
+            (StatusCode::SERVICE_UNAVAILABLE, Some("too many logins in progress: try again"))
+        );
+        assert_eq!(h[header::RETRY_AFTER], "1");
+        drop(held);
+        for q in queued {
+            assert_eq!(q.await.unwrap(), StatusCode::OK, "the queued ones get their turn");
+        }
+        assert_eq!(r.gateway.waiting_logins.load(Ordering::SeqCst), 0);
+        assert!(r.gateway.audit_log(10).iter().any(|e| e.outcome == "refused: too many logins in progress"));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn parallel_wrong_logins_let_at_most_max_failures_reach_the_password_check() {
+        let r = Arc::new(rig());
+        let ended = Arc::new(AtomicUsize::new(0));
+        let mut statuses = Vec::new();
+        for l in spawn_logins(&r, 16, WRONG, &ended) {
+            statuses.push(l.await.unwrap());
+        }
+        let checked = statuses.iter().filter(|s| **s == StatusCode::UNAUTHORIZED).count();
+        let refused = statuses.iter().filter(|s| **s == StatusCode::TOO_MANY_REQUESTS).count();
+        assert_eq!((checked, refused), (AuthSettings::default().max_failures, 16 - checked), "{statuses:?}");
+    }
+
+    #[tokio::test]
+    async fn a_stranger_cannot_lock_a_known_user_out() {
+        let r = rig();
+        let max_backoff_s = AuthSettings::default().max_backoff_s;
+        // From one address (a proxy's): 100 wrong passwords for "op", one a second, and 50
+        // unknown names, which lock the address for unknown names.
+        let mut refusals = Vec::new();
+        for i in 0..100 {
+            let (s, _, b) = r.call("POST", "/api/login", None, WRONG).await;
+            assert!(matches!(s, StatusCode::UNAUTHORIZED | StatusCode::TOO_MANY_REQUESTS), "{s} {b}");
+            if i < 50 {
+                let guess = json!({ "username": format!("guess{i}"), "password": "not the password" }).to_string();
+                let (s, _, b) = r.call("POST", "/api/login", None, &guess).await;
+                assert!(matches!(s, StatusCode::UNAUTHORIZED | StatusCode::TOO_MANY_REQUESTS), "{s} {b}");
+                if s == StatusCode::TOO_MANY_REQUESTS {
+                    refusals.push(b);
+                }
+            }
+            r.advance(1.0);
+        }
+        let (s, _, b) = r.call("POST", "/api/login", None, RIGHT).await;
+        assert_eq!(s, StatusCode::TOO_MANY_REQUESTS, "backing off: {b}");
+        let wait = b["retry_after_s"].as_f64().unwrap();
+        assert!(wait <= max_backoff_s, "{b}");
+        // A refusal for a known name reads like one for an unknown name.
+        let wording = |b: &Value| b["error"].as_str().unwrap().split(" in ").next().unwrap().to_owned();
+        assert!(refusals.iter().all(|u| wording(u) == wording(&b)), "{b} vs {refusals:?}");
+        r.advance(max_backoff_s);
+        assert_eq!(r.call("POST", "/api/login", None, RIGHT).await.0, StatusCode::OK);
+        // That success cleared the address too: unknown names are checked again.
+        let guess = r#"{"username":"guess-again","password":"not the password"}"#;
+        assert_eq!(r.call("POST", "/api/login", None, guess).await.0, StatusCode::UNAUTHORIZED);
+    }
+
+    #[tokio::test]
+    async fn logins_and_exam_starts_need_a_json_content_type() {
+        let r = rig();
+        for ct in ["text/plain", "application/x-www-form-urlencoded", ""] {
+            let (s, _, b) = r.raw("POST", "/api/login", None, RIGHT, &[("content-type", ct)]).await;
+            let b: Value = serde_json::from_slice(&b).unwrap();
+            assert_eq!(s, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{ct}: {b}");
+            assert!(b["error"].as_str().unwrap().contains("application/json"), "{b}");
+        }
+        let (s, _, _) =
+            r.raw("POST", "/api/login", None, RIGHT, &[("content-type", "Application/JSON; charset=utf-8")]).await;
+        assert_eq!(s, StatusCode::OK);
+        let op = r.login("op", "operator password").await;
+        let start = r#"{"patient_pseudonym":"P1"}"#;
+        let (s, _, _) = r.raw("POST", "/api/exams", Some(&op), start, &[("content-type", "text/plain")]).await;
+        assert_eq!(s, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+        assert!(lock(&r.backend.commands).is_empty(), "nothing reached the planner");
+    }
+
+    #[tokio::test]
+    async fn a_flood_of_refused_logins_with_huge_names_leaves_a_small_audit_log() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gateway.sqlite");
+        let r = rig_with(UserStore::open(&path).unwrap(), AuthSettings::default());
+        let body = json!({ "username": "n".repeat(16_000), "password": "not the password" }).to_string();
+        for _ in 0..1000 {
+            let s = r.call("POST", "/api/login", None, &body).await.0;
+            assert!(matches!(s, StatusCode::UNAUTHORIZED | StatusCode::TOO_MANY_REQUESTS), "{s}");
+        }
+        let audit = r.gateway.audit_log(100);
+        assert!(audit.len() <= 3, "{audit:?}");
+        assert_eq!(audit.iter().map(|e| e.count).sum::<i64>(), 1000);
+        assert!(audit.iter().all(|e| e.user == "<invalid name, 16000 bytes>"), "{audit:?}");
+        let c = rusqlite::Connection::open(&path).unwrap();
+        c.query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |_| Ok(())).unwrap();
+        let size = |suffix: &str| std::fs::metadata(format!("{}{suffix}", path.display())).map_or(0, |m| m.len());
+        let bytes = size("") + size("-wal");
+        assert!(bytes < 256 * 1024, "{bytes} bytes on disk");
+    }
+
+    #[tokio::test]
+    async fn deleting_a_user_or_changing_a_password_ends_their_sessions_at_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gateway.sqlite");
+        let mut users = UserStore::open(&path).unwrap();
+        users.add("op2", Role::Operator, "second operator password", 1).unwrap();
+        let r = rig_with(users, AuthSettings::default());
+        let (viewer, op, op2) = (
+            r.login("viewer", "viewer password").await,
+            r.login("op", "operator password").await,
+            r.login("op2", "second operator password").await,
+        );
+        // The CLI: another process on the same file.
+        let mut cli = UserStore::open(&path).unwrap();
+
+        cli.delete("viewer").unwrap();
+        let (s, _, b) = r.call("GET", "/api/session", Some(&viewer), "").await;
+        assert_eq!(
+            (s, b["error"].as_str()),
+            (StatusCode::UNAUTHORIZED, Some("session ended: user viewer no longer exists"))
+        );
+        assert_eq!(r.call("POST", "/api/estop", Some(&viewer), "").await.0, StatusCode::UNAUTHORIZED);
+
+        cli.set_password("op", "a brand new password").unwrap();
+        let (s, _, b) = r.call("POST", "/api/estop/reset", Some(&op), "").await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED);
+        assert!(b["error"].as_str().unwrap().contains("password of op was changed"), "{b}");
+        let old = r.call("POST", "/api/login", None, RIGHT).await.0;
+        assert_eq!(old, StatusCode::UNAUTHORIZED, "the old password is gone");
+        let op = r.login("op", "a brand new password").await;
+        assert_eq!(r.call("POST", "/api/estop/reset", Some(&op), "").await.0, StatusCode::OK);
+
+        // A demoted operator loses the operator's rights at the next request.
+        cli.set_role("op2", Role::Viewer).unwrap();
+        let (s, _, b) = r.call("POST", "/api/estop/reset", Some(&op2), "").await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{b}");
+        assert_eq!(r.call("GET", "/api/session", Some(&op2), "").await.2["role"], "viewer");
+        assert_eq!(lock(&r.backend.commands).clone(), ["estop false by op"]);
+    }
+
+    #[tokio::test]
+    async fn anything_after_the_json_body_is_a_400() {
+        let r = rig();
+        let (s, _, b) =
+            r.call("POST", "/api/login", None, r#"{"username":"op","password":"operator password"} junk"#).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{b}");
+        assert!(b["error"].as_str().unwrap().contains("trailing characters"), "{b}");
+        let op = r.login("op", "operator password").await;
+        let (s, _, _) = r.call("POST", "/api/exams", Some(&op), r#"{"patient_pseudonym":"P1"}{}"#).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST);
+        assert!(lock(&r.backend.commands).is_empty());
+    }
+
+    #[tokio::test]
+    async fn a_request_with_two_session_cookies_is_refused() {
+        let r = rig();
+        let op = r.login("op", "operator password").await;
+        let tossed = format!("{SESSION_COOKIE}=from-a-sibling-site");
+        for (uri, method) in [("/api/session", "GET"), ("/api/estop", "POST")] {
+            let (s, _, b) = r.raw(method, uri, Some(&op), "", &[("cookie", &tossed)]).await;
+            let b: Value = serde_json::from_slice(&b).unwrap();
+            assert_eq!(s, StatusCode::BAD_REQUEST, "{uri}: {b}");
+            assert!(b["error"].as_str().unwrap().contains("more than one aorta_session cookie"), "{b}");
+        }
+        let one_header = format!("{SESSION_COOKIE}={}; {tossed}", op.0);
+        let (s, _, _) = r.raw("GET", "/api/session", None, "", &[("cookie", &one_header)]).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST);
+        assert!(lock(&r.backend.commands).is_empty());
+        assert_eq!(r.call("GET", "/api/session", Some(&op), "").await.0, StatusCode::OK);
+    }
+
+    #[tokio::test]
+    async fn every_api_answer_is_no_store_and_the_assets_keep_their_cache_headers() {
+        let r = rig();
+        let viewer = r.login("viewer", "viewer password").await;
+        for (method, uri, auth) in [
+            ("POST", "/api/login", None),
+            ("GET", "/api/session", None),
+            ("GET", "/api/session", Some(&viewer)),
+            ("GET", "/api/health", None),
+            ("GET", "/api/nothing", None),
+            ("DELETE", "/api/exams", Some(&viewer)),
+            ("GET", "/api/exams/EX-1/best-frame.jpg", Some(&viewer)),
+            ("GET", "/api/exams/EX-1/recording.mcap", Some(&viewer)),
+        ] {
+            let (s, h, _) = r.raw(method, uri, auth, "{}", &[]).await;
+            assert_eq!(
+                h.get_all(header::CACHE_CONTROL).iter().collect::<Vec<_>>(),
+                ["no-store"],
+                "{method} {uri}: {s}"
+            );
+        }
+        let (_, h, _) = r.raw("GET", "/assets/app-1234.js", None, "", &[]).await;
+        assert_eq!(h[header::CACHE_CONTROL], "public, max-age=31536000, immutable");
+        let (_, h, _) = r.raw("GET", "/", None, "", &[]).await;
+        assert_eq!(h[header::CACHE_CONTROL], "no-cache");
     }
 
     #[tokio::test]

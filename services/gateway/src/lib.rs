@@ -2,6 +2,7 @@
 //!
 //! * [`users`] — accounts (argon2id hashes) and the audit log in SQLite.
 //! * [`auth`] — sessions with CSRF tokens, login rate limiting.
+//! * [`hashing`] — the fixed pool of threads that checks passwords.
 //! * [`api`] — the REST API (axum) over a [`api::Backend`], with its OpenAPI document, the
 //!   live WebSocket and the dashboard's assets.
 //! * [`live`] — the live streams' allow-list, request and frames; the report's best frame.
@@ -12,6 +13,7 @@
 
 pub mod api;
 pub mod auth;
+pub mod hashing;
 pub mod live;
 pub mod service;
 pub mod users;

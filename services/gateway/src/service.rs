@@ -168,7 +168,8 @@ fn health_json(alive: &BTreeSet<String>, heard: &HashMap<&'static str, std::time
     let services: serde_json::Map<String, Value> =
         SERVICES.iter().map(|s| ((*s).to_owned(), json!(state(s) == "alive"))).collect();
     let states: serde_json::Map<String, Value> = SERVICES.iter().map(|s| ((*s).to_owned(), json!(state(s)))).collect();
-    let ages: serde_json::Map<String, Value> = HEARTBEATS.iter().map(|(s, _, _)| ((*s).to_owned(), json!(age(s)))).collect();
+    let ages: serde_json::Map<String, Value> =
+        HEARTBEATS.iter().map(|(s, _, _)| ((*s).to_owned(), json!(age(s)))).collect();
     json!({ "services": services, "state": states, "stream_age_s": ages })
 }
 
@@ -434,7 +435,8 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         })
         .await
         .map_err(|e| invalid(format!("liveliness subscriber: {e}")))?;
-    let gateway = Gateway::new(users, s.auth, backend.clone(), Arc::new(|| now_ns() as f64 * 1e-9), s.web_root());
+    let gateway = Gateway::new(users, s.auth, backend.clone(), Arc::new(|| now_ns() as f64 * 1e-9), s.web_root())
+        .map_err(|e| invalid(format!("password-check threads: {e}")))?;
     let app = router(gateway).into_make_service_with_connect_info::<std::net::SocketAddr>();
     tracing::info!(listen = %s.listen, web_root = %s.web_root().display(), "gateway ready: dashboard on http://{}/", s.listen);
     let health = {
@@ -502,6 +504,9 @@ mod tests {
         assert_eq!(h["state"]["recorder"], "down");
         assert!(h["stream_age_s"]["robot"].as_f64().unwrap() >= 2.0);
         let never = health_json(&alive, &HashMap::new());
-        assert_eq!((never["state"]["robot"].as_str(), never["stream_age_s"]["robot"].is_null()), (Some("silent"), true));
+        assert_eq!(
+            (never["state"]["robot"].as_str(), never["stream_age_s"]["robot"].is_null()),
+            (Some("silent"), true)
+        );
     }
 }

@@ -1,17 +1,35 @@
-//! The gateway's SQLite file (WAL): accounts — passwords stored as argon2id PHC strings (salt
-//! from the OS), roles `viewer` and `operator` —, one audit row per command with who, when and
-//! what came of it, and the exam reports seen ([`ExamHistory`]). Pure of the network; time
-//! comes in as an argument.
+//! The gateway's SQLite file (WAL; created owner-only, 0600, with its `-wal` and `-shm`):
+//! accounts — passwords stored as argon2id PHC strings (salt from the OS), roles `viewer` and
+//! `operator`, a `generation` that changes with the password —, one audit row per command with
+//! who, when and what came of it, and the exam reports seen ([`ExamHistory`]). Pure of the
+//! network; time comes in as an argument.
+//!
+//! The audit log is bounded against floods: a user name that is not a valid name is stored as
+//! `<invalid name, N bytes>`, other texts are cut at [`MAX_AUDIT_TEXT`] bytes, and repeated
+//! refusals can be folded into one row with a `count` ([`UserStore::audit_coalesced`]).
+//!
+//! The last operator can be neither deleted nor demoted: the gateway would otherwise create a
+//! new `operator` with a random password at its next start, and until then nobody could reset
+//! the e-stop from the dashboard.
 
 use std::path::Path;
 
 use argon2::Argon2;
-use argon2::password_hash::rand_core::OsRng;
+use argon2::password_hash::rand_core::{OsRng, RngCore};
 use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use rusqlite::{Connection, OptionalExtension, params};
 
 /// Schema version this code writes (`PRAGMA user_version`).
-pub const SCHEMA_VERSION: i32 = 2;
+pub const SCHEMA_VERSION: i32 = 3;
+
+/// Longest audit detail or outcome stored, bytes (longer ones are cut, their length noted).
+pub const MAX_AUDIT_TEXT: usize = 256;
+
+/// The user of an audit row folded from refusals naming different users.
+pub const VARIOUS_NAMES: &str = "<various names>";
+
+/// How many of the newest audit rows [`UserStore::audit_coalesced`] looks at.
+const COALESCE_ROWS: i64 = 32;
 
 /// Shortest accepted password, characters.
 pub const MIN_PASSWORD_CHARS: usize = 10;
@@ -52,6 +70,48 @@ pub struct User {
     pub name: String,
     /// Role.
     pub role: Role,
+    /// Changes with the password (random at creation, so a re-created name differs too): a
+    /// session made under another generation has ended.
+    pub generation: i64,
+}
+
+/// One account as `aorta gateway user list` shows it (never the hash).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Account {
+    /// Login name.
+    pub name: String,
+    /// Role.
+    pub role: Role,
+    /// When it was created, ns since the epoch.
+    pub created_ns: i64,
+}
+
+/// A login to decide: read under the store's lock (fast), verified outside it (argon2 is slow,
+/// see [`LoginCheck::verify`]). No `Debug`: it holds a password hash.
+pub struct LoginCheck {
+    name: String,
+    /// Role and generation, when the account exists.
+    account: Option<(Role, i64)>,
+    /// The account's hash, or the decoy.
+    hash: String,
+}
+
+impl LoginCheck {
+    /// Whether the account exists.
+    pub fn exists(&self) -> bool {
+        self.account.is_some()
+    }
+
+    /// The user when `password` is theirs; `None` for a wrong name or password (the same work
+    /// either way: an unknown name is verified against the decoy).
+    pub fn verify(self, password: &str) -> Result<Option<User>, UserError> {
+        let parsed = PasswordHash::new(&self.hash).map_err(|e| UserError::Hash(e.to_string()))?;
+        let matches = Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok();
+        Ok(match (self.account, matches) {
+            (Some((role, generation)), true) => Some(User { name: self.name, role, generation }),
+            _ => None,
+        })
+    }
 }
 
 /// One audit row.
@@ -67,6 +127,8 @@ pub struct AuditEntry {
     pub detail: String,
     /// What came of it: `ok`, `refused: …`, `failed: …`.
     pub outcome: String,
+    /// How many times it happened (refusals in a burst are one row).
+    pub count: i64,
 }
 
 /// What went wrong with the account store; the message names it.
@@ -81,6 +143,20 @@ pub enum UserError {
     /// The name is taken.
     #[error("user {0:?} exists already")]
     Exists(String),
+    /// No such user.
+    #[error("no user {0:?}")]
+    Unknown(String),
+    /// Deleting or demoting would leave no operator.
+    #[error("user {0:?} is the last operator: make another user an operator first")]
+    LastOperator(String),
+    /// Creating the file.
+    #[error("{path}: {source}")]
+    File {
+        /// The file.
+        path: String,
+        /// What failed.
+        source: std::io::Error,
+    },
     /// The database was written by a newer version.
     #[error("user database schema {found} is newer than this gateway's ({SCHEMA_VERSION})")]
     NewerSchema {
@@ -145,9 +221,12 @@ impl UserStore {
         check_name(name)?;
         check_password(password)?;
         let h = hash(password)?;
+        // Random, so that a deleted and re-created name does not revive the old sessions;
+        // 62 bits leave room for every increment.
+        let generation = (OsRng.next_u64() >> 2) as i64;
         let inserted = self.conn.execute(
-            "INSERT OR IGNORE INTO users (name, role, hash, created_ns) VALUES (?1, ?2, ?3, ?4)",
-            params![name, role.as_str(), h, now_ns],
+            "INSERT OR IGNORE INTO users (name, role, hash, created_ns, generation) VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![name, role.as_str(), h, now_ns, generation],
         )?;
         if inserted == 0 {
             return Err(UserError::Exists(name.into()));
@@ -155,23 +234,99 @@ impl UserStore {
         Ok(())
     }
 
+    /// Deletes `name` (its sessions end at their next request); never the last operator.
+    pub fn delete(&mut self, name: &str) -> Result<(), UserError> {
+        let deleted = self.conn.execute(
+            "DELETE FROM users WHERE name = ?1
+             AND (role != 'operator' OR (SELECT COUNT(*) FROM users WHERE role = 'operator') > 1)",
+            [name],
+        )?;
+        if deleted == 0 {
+            return Err(self.why_unchanged(name)?);
+        }
+        Ok(())
+    }
+
+    /// Sets the password of `name` and bumps its generation (its sessions end).
+    pub fn set_password(&mut self, name: &str, password: &str) -> Result<(), UserError> {
+        check_password(password)?;
+        let h = hash(password)?;
+        let changed = self
+            .conn
+            .execute("UPDATE users SET hash = ?2, generation = generation + 1 WHERE name = ?1", params![name, h])?;
+        if changed == 0 {
+            return Err(UserError::Unknown(name.into()));
+        }
+        Ok(())
+    }
+
+    /// Gives `name` `role` (its sessions use it from their next request); never demotes the last
+    /// operator.
+    pub fn set_role(&mut self, name: &str, role: Role) -> Result<(), UserError> {
+        let changed = self.conn.execute(
+            "UPDATE users SET role = ?2 WHERE name = ?1
+             AND (?2 = 'operator' OR role != 'operator' OR (SELECT COUNT(*) FROM users WHERE role = 'operator') > 1)",
+            params![name, role.as_str()],
+        )?;
+        if changed == 0 {
+            return Err(self.why_unchanged(name)?);
+        }
+        Ok(())
+    }
+
+    /// Why a delete or demotion of `name` changed nothing: no such user, or the last operator.
+    fn why_unchanged(&self, name: &str) -> Result<UserError, UserError> {
+        Ok(if self.user(name)?.is_some() {
+            UserError::LastOperator(name.into())
+        } else {
+            UserError::Unknown(name.into())
+        })
+    }
+
+    /// Every account, by name.
+    pub fn list(&self) -> Result<Vec<Account>, UserError> {
+        let mut q = self.conn.prepare("SELECT name, role, created_ns FROM users ORDER BY name")?;
+        let rows = q.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?, r.get(2)?)))?;
+        rows.map(|row| {
+            let (name, role, created_ns) = row?;
+            Ok(Account { name, role: Role::parse(&role)?, created_ns })
+        })
+        .collect()
+    }
+
+    /// The account `name` as stored now (role and generation), if it exists.
+    pub fn user(&self, name: &str) -> Result<Option<User>, UserError> {
+        let row: Option<(String, i64)> = self
+            .conn
+            .query_row("SELECT role, generation FROM users WHERE name = ?1", [name], |r| Ok((r.get(0)?, r.get(1)?)))
+            .optional()?;
+        row.map(|(role, generation)| Ok(User { name: name.into(), role: Role::parse(&role)?, generation })).transpose()
+    }
+
+    /// What a login of `name` needs, read now (quick); [`LoginCheck::verify`] does the slow part.
+    pub fn login_check(&self, name: &str) -> Result<LoginCheck, UserError> {
+        // An invalid name cannot exist: no query with a huge parameter.
+        let row: Option<(String, String, i64)> = if check_name(name).is_ok() {
+            self.conn
+                .query_row("SELECT role, hash, generation FROM users WHERE name = ?1", [name], |r| {
+                    Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+                })
+                .optional()?
+        } else {
+            None
+        };
+        Ok(match row {
+            Some((role, hash, generation)) => {
+                LoginCheck { name: name.into(), account: Some((Role::parse(&role)?, generation)), hash }
+            }
+            None => LoginCheck { name: name.into(), account: None, hash: self.decoy.clone() },
+        })
+    }
+
     /// The user when `password` is theirs; `None` for a wrong name or password (the same work
     /// either way).
     pub fn verify(&self, name: &str, password: &str) -> Result<Option<User>, UserError> {
-        let row: Option<(String, String)> = self
-            .conn
-            .query_row("SELECT role, hash FROM users WHERE name = ?1", [name], |r| Ok((r.get(0)?, r.get(1)?)))
-            .optional()?;
-        let (role, stored) = match &row {
-            Some((role, h)) => (Some(role.as_str()), h.as_str()),
-            None => (None, self.decoy.as_str()),
-        };
-        let parsed = PasswordHash::new(stored).map_err(|e| UserError::Hash(e.to_string()))?;
-        let matches = Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok();
-        match (role, matches) {
-            (Some(role), true) => Ok(Some(User { name: name.into(), role: Role::parse(role)? })),
-            _ => Ok(None),
-        }
+        self.login_check(name)?.verify(password)
     }
 
     /// How many users have `role`.
@@ -181,19 +336,41 @@ impl UserStore {
         Ok(usize::try_from(n).unwrap_or(0))
     }
 
-    /// Appends an audit row.
+    /// Appends an audit row (its texts bounded, see the module doc).
     pub fn audit(&self, e: &AuditEntry) -> Result<(), UserError> {
         self.conn.execute(
-            "INSERT INTO audit (t_ns, user, action, detail, outcome) VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![e.t_ns, e.user, e.action, e.detail, e.outcome],
+            "INSERT INTO audit (t_ns, user, action, detail, outcome, count) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+            params![e.t_ns, audit_name(&e.user), clip(&e.action), clip(&e.detail), clip(&e.outcome), e.count],
         )?;
+        Ok(())
+    }
+
+    /// Like [`UserStore::audit`], but when one of the newest rows has the same action, detail
+    /// and outcome and is from `since_ns` or later, adds `e.count` to that row instead (its
+    /// time stays the first one's; its user becomes [`VARIOUS_NAMES`] when they differ): a
+    /// flood of refusals is one row.
+    pub fn audit_coalesced(&self, e: &AuditEntry, since_ns: i64) -> Result<(), UserError> {
+        let (action, detail, outcome) = (clip(&e.action), clip(&e.detail), clip(&e.outcome));
+        let folded = self.conn.execute(
+            "UPDATE audit SET count = count + ?1,
+                              user = CASE WHEN user = ?2 THEN user ELSE ?3 END
+             WHERE id = (SELECT id FROM audit
+                         WHERE id > (SELECT COALESCE(MAX(id), 0) FROM audit) - ?4
+                           AND action = ?5 AND detail = ?6 AND outcome = ?7 AND t_ns >= ?8
+                         ORDER BY id DESC LIMIT 1)",
+            params![e.count, audit_name(&e.user), VARIOUS_NAMES, COALESCE_ROWS, action, detail, outcome, since_ns],
+        )?;
+        if folded == 0 {
+            self.audit(e)?;
+        }
         Ok(())
     }
 
     /// The latest `limit` audit rows, newest first.
     pub fn audit_log(&self, limit: usize) -> Result<Vec<AuditEntry>, UserError> {
-        let mut q =
-            self.conn.prepare("SELECT t_ns, user, action, detail, outcome FROM audit ORDER BY id DESC LIMIT ?1")?;
+        let mut q = self
+            .conn
+            .prepare("SELECT t_ns, user, action, detail, outcome, count FROM audit ORDER BY id DESC LIMIT ?1")?;
         let rows = q.query_map([i64::try_from(limit).unwrap_or(i64::MAX)], |r| {
             Ok(AuditEntry {
                 t_ns: r.get(0)?,
@@ -201,18 +378,83 @@ impl UserStore {
                 action: r.get(2)?,
                 detail: r.get(3)?,
                 outcome: r.get(4)?,
+                count: r.get(5)?,
             })
         })?;
         Ok(rows.collect::<Result<Vec<_>, _>>()?)
     }
 }
 
-/// Opens `path` in WAL mode with the current schema.
+/// A user name as the audit log stores it: anything but a valid name (a flood's 16 KB junk)
+/// becomes a short placeholder with its length.
+fn audit_name(name: &str) -> String {
+    if check_name(name).is_ok() { name.to_owned() } else { format!("<invalid name, {} bytes>", name.len()) }
+}
+
+/// `text` cut to [`MAX_AUDIT_TEXT`] bytes (on a character boundary), its length noted.
+fn clip(text: &str) -> String {
+    if text.len() <= MAX_AUDIT_TEXT {
+        return text.to_owned();
+    }
+    let mut end = MAX_AUDIT_TEXT;
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… ({} bytes)", &text[..end], text.len())
+}
+
+/// Opens `path` in WAL mode with the current schema. The file and its `-wal` and `-shm` are
+/// the owner's only: they hold password hashes and the audit log.
 fn connect(path: &Path) -> Result<Connection, UserError> {
+    create_private(path).map_err(|source| UserError::File { path: path.display().to_string(), source })?;
     let conn = Connection::open(path)?;
     conn.pragma_update(None, "journal_mode", "WAL")?;
     migrate(&conn)?;
+    // SQLite gives the -wal and -shm the database's mode; this also tightens an older
+    // gateway's 0644 files. Not fatal: a file of another owner (an admin's copy) stays usable.
+    for p in [path.to_owned(), companion(path, "-wal"), companion(path, "-shm")] {
+        if let Err(e) = restrict(&p) {
+            tracing::warn!("{}: cannot make it owner-only: {e}", p.display());
+        }
+    }
     Ok(conn)
+}
+
+fn companion(path: &Path, suffix: &str) -> std::path::PathBuf {
+    let mut p = path.as_os_str().to_owned();
+    p.push(suffix);
+    p.into()
+}
+
+/// Creates `path` with mode 0600 when it is missing (before SQLite would create it 0644).
+#[cfg(unix)]
+fn create_private(path: &Path) -> std::io::Result<()> {
+    use std::os::unix::fs::OpenOptionsExt;
+    std::fs::OpenOptions::new().write(true).create(true).truncate(false).mode(0o600).open(path).map(drop)
+}
+
+/// Sets `path` to mode 0600 when it exists and is not already.
+#[cfg(unix)]
+fn restrict(path: &Path) -> std::io::Result<()> {
+    use std::os::unix::fs::PermissionsExt;
+    match std::fs::metadata(path) {
+        Ok(m) if m.permissions().mode() & 0o777 != 0o600 => {
+            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+        }
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e),
+    }
+}
+
+#[cfg(not(unix))]
+fn create_private(_: &Path) -> std::io::Result<()> {
+    Ok(())
+}
+
+#[cfg(not(unix))]
+fn restrict(_: &Path) -> std::io::Result<()> {
+    Ok(())
 }
 
 fn migrate(conn: &Connection) -> Result<(), UserError> {
@@ -253,6 +495,17 @@ fn migrate(conn: &Connection) -> Result<(), UserError> {
             "BEGIN;
              ALTER TABLE exams ADD COLUMN best_jpeg BLOB;
              PRAGMA user_version = 2;
+             COMMIT;",
+        )?;
+    }
+    if version < 3 {
+        // v3: folded audit rows; session revocation (sessions made under another generation
+        // have ended).
+        conn.execute_batch(
+            "BEGIN;
+             ALTER TABLE audit ADD COLUMN count INTEGER NOT NULL DEFAULT 1;
+             ALTER TABLE users ADD COLUMN generation INTEGER NOT NULL DEFAULT 0;
+             PRAGMA user_version = 3;
              COMMIT;",
         )?;
     }
@@ -340,7 +593,8 @@ mod tests {
         }
         let s = UserStore::open(&path).unwrap();
         let u = s.verify("dr.rossi", "correct horse battery").unwrap().unwrap();
-        assert_eq!(u, User { name: "dr.rossi".into(), role: Role::Operator });
+        assert_eq!((u.name.as_str(), u.role), ("dr.rossi", Role::Operator));
+        assert_eq!(s.user("dr.rossi").unwrap(), Some(u));
         assert_eq!(s.verify("dr.rossi", "correct horse batterY").unwrap(), None);
         assert_eq!(s.verify("nobody", "correct horse battery").unwrap(), None);
         assert_eq!(s.verify("nurse-1", "another long secret").unwrap().unwrap().role, Role::Viewer);
@@ -364,6 +618,7 @@ mod tests {
             action: "exam.start".into(),
             detail: "P-1".into(),
             outcome: "ok".into(),
+            count: 1,
         })
         .unwrap();
         assert_eq!(s.audit_log(10).unwrap()[0].action, "exam.start");
@@ -409,5 +664,126 @@ mod tests {
         let h = ExamHistory::open(&path).unwrap();
         assert_eq!(h.get("EX-OLD").unwrap().unwrap()["exam_id"], "EX-OLD");
         assert_eq!(h.best_frame("EX-OLD").unwrap(), None);
+    }
+
+    #[test]
+    fn delete_passwd_role_and_list_manage_accounts_and_keep_an_operator() {
+        let mut s = UserStore::in_memory().unwrap();
+        s.add("op", Role::Operator, "operator password", 10).unwrap();
+        s.add("nurse", Role::Viewer, "viewer password", 20).unwrap();
+        let listed = s.list().unwrap();
+        assert_eq!(
+            listed,
+            [
+                Account { name: "nurse".into(), role: Role::Viewer, created_ns: 20 },
+                Account { name: "op".into(), role: Role::Operator, created_ns: 10 }
+            ]
+        );
+
+        // A new password works, the old one does not, and the generation moved on.
+        let before = s.user("op").unwrap().unwrap().generation;
+        s.set_password("op", "a new operator password").unwrap();
+        assert_eq!(s.verify("op", "operator password").unwrap(), None);
+        let after = s.verify("op", "a new operator password").unwrap().unwrap();
+        assert_eq!(after.generation, before + 1);
+        assert!(s.set_password("op", "short").unwrap_err().to_string().contains("at least 10"));
+
+        // The last operator stays; with a second one the first may go.
+        let e = s.delete("op").unwrap_err();
+        assert!(matches!(e, UserError::LastOperator(_)) && e.to_string().contains("\"op\""), "{e}");
+        assert!(matches!(s.set_role("op", Role::Viewer), Err(UserError::LastOperator(_))));
+        s.set_role("nurse", Role::Operator).unwrap();
+        s.set_role("op", Role::Viewer).unwrap();
+        assert_eq!(s.user("op").unwrap().unwrap().role, Role::Viewer);
+        s.delete("op").unwrap();
+        assert_eq!((s.user("op").unwrap(), s.verify("op", "a new operator password").unwrap()), (None, None));
+
+        // Unknown users are named.
+        for e in [s.delete("ghost"), s.set_password("ghost", "long enough pw"), s.set_role("ghost", Role::Viewer)] {
+            let e = e.unwrap_err();
+            assert!(matches!(e, UserError::Unknown(_)) && e.to_string().contains("\"ghost\""), "{e}");
+        }
+
+        // A re-created name is another generation: the old sessions stay ended.
+        s.add("op", Role::Viewer, "operator password", 30).unwrap();
+        assert_ne!(s.user("op").unwrap().unwrap().generation, after.generation);
+    }
+
+    #[test]
+    fn audit_rows_bound_invalid_names_and_fold_bursts_of_refusals() {
+        let s = UserStore::in_memory().unwrap();
+        let refusal = |user: String, t_ns: i64| AuditEntry {
+            t_ns,
+            user,
+            action: "login".into(),
+            detail: "10.0.0.9".into(),
+            outcome: "refused: rate limited".into(),
+            count: 1,
+        };
+        let huge = "x".repeat(16_000);
+        for t in 0..100 {
+            s.audit_coalesced(&refusal(huge.clone(), 1000 + t), 1000).unwrap();
+        }
+        let log = s.audit_log(10).unwrap();
+        assert_eq!(log.len(), 1, "{log:?}");
+        assert_eq!((log[0].user.as_str(), log[0].count, log[0].t_ns), ("<invalid name, 16000 bytes>", 100, 1000));
+
+        // Another name folds in as "various"; another address, or a later burst, is a new row.
+        s.audit_coalesced(&refusal("op".into(), 2000), 1000).unwrap();
+        s.audit_coalesced(&AuditEntry { detail: "10.0.0.7".into(), ..refusal("op".into(), 2000) }, 1000).unwrap();
+        s.audit_coalesced(&refusal("op".into(), 9000), 5000).unwrap();
+        let log = s.audit_log(10).unwrap();
+        let rows: Vec<(&str, &str, i64)> = log.iter().map(|e| (e.user.as_str(), e.detail.as_str(), e.count)).collect();
+        assert_eq!(rows, [("op", "10.0.0.9", 1), ("op", "10.0.0.7", 1), (VARIOUS_NAMES, "10.0.0.9", 101)]);
+
+        // Long texts are cut.
+        s.audit(&AuditEntry { detail: "é".repeat(1000), ..refusal("op".into(), 1) }).unwrap();
+        let d = &s.audit_log(1).unwrap()[0].detail;
+        assert!(d.len() < MAX_AUDIT_TEXT + 20 && d.ends_with("… (2000 bytes)"), "{d}");
+    }
+
+    #[test]
+    fn a_version_2_file_is_migrated_to_3_keeping_users_and_audit_rows() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v2.sqlite");
+        {
+            let mut s = UserStore::open(&path).unwrap();
+            s.add("op", Role::Operator, "operator password", 1).unwrap();
+        }
+        // Back to the v2 layout, as an older gateway left it.
+        let c = Connection::open(&path).unwrap();
+        c.execute_batch(
+            "ALTER TABLE audit DROP COLUMN count; ALTER TABLE users DROP COLUMN generation;
+             INSERT INTO audit (t_ns, user, action, detail, outcome) VALUES (5, 'op', 'login', '', 'ok');
+             PRAGMA user_version = 2;",
+        )
+        .unwrap();
+        drop(c);
+        let s = UserStore::open(&path).unwrap();
+        let u = s.verify("op", "operator password").unwrap().unwrap();
+        assert_eq!((u.role, u.generation), (Role::Operator, 0));
+        assert_eq!(s.audit_log(5).unwrap()[0].count, 1);
+        let v: i32 = s.conn.query_row("PRAGMA user_version", [], |r| r.get(0)).unwrap();
+        assert_eq!(v, SCHEMA_VERSION);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn the_database_and_its_wal_files_are_owner_only() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gateway.sqlite");
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        let mut s = UserStore::open(&path).unwrap();
+        s.add("op", Role::Operator, "operator password", 1).unwrap();
+        let _history = ExamHistory::open(&path).unwrap();
+        for p in [path.clone(), companion(&path, "-wal"), companion(&path, "-shm")] {
+            assert_eq!(mode(&p), 0o600, "{}", p.display());
+        }
+        drop((s, _history));
+        // An older gateway's world-readable file is tightened when opened.
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let _s = UserStore::open(&path).unwrap();
+        assert_eq!(mode(&path), 0o600);
     }
 }
