@@ -59,6 +59,19 @@ fn request(command: v1::exam_command::Command) -> v1::ExamCommand {
     }
 }
 
+/// The line `--wait` prints for a status of exam `exam_id`; `None` for another exam's (an
+/// earlier exam's last status, the idle planner's) or an empty message.
+fn status_line(s: &v1::ExamStatus, exam_id: &str) -> Option<String> {
+    if s.message.is_empty() || s.exam_id != exam_id {
+        return None;
+    }
+    let state = v1::ExamState::try_from(s.state).map_or("?".into(), |x| format!("{x:?}"));
+    Some(format!(
+        "[{:6.1} s] {state:<10} level {} layer {} c = {:5.1}  {}",
+        s.elapsed_s, s.level, s.layer, s.cost, s.message
+    ))
+}
+
 pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
     let (node_args, command, wait) = match cmd {
         ExamCommand::Start { patient, sweep, wait, timeout_s, node } => {
@@ -138,15 +151,32 @@ pub fn run(cmd: ExamCommand) -> anyhow::Result<ExitCode> {
                     }
                 }
                 Ok(()) = status.changed() => {
-                    // Only this exam's lines: another cell's tool or an earlier exam's last status
-                    // may share the key.
-                    let this = |s: &&v1::ExamStatus| !s.message.is_empty() && s.exam_id == reply.exam_id;
-                    if let Some(s) = status.borrow_and_update().as_ref().filter(this) {
-                        let state = v1::ExamState::try_from(s.state).map_or("?".into(), |x| format!("{x:?}"));
-                        eprintln!("[{:6.1} s] {state:<10} level {} layer {} c = {:5.1}  {}", s.elapsed_s, s.level, s.layer, s.cost, s.message);
+                    if let Some(line) = status.borrow_and_update().as_ref().and_then(|s| status_line(s, &reply.exam_id)) {
+                        eprintln!("{line}");
                     }
                 }
             }
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_started_exams_status_is_printed() {
+        let status = |id: &str, message: &str| v1::ExamStatus {
+            exam_id: id.into(),
+            state: v1::ExamState::Searching as i32,
+            message: message.into(),
+            elapsed_s: 1.5,
+            ..Default::default()
+        };
+        let line = status_line(&status("EX-2", "in contact: level 1, layer 0"), "EX-2").expect("this exam");
+        assert!(line.contains("Searching") && line.contains("in contact"), "{line}");
+        assert_eq!(status_line(&status("EX-1", "measured 20.8 mm"), "EX-2"), None, "an earlier exam's");
+        assert_eq!(status_line(&status("", "idle"), "EX-2"), None, "the idle planner's");
+        assert_eq!(status_line(&status("EX-2", ""), "EX-2"), None);
+    }
 }
