@@ -14,8 +14,8 @@
 //! and its outcome (bursts of identical login refusals as one row with a count). Every `/api`
 //! answer carries `Cache-Control: no-store`.
 //!
-//! Logins check passwords on tokio's blocking pool, a few at once ([`AuthSettings`]), never
-//! holding the user store's lock: a login flood does not slow the e-stop.
+//! Logins check passwords on a few fixed threads ([`crate::hashing`], [`AuthSettings`]), never
+//! on an async worker nor holding the user store's lock: a login flood does not slow the e-stop.
 //!
 //! Live data: `GET /api/live` upgrades to a WebSocket of the allow-listed streams of
 //! [`crate::live`] (session cookie and a same-origin `Origin` required). Every other path

@@ -26,8 +26,9 @@
 //!   Refusals read the same for known and unknown names. One thing still shows: an address
 //!   refused for unknown names still gets its attempts for known names checked (401, not 429),
 //!   so it can tell that those names exist — the price of (2).
-//! * At most `max_concurrent_hashes` password checks run at once (on the blocking pool), and at
-//!   most `max_waiting_logins` logins wait for one; further logins are answered 503.
+//! * At most `max_concurrent_hashes` password checks run at once (on as many threads, see
+//!   [`crate::hashing`]), and at most `max_waiting_logins` logins wait for one; further logins
+//!   are answered 503.
 
 use std::collections::{HashMap, VecDeque};
 
