@@ -406,55 +406,17 @@ fn clip(text: &str) -> String {
 /// Opens `path` in WAL mode with the current schema. The file and its `-wal` and `-shm` are
 /// the owner's only: they hold password hashes and the audit log.
 fn connect(path: &Path) -> Result<Connection, UserError> {
-    create_private(path).map_err(|source| UserError::File { path: path.display().to_string(), source })?;
+    let private = || aorta_runtime::files::private_database(path);
+    private().map_err(|source| UserError::File { path: path.display().to_string(), source })?;
     let conn = Connection::open(path)?;
     conn.pragma_update(None, "journal_mode", "WAL")?;
     migrate(&conn)?;
     // SQLite gives the -wal and -shm the database's mode; this also tightens an older
-    // gateway's 0644 files. Not fatal: a file of another owner (an admin's copy) stays usable.
-    for p in [path.to_owned(), companion(path, "-wal"), companion(path, "-shm")] {
-        if let Err(e) = restrict(&p) {
-            tracing::warn!("{}: cannot make it owner-only: {e}", p.display());
-        }
+    // gateway's 0644 ones. Not fatal: the database itself is private already.
+    if let Err(e) = private() {
+        tracing::warn!("{}: cannot make its -wal/-shm owner-only: {e}", path.display());
     }
     Ok(conn)
-}
-
-fn companion(path: &Path, suffix: &str) -> std::path::PathBuf {
-    let mut p = path.as_os_str().to_owned();
-    p.push(suffix);
-    p.into()
-}
-
-/// Creates `path` with mode 0600 when it is missing (before SQLite would create it 0644).
-#[cfg(unix)]
-fn create_private(path: &Path) -> std::io::Result<()> {
-    use std::os::unix::fs::OpenOptionsExt;
-    std::fs::OpenOptions::new().write(true).create(true).truncate(false).mode(0o600).open(path).map(drop)
-}
-
-/// Sets `path` to mode 0600 when it exists and is not already.
-#[cfg(unix)]
-fn restrict(path: &Path) -> std::io::Result<()> {
-    use std::os::unix::fs::PermissionsExt;
-    match std::fs::metadata(path) {
-        Ok(m) if m.permissions().mode() & 0o777 != 0o600 => {
-            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
-        }
-        Ok(_) => Ok(()),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-        Err(e) => Err(e),
-    }
-}
-
-#[cfg(not(unix))]
-fn create_private(_: &Path) -> std::io::Result<()> {
-    Ok(())
-}
-
-#[cfg(not(unix))]
-fn restrict(_: &Path) -> std::io::Result<()> {
-    Ok(())
 }
 
 fn migrate(conn: &Connection) -> Result<(), UserError> {
@@ -777,7 +739,7 @@ mod tests {
         let mut s = UserStore::open(&path).unwrap();
         s.add("op", Role::Operator, "operator password", 1).unwrap();
         let _history = ExamHistory::open(&path).unwrap();
-        for p in [path.clone(), companion(&path, "-wal"), companion(&path, "-shm")] {
+        for p in [path.clone(), dir.path().join("gateway.sqlite-wal"), dir.path().join("gateway.sqlite-shm")] {
             assert_eq!(mode(&p), 0o600, "{}", p.display());
         }
         drop((s, _history));

@@ -212,7 +212,13 @@ function livePage() {
     const link = document.querySelector("#link");
     if (link) link.textContent = ok ? "" : why;
   };
-  c.onRefused = (m) => banner(`live stream: ${m}`);
+  c.onRefused = (m) => {
+    // The gateway ends a stream whose session ended (idle, deleted user, changed password).
+    if (m.startsWith("session ended")) {
+      me = null;
+      go("#/login");
+    } else banner(`live stream: ${m}`);
+  };
   c.on("perception/aorta", (m) => {
     view.latest.measurement = m;
     // Stamped with its frame; published once segmented (latency_ms later).
