@@ -3,7 +3,8 @@
 //! gateway answers (argon2id, 19 MiB and tens of ms per hash) while an operator resets the
 //! e-stop and reads the health. Before logins were hashed on a bounded blocking pool, the reset
 //! went from 4 ms to 672 ms at the median (1.1 s at worst) and the gateway from 28 to 514 MB
-//! (424 MB here with checks on tokio's blocking pool, before the fixed pool of crate::hashing).
+//! (424 MB here with checks on tokio's blocking pool, before the fixed pool of crate::hashing
+//! and its kept argon2 memory).
 //! Prints the figures as JSON.
 #![allow(clippy::unwrap_used)]
 
@@ -111,7 +112,7 @@ fn e_stop_and_health_stay_fast_under_a_login_flood() {
     assert!(f("/reset_ms/flood/p50") < 150.0, "{figures}");
     assert!(f("/health_ms/flood/p50") < 150.0, "{figures}");
     assert!(f("/reset_ms/flood/max") < 1000.0, "{figures}");
-    // Password checks run on two fixed threads; glibc keeps their freed 19 MiB blocks, so the
-    // gateway grows by a bounded amount (on tokio's blocking pool it was 424 MB here).
-    assert!(f("/rss_mb/flood") < 320.0, "hashes are bounded in number, so is memory: {figures}");
+    // Password checks run on two fixed threads, each with its argon2 memory kept (19 MiB): on
+    // tokio's blocking pool, allocating per check, the gateway reached 424 MB here.
+    assert!(f("/rss_mb/flood") < 150.0, "hashes are bounded in number, so is memory: {figures}");
 }

@@ -1,8 +1,8 @@
 //! A fixed pool of threads for password checks. argon2id takes tens of milliseconds of CPU and
 //! a 19 MiB block per check: on tokio's blocking pool each check may land on a new thread, and
 //! glibc keeps each thread's freed block in that thread's arena (8 clients logging in grew the
-//! gateway to 424 MB). Here the same few threads do every check, so the memory is bounded by
-//! their number.
+//! gateway to 424 MB). Here the same few threads do every check, each in the working memory it
+//! keeps (`users::password_matches`), so the memory is bounded by their number.
 
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, PoisonError};

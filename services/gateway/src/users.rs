@@ -16,7 +16,7 @@ use std::path::Path;
 
 use argon2::Argon2;
 use argon2::password_hash::rand_core::{OsRng, RngCore};
-use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
+use argon2::password_hash::{PasswordHash, PasswordHasher, SaltString};
 use rusqlite::{Connection, OptionalExtension, params};
 
 /// Schema version this code writes (`PRAGMA user_version`).
@@ -106,12 +106,48 @@ impl LoginCheck {
     /// either way: an unknown name is verified against the decoy).
     pub fn verify(self, password: &str) -> Result<Option<User>, UserError> {
         let parsed = PasswordHash::new(&self.hash).map_err(|e| UserError::Hash(e.to_string()))?;
-        let matches = Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok();
+        let matches = password_matches(password.as_bytes(), &parsed)?;
         Ok(match (self.account, matches) {
             (Some((role, generation)), true) => Some(User { name: self.name, role, generation }),
             _ => None,
         })
     }
+}
+
+thread_local! {
+    /// argon2's working memory (`m_cost` blocks of 1 KiB: 19 MiB by default), one per thread and
+    /// kept: allocating it per check leaves each thread's freed block resident in its malloc
+    /// arena, which grew the gateway by hundreds of megabytes under a login flood.
+    static ARGON2_BLOCKS: std::cell::RefCell<Vec<argon2::Block>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Whether `password` hashes to `stored` (a PHC string's parameters, salt and output) — what
+/// `PasswordVerifier::verify_password` does, in this thread's kept working memory. The outputs
+/// are compared in constant time (`password_hash::Output`'s equality).
+fn password_matches(password: &[u8], stored: &PasswordHash<'_>) -> Result<bool, UserError> {
+    let bad = |e: &dyn std::fmt::Display| UserError::Hash(e.to_string());
+    let params = argon2::Params::try_from(stored).map_err(|e| bad(&e))?;
+    let algorithm = argon2::Algorithm::try_from(stored.algorithm).map_err(|e| bad(&e))?;
+    let version = stored.version.map(argon2::Version::try_from).transpose().map_err(|e| bad(&e))?.unwrap_or_default();
+    let (Some(salt), Some(expected)) = (stored.salt, stored.hash) else {
+        return Err(UserError::Hash("a stored hash without its salt or output".into()));
+    };
+    let mut salt_buf = [0u8; 64];
+    let salt = salt.decode_b64(&mut salt_buf).map_err(|e| bad(&e))?;
+    let mut out = vec![0u8; expected.len()];
+    let blocks = params.block_count();
+    ARGON2_BLOCKS
+        .with_borrow_mut(|memory| {
+            memory.resize(blocks, argon2::Block::default());
+            Argon2::new(algorithm, version, params).hash_password_into_with_memory(
+                password,
+                salt,
+                &mut out,
+                &mut memory[..blocks],
+            )
+        })
+        .map_err(|e| bad(&e))?;
+    Ok(argon2::password_hash::Output::new(&out).map_err(|e| bad(&e))? == expected)
 }
 
 /// One audit row.
@@ -542,6 +578,25 @@ fn hash(password: &str) -> Result<String, UserError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_kept_memory_check_agrees_with_argon2s_own_verification() {
+        use argon2::password_hash::PasswordVerifier;
+        let stored = hash("correct horse battery").unwrap();
+        let parsed = PasswordHash::new(&stored).unwrap();
+        for (i, guess) in
+            ["correct horse battery", "correct horse batterY", "", "correct horse battery "].iter().enumerate()
+        {
+            let ours = password_matches(guess.as_bytes(), &parsed).unwrap();
+            let theirs = Argon2::default().verify_password(guess.as_bytes(), &parsed).is_ok();
+            assert_eq!(ours, theirs, "{guess:?}");
+            assert_eq!(ours, i == 0, "{guess:?}");
+        }
+        // Twice on the same thread: the kept memory is reused, the answer the same.
+        assert!(password_matches(b"correct horse battery", &parsed).unwrap());
+        let broken = PasswordHash::new("$argon2id$v=19$m=19456,t=2,p=1$c2FsdHNhbHQ").unwrap();
+        assert!(password_matches(b"x", &broken).is_err(), "no output to compare with");
+    }
 
     #[test]
     fn passwords_verify_only_for_their_user_and_are_not_stored() {
