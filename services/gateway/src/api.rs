@@ -249,21 +249,41 @@ fn cookie_token(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     Ok(token)
 }
 
+/// What a request may do when the user database cannot be read.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Unreadable {
+    /// Refuse (503): the account may have been deleted or demoted.
+    Refuse,
+    /// Go on with the session as it was (the e-stop: a stop never waits on a database).
+    Trust,
+}
+
 /// The caller's live session (marked used), or 401.
 fn session(g: &Gateway, headers: &HeaderMap) -> Result<(String, Session), ApiError> {
+    session_or(g, headers, Unreadable::Refuse)
+}
+
+fn session_or(g: &Gateway, headers: &HeaderMap, unreadable: Unreadable) -> Result<(String, Session), ApiError> {
     let token = cookie_token(headers)?.ok_or_else(|| ApiError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
     let s = lock(&g.sessions)
         .touch(&token, g.now_s())
         .ok_or_else(|| ApiError::new(StatusCode::UNAUTHORIZED, "session expired or unknown: log in again"))?;
-    let s = current(g, &token, s)?;
+    let s = current(g, &token, s, unreadable)?;
     Ok((token, s))
 }
 
 /// `s` as the store has its user now (the CLI may change it from another process): the
 /// session ends (401) when the user is gone or their password changed; the role is the stored
 /// one.
-fn current(g: &Gateway, token: &str, mut s: Session) -> Result<Session, ApiError> {
-    let stored = lock(&g.users).user(&s.user).map_err(database_down)?;
+fn current(g: &Gateway, token: &str, mut s: Session, unreadable: Unreadable) -> Result<Session, ApiError> {
+    let stored = match lock(&g.users).user(&s.user) {
+        Ok(stored) => stored,
+        Err(e) if unreadable == Unreadable::Trust => {
+            tracing::error!(user = %s.user, "user database unreadable, the session stands for the e-stop: {e}");
+            return Ok(s);
+        }
+        Err(e) => return Err(database_down(e)),
+    };
     let ended = match stored {
         Some(u) if u.generation == s.generation => {
             s.role = u.role;
@@ -278,7 +298,11 @@ fn current(g: &Gateway, token: &str, mut s: Session) -> Result<Session, ApiError
 
 /// A live session whose CSRF token the request echoes, or 401/403.
 fn changing(g: &Gateway, headers: &HeaderMap) -> Result<(String, Session), ApiError> {
-    let (token, s) = session(g, headers)?;
+    changing_or(g, headers, Unreadable::Refuse)
+}
+
+fn changing_or(g: &Gateway, headers: &HeaderMap, unreadable: Unreadable) -> Result<(String, Session), ApiError> {
+    let (token, s) = session_or(g, headers, unreadable)?;
     let sent = headers.get(CSRF_HEADER).and_then(|v| v.to_str().ok());
     if sent != Some(s.csrf.as_str()) {
         return Err(ApiError::new(StatusCode::FORBIDDEN, "missing or wrong CSRF token (header X-CSRF-Token)"));
@@ -506,8 +530,8 @@ async fn abort_exam(State(g): State<Arc<Gateway>>, Path(id): Path<String>, heade
 }
 
 async fn estop_engage(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
-    // Every logged-in user, always: no role check.
-    let (_, s) = changing(&g, &headers)?;
+    // Every logged-in user, always: no role check, and no wait on the user database.
+    let (_, s) = changing_or(&g, &headers, Unreadable::Trust)?;
     let r = g.backend.estop(true, s.user.clone()).await;
     g.audit(&s.user, "estop.engage", "", r.as_ref().map_or_else(|e| format!("failed: {e}"), |()| "ok".into()).as_str());
     r.map(|()| Json(json!({ "estop": "engaged" })).into_response())
@@ -671,7 +695,7 @@ async fn stream(g: Arc<Gateway>, mut socket: WebSocket, token: String) {
                 let live = lock(&g.sessions).live(&token, g.now_s());
                 let ended = match live {
                     None => Some("session ended: log in again".to_owned()),
-                    Some(s) => current(&g, &token, s).err().map(|e| e.message),
+                    Some(s) => current(&g, &token, s, Unreadable::Refuse).err().map(|e| e.message),
                 };
                 if let Some(why) = ended {
                     let _ = socket.send(message(&error_frame(&why))).await;
@@ -1330,6 +1354,21 @@ mod tests {
         let size = |suffix: &str| std::fs::metadata(format!("{}{suffix}", path.display())).map_or(0, |m| m.len());
         let bytes = size("") + size("-wal");
         assert!(bytes < 256 * 1024, "{bytes} bytes on disk");
+    }
+
+    #[tokio::test]
+    async fn the_e_stop_works_when_the_user_database_cannot_be_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gateway.sqlite");
+        let r = rig_with(UserStore::open(&path).unwrap(), AuthSettings::default());
+        let viewer = r.login("viewer", "viewer password").await;
+        // Another process breaks the file (a bad migration, an admin's mistake).
+        rusqlite::Connection::open(&path).unwrap().execute_batch("ALTER TABLE users RENAME TO gone").unwrap();
+        let (s, _, b) = r.call("GET", "/api/exams", Some(&viewer), "").await;
+        assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE, "the account cannot be checked: {b}");
+        assert_eq!(r.call("POST", "/api/estop", Some(&viewer), "").await.0, StatusCode::OK, "a stop never waits");
+        assert!(lock(&r.backend.commands).iter().any(|c| c == "estop true by viewer"));
+        assert_eq!(r.call("POST", "/api/estop", None, "").await.0, StatusCode::UNAUTHORIZED, "still a session");
     }
 
     #[tokio::test]
