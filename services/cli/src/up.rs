@@ -425,6 +425,8 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     let policy = RestartPolicy::new(args.max_restarts);
     let code = loop {
         tokio::select! {
+            // A Ctrl-C in the terminal reaches the children too: stopping wins over restarting.
+            biased;
             _ = shutdown.wait() => {
                 let abandoned: Vec<&str> = procs.iter().filter(|p| p.life == Life::Abandoned).map(|p| p.name).collect();
                 if abandoned.is_empty() {
