@@ -25,7 +25,7 @@ use aorta_proto::WireMessage;
 use aorta_proto::{Topic, json as views, v1};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown, Subscription, TypedPublisher};
 use serde_json::{Value, json};
-use tokio::sync::broadcast;
+use tokio::sync::{broadcast, watch};
 
 use crate::api::{Backend, BoxFuture, CommandOutcome, Gateway, router};
 use crate::auth::{AuthSettings, token};
@@ -125,7 +125,7 @@ struct ZenohBackend {
     estop: TypedPublisher<v1::EStop>,
     history: Mutex<ExamHistory>,
     recordings: PathBuf,
-    alive: Arc<Mutex<BTreeSet<String>>>,
+    alive: watch::Receiver<BTreeSet<String>>,
     heard: Heard,
     query_timeout: Duration,
     best: Arc<Mutex<BestFrame>>,
@@ -304,7 +304,7 @@ impl Backend for ZenohBackend {
     }
 
     fn health(&self) -> Value {
-        health_json(&lock(&self.alive), &lock(&self.heard))
+        health_json(&self.alive.borrow(), &lock(&self.heard))
     }
 
     fn live(&self, topic: LiveTopic) -> BoxFuture<'_, Result<broadcast::Receiver<Arc<LiveFrame>>, String>> {
@@ -372,12 +372,13 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         .map_err(|e| invalid(format!("service.listen = {}: {e}", s.listen)))?;
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let estop = node.publisher::<v1::EStop>(Topic::EStop).await?;
+    let (_liveliness, alive) = node.watch_alive().await?;
     let backend = Arc::new(ZenohBackend {
         node,
         estop,
         history: Mutex::new(history),
         recordings: PathBuf::from(&s.recordings),
-        alive: Arc::default(),
+        alive: alive.clone(),
         heard: Arc::default(),
         query_timeout: Duration::from_secs_f64(s.query_timeout_s),
         best: Arc::default(),
@@ -414,39 +415,21 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         _heartbeats.push(sub);
     }
     let health_tx = backend.sender(LiveTopic::Health).await;
-    let (alive, heard, tx) = (backend.alive.clone(), backend.heard.clone(), health_tx.clone());
-    let _liveliness = backend
-        .node
-        .session()
-        .liveliness()
-        .declare_subscriber(backend.node.keys().alive_all())
-        .history(true)
-        .callback(move |sample| {
-            if let Some((_, _, service)) = aorta_proto::KeySpace::parse_alive(sample.key_expr().as_str()) {
-                let mut a = lock(&alive);
-                if sample.kind() == zenoh::sample::SampleKind::Put {
-                    a.insert(service.to_owned());
-                } else {
-                    a.remove(service);
-                }
-                let h = health_json(&a, &lock(&heard));
-                fan_out(&tx, || telemetry_frame(LiveTopic::Health, h));
-            }
-        })
-        .await
-        .map_err(|e| invalid(format!("liveliness subscriber: {e}")))?;
     let gateway = Gateway::new(users, s.auth, backend.clone(), Arc::new(|| now_ns() as f64 * 1e-9), s.web_root())
         .map_err(|e| invalid(format!("password-check threads: {e}")))?;
     let app = router(gateway).into_make_service_with_connect_info::<std::net::SocketAddr>();
     tracing::info!(listen = %s.listen, web_root = %s.web_root().display(), "gateway ready: dashboard on http://{}/", s.listen);
+    // Health to the pages at once when a token comes or goes, and every second for the streams'
+    // ages.
     let health = {
-        let (b, stop) = (backend.clone(), shutdown.clone());
+        let (b, stop, mut alive) = (backend.clone(), shutdown.clone(), alive);
         tokio::spawn(async move {
             loop {
                 let h = b.health();
                 fan_out(&health_tx, || telemetry_frame(LiveTopic::Health, h));
                 tokio::select! {
                     _ = stop.wait() => break,
+                    changed = alive.changed() => if changed.is_err() { break },
                     _ = tokio::time::sleep(Duration::from_secs(1)) => {}
                 }
             }
