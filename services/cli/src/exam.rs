@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use aorta_harness::simulate::{SimProgress, SimReport, SimulatedExam, SimulationSettings, simulate_exam};
 use aorta_perception::engine::EngineKind;
 use aorta_perception::segment::{PostSettings, Segmenter};
 use aorta_planner::settings::ExamSettings;
-use aorta_planner::simulate::{SimReport, SimulatedExam, SimulationSettings, simulate_exam};
 use aorta_sim::Patient;
 
 /// Options shared by both commands.
@@ -85,7 +85,7 @@ fn run_one(
     seg: &mut Segmenter,
     label: &str,
 ) -> anyhow::Result<SimulatedExam> {
-    let mut progress = |p: aorta_planner::simulate::SimProgress| {
+    let mut progress = |p: SimProgress| {
         eprint!("\r{label}: simulated {:5.1} s, {} frames", p.t_s, p.frames);
     };
     let run = simulate_exam(patient, seg, settings, &mut progress);

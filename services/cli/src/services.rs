@@ -117,6 +117,28 @@ where
     serve(name, config, body)
 }
 
+/// The planner's picture of an exam's best frame: the perception overlay, as PNG.
+fn best_frame_png(f: &aorta_proto::v1::UltrasoundFrame, m: &aorta_proto::v1::AortaMeasurement) -> Option<Vec<u8>> {
+    let (w, h) = (f.width as usize, f.height as usize);
+    if f.pixels.len() != w * h {
+        return None;
+    }
+    let p = |p: &Option<aorta_proto::v1::Point2>| p.as_ref().map_or([0.0; 2], |p| [p.x, p.y]);
+    let meas = aorta_perception::segment::Measurement {
+        detected: m.detected,
+        center_px: p(&m.center_px),
+        center_mm: p(&m.center_mm),
+        offset_mm: p(&m.offset_mm),
+        diameter_mm: m.mec_diameter_mm,
+        ellipse_major_mm: m.ellipse_major_mm,
+        diameter_minor_mm: m.ellipse_minor_mm,
+        ellipse_angle_rad: m.ellipse_angle_rad,
+        confidence: m.confidence,
+        area_px: 0.0,
+    };
+    aorta_perception::overlay::preview(&f.pixels, w, h, f.mm_per_px, &meas).png().ok()
+}
+
 /// `aorta sim scanner`.
 pub fn run_scanner(args: &NodeArgs) -> anyhow::Result<ExitCode> {
     run_with(aorta_robot::scanner::NAME, args, aorta_robot::scanner::run)
@@ -127,7 +149,7 @@ pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {
     match service {
         Service::Robot => run_with(name, &args, aorta_robot::service::run),
         Service::Perception => run_with(name, &args, aorta_perception::service::run),
-        Service::Planner => run_with(name, &args, aorta_planner::service::run),
+        Service::Planner => run_with(name, &args, async |c, s| aorta_planner::service::run(c, s, best_frame_png).await),
         Service::Mpc => run_with(name, &args, aorta_mpc::service::run),
         Service::Tracker => run_with(name, &args, aorta_tracker::service::run),
         Service::Gateway => run_with(name, &args, aorta_gateway::service::run),

@@ -111,7 +111,6 @@ mod tests {
         ];
         for (d, c) in cases {
             assert_eq!(Classification::of(d), Some(c), "{d} mm");
-            assert_eq!(c.name(), aorta_sim::cohort::classify(d), "the simulator's labels agree at {d} mm");
             assert!(!c.recommendation().is_empty());
         }
         assert_eq!(Classification::of(f64::NAN), None);

@@ -6,9 +6,13 @@
 //! * [`exam`] — the exam as a pure state machine: robot samples and aorta measurements in, with
 //!   their time stamps; impedance targets, phase transitions and the result out.
 //! * [`classify`] — screening classes and surveillance recommendations, one table.
+//! * [`runner`] — the exam loop around it as one pure step: the motion policy (impedance targets,
+//!   or force cap and reference for the MPC), pauses on outages, parking after the exam. The
+//!   service and the in-process simulation (`aorta-harness`) run the same runner.
 //! * [`reference`] — the straight-line reference to each target for the MPC.
-//! * [`simulate`] — the whole exam in-process in simulated time (`aorta simulate-exam`).
-//! * [`service`] — the `aorta planner` process.
+//! * [`wire`] — conversions between the `aorta.v1` messages and these types.
+//! * [`store`] — the SQLite exam records.
+//! * [`service`] — the `aorta planner` process: zenoh, the clock and the database around the runner.
 //!
 //! Decisions where the thesis leaves room (written down here because they change results):
 //! * **d in the cost is the ellipse minor axis**, not the minimum enclosing circle. An oblique
@@ -29,13 +33,14 @@
 pub mod classify;
 pub mod exam;
 pub mod reference;
+pub mod runner;
 pub mod service;
 pub mod settings;
-pub mod simulate;
 pub mod store;
+pub mod wire;
 
 /// What this crate does today, shown by `aorta up`.
-pub const STATUS: &str = "Algorithm 1 exam over exam/command, SQLite records, simulate-exam";
+pub const STATUS: &str = "Algorithm 1 exam over exam/command, SQLite records";
 
 /// Errors of the planner library.
 #[derive(Debug, thiserror::Error)]
@@ -46,7 +51,4 @@ pub enum PlannerError {
     /// An input (pose, time, measurement) is unusable.
     #[error("input: {0}")]
     Input(String),
-    /// The in-process simulation could not be set up or run.
-    #[error("simulation: {0}")]
-    Sim(String),
 }

@@ -1,9 +1,16 @@
 //! The whole exam in-process, in simulated time (`aorta simulate-exam`): the sim robot (URDF
 //! kinematics, 1 kHz Cartesian impedance, tissue contact), the ultrasound simulator, the
-//! perception model and the planner's [`Exam`] — the libraries the services run, wired without
-//! zenoh. Deterministic: the same patient, settings and seed give the same report.
+//! perception model, optionally the MPC, and the planner's exam loop
+//! ([`aorta_planner::runner::Runner`], the one the `aorta planner` service runs) — the libraries
+//! the services run, wired without zenoh. Deterministic: the same patient, settings and seed give
+//! the same report.
 
-use aorta_perception::segment::Segmenter;
+use std::collections::BTreeSet;
+
+use aorta_perception::segment::{Measurement, Segmenter};
+use aorta_planner::exam::{AortaSample, Exam, ExamResult, ObservationRecord, PoseOffset, RobotSample};
+use aorta_planner::runner::{Due, Motion, RobotInput, RobotMode, Runner, RunnerSettings, Step};
+use aorta_planner::settings::ExamSettings;
 use aorta_robot::control::{Command, Controller, Impedance, Mode, SafetyLimits};
 use aorta_robot::driver::{Driver, SimDriver};
 use aorta_robot::kinematics::Chain;
@@ -12,9 +19,8 @@ use aorta_sim::{Frame, Patient, ScannerSettings, Simulator};
 use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
-use crate::PlannerError;
-use crate::exam::{AortaSample, Exam, ExamResult, RobotSample};
-use crate::settings::ExamSettings;
+use crate::HarnessError;
+use crate::mpc::{MpcLoop, MpcSummary};
 
 /// How the simulated exam is set up.
 #[derive(Clone, Debug, PartialEq)]
@@ -134,21 +140,9 @@ pub struct SimReport {
     /// The seed.
     pub seed: u64,
     /// Every observation of the exam.
-    pub observations: Vec<crate::exam::ObservationRecord>,
+    pub observations: Vec<ObservationRecord>,
     /// The MPC's statistics (`--with-mpc`).
     pub mpc: Option<MpcSummary>,
-}
-
-/// What the MPC did in a simulated exam (it runs without a clock, so no solve times: those are
-/// `aorta bench mpc`'s).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct MpcSummary {
-    /// Layer-2 solves (one per T₂).
-    pub solves: u64,
-    /// Last-resort clamps to v_max.
-    pub clamps: u64,
-    /// Fastest commanded speed, m/s.
-    pub max_speed_m_s: f64,
 }
 
 /// A simulated exam: the report, the planner's result and the last measuring frame.
@@ -158,7 +152,7 @@ pub struct SimulatedExam {
     /// The planner's own result.
     pub result: ExamResult,
     /// The last frame measured at the measuring pose, with its measurement.
-    pub best_frame: Option<(Frame, aorta_perception::segment::Measurement)>,
+    pub best_frame: Option<(Frame, Measurement)>,
 }
 
 /// Progress of a running simulation, for a progress line.
@@ -199,20 +193,140 @@ fn true_maximum(patient: &Patient) -> (f64, f64) {
         .fold((0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a })
 }
 
+/// Checks the settings that are the simulation's own (the exam's are the exam's to check).
+fn validate(settings: &SimulationSettings) -> Result<(), HarnessError> {
+    settings.exam.validate().map_err(|e| HarnessError::Settings(e.to_string()))?;
+    if !(settings.frame_rate_hz.is_finite() && (1.0..=200.0).contains(&settings.frame_rate_hz)) {
+        return Err(HarnessError::Settings(format!(
+            "frame_rate_hz must be within [1, 200], got {}",
+            settings.frame_rate_hz
+        )));
+    }
+    Ok(())
+}
+
+/// The robot loop's period, s (1 kHz).
+const DT_S: f64 = 1e-3;
+/// The robot state reaches the planner every 10 ms (100 Hz, as `robot/state`).
+const ROBOT_STATE_EVERY: u64 = 10;
+/// The planner's reference every 0.1 s (10 Hz, as `planner/reference`).
+const REFERENCE_EVERY: u64 = 100;
+
+/// The exam loop's settings in the simulation: the service's defaults, the probe moved by the
+/// MPC or by the impedance targets.
+fn runner_settings(settings: &SimulationSettings) -> RunnerSettings {
+    RunnerSettings {
+        motion: if settings.with_mpc { Motion::Mpc } else { Motion::Impedance },
+        final_reference_s: 10.0,
+        perception_timeout_s: 1.5,
+        pause_timeout_s: 60.0,
+        exam: settings.exam.clone(),
+    }
+}
+
+/// The robot state as the planner sees it: a new sample every [`ROBOT_STATE_EVERY`] ticks, the
+/// mode and the equilibrium every tick.
+fn robot_input(driver: &SimDriver, tick: u64, t_s: f64) -> RobotInput {
+    let out = driver.output();
+    let arm = &out.arm;
+    let mode = match out.mode {
+        Mode::Hold => RobotMode::Hold,
+        Mode::EStop => RobotMode::EStop,
+        Mode::Idle | Mode::Impedance | Mode::Twist => RobotMode::Moving,
+    };
+    RobotInput {
+        seq: tick / ROBOT_STATE_EVERY,
+        sample: RobotSample {
+            t_s,
+            pose: arm.pose,
+            speed_m_s: arm.linear_velocity.norm(),
+            angular_speed_rad_s: arm.angular_velocity.norm(),
+            contact_force_n: arm.contact_force.norm(),
+        },
+        mode,
+        fault_codes: out.faults.iter().map(|f| f.to_string()).collect(),
+        equilibrium: driver.controller().equilibrium(),
+    }
+}
+
+/// The frame the exam measured at, with where the probe was: the truth is read there.
+struct MeasuringFrame {
+    frame: Frame,
+    measurement: Measurement,
+    tcp: Isometry3<f64>,
+    probe: aorta_sim::ProbePose,
+    force_n: f64,
+    t_s: f64,
+}
+
+/// The simulated cell: the robot (with the patient), the scanner, perception and the MPC.
+struct Cell<'a> {
+    patient: &'a Patient,
+    driver: SimDriver,
+    scanner: Simulator,
+    segmenter: &'a mut Segmenter,
+    mpc: Option<MpcLoop>,
+    frames: usize,
+}
+
+impl Cell<'_> {
+    /// Renders and measures the frame at `t_s`.
+    fn frame(&mut self, t_s: f64) -> Result<(AortaSample, MeasuringFrame), HarnessError> {
+        let tcp = self.driver.output().arm.pose;
+        let Some((probe, force_n)) = self.driver.scan_input(t_s) else {
+            return Err(HarnessError::Sim("the sim driver gave no probe pose".into()));
+        };
+        let frame = self.scanner.render_patient(self.patient, &probe, force_n, t_s);
+        let m = self
+            .segmenter
+            .measure(&frame.pixels, frame.width, frame.height, frame.mm_per_px)
+            .map_err(|e| HarnessError::Sim(format!("perception: {e}")))?;
+        self.frames += 1;
+        let sample = AortaSample {
+            t_s,
+            detected: m.detected,
+            offset_mm: m.offset_mm,
+            mec_diameter_mm: m.diameter_mm,
+            minor_diameter_mm: m.diameter_minor_mm,
+        };
+        Ok((sample, MeasuringFrame { frame, measurement: m, tcp, probe, force_n, t_s }))
+    }
+
+    /// Sends what the exam loop asked for; a refusal aborts the exam, naming it.
+    fn apply(&mut self, step: &Step<()>, runner: &mut Runner<()>, equilibrium: &Isometry3<f64>, tick: u64, t_s: f64) {
+        if let Some(c) = &step.impedance {
+            let cmd = Command::Impedance {
+                pose: c.pose,
+                impedance: Impedance::default(),
+                force_cap_n: c.force_cap_n,
+                stamp_s: t_s,
+                seq: c.seq,
+            };
+            if let Err(e) = self.driver.command(cmd, t_s) {
+                runner.abort(t_s, &format!("robot refused the impedance target: {e}"));
+            }
+        }
+        let Some(mpc) = self.mpc.as_mut() else { return };
+        if let Some(r) = &step.reference {
+            mpc.reference(&r.from, &r.to, t_s);
+        }
+        let tcp = self.driver.output().arm.pose;
+        if let Some(cmd) = mpc.cycle(equilibrium, &tcp, tick, t_s)
+            && let Err(e) = self.driver.command(cmd, t_s)
+        {
+            runner.abort(t_s, &format!("robot refused the MPC's twist: {e}"));
+        }
+    }
+}
+
 /// Runs one exam on `patient`. `progress` is called about once per simulated second.
 pub fn simulate_exam(
     patient: &Patient,
     segmenter: &mut Segmenter,
     settings: &SimulationSettings,
     progress: &mut dyn FnMut(SimProgress),
-) -> Result<SimulatedExam, PlannerError> {
-    settings.exam.validate()?;
-    if !(settings.frame_rate_hz.is_finite() && (1.0..=200.0).contains(&settings.frame_rate_hz)) {
-        return Err(PlannerError::Settings(format!(
-            "frame_rate_hz must be within [1, 200], got {}",
-            settings.frame_rate_hz
-        )));
-    }
+) -> Result<SimulatedExam, HarnessError> {
+    validate(settings)?;
     let world = PatientWorld::new(patient.clone(), Vector3::from(settings.navel_m));
     let mut rng = settings.seed ^ 0xA0E7_A000;
     let jitter = [uniform(&mut rng) * 10.0 - 5.0, uniform(&mut rng) * 10.0 - 5.0];
@@ -220,187 +334,90 @@ pub fn simulate_exam(
     let t0 = uniform(&mut rng) * patient.breathing.period_s;
     let start = world.probe_pose_above(jitter[0], settings.start_cranial_mm + jitter[1], 0.0);
     let chain =
-        Chain::from_urdf_str(aorta_robot::KUKA_URDF, "probe_tcp").map_err(|e| PlannerError::Sim(e.to_string()))?;
+        Chain::from_urdf_str(aorta_robot::KUKA_URDF, "probe_tcp").map_err(|e| HarnessError::Sim(e.to_string()))?;
     let limits = SafetyLimits { force_cap_n: settings.exam.force_cap_n.min(20.0), ..SafetyLimits::default() };
     let seed_q = vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0];
     let controller =
-        Controller::at_home(limits, chain, seed_q, &start).map_err(|e| PlannerError::Sim(e.to_string()))?;
-    let mut driver = SimDriver::new(controller, world);
-    let mut sim = Simulator::new(settings.scanner.clone()).map_err(|e| PlannerError::Sim(e.to_string()))?;
-    let mut exam = Exam::new(settings.exam.clone(), start, t0)?;
-
-    let dt = 1e-3;
-    let frame_every = (1.0 / settings.frame_rate_hz / dt).round().max(1.0) as u64;
-    let mut commanded = 0u64;
-    let mut frames = 0usize;
-    let mut best_frame = None;
-    let mut measured_at = None;
-    let mut tick = 0u64;
-    let mut t = t0;
+        Controller::at_home(limits, chain, seed_q, &start).map_err(|e| HarnessError::Sim(e.to_string()))?;
+    let scanner = Simulator::new(settings.scanner.clone()).map_err(|e| HarnessError::Sim(e.to_string()))?;
+    let exam = Exam::new(settings.exam.clone(), start, t0).map_err(|e| HarnessError::Settings(e.to_string()))?;
+    let mut cell = Cell {
+        patient,
+        driver: SimDriver::new(controller, world),
+        scanner,
+        segmenter,
+        mpc: settings.with_mpc.then(MpcLoop::default),
+        frames: 0,
+    };
+    let mut runner = Runner::new(runner_settings(settings));
+    runner.begin((), exam, t0);
+    // Nothing in the cell fails: every service is alive.
+    let alive: BTreeSet<String> = ["robot", "perception", "mpc", "planner"].map(String::from).into();
+    let frame_every = (1.0 / settings.frame_rate_hz / DT_S).round().max(1.0) as u64;
+    let (mut tick, mut t) = (0u64, t0);
+    let mut result = None;
     let mut finished_at = None;
-    // `--with-mpc`: the planner's reference every 0.1 s, both MPC layers every T₂ (layer 1 on each
-    // new set of inputs, as the service's thread does), the twist to the robot — the code the
-    // `aorta mpc` service runs, without a clock (deterministic; solve times are `aorta bench
-    // mpc`'s). Nobody in the cell: the speed limit is the cap.
-    let control = aorta_mpc::controller::ControlSettings::default();
-    let mut mpc = settings
-        .with_mpc
-        .then(|| (aorta_mpc::controller::Layer1::new(control), aorta_mpc::controller::Layer2::new(control)));
-    let mpc_every = (control.t2_s / dt).round() as u64;
-    let reference_every = (0.1 / dt).round() as u64;
-    let mut reference = None;
-    let mut commanded_cap_n = None;
-    let mut mpc_stats = MpcSummary { solves: 0, clamps: 0, max_speed_m_s: 0.0 };
-    let mut twist_seq = 0u64;
-    while t - t0 < settings.max_sim_s {
-        let target = *exam.target();
-        if let Some((layer1, layer2)) = mpc.as_mut() {
-            let eq = driver.controller().equilibrium();
-            if commanded_cap_n != Some(target.force_cap_n) {
-                // The force cap changes at the current equilibrium: the pose does not jump.
-                commanded_cap_n = Some(target.force_cap_n);
-                let cmd = Command::Impedance {
-                    pose: eq,
-                    impedance: Impedance::default(),
-                    force_cap_n: target.force_cap_n,
-                    stamp_s: t,
-                    seq: target.seq,
-                };
-                if let Err(e) = driver.command(cmd, t) {
-                    exam.abort(t, &format!("robot refused the force cap: {e}"));
-                }
-            }
-            if tick.is_multiple_of(reference_every) {
-                let msg = crate::reference::reference_to(&eq, &target.pose, (t * 1e9) as u64, tick);
-                reference = Some(aorta_mpc::service::timed_reference(&msg));
-            }
-            if tick.is_multiple_of(mpc_every)
-                && let Some(r) = reference.clone()
-            {
-                let tcp = driver.output().arm.pose;
-                let (p, q) = (eq.translation.vector, eq.rotation);
-                let (pt, qt) = (tcp.translation.vector, tcp.rotation);
-                let (p, q) = ([p.x, p.y, p.z], [q.w, q.i, q.j, q.k]);
-                let inputs = aorta_mpc::controller::ControlInputs {
-                    now_s: t,
-                    p,
-                    q,
-                    robot_capsule: aorta_mpc::controller::capsule_at_tcp(
-                        &aorta_mpc::service::Settings::default().robot_capsule,
-                        p,
-                        q,
-                        [pt.x, pt.y, pt.z],
-                        [qt.w, qt.i, qt.j, qt.k],
-                    ),
-                    obstacle: None,
-                    v_max: aorta_mpc::ssm::SeparationSettings::default().v_cap_mps,
-                    reference: r,
-                };
-                let plan = layer1.plan(&inputs, &aorta_mpc::solver::NoClock);
-                let c = layer2.command(&inputs, Some(&plan), &aorta_mpc::solver::NoClock);
-                mpc_stats.solves += 1;
-                mpc_stats.clamps = layer2.clamps;
-                mpc_stats.max_speed_m_s = mpc_stats.max_speed_m_s.max(Vector3::from(c.linear).norm());
-                twist_seq += 1;
-                let cmd = Command::Twist {
-                    linear: Vector3::from(c.linear),
-                    angular: Vector3::from(c.angular),
-                    stamp_s: t,
-                    seq: twist_seq,
-                };
-                if let Err(e) = driver.command(cmd, t) {
-                    exam.abort(t, &format!("robot refused the MPC's twist: {e}"));
-                }
-            }
-        } else if target.seq != commanded {
-            commanded = target.seq;
-            let cmd = Command::Impedance {
-                pose: target.pose,
-                impedance: Impedance::default(),
-                force_cap_n: target.force_cap_n,
-                stamp_s: t,
-                seq: target.seq,
-            };
-            if let Err(e) = driver.command(cmd, t) {
-                exam.abort(t, &format!("robot refused the target: {e}"));
-            }
+    let mut measured = None;
+    loop {
+        let robot = robot_input(&cell.driver, tick, t);
+        runner.sense(t, Some(&robot), false, &alive);
+        let mut frame = None;
+        if tick > 0 && tick.is_multiple_of(frame_every) && runner.wants_frames() {
+            frame = Some(cell.frame(t)?);
+        }
+        let samples: Vec<AortaSample> = frame.iter().map(|f| f.0).collect();
+        let step = runner.tick(t, &samples, &alive, Due { reference: tick.is_multiple_of(REFERENCE_EVERY) });
+        if step.best.is_some() {
+            measured = frame.map(|f| f.1);
+        }
+        cell.apply(&step, &mut runner, &robot.equilibrium, tick, t);
+        if let Some(f) = step.finished {
+            result = Some(f.result);
+            finished_at = Some(t);
+        }
+        // Let the retract settle so the record shows the force released.
+        if finished_at.is_some_and(|end| t - end > 1.0) || t - t0 >= settings.max_sim_s {
+            break;
         }
         tick += 1;
-        t = t0 + tick as f64 * dt;
-        driver.step(t, dt);
-        let out = driver.output();
-        if matches!(out.mode, Mode::Hold | Mode::EStop) && !exam.phase().finished() {
-            let faults = out.faults.join(", ");
-            exam.abort(t, &format!("robot holds ({faults})"));
-        }
-        if tick.is_multiple_of(10) {
-            let arm = &out.arm;
-            exam.on_robot(&RobotSample {
-                t_s: t,
-                pose: arm.pose,
-                speed_m_s: arm.linear_velocity.norm(),
-                angular_speed_rad_s: arm.angular_velocity.norm(),
-                contact_force_n: arm.contact_force.norm(),
-            });
-        }
-        if tick.is_multiple_of(frame_every) && exam.wants_frames() {
-            let out_pose = driver.output().arm.pose;
-            let Some((pose, force)) = driver.scan_input(t) else {
-                return Err(PlannerError::Sim("the sim driver gave no probe pose".into()));
-            };
-            let frame = sim.render_patient(patient, &pose, force, t);
-            let m = segmenter
-                .measure(&frame.pixels, frame.width, frame.height, frame.mm_per_px)
-                .map_err(|e| PlannerError::Sim(format!("perception: {e}")))?;
-            frames += 1;
-            // The measuring frames: those the exam takes while it measures (the frame that
-            // completes an observation may already see the next phase).
-            let measuring = exam.phase() == crate::exam::Phase::Measuring;
-            exam.on_frame(
-                &AortaSample {
-                    t_s: t,
-                    detected: m.detected,
-                    offset_mm: m.offset_mm,
-                    mec_diameter_mm: m.diameter_mm,
-                    minor_diameter_mm: m.diameter_minor_mm,
-                },
-                t,
-            );
-            if m.detected && measuring {
-                best_frame = Some((frame, m));
-                measured_at = Some((out_pose, pose, force, t));
-            }
-        }
-        exam.poll(t);
+        t = t0 + tick as f64 * DT_S;
+        cell.driver.step(t, DT_S);
         if tick.is_multiple_of(1000) {
-            progress(SimProgress { t_s: t - t0, frames });
-        }
-        if exam.phase().finished() {
-            let end = *finished_at.get_or_insert(t);
-            // Let the retract settle so the record shows the force released.
-            if t - end > 1.0 {
-                break;
-            }
+            progress(SimProgress { t_s: t - t0, frames: cell.frames });
         }
     }
-    let Some(result) = exam.result().cloned() else {
-        return Err(PlannerError::Sim(format!(
+    let Some(result) = result else {
+        return Err(HarnessError::Sim(format!(
             "the exam did not end within {:.0} s of simulated time",
             settings.max_sim_s
         )));
     };
-    let world = driver.world();
+    let report = report(&cell, settings, &start, &result, measured.as_ref());
+    let mpc = cell.mpc.as_ref().map(MpcLoop::summary);
+    let best_frame = measured.map(|m| (m.frame, m.measurement));
+    Ok(SimulatedExam { report: SimReport { mpc, ..report }, result, best_frame })
+}
+
+/// `report.json`: the planner's result in the patient frame, with the simulator's truth at the
+/// section the measuring frames were taken at (actual probe pose and force).
+fn report(
+    cell: &Cell<'_>,
+    settings: &SimulationSettings,
+    start: &Isometry3<f64>,
+    result: &ExamResult,
+    measured: Option<&MeasuringFrame>,
+) -> SimReport {
+    let (patient, world) = (cell.patient, cell.driver.world());
     let (true_max, true_max_y) = true_maximum(patient);
-    // The truth at the section the measuring frames were taken at (actual probe pose and force).
-    let (measured_tcp, section_y, true_d) = match (result.measurement_pose, measured_at) {
-        (Some(_), Some((tcp, probe, force, t_frame))) => {
-            let s = sim.section(patient, &probe, force, t_frame);
-            (Some(tcp), s.centerline_y_mm, patient.aorta_diameter(s.centerline_y_mm))
+    let (measured_tcp, section_y, true_d) = match (result.measurement_pose, measured) {
+        (Some(_), Some(m)) => {
+            let s = cell.scanner.section(patient, &m.probe, m.force_n, m.t_s);
+            (Some(m.tcp), s.centerline_y_mm, patient.aorta_diameter(s.centerline_y_mm))
         }
         _ => (None, f64::NAN, f64::NAN),
     };
-    let sweep_y = |offset: &crate::exam::PoseOffset| world.to_patient_mm(&offset.apply(&start).translation.vector).y;
-    let report = SimReport {
+    let sweep_y = |offset: &PoseOffset| world.to_patient_mm(&offset.apply(start).translation.vector).y;
+    SimReport {
         patient_id: patient.id.clone(),
         detected: result.minor_diameter_mm.is_some(),
         diameter_mm: result.mec_diameter_mm,
@@ -438,7 +455,6 @@ pub fn simulate_exam(
         },
         seed: settings.seed,
         observations: result.observations.clone(),
-        mpc: settings.with_mpc.then_some(mpc_stats),
-    };
-    Ok(SimulatedExam { report, result, best_frame })
+        mpc: None,
+    }
 }
