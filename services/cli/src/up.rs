@@ -267,6 +267,64 @@ pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
 
 async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
+    let settings = preflight(&args)?;
+    std::fs::create_dir_all(&args.log_dir).with_context(|| format!("cannot create {}", args.log_dir.display()))?;
+    let exe = std::env::current_exe().context("cannot find the aorta executable")?;
+    let endpoint = format!("tcp/127.0.0.1:{}", args.port);
+    let common = vec![
+        "--site".to_owned(),
+        args.site.clone(),
+        "--cell".to_owned(),
+        args.cell.clone(),
+        "--log".to_owned(),
+        args.log.clone(),
+    ];
+    let shutdown = Shutdown::with_signals().context("cannot install signal handlers")?;
+    let deadline = started + Duration::from_secs_f64(args.start_timeout_s);
+
+    let mut router_args = common.clone();
+    router_args.extend(["--listen".to_owned(), endpoint.clone()]);
+    let mut procs = vec![spawn(&exe, aorta_router::service::NAME, aorta_router::STATUS, &router_args, &args.log_dir)?];
+    // Our own observer session: a plain client, no liveliness token of its own.
+    let mut observer = NodeConfig { site: args.site.clone(), cell: args.cell.clone(), ..Default::default() };
+    observer.zenoh.connect = vec![endpoint.clone()];
+    let keys = observer.keys();
+    let session = open_observer(&observer, &mut procs, deadline, &args).await?;
+    let (tx, mut alive_rx) = mpsc::unbounded_channel::<(String, bool)>();
+    let liveliness = session
+        .liveliness()
+        .declare_subscriber(keys.alive_all())
+        .history(true)
+        .callback(move |sample| {
+            if let Some((_, _, service)) = aorta_proto::KeySpace::parse_alive(sample.key_expr().as_str()) {
+                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                let _ = tx.send((service.to_owned(), alive));
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?;
+
+    let mut service_args = common;
+    service_args.extend(["--connect".to_owned(), endpoint.clone()]);
+    for s in Service::ALL {
+        procs.push(spawn(&exe, s.name(), s.status(), &own_args(s, &service_args, &settings, &args), &args.log_dir)?);
+    }
+    if !wait_alive(&mut procs, &mut alive_rx, &shutdown, deadline, &args).await? {
+        return Ok(ExitCode::from(130));
+    }
+    banner(&procs, &endpoint, keys.prefix(), started, &args);
+    let code = supervise(&exe, &mut procs, &mut alive_rx, &shutdown, RestartPolicy::new(args.max_restarts)).await;
+    let stopping = Instant::now();
+    drop(liveliness);
+    let _ = session.close().await;
+    stop_all(&mut procs).await;
+    println!("stopped in {:.2} s", stopping.elapsed().as_secs_f64());
+    Ok(code)
+}
+
+/// Checks the arguments and the port, builds the dashboard when needed; returns the
+/// per-service settings.
+fn preflight(args: &UpArgs) -> anyhow::Result<Vec<(Service, String)>> {
     aorta_proto::KeySpace::new(&args.site, &args.cell)?;
     if !(args.start_timeout_s.is_finite() && args.start_timeout_s > 0.0) {
         bail!("--start-timeout-s must be a positive number of seconds");
@@ -285,35 +343,40 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
             .map_or_else(aorta_gateway::service::default_web_root, PathBuf::from);
         build_dashboard(&web_root)?;
     }
-    std::fs::create_dir_all(&args.log_dir).with_context(|| format!("cannot create {}", args.log_dir.display()))?;
-    let exe = std::env::current_exe().context("cannot find the aorta executable")?;
-    let endpoint = format!("tcp/127.0.0.1:{}", args.port);
-    let common = vec![
-        "--site".to_owned(),
-        args.site.clone(),
-        "--cell".to_owned(),
-        args.cell.clone(),
-        "--log".to_owned(),
-        args.log.clone(),
-    ];
-    let shutdown = Shutdown::with_signals().context("cannot install signal handlers")?;
+    Ok(settings)
+}
 
-    let mut procs = Vec::new();
-    let mut router_args = common.clone();
-    router_args.extend(["--listen".to_owned(), endpoint.clone()]);
-    procs.push(spawn(&exe, aorta_router::service::NAME, aorta_router::STATUS, &router_args, &args.log_dir)?);
+/// One service's command line: the common arguments, what the loopback cell needs of it, and
+/// the user's `--set SERVICE.KEY=VALUE` for it.
+fn own_args(s: Service, common: &[String], settings: &[(Service, String)], args: &UpArgs) -> Vec<String> {
+    let mut own = common.to_vec();
+    if s == Service::Perception {
+        // Same host as the robot: frames through shared memory, zero-copy.
+        own.extend(["--set".to_owned(), "service.frames=shm".to_owned()]);
+    }
+    if s == Service::Gateway {
+        own.extend(["--set".to_owned(), format!("service.listen=127.0.0.1:{}", args.dashboard_port)]);
+    }
+    for (_, kv) in settings.iter().filter(|(svc, _)| *svc == s) {
+        own.extend(["--set".to_owned(), kv.clone()]);
+    }
+    own
+}
 
-    // Our own observer session: a plain client, no liveliness token of its own.
-    let mut observer = NodeConfig { site: args.site.clone(), cell: args.cell.clone(), ..Default::default() };
-    observer.zenoh.connect = vec![endpoint.clone()];
-    let keys = observer.keys();
+/// Opens the observer session once the router listens; fails naming the router's log when it
+/// exits or does not listen before `deadline`.
+async fn open_observer(
+    observer: &NodeConfig,
+    procs: &mut [Proc],
+    deadline: Instant,
+    args: &UpArgs,
+) -> anyhow::Result<zenoh::Session> {
     let zconfig = observer.zenoh_config()?;
-    let deadline = started + Duration::from_secs_f64(args.start_timeout_s);
-    let session = loop {
+    loop {
         match zenoh::open(zconfig.clone()).await {
-            Ok(s) => break s,
+            Ok(s) => return Ok(s),
             Err(e) => {
-                if let Some((i, status)) = exited(&mut procs) {
+                if let Some((i, status)) = exited(procs) {
                     let p = &procs[i];
                     bail!(
                         "{} failed to start ({status}); last log lines ({}):\n{}",
@@ -323,9 +386,10 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
                     );
                 }
                 if Instant::now() > deadline {
-                    stop_all(&mut procs).await;
+                    stop_all(procs).await;
                     bail!(
-                        "router failed to start: {endpoint} not reachable after {:.1} s ({e}); see {}",
+                        "router failed to start: {} not reachable after {:.1} s ({e}); see {}",
+                        observer.zenoh.connect.join(", "),
                         args.start_timeout_s,
                         procs[0].log.display()
                     );
@@ -333,56 +397,35 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
         }
-    };
-
-    let (tx, mut alive_rx) = mpsc::unbounded_channel::<(String, bool)>();
-    let _liveliness = session
-        .liveliness()
-        .declare_subscriber(keys.alive_all())
-        .history(true)
-        .callback(move |sample| {
-            if let Some((_, _, service)) = aorta_proto::KeySpace::parse_alive(sample.key_expr().as_str()) {
-                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
-                let _ = tx.send((service.to_owned(), alive));
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?;
-
-    let mut service_args = common.clone();
-    service_args.extend(["--connect".to_owned(), endpoint.clone()]);
-    for s in Service::ALL {
-        let mut own = service_args.clone();
-        if s == Service::Perception {
-            // Same host as the robot: frames through shared memory, zero-copy.
-            own.extend(["--set".to_owned(), "service.frames=shm".to_owned()]);
-        }
-        if s == Service::Gateway {
-            own.extend(["--set".to_owned(), format!("service.listen=127.0.0.1:{}", args.dashboard_port)]);
-        }
-        for (_, kv) in settings.iter().filter(|(svc, _)| *svc == s) {
-            own.extend(["--set".to_owned(), kv.clone()]);
-        }
-        procs.push(spawn(&exe, s.name(), s.status(), &own, &args.log_dir)?);
     }
+}
 
+/// Waits until every process's liveliness token is seen; false on Ctrl-C (everything stopped).
+/// Fails, naming the service and its log, when one exits or is not alive before `deadline`.
+async fn wait_alive(
+    procs: &mut [Proc],
+    alive_rx: &mut mpsc::UnboundedReceiver<(String, bool)>,
+    shutdown: &Shutdown,
+    deadline: Instant,
+    args: &UpArgs,
+) -> anyhow::Result<bool> {
     let expected: BTreeSet<&str> = procs.iter().map(|p| p.name).collect();
     let mut alive: BTreeSet<String> = BTreeSet::new();
     let mut tick = tokio::time::interval(Duration::from_millis(50));
     while !expected.iter().all(|n| alive.contains(*n)) {
         tokio::select! {
-            _ = shutdown.wait() => { stop_all(&mut procs).await; return Ok(ExitCode::from(130)); }
+            _ = shutdown.wait() => { stop_all(procs).await; return Ok(false); }
             Some((name, up)) = alive_rx.recv() => { if up { alive.insert(name); } else { alive.remove(&name); } }
             _ = tick.tick() => {}
         }
-        if let Some((i, status)) = exited(&mut procs) {
+        if let Some((i, status)) = exited(procs) {
             let (name, log) = (procs[i].name, procs[i].log.clone());
-            stop_all(&mut procs).await;
+            stop_all(procs).await;
             bail!("{name} failed to start ({status}); last log lines ({}):\n{}", log.display(), tail(&log, 15));
         }
         if Instant::now() > deadline {
             let missing: Vec<&str> = expected.iter().copied().filter(|n| !alive.contains(*n)).collect();
-            stop_all(&mut procs).await;
+            stop_all(procs).await;
             bail!(
                 "not alive after {:.1} s: {} (logs in {})",
                 args.start_timeout_s,
@@ -391,10 +434,14 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
             );
         }
     }
+    Ok(true)
+}
 
-    println!("aorta up — loopback, router {endpoint}, prefix {}", keys.prefix());
+/// The table of services, the dashboard's address and, once, the first operator's credentials.
+fn banner(procs: &[Proc], endpoint: &str, prefix: &str, started: Instant, args: &UpArgs) {
+    println!("aorta up — loopback, router {endpoint}, prefix {prefix}");
     println!("{:<11} {:>7}  {:<6} WHAT", "SERVICE", "PID", "STATE");
-    for p in &procs {
+    for p in procs {
         println!("{:<11} {:>7}  {:<6} {}", p.name, p.child.id().unwrap_or(0), "alive", p.status);
     }
     println!(
@@ -421,19 +468,29 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
         }
     }
     println!("Ctrl-C stops everything.");
+}
 
-    let policy = RestartPolicy::new(args.max_restarts);
-    let code = loop {
+/// Keeps the cell up until Ctrl-C: an exited process restarts after the policy's delay, or is
+/// left down after too many restarts; with `--max-restarts 0` one exit stops everything.
+async fn supervise(
+    exe: &PathBuf,
+    procs: &mut [Proc],
+    alive_rx: &mut mpsc::UnboundedReceiver<(String, bool)>,
+    shutdown: &Shutdown,
+    policy: RestartPolicy,
+) -> ExitCode {
+    let mut tick = tokio::time::interval(Duration::from_millis(50));
+    loop {
         tokio::select! {
             // A Ctrl-C in the terminal reaches the children too: stopping wins over restarting.
             biased;
             _ = shutdown.wait() => {
                 let abandoned: Vec<&str> = procs.iter().filter(|p| p.life == Life::Abandoned).map(|p| p.name).collect();
                 if abandoned.is_empty() {
-                    break ExitCode::SUCCESS;
+                    return ExitCode::SUCCESS;
                 }
                 eprintln!("aorta up: left down after too many restarts: {}", abandoned.join(", "));
-                break ExitCode::FAILURE;
+                return ExitCode::FAILURE;
             }
             Some((name, up)) = alive_rx.recv() => {
                 if !up {
@@ -442,40 +499,12 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
             }
             _ = tick.tick() => {
                 let now = Instant::now();
-                let mut stop = false;
-                while let Some((i, status)) = exited(&mut procs) {
-                    let p = &mut procs[i];
-                    let last = tail(&p.log, 15);
-                    if policy.max_restarts == 0 {
-                        eprintln!("aorta up: {} exited ({status}); stopping everything. Last log lines ({}):\n{last}", p.name, p.log.display());
-                        p.life = Life::Abandoned;
-                        stop = true;
-                        continue;
-                    }
-                    match policy.delay(&mut p.restarts, now) {
-                        Some(delay) => {
-                            eprintln!(
-                                "aorta up: {} exited ({status}); restarting it in {:.1} s. Last log lines ({}):\n{last}",
-                                p.name, delay.as_secs_f64(), p.log.display()
-                            );
-                            p.life = Life::Restarting(now + delay);
-                        }
-                        None => {
-                            eprintln!(
-                                "aorta up: {} exited ({status}) after {} restarts within 5 min: left down, the rest keeps running \
-                                 (Ctrl-C stops everything). Last log lines ({}):\n{last}",
-                                p.name, policy.max_restarts, p.log.display()
-                            );
-                            p.life = Life::Abandoned;
-                        }
-                    }
-                }
-                if stop {
-                    break ExitCode::FAILURE;
+                if !schedule_restarts(procs, &policy, now) {
+                    return ExitCode::FAILURE;
                 }
                 for p in procs.iter_mut() {
                     if let Life::Restarting(at) = p.life && now >= at {
-                        if let Err(e) = respawn(&exe, p, now) {
+                        if let Err(e) = respawn(exe, p, now) {
                             eprintln!("aorta up: {e:#}; {} left down", p.name);
                             p.life = Life::Abandoned;
                         } else {
@@ -485,13 +514,49 @@ async fn up(args: UpArgs) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-    };
-    let stopping = Instant::now();
-    drop(_liveliness);
-    let _ = session.close().await;
-    stop_all(&mut procs).await;
-    println!("stopped in {:.2} s", stopping.elapsed().as_secs_f64());
-    Ok(code)
+    }
+}
+
+/// Decides, for every process that exited, when it restarts or that it stays down; false when
+/// one exit stops everything (`--max-restarts 0`).
+fn schedule_restarts(procs: &mut [Proc], policy: &RestartPolicy, now: Instant) -> bool {
+    let mut go_on = true;
+    while let Some((i, status)) = exited(procs) {
+        let p = &mut procs[i];
+        let last = tail(&p.log, 15);
+        if policy.max_restarts == 0 {
+            eprintln!(
+                "aorta up: {} exited ({status}); stopping everything. Last log lines ({}):\n{last}",
+                p.name,
+                p.log.display()
+            );
+            p.life = Life::Abandoned;
+            go_on = false;
+            continue;
+        }
+        match policy.delay(&mut p.restarts, now) {
+            Some(delay) => {
+                eprintln!(
+                    "aorta up: {} exited ({status}); restarting it in {:.1} s. Last log lines ({}):\n{last}",
+                    p.name,
+                    delay.as_secs_f64(),
+                    p.log.display()
+                );
+                p.life = Life::Restarting(now + delay);
+            }
+            None => {
+                eprintln!(
+                    "aorta up: {} exited ({status}) after {} restarts within 5 min: left down, the rest keeps running \
+                     (Ctrl-C stops everything). Last log lines ({}):\n{last}",
+                    p.name,
+                    policy.max_restarts,
+                    p.log.display()
+                );
+                p.life = Life::Abandoned;
+            }
+        }
+    }
+    go_on
 }
 
 #[cfg(test)]

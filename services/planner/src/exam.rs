@@ -241,6 +241,15 @@ struct Pending {
     frames: Vec<AortaSample>,
 }
 
+/// Level 2's probing around `base`: the gradient components so far and the axis probed now.
+struct Probing {
+    base: PoseOffset,
+    base_obs: Observation,
+    probes: Vec<(usize, f64)>,
+    axis: usize,
+    layer: usize,
+}
+
 #[derive(Clone, Debug, PartialEq)]
 enum Stage {
     Approach { since_s: f64 },
@@ -694,8 +703,46 @@ impl Exam {
         }
     }
 
+    /// One observation completed: recorded, then Algorithm 1 goes on from the stage it belongs to.
     fn observed(&mut self, p: Pending, t_s: f64) {
         let obs = self.aggregate(&p);
+        self.record(&p, &obs, t_s);
+        let stage = std::mem::replace(&mut self.stage, Stage::Finished);
+        match (stage, p.purpose) {
+            (Stage::Search { layer, points, next }, Purpose::Grid) => {
+                self.grid_observed(layer, points, next, &p, obs, t_s)
+            }
+            (Stage::Refine { base, base_obs, probes, axis, layer }, Purpose::Probe(probed)) if probed == axis => {
+                self.probe_observed(Probing { base, base_obs, probes, axis, layer }, obs, t_s)
+            }
+            (Stage::Refine { base, base_obs, layer, .. }, Purpose::Step) => {
+                self.step_observed(base, base_obs, layer, &p, obs, t_s)
+            }
+            (Stage::Measure { at, layer }, Purpose::Measure) => self.measure_observed(at, layer, obs, t_s),
+            (Stage::Sweep { stations, next, centre }, Purpose::SweepStation) => {
+                self.station_observed(stations, next, centre, &p, obs, t_s)
+            }
+            (Stage::Sweep { stations, next, centre }, Purpose::SweepRecentred) => {
+                self.result.sweep.push(SweepSample {
+                    offset_mm: p.at.0[1] - centre.0[1],
+                    pose: p.at,
+                    detected: obs.detected,
+                    diameter_minor_mm: if obs.detected { obs.minor_mm } else { 0.0 },
+                    mec_diameter_mm: if obs.detected { obs.mec_mm } else { 0.0 },
+                });
+                self.next_station(stations, next, centre, p.at, t_s);
+            }
+            (stage, _) => {
+                // An observation that no longer belongs to the stage (cannot happen: each stage
+                // only issues its own purposes); keep the stage and observe again.
+                self.stage = stage;
+                self.observe(p.at, p.purpose, t_s);
+            }
+        }
+    }
+
+    /// Keeps the observation for the record; a detection's cost becomes the last cost.
+    fn record(&mut self, p: &Pending, obs: &Observation, t_s: f64) {
         const PROBES: [&str; 6] = ["probe-x", "probe-y", "probe-z", "probe-rx", "probe-ry", "probe-rz"];
         let purpose = match p.purpose {
             Purpose::Grid => "grid",
@@ -717,166 +764,183 @@ impl Exam {
         if obs.detected {
             self.last_cost = obs.cost;
         }
-        let stage = std::mem::replace(&mut self.stage, Stage::Finished);
-        match (stage, p.purpose) {
-            (Stage::Search { layer, points, next }, Purpose::Grid) => {
-                self.result.level1_iterations += 1;
-                if obs.detected {
-                    self.result.costs.push(obs.cost);
-                    self.best = None;
-                    self.refine(p.at, obs, layer, t_s);
-                    self.transition(
-                        t_s,
-                        Phase::Refining,
-                        format!("aorta detected at grid point {next} of layer {layer}: level 2"),
-                    );
-                } else if next < points.len() {
-                    let at = points[next];
-                    self.stage = Stage::Search { layer, points, next: next + 1 };
-                    self.observe(at, Purpose::Grid, t_s);
-                } else if layer + 1 < self.settings.grid.layers {
-                    let centre = PoseOffset([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-                    let message = format!("not detected in layer {layer}: layer {} (more force)", layer + 1);
-                    self.search(layer + 1, centre, t_s, &message);
-                } else {
-                    let g = &self.settings.grid;
-                    let reason = format!(
-                        "aorta not detected at any of the {} grid points in {} layers",
-                        g.points_length * g.points_width,
-                        g.layers
-                    );
-                    self.finish_not_found(t_s, reason);
-                }
-            }
-            (Stage::Refine { base, base_obs, mut probes, axis, layer }, Purpose::Probe(probed)) if probed == axis => {
-                if !obs.detected {
-                    self.lost(base, layer, t_s);
-                    return;
-                }
-                probes.push((axis, (obs.cost - base_obs.cost) / self.probe_step(axis)));
-                if let Some(next) = self.next_axis(axis + 1) {
-                    self.stage = Stage::Refine { base, base_obs, probes, axis: next, layer };
-                    self.start_probe(base, next, t_s);
-                    return;
-                }
-                // eq. 3–4: x_{k+1} = x_k − k_a·c·∇c, each component bounded.
-                let r = &self.settings.refine;
-                let mut x = base;
-                for (a, g) in &probes {
-                    let bound = if *a < 3 { r.max_step_mm } else { r.max_step_deg };
-                    x.0[*a] += (-r.k_a * base_obs.cost * g).clamp(-bound, bound);
-                }
-                let x = self.bounded(x);
-                self.stage = Stage::Refine { base, base_obs, probes, axis, layer };
-                self.observe(x, Purpose::Step, t_s);
-            }
-            (Stage::Refine { base, base_obs, layer, .. }, Purpose::Step) => {
-                if !obs.detected {
-                    self.lost(base, layer, t_s);
-                    return;
-                }
-                self.iteration += 1;
-                self.result.level2_iterations = self.iteration;
-                self.result.costs.push(obs.cost);
-                let dc = obs.cost - base_obs.cost;
-                let best = match self.best {
-                    Some(b) if b.1 <= obs.cost.min(base_obs.cost) => b,
-                    _ if obs.cost <= base_obs.cost => (p.at, obs.cost, self.iteration),
-                    _ => (base, base_obs.cost, self.iteration),
-                };
-                self.best = Some(best);
-                let stalled = self.iteration - best.2 >= self.settings.refine.stall_iterations;
-                if dc.abs() < self.settings.refine.epsilon || stalled {
-                    let at = if stalled {
-                        best.0
-                    } else if obs.cost <= base_obs.cost {
-                        p.at
-                    } else {
-                        base
-                    };
-                    self.stage = Stage::Measure { at, layer };
-                    let why = if stalled {
-                        format!(
-                            "no lower cost in {} steps: measuring at the best pose (c = {:.1})",
-                            self.settings.refine.stall_iterations, best.1
-                        )
-                    } else {
-                        format!("|Δc| = {:.2} < ε: measuring", dc.abs())
-                    };
-                    self.transition(t_s, Phase::Measuring, why);
-                    self.observe(at, Purpose::Measure, t_s);
-                } else if self.iteration >= self.settings.refine.max_iterations {
-                    let n = self.settings.refine.max_iterations;
-                    self.finish_not_found(t_s, format!("level 2 did not converge in {n} iterations"));
-                } else {
-                    self.refine(p.at, obs, layer, t_s);
-                }
-            }
-            (Stage::Measure { at, layer }, Purpose::Measure) => {
-                if !obs.detected {
-                    self.lost(at, layer, t_s);
-                    return;
-                }
-                self.result.mec_diameter_mm = Some(obs.mec_mm);
-                self.result.minor_diameter_mm = Some(obs.minor_mm);
-                self.result.measurement_offset = Some(at);
-                self.result.measurement_pose = Some(at.apply(&self.start));
-                self.result.final_offset_mm = Some(obs.offset_mm[0].hypot(obs.offset_mm[1]));
-                self.result.classification = Classification::of(obs.minor_mm);
-                if self.settings.sweep.enabled {
-                    let s = &self.settings.sweep;
-                    let n = (s.length_mm / s.step_mm).round() as usize;
-                    // The probe's elevation axis points caudally (probe y = −patient y).
-                    let stations: Vec<f64> = (0..=n).map(|i| -s.cranial_mm + i as f64 * s.step_mm).collect();
-                    let first = stations[0];
-                    self.stage = Stage::Sweep { stations, next: 1, centre: at };
-                    self.transition(t_s, Phase::Sweeping, format!("measured {:.1} mm: sweeping", obs.minor_mm));
-                    let mut x = at;
-                    x.0[1] += first;
-                    let x = self.bounded_sweep(x);
-                    self.observe(x, Purpose::SweepStation, t_s);
-                } else {
-                    self.result.outcome = Outcome::Measured;
-                    self.finish(t_s, Phase::Done, format!("measured {:.1} mm", obs.minor_mm));
-                }
-            }
-            (Stage::Sweep { stations, next, centre }, Purpose::SweepStation) => {
-                let offset = p.at.0[1] - centre.0[1];
-                if obs.detected {
-                    // Re-centre laterally on this section before measuring it.
-                    let mut x = p.at;
-                    let bound = self.settings.refine.max_step_mm * 2.0;
-                    x.0[0] += obs.offset_mm[0].clamp(-bound, bound);
-                    let x = self.bounded_sweep(x);
-                    self.stage = Stage::Sweep { stations, next, centre };
-                    self.observe(x, Purpose::SweepRecentred, t_s);
-                } else {
-                    self.result.sweep.push(SweepSample {
-                        offset_mm: offset,
-                        pose: p.at,
-                        detected: false,
-                        diameter_minor_mm: 0.0,
-                        mec_diameter_mm: 0.0,
-                    });
-                    self.next_station(stations, next, centre, p.at, t_s);
-                }
-            }
-            (Stage::Sweep { stations, next, centre }, Purpose::SweepRecentred) => {
-                self.result.sweep.push(SweepSample {
-                    offset_mm: p.at.0[1] - centre.0[1],
-                    pose: p.at,
-                    detected: obs.detected,
-                    diameter_minor_mm: if obs.detected { obs.minor_mm } else { 0.0 },
-                    mec_diameter_mm: if obs.detected { obs.mec_mm } else { 0.0 },
-                });
-                self.next_station(stations, next, centre, p.at, t_s);
-            }
-            (stage, _) => {
-                // An observation that no longer belongs to the stage (cannot happen: each stage
-                // only issues its own purposes); keep the stage and observe again.
-                self.stage = stage;
-                self.observe(p.at, p.purpose, t_s);
-            }
+    }
+
+    /// Level 1 (`GridBasedSearching`): detected → level 2 from here; else the next grid point,
+    /// the next layer (more force), or not found after the last.
+    fn grid_observed(
+        &mut self,
+        layer: usize,
+        points: Vec<PoseOffset>,
+        next: usize,
+        p: &Pending,
+        obs: Observation,
+        t_s: f64,
+    ) {
+        self.result.level1_iterations += 1;
+        if obs.detected {
+            self.result.costs.push(obs.cost);
+            self.best = None;
+            self.refine(p.at, obs, layer, t_s);
+            self.transition(
+                t_s,
+                Phase::Refining,
+                format!("aorta detected at grid point {next} of layer {layer}: level 2"),
+            );
+        } else if next < points.len() {
+            let at = points[next];
+            self.stage = Stage::Search { layer, points, next: next + 1 };
+            self.observe(at, Purpose::Grid, t_s);
+        } else if layer + 1 < self.settings.grid.layers {
+            let centre = PoseOffset([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            let message = format!("not detected in layer {layer}: layer {} (more force)", layer + 1);
+            self.search(layer + 1, centre, t_s, &message);
+        } else {
+            let g = &self.settings.grid;
+            let reason = format!(
+                "aorta not detected at any of the {} grid points in {} layers",
+                g.points_length * g.points_width,
+                g.layers
+            );
+            self.finish_not_found(t_s, reason);
+        }
+    }
+
+    /// Level 2, `GradientRoutine`: one forward difference per enabled axis; after the last, the
+    /// `ArtificialPotentialMotion` step (eq. 3–4): x_{k+1} = x_k − k_a·c·∇c, each component bounded.
+    fn probe_observed(&mut self, probing: Probing, obs: Observation, t_s: f64) {
+        let Probing { base, base_obs, mut probes, axis, layer } = probing;
+        if !obs.detected {
+            self.lost(base, layer, t_s);
+            return;
+        }
+        probes.push((axis, (obs.cost - base_obs.cost) / self.probe_step(axis)));
+        if let Some(next) = self.next_axis(axis + 1) {
+            self.stage = Stage::Refine { base, base_obs, probes, axis: next, layer };
+            self.start_probe(base, next, t_s);
+            return;
+        }
+        let r = &self.settings.refine;
+        let mut x = base;
+        for (a, g) in &probes {
+            let bound = if *a < 3 { r.max_step_mm } else { r.max_step_deg };
+            x.0[*a] += (-r.k_a * base_obs.cost * g).clamp(-bound, bound);
+        }
+        let x = self.bounded(x);
+        self.stage = Stage::Refine { base, base_obs, probes, axis, layer };
+        self.observe(x, Purpose::Step, t_s);
+    }
+
+    /// Level 2 after a step: measure when |Δc| < ε (or no lower cost for `stall_iterations`
+    /// steps: at the best pose), give up after `max_iterations`, else refine from here.
+    fn step_observed(
+        &mut self,
+        base: PoseOffset,
+        base_obs: Observation,
+        layer: usize,
+        p: &Pending,
+        obs: Observation,
+        t_s: f64,
+    ) {
+        if !obs.detected {
+            self.lost(base, layer, t_s);
+            return;
+        }
+        self.iteration += 1;
+        self.result.level2_iterations = self.iteration;
+        self.result.costs.push(obs.cost);
+        let dc = obs.cost - base_obs.cost;
+        let best = match self.best {
+            Some(b) if b.1 <= obs.cost.min(base_obs.cost) => b,
+            _ if obs.cost <= base_obs.cost => (p.at, obs.cost, self.iteration),
+            _ => (base, base_obs.cost, self.iteration),
+        };
+        self.best = Some(best);
+        let stalled = self.iteration - best.2 >= self.settings.refine.stall_iterations;
+        if dc.abs() < self.settings.refine.epsilon || stalled {
+            let at = if stalled {
+                best.0
+            } else if obs.cost <= base_obs.cost {
+                p.at
+            } else {
+                base
+            };
+            self.stage = Stage::Measure { at, layer };
+            let why = if stalled {
+                format!(
+                    "no lower cost in {} steps: measuring at the best pose (c = {:.1})",
+                    self.settings.refine.stall_iterations, best.1
+                )
+            } else {
+                format!("|Δc| = {:.2} < ε: measuring", dc.abs())
+            };
+            self.transition(t_s, Phase::Measuring, why);
+            self.observe(at, Purpose::Measure, t_s);
+        } else if self.iteration >= self.settings.refine.max_iterations {
+            let n = self.settings.refine.max_iterations;
+            self.finish_not_found(t_s, format!("level 2 did not converge in {n} iterations"));
+        } else {
+            self.refine(p.at, obs, layer, t_s);
+        }
+    }
+
+    /// The measurement over one pulse cycle: the result, then the sweep or done.
+    fn measure_observed(&mut self, at: PoseOffset, layer: usize, obs: Observation, t_s: f64) {
+        if !obs.detected {
+            self.lost(at, layer, t_s);
+            return;
+        }
+        self.result.mec_diameter_mm = Some(obs.mec_mm);
+        self.result.minor_diameter_mm = Some(obs.minor_mm);
+        self.result.measurement_offset = Some(at);
+        self.result.measurement_pose = Some(at.apply(&self.start));
+        self.result.final_offset_mm = Some(obs.offset_mm[0].hypot(obs.offset_mm[1]));
+        self.result.classification = Classification::of(obs.minor_mm);
+        if !self.settings.sweep.enabled {
+            self.result.outcome = Outcome::Measured;
+            self.finish(t_s, Phase::Done, format!("measured {:.1} mm", obs.minor_mm));
+            return;
+        }
+        let s = &self.settings.sweep;
+        let n = (s.length_mm / s.step_mm).round() as usize;
+        // The probe's elevation axis points caudally (probe y = −patient y).
+        let stations: Vec<f64> = (0..=n).map(|i| -s.cranial_mm + i as f64 * s.step_mm).collect();
+        let first = stations[0];
+        self.stage = Stage::Sweep { stations, next: 1, centre: at };
+        self.transition(t_s, Phase::Sweeping, format!("measured {:.1} mm: sweeping", obs.minor_mm));
+        let mut x = at;
+        x.0[1] += first;
+        let x = self.bounded_sweep(x);
+        self.observe(x, Purpose::SweepStation, t_s);
+    }
+
+    /// A sweep station: re-centre laterally on a detected section before measuring it; an
+    /// undetected one is recorded as such.
+    fn station_observed(
+        &mut self,
+        stations: Vec<f64>,
+        next: usize,
+        centre: PoseOffset,
+        p: &Pending,
+        obs: Observation,
+        t_s: f64,
+    ) {
+        if obs.detected {
+            let mut x = p.at;
+            let bound = self.settings.refine.max_step_mm * 2.0;
+            x.0[0] += obs.offset_mm[0].clamp(-bound, bound);
+            let x = self.bounded_sweep(x);
+            self.stage = Stage::Sweep { stations, next, centre };
+            self.observe(x, Purpose::SweepRecentred, t_s);
+        } else {
+            self.result.sweep.push(SweepSample {
+                offset_mm: p.at.0[1] - centre.0[1],
+                pose: p.at,
+                detected: false,
+                diameter_minor_mm: 0.0,
+                mec_diameter_mm: 0.0,
+            });
+            self.next_station(stations, next, centre, p.at, t_s);
         }
     }
 

@@ -2,6 +2,7 @@
 //! `aorta simulate-exam`), validated before an exam starts. Lengths in mm and angles in degrees,
 //! as their names say: these are the units a clinician configures the exam in.
 
+use aorta_proto::validate::MAX_FORCE_CAP_N;
 use serde::{Deserialize, Serialize};
 
 use crate::PlannerError;
@@ -310,9 +311,9 @@ impl ExamSettings {
                 return Err(PlannerError::Settings("sweep: more than 100 sections".into()));
             }
         }
-        if !(self.force_cap_n.is_finite() && self.force_cap_n > 0.0 && self.force_cap_n <= 110.0) {
+        if !(self.force_cap_n.is_finite() && self.force_cap_n > 0.0 && self.force_cap_n <= MAX_FORCE_CAP_N) {
             return Err(PlannerError::Settings(format!(
-                "force_cap_n must be within (0, 110] N (ISO/TS 15066 abdomen), got {}",
+                "force_cap_n must be within (0, {MAX_FORCE_CAP_N}] N (ISO/TS 15066 abdomen), got {}",
                 self.force_cap_n
             )));
         }
