@@ -103,8 +103,7 @@ declare global {
 }
 window.__aorta = { live: null, view: null };
 
-function livePage() {
-  page.innerHTML = `
+const LIVE_HTML = `
   <div class="grid">
     <section class="card preview">
       <h2>Ultrasound <span id="frame" class="muted"></span></h2>
@@ -155,7 +154,11 @@ function livePage() {
     </section>
   </div>`;
 
-  const plots = {
+type Plots = ReturnType<typeof livePlots>;
+
+/** The four time plots of the live page. */
+function livePlots() {
+  return {
     diameter: new LivePlot($("#plot-diameter"), "Aorta diameter", "mm", [
       { label: "enclosing circle", stroke: "#4fc3f7" },
       { label: "obliquity-corrected", stroke: "#ffd54f" },
@@ -173,12 +176,13 @@ function livePage() {
       { label: "cap", stroke: "#e57373", dash: [6, 4] },
     ]),
   };
-  const view: LiveView = { plots, latest: {} };
-  window.__aorta.view = view;
+}
+
+/** The exam and e-stop controls; only operators may use them. */
+function liveControls(view: LiveView) {
   const operator = me?.role === "operator";
   for (const id of ["#start-exam", "#abort-exam", "#estop-reset"]) $<HTMLButtonElement>(id).disabled = !operator;
   $<HTMLElement>("#role-note").hidden = operator;
-
   const form = $<HTMLFormElement>("#start");
   form.onsubmit = (ev) => {
     ev.preventDefault();
@@ -200,14 +204,20 @@ function livePage() {
       await api.resetEstop();
       banner("E-stop reset requested.", "info");
     });
+}
 
-  const canvas = $<HTMLCanvasElement>("#us");
-  const ctx = canvas.getContext("2d")!;
-  let pendingPreview: { bitmap: ImageBitmap; stamp: number; seq: number } | null = null;
+/** The last exam's outcome, linked to its report. */
+function showLastExam(r: any) {
+  const dd = document.querySelector("#last-exam");
+  if (!dd) return;
+  const what = r.outcome === "measured" ? `measured ${fmt(r.ellipse_minor_mm)} mm (${r.classification})` : r.outcome;
+  const link = el("a", { href: `#/report/${encodeURIComponent(r.exam_id)}` }, r.exam_id);
+  dd.replaceChildren(link, `: ${what}${r.reason ? ` — ${r.reason}` : ""}`);
+}
 
+/** Follows the live streams into `view` and the plots; previews go to `onPreview`. */
+function liveStreams(view: LiveView, plots: Plots, onPreview: (bitmap: ImageBitmap, stamp: number, seq: number) => void) {
   const c = new LiveClient();
-  live = c;
-  window.__aorta.live = c;
   c.onConnection = (ok, why) => {
     const link = document.querySelector("#link");
     if (link) link.textContent = ok ? "" : why;
@@ -238,28 +248,85 @@ function livePage() {
   c.on("planner/status", (s) => (view.latest.status = s));
   c.on("exam/report", (r) => {
     view.latest.report = r;
-    const dd = document.querySelector("#last-exam");
-    if (!dd) return;
-    const what = r.outcome === "measured" ? `measured ${fmt(r.ellipse_minor_mm)} mm (${r.classification})` : r.outcome;
-    const link = el("a", { href: `#/report/${encodeURIComponent(r.exam_id)}` }, r.exam_id);
-    dd.replaceChildren(link, `: ${what}${r.reason ? ` — ${r.reason}` : ""}`);
+    showLastExam(r);
   });
   c.on("mpc/diag", (d) => (view.latest.mpc = d));
   c.on("estop", (e) => (view.latest.estop = e));
   c.on("health", (h) => (view.latest.health = h));
   c.onPreview((h, jpeg) => {
-    createImageBitmap(jpeg).then((bitmap) => {
-      pendingPreview?.bitmap.close();
-      pendingPreview = { bitmap, stamp: h.stamp_ns, seq: h.frame_seq };
-    });
+    createImageBitmap(jpeg).then((bitmap) => onPreview(bitmap, h.stamp_ns, h.frame_seq));
   });
+  return c;
+}
+
+const text = (id: string, t: string) => {
+  const e = $<HTMLElement>(id);
+  if (e && e.textContent !== t) e.textContent = t;
+};
+
+/** The measurement tiles. */
+function showMeasurement(m: any) {
+  text("#diameter", m.detected ? fmt(m.mec_diameter_mm) : "—");
+  text("#diameter-note", m.detected ? "mm (enclosing circle)" : "no aorta in view");
+  text("#minor", m.detected ? fmt(m.ellipse_minor_mm) : "—");
+  text("#offset", m.detected && m.offset_mm ? `${fmt(m.offset_mm[0])}, ${fmt(m.offset_mm[1])}` : "—");
+  text("#confidence", fmt(m.confidence, 2));
+}
+
+/** The exam's state. */
+function showStatus(s: any) {
+  text("#exam-state", s.state);
+  text("#exam-id", s.exam_id || "—");
+  text("#exam-level", `${s.level} / ${s.layer}`);
+  text("#exam-iteration", String(s.iteration));
+  text("#exam-cost", fmt(s.cost, 3));
+  text("#exam-elapsed", `${fmt(s.elapsed_s)} s`);
+  text("#exam-message", s.message || "—");
+}
+
+/** The robot's mode, faults and e-stop; the whole page turns red under an e-stop. */
+function showRobot(r: any) {
+  text("#robot-mode", r.mode);
+  $<HTMLElement>("#robot-mode").className = r.mode === "estop" ? "alarm" : r.mode === "hold" ? "warn" : "";
+  text("#robot-faults", r.faults.length ? r.faults.map((f: any) => f.code).join(", ") : "none");
+  text("#estop-state", r.mode === "estop" ? "ENGAGED" : "clear");
+  document.body.classList.toggle("stopped", r.mode === "estop");
+}
+
+/** The services' liveliness: alive, SILENT (the token is seen but its stream stopped: a frozen
+ * process) or DOWN. */
+function showHealth(health: any) {
+  const ul = $<HTMLElement>("#health");
+  const states = (health.state ?? {}) as Record<string, string>;
+  const shown = (s: string, up: boolean) => (up ? "alive" : states[s] === "silent" ? "SILENT" : "DOWN");
+  const services = Object.entries(health.services as Record<string, boolean>);
+  const want = services.map(([s, up]) => `${s}:${shown(s, up)}`).join(" ");
+  if (ul.dataset.state !== want) {
+    ul.dataset.state = want;
+    ul.replaceChildren(
+      ...services.map(([s, up]) => el("li", { class: up ? "up" : "down", "data-service": s }, `${s} ${shown(s, up)}`)),
+    );
+  }
+}
+
+function livePage() {
+  page.innerHTML = LIVE_HTML;
+  const plots = livePlots();
+  const view: LiveView = { plots, latest: {} };
+  window.__aorta.view = view;
+  liveControls(view);
+  const canvas = $<HTMLCanvasElement>("#us");
+  const ctx = canvas.getContext("2d")!;
+  let pendingPreview: { bitmap: ImageBitmap; stamp: number; seq: number } | null = null;
+  const c = liveStreams(view, plots, (bitmap, stamp, seq) => {
+    pendingPreview?.bitmap.close();
+    pendingPreview = { bitmap, stamp, seq };
+  });
+  live = c;
+  window.__aorta.live = c;
   c.connect();
   api.health().then((h) => (view.latest.health ??= h), () => {});
 
-  const text = (id: string, t: string) => {
-    const e = $<HTMLElement>(id);
-    if (e && e.textContent !== t) e.textContent = t;
-  };
   const render = () => {
     frameLoop = requestAnimationFrame(render);
     c.stats.frame();
@@ -274,51 +341,11 @@ function livePage() {
       text("#frame", `frame ${p.seq}`);
       c.stats.drawn("us/preview", p.stamp);
     }
-    if (L.measurement) {
-      const m = L.measurement;
-      text("#diameter", m.detected ? fmt(m.mec_diameter_mm) : "—");
-      text("#diameter-note", m.detected ? "mm (enclosing circle)" : "no aorta in view");
-      text("#minor", m.detected ? fmt(m.ellipse_minor_mm) : "—");
-      text("#offset", m.detected && m.offset_mm ? `${fmt(m.offset_mm[0])}, ${fmt(m.offset_mm[1])}` : "—");
-      text("#confidence", fmt(m.confidence, 2));
-    }
-    if (L.status) {
-      const s = L.status;
-      text("#exam-state", s.state);
-      text("#exam-id", s.exam_id || "—");
-      text("#exam-level", `${s.level} / ${s.layer}`);
-      text("#exam-iteration", String(s.iteration));
-      text("#exam-cost", fmt(s.cost, 3));
-      text("#exam-elapsed", `${fmt(s.elapsed_s)} s`);
-      text("#exam-message", s.message || "—");
-    }
-    if (L.robot) {
-      const r = L.robot;
-      text("#robot-mode", r.mode);
-      $<HTMLElement>("#robot-mode").className = r.mode === "estop" ? "alarm" : r.mode === "hold" ? "warn" : "";
-      text("#robot-faults", r.faults.length ? r.faults.map((f: any) => f.code).join(", ") : "none");
-      text("#estop-state", r.mode === "estop" ? "ENGAGED" : "clear");
-      document.body.classList.toggle("stopped", r.mode === "estop");
-    }
+    if (L.measurement) showMeasurement(L.measurement);
+    if (L.status) showStatus(L.status);
+    if (L.robot) showRobot(L.robot);
     if (L.mpc) text("#mpc", L.mpc.commanding ? "commanding" : `holding: ${L.mpc.reason || "idle"}`);
-    if (L.health) {
-      const ul = $<HTMLElement>("#health");
-      // "silent": the token is seen but its stream stopped (a frozen process).
-      const states = (L.health.state ?? {}) as Record<string, string>;
-      const shown = (s: string, up: boolean) => (up ? "alive" : states[s] === "silent" ? "SILENT" : "DOWN");
-      const want = Object.entries(L.health.services as Record<string, boolean>)
-        .map(([s, up]) => `${s}:${shown(s, up)}`)
-        .join(" ");
-      if (ul.dataset.state !== want) {
-        ul.dataset.state = want;
-        ul.replaceChildren(
-          ...Object.entries(L.health.services as Record<string, boolean>).map(([s, up]) => {
-            const li = el("li", { class: up ? "up" : "down", "data-service": s }, `${s} ${shown(s, up)}`);
-            return li;
-          }),
-        );
-      }
-    }
+    if (L.health) showHealth(L.health);
     const drawn: [LivePlot, string][] = [
       [plots.diameter, "perception/aorta"],
       [plots.distance, "mpc/safety"],
