@@ -152,11 +152,6 @@ impl Gateway {
         }))
     }
 
-    /// The live streams' counters.
-    pub fn live_counters(&self) -> &LiveCounters {
-        &self.live
-    }
-
     fn now_s(&self) -> f64 {
         (self.clock)()
     }

@@ -84,11 +84,6 @@ impl Classification {
             Classification::AneurysmLarge => "aneurysm-large",
         }
     }
-
-    /// An aneurysm class (≥ 30 mm).
-    pub fn is_aneurysm(self) -> bool {
-        matches!(self, Classification::AneurysmSmall | Classification::AneurysmMedium | Classification::AneurysmLarge)
-    }
 }
 
 #[cfg(test)]
@@ -115,6 +110,5 @@ mod tests {
         }
         assert_eq!(Classification::of(f64::NAN), None);
         assert_eq!(Classification::of(0.0), None);
-        assert!(Classification::AneurysmSmall.is_aneurysm() && !Classification::Ectatic.is_aneurysm());
     }
 }

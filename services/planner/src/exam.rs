@@ -363,8 +363,9 @@ impl Exam {
         &self.settings
     }
 
-    /// The start pose.
-    pub fn start_pose(&self) -> Isometry3<f64> {
+    /// The start pose (where the probe touched the skin, once it has).
+    #[cfg(test)]
+    fn start_pose(&self) -> Isometry3<f64> {
         self.start
     }
 

@@ -144,7 +144,7 @@ pub struct Finished<T> {
 
 /// The input whose outage paused an exam.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Outage {
+enum Outage {
     /// Robot state stale.
     Robot,
     /// No aorta measurements while frames are wanted.
@@ -155,7 +155,7 @@ pub enum Outage {
 
 impl Outage {
     /// The service behind the input (its liveliness name).
-    pub fn service(self) -> &'static str {
+    fn service(self) -> &'static str {
         match self {
             Outage::Robot => "robot",
             Outage::Perception => "perception",
@@ -164,7 +164,7 @@ impl Outage {
     }
 
     /// What happened, naming the service: down (its liveliness token is gone) or alive but silent.
-    pub fn explain(self, alive: bool) -> String {
+    fn explain(self, alive: bool) -> String {
         let service = self.service();
         match (self, alive) {
             (Outage::Robot, false) => "the robot service is down (its liveliness token is gone)".into(),

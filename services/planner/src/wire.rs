@@ -72,7 +72,7 @@ pub fn start_options(o: Option<&v1::ExamOptions>) -> StartOptions {
 }
 
 /// The wire state of a phase.
-pub fn exam_state(phase: Phase) -> v1::ExamState {
+fn exam_state(phase: Phase) -> v1::ExamState {
     match phase {
         Phase::Searching => v1::ExamState::Searching,
         Phase::Refining => v1::ExamState::Refining,

@@ -198,11 +198,6 @@ impl Node {
         &self.stats
     }
 
-    /// Current link state.
-    pub fn link_state(&self) -> LinkState {
-        *self.link.borrow()
-    }
-
     /// A receiver that sees every link state change.
     pub fn link_watch(&self) -> watch::Receiver<LinkState> {
         self.link.clone()
@@ -238,8 +233,8 @@ impl Node {
         self.subscribe_key(self.keys.topic(topic), handler).await
     }
 
-    /// Like [`Node::subscribe`] for an explicit key (e.g. another cell's topic).
-    pub async fn subscribe_key<M, F>(&self, key: String, handler: F) -> Result<Subscription, RuntimeError>
+    /// Like [`Node::subscribe`] for an explicit key.
+    async fn subscribe_key<M, F>(&self, key: String, handler: F) -> Result<Subscription, RuntimeError>
     where
         M: WireMessage,
         F: Fn(M) + Send + Sync + 'static,

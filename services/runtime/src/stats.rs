@@ -25,7 +25,7 @@ pub struct TopicCounters {
 
 impl TopicCounters {
     /// Snapshot `(accepted, rejected, overflowed, published)`.
-    pub fn snapshot(&self) -> (u64, u64, u64, u64) {
+    fn snapshot(&self) -> (u64, u64, u64, u64) {
         (
             self.accepted.load(Ordering::Relaxed),
             self.rejected.load(Ordering::Relaxed),
@@ -51,11 +51,6 @@ impl NodeStats {
     /// Total rejected messages over all keys.
     pub fn total_rejected(&self) -> u64 {
         self.each(|c| c.rejected.load(Ordering::Relaxed))
-    }
-
-    /// Total accepted messages over all keys.
-    pub fn total_accepted(&self) -> u64 {
-        self.each(|c| c.accepted.load(Ordering::Relaxed))
     }
 
     fn each(&self, f: impl Fn(&TopicCounters) -> u64) -> u64 {
