@@ -4,7 +4,7 @@ use std::process::Command;
 
 const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
 
-/// The schema example of issue #3, verbatim.
+/// The schema's example patient, verbatim.
 const EXAMPLE: &str = include_str!("../../services/sim/examples/P017.json");
 
 fn run(args: &[&str]) -> std::process::Output {

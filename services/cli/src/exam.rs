@@ -142,7 +142,8 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// The cohort's summary statistics (the targets of issue #6).
+/// The cohort's summary statistics (the screening targets: measured share, diameter error,
+/// missed aneurysms, exam time, contact force).
 #[derive(serde::Serialize)]
 struct CohortSummary {
     patients: usize,

@@ -1,5 +1,5 @@
 //! `aorta mpc solve|modulate`: one MPC problem or one modulation, JSON in and out (the contract
-//! of issue #7, DESIGN §8).
+//! of DESIGN §8).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

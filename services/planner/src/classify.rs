@@ -1,5 +1,5 @@
 //! Screening classification of the measured aortic diameter and the surveillance
-//! recommendation, in one table (the thresholds of DESIGN §7 / issue #6; the wording follows the
+//! recommendation, in one table (the thresholds of DESIGN §7; the wording follows the
 //! usual AAA screening-programme intervals, e.g. the UK NHS AAA Screening Programme and the 2024
 //! ESVS guideline; the clinic's own protocol overrides it).
 
