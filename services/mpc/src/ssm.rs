@@ -8,6 +8,10 @@
 //! the human and the robot. Solving `S_p(v_r) ≤ S` for v_r gives
 //! `v_r ≤ (S − v_h(T_r + T_s) − C − Z_d − Z_r) / (T_r + T_s/2)`, floored at 0 and capped.
 
+/// The hard speed cap of the thesis scenario, m/s: the default v_cap and the largest one the
+/// settings accept.
+pub const SPEED_CAP_M_S: f64 = 0.25;
+
 /// Parameters of the protective separation distance (config `[service.separation]`).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -24,7 +28,7 @@ pub struct SeparationSettings {
     pub human_uncertainty_m: f64,
     /// Robot position uncertainty Z_r, m.
     pub robot_uncertainty_m: f64,
-    /// Hard cap on v_max, m/s (0.25 in the thesis scenario).
+    /// Hard cap on v_max, m/s (at most [`SPEED_CAP_M_S`], the thesis scenario's).
     pub v_cap_mps: f64,
 }
 
@@ -37,7 +41,7 @@ impl Default for SeparationSettings {
             intrusion_m: 0.0,
             human_uncertainty_m: 0.01,
             robot_uncertainty_m: 0.005,
-            v_cap_mps: 0.25,
+            v_cap_mps: SPEED_CAP_M_S,
         }
     }
 }
@@ -61,8 +65,8 @@ impl SeparationSettings {
         if self.reaction_time_s + self.stopping_time_s <= 0.0 {
             return Err("separation.reaction_time_s + stopping_time_s must be > 0".into());
         }
-        if !(self.v_cap_mps.is_finite() && self.v_cap_mps > 0.0 && self.v_cap_mps <= 0.25) {
-            return Err(format!("separation.v_cap_mps must be in (0, 0.25] m/s, got {}", self.v_cap_mps));
+        if !(self.v_cap_mps.is_finite() && self.v_cap_mps > 0.0 && self.v_cap_mps <= SPEED_CAP_M_S) {
+            return Err(format!("separation.v_cap_mps must be in (0, {SPEED_CAP_M_S}] m/s, got {}", self.v_cap_mps));
         }
         Ok(())
     }
