@@ -325,13 +325,13 @@ impl Humans {
 }
 
 impl aorta_mpc::experiment::Obstacles for Humans {
-    fn at(&self, t_s: f64) -> Vec<aorta_mpc::experiment::ObstacleSample> {
+    fn at(&self, t_s: f64) -> Vec<aorta_mpc::controller::ObstacleSample> {
         self.0
             .capsules_at(t_s)
             .iter()
             .map(|c| {
                 let mid = [0, 1, 2].map(|k| 0.5 * (c.a[k] + c.b[k]));
-                aorta_mpc::experiment::ObstacleSample {
+                aorta_mpc::controller::ObstacleSample {
                     capsule: aorta_mpc::geometry::Capsule {
                         a: [0, 1, 2].map(|k| c.a[k] - mid[k]),
                         b: [0, 1, 2].map(|k| c.b[k] - mid[k]),

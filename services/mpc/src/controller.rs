@@ -25,10 +25,9 @@
 //!   their linear velocity only.
 
 use crate::alm::{Mbal, MbalSettings};
-use crate::experiment::{ObstacleSample, clamp_to_limit, first_output};
 use crate::geometry::{Capsule, capsule_contact, norm, rotate};
 use crate::monitor::TrackedCapsule;
-use crate::problem::{MpcProblem, MpcState, NU, Reference, Weights};
+use crate::problem::{MpcProblem, MpcState, NU, Reference, Weights, first_output};
 use crate::solver::{Clock, Solution, SolveStatus, SolverSettings};
 use crate::sqp::Sqp;
 
@@ -273,6 +272,31 @@ pub struct ControlInputs {
     pub v_max: f64,
     /// The planner's reference.
     pub reference: TimedReference,
+}
+
+/// One obstacle capsule at an instant: its frame (axis-aligned) at `position`, moving at `velocity`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObstacleSample {
+    /// The capsule in its frame.
+    pub capsule: Capsule,
+    /// Frame origin, m.
+    pub position: [f64; 3],
+    /// Velocity, m/s.
+    pub velocity: [f64; 3],
+}
+
+/// Excess speed within this is the solvers' feasibility tolerance (interior-point round-off),
+/// trimmed but not counted as a last-resort clamp, m/s.
+pub const CLAMP_TOLERANCE_M_S: f64 = 1e-7;
+
+/// The last-resort clamp of a command to `v_max`: the command scaled down to the limit, and
+/// whether that was a counted clamp (an excess beyond [`CLAMP_TOLERANCE_M_S`]).
+pub fn clamp_to_limit(v: [f64; 3], v_max: f64) -> ([f64; 3], bool) {
+    let speed = norm(v);
+    if speed <= v_max {
+        return (v, false);
+    }
+    (v.map(|c| c * v_max / speed), speed > v_max + CLAMP_TOLERANCE_M_S)
 }
 
 /// The robot capsule given in the TCP frame expressed in the frame of the pose `(p, q)` twists
@@ -581,6 +605,15 @@ mod tests {
         }
         assert!(ControlSettings { l2_timeout_s: 0.02, ..s }.validate().unwrap_err().contains("control.l2_timeout_s"));
         assert!(ControlSettings { ph1: 0, ..s }.validate().unwrap_err().contains("control.ph1"));
+    }
+
+    #[test]
+    fn the_last_resort_clamp_counts_only_real_excess() {
+        assert_eq!(clamp_to_limit([0.2, 0.0, 0.0], 0.25), ([0.2, 0.0, 0.0], false));
+        let (v, counted) = clamp_to_limit([0.0, 0.3, 0.4], 0.25);
+        assert!(counted && (norm(v) - 0.25).abs() < 1e-15 && (v[1] - 0.15).abs() < 1e-15);
+        let (v, counted) = clamp_to_limit([0.25 + 5e-8, 0.0, 0.0], 0.25);
+        assert!(!counted && norm(v) <= 0.25, "round-off is trimmed, not counted");
     }
 
     #[test]

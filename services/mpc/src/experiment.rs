@@ -9,9 +9,9 @@
 //! the *current* state (eq. 18), with a last-resort clamp to v_max that is counted.
 
 use crate::alm::{Mbal, MbalSettings};
-use crate::geometry::{Capsule, capsule_contact, norm, qexp, qmul, qnormalise};
-use crate::modulation::ModulationMatrix;
-use crate::problem::{MpcProblem, NU, Reference, Weights};
+use crate::controller::{ObstacleSample, clamp_to_limit, shifted};
+use crate::geometry::{capsule_contact, norm, qexp, qmul, qnormalise};
+use crate::problem::{MpcProblem, NU, Reference, Weights, first_output};
 use crate::scenario::VirtualObstacle;
 use crate::solver::{Clock, Solution, SolveStatus, SolverSettings};
 use crate::sqp::Sqp;
@@ -138,44 +138,6 @@ fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
 
-/// The model's first output with the current state (eq. 18): `M(u_v − v_o) + v_o + u_ω × (p − p1)`
-/// (the EE turns with u_ω about the agent point p1, which moves with the modulated velocity).
-pub(crate) fn first_output(problem: &MpcProblem, u: &[f64]) -> [f64; 3] {
-    let s = &problem.state;
-    let c = capsule_contact(&problem.robot_capsule, s.p_ee, s.q_ee, &problem.obstacle_capsule, s.p_obs, s.q_obs);
-    let m = ModulationMatrix::new(c.normal, c.gamma, 1.0);
-    let v = m.modulate([u[0], u[1], u[2]], s.v_obs);
-    let r = [0, 1, 2].map(|k| s.p_ee[k] - c.p1[k]);
-    let w = [u[3], u[4], u[5]];
-    let cross = [w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]];
-    [0, 1, 2].map(|k| v[k] + cross[k])
-}
-
-/// Excess speed within this is the solvers' feasibility tolerance (interior-point round-off),
-/// trimmed but not counted as a last-resort clamp, m/s.
-pub const CLAMP_TOLERANCE_M_S: f64 = 1e-7;
-
-/// The last-resort clamp of a command to `v_max`: the command scaled down to the limit, and
-/// whether that was a counted clamp (an excess beyond [`CLAMP_TOLERANCE_M_S`]).
-pub fn clamp_to_limit(v: [f64; 3], v_max: f64) -> ([f64; 3], bool) {
-    let speed = norm(v);
-    if speed <= v_max {
-        return (v, false);
-    }
-    (v.map(|c| c * v_max / speed), speed > v_max + CLAMP_TOLERANCE_M_S)
-}
-
-/// One obstacle capsule at an instant: its frame (axis-aligned) at `position`, moving at `velocity`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ObstacleSample {
-    /// The capsule in its frame.
-    pub capsule: Capsule,
-    /// Frame origin, m.
-    pub position: [f64; 3],
-    /// Velocity, m/s.
-    pub velocity: [f64; 3],
-}
-
 /// Where the obstacles are over time (the MPC takes the closest capsule, DESIGN §8).
 pub trait Obstacles {
     /// Every capsule at `t_s`.
@@ -200,11 +162,6 @@ fn placed(mut problem: MpcProblem, o: &ObstacleSample, q: [f64; 4], w_max: f64) 
     problem.state.q_ee = q;
     problem.w_max = w_max;
     problem
-}
-
-fn shifted(u: &[f64], steps: usize) -> Vec<f64> {
-    let n = u.len() / NU;
-    (0..n).flat_map(|i| u[NU * (i + steps).min(n - 1)..NU * (i + steps).min(n - 1) + NU].to_vec()).collect()
 }
 
 /// Runs the task of `scenario` among `obstacles` for `duration_s`; `clock` (any monotonic
@@ -386,15 +343,6 @@ mod tests {
         let start = std::time::Instant::now();
         let clock = move || start.elapsed().as_secs_f64();
         run(&scenario, &scenario, &settings, &clock).metrics
-    }
-
-    #[test]
-    fn the_last_resort_clamp_counts_only_real_excess() {
-        assert_eq!(clamp_to_limit([0.2, 0.0, 0.0], 0.25), ([0.2, 0.0, 0.0], false));
-        let (v, counted) = clamp_to_limit([0.0, 0.3, 0.4], 0.25);
-        assert!(counted && (norm(v) - 0.25).abs() < 1e-15 && (v[1] - 0.15).abs() < 1e-15);
-        let (v, counted) = clamp_to_limit([0.25 + 5e-8, 0.0, 0.0], 0.25);
-        assert!(!counted && norm(v) <= 0.25, "round-off is trimmed, not counted");
     }
 
     #[test]

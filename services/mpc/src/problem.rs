@@ -455,6 +455,19 @@ pub fn contact_now(problem: &MpcProblem) -> crate::geometry::CapsuleContact<f64>
     capsule_contact(&problem.robot_capsule, s.p_ee, s.q_ee, &problem.obstacle_capsule, s.p_obs, s.q_obs)
 }
 
+/// The model's first output with the current state (eq. 18): `M(u_v − v_o) + v_o + u_ω × (p − p1)`
+/// (the EE turns with u_ω about the agent point p1, which moves with the modulated velocity).
+pub(crate) fn first_output(problem: &MpcProblem, u: &[f64]) -> [f64; 3] {
+    let s = &problem.state;
+    let c = contact_now(problem);
+    let m = ModulationMatrix::new(c.normal, c.gamma, 1.0);
+    let v = m.modulate([u[0], u[1], u[2]], s.v_obs);
+    let r = [0, 1, 2].map(|k| s.p_ee[k] - c.p1[k]);
+    let w = [u[3], u[4], u[5]];
+    let cross = [w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]];
+    [0, 1, 2].map(|k| v[k] + cross[k])
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
