@@ -5,10 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use aorta_mpc::alm::{Mbal, MbalSettings};
 use aorta_mpc::request::{ModulateRequest, SolveRequest, SolverKind, solution_json};
 use aorta_mpc::solver::SolverSettings;
-use aorta_mpc::sqp::Sqp;
 
 #[derive(clap::Subcommand)]
 pub enum MpcTool {
@@ -54,10 +52,7 @@ pub fn run(tool: MpcTool) -> anyhow::Result<ExitCode> {
             let settings = SolverSettings { timeout_s: request.timeout_s, ..SolverSettings::default() };
             let start = std::time::Instant::now();
             let clock = || start.elapsed().as_secs_f64();
-            let solution = match request.solver {
-                SolverKind::Sqp => Sqp::new(settings).solve(&p, warm.as_deref(), &clock),
-                SolverKind::Alm => Mbal::new(settings, MbalSettings::default()).solve(&p, warm.as_deref(), &clock),
-            };
+            let solution = request.solver.solver(settings).solve(&p, warm.as_deref(), &clock);
             solution_json(&solution, start.elapsed().as_secs_f64())
         }
         MpcTool::Modulate { input } => {
@@ -90,8 +85,7 @@ fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> anyhow::Result<ser
         SolverKind::Sqp => 0.015,
     };
     let settings = SolverSettings::default();
-    let mut sqp = Sqp::new(settings);
-    let mut mbal = Mbal::new(settings, MbalSettings::default());
+    let mut solver = kind.solver(settings);
     let mut warm: Option<Vec<f64>> = None;
     let (mut times, mut iterations, mut inner, mut converged, mut violations) =
         (Vec::new(), 0usize, 0usize, 0usize, 0usize);
@@ -104,10 +98,7 @@ fn layer_stats(kind: SolverKind, ph: usize, solves: usize) -> anyhow::Result<ser
             .context("the benchmark's scenario problem")?;
         let start = std::time::Instant::now();
         let clock = || start.elapsed().as_secs_f64();
-        let s = match kind {
-            SolverKind::Sqp => sqp.solve(&problem, warm.as_deref(), &clock),
-            SolverKind::Alm => mbal.solve(&problem, warm.as_deref(), &clock),
-        };
+        let s = solver.solve(&problem, warm.as_deref(), &clock);
         times.push(start.elapsed().as_secs_f64() * 1e3);
         iterations += s.iterations;
         inner += s.inner_iterations;

@@ -15,7 +15,7 @@ use nalgebra::{Matrix3, Matrix6, Vector3};
 
 use crate::problem::{MpcProblem, NU, Prediction, StageGradients};
 use crate::riccati::{Riccati, StageWeights};
-use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, SolverSettings, finish};
+use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, Solver, SolverSettings, finish};
 
 /// MBAL parameters.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -169,9 +169,11 @@ impl Mbal {
             }
         }
     }
+}
 
+impl Solver for Mbal {
     /// Solves `problem` from `initial` (clipped to the input bound; `None`: the reference).
-    pub fn solve(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> Solution {
+    fn solve(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> Solution {
         let n = problem.n_vars();
         if self.pred.horizon() != problem.horizon || self.grad.len() != n {
             self.pred = Prediction::new(problem.horizon);
@@ -299,7 +301,9 @@ impl Mbal {
         };
         finish(problem, &mut self.pred, end_u, status, outer, newton_steps, kkt)
     }
+}
 
+impl Mbal {
     /// ‖∇J − Σ ν_j ∇c_j‖∞ and max|ν_j c_j| (with the linearisation in `pred` at `u`).
     fn residuals(&mut self, problem: &MpcProblem, u: &[f64], c: &[f64]) -> KktResiduals {
         let mut coefficients = std::mem::take(&mut self.coefficients);

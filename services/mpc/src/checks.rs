@@ -3,7 +3,7 @@
 use crate::alm::{Mbal, MbalSettings};
 use crate::problem::tests::example;
 use crate::problem::{MpcProblem, Prediction};
-use crate::solver::{NoClock, Solution, SolverSettings};
+use crate::solver::{NoClock, Solution, Solver, SolverSettings};
 use crate::sqp::Sqp;
 use proptest::prelude::*;
 

@@ -28,7 +28,7 @@ use crate::alm::{Mbal, MbalSettings};
 use crate::geometry::{Capsule, capsule_contact, norm, rotate};
 use crate::monitor::TrackedCapsule;
 use crate::problem::{MpcProblem, MpcState, NU, Reference, Weights, first_output};
-use crate::solver::{Clock, Solution, SolveStatus, SolverSettings};
+use crate::solver::{Clock, Solution, Solver, SolverSettings, shifted};
 use crate::sqp::Sqp;
 
 /// Settings of the controller (config `[service.control]`).
@@ -369,15 +369,6 @@ fn problem(inputs: &ControlInputs, ph: usize, t_s: f64, s: &ControlSettings, ref
     }
 }
 
-/// The warm start one step of `steps` later: rows shifted, the last repeated.
-pub fn shifted(u: &[f64], steps: usize) -> Vec<f64> {
-    let n = u.len() / NU;
-    if n == 0 {
-        return Vec::new();
-    }
-    (0..n).flat_map(|i| u[NU * (i + steps).min(n - 1)..NU * (i + steps).min(n - 1) + NU].iter().copied()).collect()
-}
-
 /// Layer 1's answer: the solution and when it was planned from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
@@ -434,12 +425,8 @@ impl Layer1 {
             .as_ref()
             .filter(|(_, _, t)| (*t - t1).abs() < 1e-12)
             .map(|(u, t0, _)| shifted(u, ((inputs.now_s - t0) / t1).floor().max(0.0) as usize));
-        let t0 = clock.elapsed_s();
-        let since = || clock.elapsed_s() - t0;
-        let solution = self.mbal.solve(&problem, warm.as_deref(), &since);
-        let solve_time_s = since();
-        self.timeouts +=
-            u64::from(matches!(solution.status, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible));
+        let (solution, solve_time_s) = self.mbal.solve_timed(&problem, warm.as_deref(), clock);
+        self.timeouts += u64::from(solution.status.is_timeout());
         self.last = Some((solution.u.clone(), inputs.now_s, t1));
         Plan { solution, start_s: inputs.now_s, t1_s: t1, solve_time_s }
     }
@@ -521,12 +508,8 @@ impl Layer2 {
             None => inputs.reference.rows(inputs.now_s, s.t2_s, s.ph2),
         };
         let problem = problem(inputs, s.ph2, s.t2_s, &s, reference);
-        let t0 = clock.elapsed_s();
-        let since = || clock.elapsed_s() - t0;
-        let solution = self.sqp.solve(&problem, self.warm.as_deref(), &since);
-        let solve_time_s = since();
-        self.timeouts +=
-            u64::from(matches!(solution.status, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible));
+        let (solution, solve_time_s) = self.sqp.solve_timed(&problem, self.warm.as_deref(), clock);
+        self.timeouts += u64::from(solution.status.is_timeout());
         self.warm = Some(shifted(&solution.u, 1));
         let (linear, clamped) = clamp_to_limit(first_output(&problem, &solution.u), inputs.v_max);
         let angular = [solution.u[3], solution.u[4], solution.u[5]];

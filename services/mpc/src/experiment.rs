@@ -9,11 +9,11 @@
 //! the *current* state (eq. 18), with a last-resort clamp to v_max that is counted.
 
 use crate::alm::{Mbal, MbalSettings};
-use crate::controller::{ObstacleSample, clamp_to_limit, shifted};
+use crate::controller::{ObstacleSample, clamp_to_limit};
 use crate::geometry::{capsule_contact, norm, qexp, qmul, qnormalise};
 use crate::problem::{MpcProblem, NU, Reference, Weights, first_output};
 use crate::scenario::VirtualObstacle;
-use crate::solver::{Clock, Solution, SolveStatus, SolverSettings};
+use crate::solver::{Clock, Solution, Solver, SolverSettings, shifted};
 use crate::sqp::Sqp;
 
 /// Which controller commands the robot.
@@ -220,10 +220,8 @@ pub fn run(
             if l1_pending.is_none() {
                 let problem = placed(scenario.problem(t, p, s.ph1, s.t1_s, s.v_max, s.weights), &current, q, s.w_max);
                 let warm = l1_plan.as_ref().map(|(u, t0)| shifted(&u.u, ((t - t0) / s.t1_s).floor() as usize));
-                let t0 = clock.elapsed_s();
-                let since = || clock.elapsed_s() - t0;
-                let sol = mbal.solve(&problem, warm.as_deref(), &since);
-                let took = since().min(s.l1_timeout_s);
+                let (sol, took) = mbal.solve_timed(&problem, warm.as_deref(), clock);
+                let took = took.min(s.l1_timeout_s);
                 dt1.push(took);
                 l1_pending = Some((sol, t, t + took.max(s.l1_latency_s)));
             }
@@ -249,11 +247,9 @@ pub fn run(
                     if let (Mode::Dual, Some((plan, t0))) = (s.mode, &l1_plan) {
                         problem.reference = dual_reference(plan, *t0, t, p, &s);
                     }
-                    let t0 = clock.elapsed_s();
-                    let since = || clock.elapsed_s() - t0;
-                    let sol = sqp.solve(&problem, l2_warm.as_deref(), &since);
-                    dt2.push(since());
-                    if matches!(sol.status, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible) {
+                    let (sol, took) = sqp.solve_timed(&problem, l2_warm.as_deref(), clock);
+                    dt2.push(took);
+                    if sol.status.is_timeout() {
                         l2_timeouts += 1;
                     }
                     l2_warm = Some(shifted(&sol.u, 1));

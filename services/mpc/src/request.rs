@@ -1,14 +1,16 @@
 //! The JSON files of `aorta mpc solve --problem` and `aorta mpc modulate --input` (the contract
 //! in issue #7 with DESIGN §8's conventions).
 
+use crate::alm::{Mbal, MbalSettings};
 use crate::geometry::{Capsule, val3};
 use crate::modulation::ModulationMatrix;
 use crate::problem::{DEFAULT_W_MAX, MpcProblem, MpcState, NU, ProblemError, Reference, Weights};
+use crate::solver::{Solution, Solver, SolverSettings};
+use crate::sqp::Sqp;
 
 fn default_w_max() -> f64 {
     DEFAULT_W_MAX
 }
-use crate::solver::Solution;
 
 /// Which layer's solver.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -18,6 +20,17 @@ pub enum SolverKind {
     Sqp,
     /// MBAL augmented Lagrangian (layer 1).
     Alm,
+}
+
+impl SolverKind {
+    /// A solver of this kind with `settings` (MBAL with its default parameters), its workspace
+    /// allocated for reuse across solves.
+    pub fn solver(self, settings: SolverSettings) -> Box<dyn Solver> {
+        match self {
+            SolverKind::Sqp => Box::new(Sqp::new(settings)),
+            SolverKind::Alm => Box::new(Mbal::new(settings, MbalSettings::default())),
+        }
+    }
 }
 
 /// `aorta mpc solve --problem P.json`.

@@ -1,5 +1,6 @@
-//! What both MPC layers share: settings, status, the solution record and the clock the caller
-//! passes in (the library reads no wall clock of its own).
+//! What both MPC layers share: the [`Solver`] trait their solvers implement, settings, status,
+//! the solution record, warm starts and the clock the caller passes in (the library reads no
+//! wall clock of its own).
 
 use crate::problem::{MpcProblem, NU, Prediction};
 
@@ -24,6 +25,33 @@ impl Clock for NoClock {
     fn elapsed_s(&self) -> f64 {
         0.0
     }
+}
+
+/// A solver of the MPC problem: MBAL ([`crate::alm::Mbal`], layer 1) and SQP
+/// ([`crate::sqp::Sqp`], layer 2). A solver keeps its workspace between solves (rebuilt only
+/// when the horizon changes), so one instance serves a whole run.
+pub trait Solver {
+    /// Solves `problem` from `initial` (6·ph values, clipped to the input bound; `None`: the
+    /// reference). Time is read from `clock` only, as seconds since the solve started.
+    fn solve(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> Solution;
+
+    /// [`Solver::solve`] timed on `clock` (any monotonic seconds): the solver sees the seconds
+    /// since its start, and the solve time comes back with the solution, s.
+    fn solve_timed(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> (Solution, f64) {
+        let t0 = clock.elapsed_s();
+        let since = || clock.elapsed_s() - t0;
+        let solution = self.solve(problem, initial, &since);
+        (solution, since())
+    }
+}
+
+/// The warm start `steps` steps later: the rows of `u` shifted, the last repeated.
+pub fn shifted(u: &[f64], steps: usize) -> Vec<f64> {
+    let n = u.len() / NU;
+    if n == 0 {
+        return Vec::new();
+    }
+    (0..n).flat_map(|i| u[NU * (i + steps).min(n - 1)..NU * (i + steps).min(n - 1) + NU].iter().copied()).collect()
 }
 
 /// How a solve ended.
@@ -56,6 +84,11 @@ impl SolveStatus {
             SolveStatus::SubproblemFailed => "subproblem_failed",
             SolveStatus::Infeasible => "infeasible_least_violation",
         }
+    }
+
+    /// Whether the solve hit its timeout.
+    pub fn is_timeout(self) -> bool {
+        matches!(self, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible)
     }
 }
 

@@ -24,7 +24,7 @@ use clarabel::solver::{
 };
 
 use crate::problem::{MpcProblem, NU, NX, Prediction, StageGradients, StageJacobian};
-use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, SolverSettings, finish};
+use crate::solver::{BestIterate, Clock, KktResiduals, Solution, SolveStatus, Solver, SolverSettings, finish};
 
 /// Regularisation δ added to the Hessian's diagonal (keeps the subproblem strictly convex
 /// where the modulation's normal eigenvalue vanishes).
@@ -348,10 +348,12 @@ impl Sqp {
             trial: Vec::new(),
         }
     }
+}
 
+impl Solver for Sqp {
     /// Solves `problem` from `initial` (6·ph values, clipped to the input bound; `None`: the
     /// reference velocities). Time is read from `clock` only.
-    pub fn solve(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> Solution {
+    fn solve(&mut self, problem: &MpcProblem, initial: Option<&[f64]>, clock: &dyn Clock) -> Solution {
         let ph = problem.horizon;
         let outputs = problem.output_steps();
         if self.pred.horizon() != ph || self.grad.len() != problem.n_vars() {
