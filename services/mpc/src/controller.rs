@@ -25,11 +25,10 @@
 //!   their linear velocity only.
 
 use crate::alm::{Mbal, MbalSettings};
-use crate::experiment::{ObstacleSample, clamp_to_limit, first_output};
 use crate::geometry::{Capsule, capsule_contact, norm, rotate};
 use crate::monitor::TrackedCapsule;
-use crate::problem::{MpcProblem, MpcState, NU, Reference, Weights};
-use crate::solver::{Clock, Solution, SolveStatus, SolverSettings};
+use crate::problem::{MpcProblem, MpcState, NU, Reference, Weights, first_output};
+use crate::solver::{Clock, Solution, Solver, SolverSettings, shifted};
 use crate::sqp::Sqp;
 
 /// Settings of the controller (config `[service.control]`).
@@ -275,6 +274,31 @@ pub struct ControlInputs {
     pub reference: TimedReference,
 }
 
+/// One obstacle capsule at an instant: its frame (axis-aligned) at `position`, moving at `velocity`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObstacleSample {
+    /// The capsule in its frame.
+    pub capsule: Capsule,
+    /// Frame origin, m.
+    pub position: [f64; 3],
+    /// Velocity, m/s.
+    pub velocity: [f64; 3],
+}
+
+/// Excess speed within this is the solvers' feasibility tolerance (interior-point round-off),
+/// trimmed but not counted as a last-resort clamp, m/s.
+pub const CLAMP_TOLERANCE_M_S: f64 = 1e-7;
+
+/// The last-resort clamp of a command to `v_max`: the command scaled down to the limit, and
+/// whether that was a counted clamp (an excess beyond [`CLAMP_TOLERANCE_M_S`]).
+pub fn clamp_to_limit(v: [f64; 3], v_max: f64) -> ([f64; 3], bool) {
+    let speed = norm(v);
+    if speed <= v_max {
+        return (v, false);
+    }
+    (v.map(|c| c * v_max / speed), speed > v_max + CLAMP_TOLERANCE_M_S)
+}
+
 /// The robot capsule given in the TCP frame expressed in the frame of the pose `(p, q)` twists
 /// move, for a TCP at `(p_tcp, q_tcp)`: `Rᵀ(p_tcp + R_tcp·a − p)`.
 pub fn capsule_at_tcp(capsule: &Capsule, p: [f64; 3], q: [f64; 4], p_tcp: [f64; 3], q_tcp: [f64; 4]) -> Capsule {
@@ -345,15 +369,6 @@ fn problem(inputs: &ControlInputs, ph: usize, t_s: f64, s: &ControlSettings, ref
     }
 }
 
-/// The warm start one step of `steps` later: rows shifted, the last repeated.
-pub fn shifted(u: &[f64], steps: usize) -> Vec<f64> {
-    let n = u.len() / NU;
-    if n == 0 {
-        return Vec::new();
-    }
-    (0..n).flat_map(|i| u[NU * (i + steps).min(n - 1)..NU * (i + steps).min(n - 1) + NU].iter().copied()).collect()
-}
-
 /// Layer 1's answer: the solution and when it was planned from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
@@ -410,12 +425,8 @@ impl Layer1 {
             .as_ref()
             .filter(|(_, _, t)| (*t - t1).abs() < 1e-12)
             .map(|(u, t0, _)| shifted(u, ((inputs.now_s - t0) / t1).floor().max(0.0) as usize));
-        let t0 = clock.elapsed_s();
-        let since = || clock.elapsed_s() - t0;
-        let solution = self.mbal.solve(&problem, warm.as_deref(), &since);
-        let solve_time_s = since();
-        self.timeouts +=
-            u64::from(matches!(solution.status, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible));
+        let (solution, solve_time_s) = self.mbal.solve_timed(&problem, warm.as_deref(), clock);
+        self.timeouts += u64::from(solution.status.is_timeout());
         self.last = Some((solution.u.clone(), inputs.now_s, t1));
         Plan { solution, start_s: inputs.now_s, t1_s: t1, solve_time_s }
     }
@@ -497,12 +508,8 @@ impl Layer2 {
             None => inputs.reference.rows(inputs.now_s, s.t2_s, s.ph2),
         };
         let problem = problem(inputs, s.ph2, s.t2_s, &s, reference);
-        let t0 = clock.elapsed_s();
-        let since = || clock.elapsed_s() - t0;
-        let solution = self.sqp.solve(&problem, self.warm.as_deref(), &since);
-        let solve_time_s = since();
-        self.timeouts +=
-            u64::from(matches!(solution.status, SolveStatus::TimeoutBestFeasible | SolveStatus::TimeoutInfeasible));
+        let (solution, solve_time_s) = self.sqp.solve_timed(&problem, self.warm.as_deref(), clock);
+        self.timeouts += u64::from(solution.status.is_timeout());
         self.warm = Some(shifted(&solution.u, 1));
         let (linear, clamped) = clamp_to_limit(first_output(&problem, &solution.u), inputs.v_max);
         let angular = [solution.u[3], solution.u[4], solution.u[5]];
@@ -581,6 +588,15 @@ mod tests {
         }
         assert!(ControlSettings { l2_timeout_s: 0.02, ..s }.validate().unwrap_err().contains("control.l2_timeout_s"));
         assert!(ControlSettings { ph1: 0, ..s }.validate().unwrap_err().contains("control.ph1"));
+    }
+
+    #[test]
+    fn the_last_resort_clamp_counts_only_real_excess() {
+        assert_eq!(clamp_to_limit([0.2, 0.0, 0.0], 0.25), ([0.2, 0.0, 0.0], false));
+        let (v, counted) = clamp_to_limit([0.0, 0.3, 0.4], 0.25);
+        assert!(counted && (norm(v) - 0.25).abs() < 1e-15 && (v[1] - 0.15).abs() < 1e-15);
+        let (v, counted) = clamp_to_limit([0.25 + 5e-8, 0.0, 0.0], 0.25);
+        assert!(!counted && norm(v) <= 0.25, "round-off is trimmed, not counted");
     }
 
     #[test]
