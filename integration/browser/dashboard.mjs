@@ -159,7 +159,7 @@ try {
     }
     if (!report) throw new Error(`no report of ${examId} within 180 s`);
     if (report.outcome !== "measured") throw new Error(`exam ${examId} ended ${report.outcome}: ${report.reason}`);
-    log(`exam ${examId}: ${report.outcome}, ${report.ellipse_minor_mm.toFixed(1)} mm in ${report.duration_s.toFixed(1)} s`);
+    log(`exam ${examId}: ${report.outcome}, ${report.minor_diameter_mm.toFixed(1)} mm in ${report.duration_s.toFixed(1)} s`);
     await snap(page, "exam-done");
   });
 

@@ -1,6 +1,8 @@
 //! The layering of `docs/ARCHITECTURE.md`, checked on the sources: which workspace crates each
 //! crate may depend on, and no import loop between the files of any crate.
 
+#![allow(clippy::unwrap_used)]
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
@@ -112,8 +114,8 @@ fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
         let mut refs: Vec<String> = Vec::new();
         for (i, _) in code.match_indices("crate::") {
             let rest = &code[i + "crate::".len()..];
-            if rest.starts_with('{') {
-                let group = rest[1..].split('}').next().unwrap_or_default();
+            if let Some(group) = rest.strip_prefix('{') {
+                let group = group.split('}').next().unwrap_or_default();
                 refs.extend(group.split(',').map(|p| p.trim().split("::").next().unwrap_or_default().to_owned()));
             } else {
                 refs.push(

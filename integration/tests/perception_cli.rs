@@ -38,7 +38,7 @@ fn geometry_of_simulated_masks_matches_the_true_section() {
         let e = &g["ellipse"];
         let minor_mm = e["minor"].as_f64().unwrap() * mm;
         let major_mm = e["major"].as_f64().unwrap() * mm;
-        let true_minor = s["ellipse_minor_mm"].as_f64().unwrap();
+        let true_minor = s["minor_diameter_mm"].as_f64().unwrap();
         let true_major = s["ellipse_major_mm"].as_f64().unwrap();
         assert!((minor_mm / true_minor - 1.0).abs() < 0.03, "minor {minor_mm} vs {true_minor} mm");
         assert!((major_mm / true_major - 1.0).abs() < 0.03, "major {major_mm} vs {true_major} mm");
@@ -219,8 +219,8 @@ fn train_eval_and_infer_commands() {
     let m: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(m["detected"], true, "{m}");
     let truth: f64 = truth_mm.parse().unwrap();
-    assert!((m["diameter_minor_mm"].as_f64().unwrap() - truth).abs() < 3.0, "{m} vs {truth}");
-    for k in ["center_px", "offset_mm", "diameter_mm", "confidence", "latency_ms"] {
+    assert!((m["minor_diameter_mm"].as_f64().unwrap() - truth).abs() < 3.0, "{m} vs {truth}");
+    for k in ["center_px", "offset_mm", "mec_diameter_mm", "confidence", "latency_ms"] {
         assert!(!m[k].is_null(), "{k} missing in {m}");
     }
     let (g_ok, g, _) = geometry(&dir.path().join("mask.png"));

@@ -53,7 +53,7 @@ fn check_measurements(ms: &[v1::AortaMeasurement], truth_mm: f64) {
     assert!(ms.len() >= 10, "{} measurements", ms.len());
     for m in ms {
         assert!(m.detected, "{m:?}");
-        assert!((m.ellipse_minor_mm - truth_mm).abs() < 3.0, "minor {} vs true {truth_mm}", m.ellipse_minor_mm);
+        assert!((m.minor_diameter_mm - truth_mm).abs() < 3.0, "minor {} vs true {truth_mm}", m.minor_diameter_mm);
         assert!((m.mec_diameter_mm - truth_mm).abs() < 4.0, "MEC {} vs true {truth_mm}", m.mec_diameter_mm);
         assert!(m.confidence > 0.5 && m.latency_ms > 0.0 && m.latency_ms < 2000.0, "{m:?}");
     }

@@ -72,7 +72,7 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
         assert_eq!(report.patient_pseudonym, "IT-0001");
         assert_eq!(report.outcome, v1::ExamOutcome::Measured as i32, "{report:?}\n{}", planner.log_text());
         // The built-in patient P017 measures about 20–21 mm where the exam starts.
-        assert!((report.ellipse_minor_mm - 20.7).abs() < 3.0, "{report:?}");
+        assert!((report.minor_diameter_mm - 20.7).abs() < 3.0, "{report:?}");
         assert_eq!(report.classification, v1::AortaClassification::Normal as i32);
         assert!(report.max_force_n > 0.5 && report.max_force_n <= 25.0, "{report:?}");
         let idle = v1::ExamState::Idle as i32;
@@ -105,7 +105,7 @@ fn an_exam_over_zenoh_measures_the_aorta_and_is_recorded() {
         let rec = store.get(&id).unwrap();
         assert_eq!(rec.state, "done");
         assert_eq!(rec.pseudonym, "IT-0001");
-        assert!((rec.minor_diameter_mm.unwrap() - report.ellipse_minor_mm).abs() < 1e-9);
+        assert!((rec.minor_diameter_mm.unwrap() - report.minor_diameter_mm).abs() < 1e-9);
         assert!(rec.classification.as_deref() == Some("normal") && rec.recommendation.is_some());
         assert!(rec.transitions.len() >= 4, "{:?}", rec.transitions);
         assert!(rec.configuration.contains("grid") && !rec.software_version.is_empty());

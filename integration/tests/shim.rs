@@ -199,7 +199,7 @@ fn a_whole_exam_runs_with_the_c_controller_as_the_robot() {
         "exam on the C controller: {:?}, MEC {:.2} mm, minor {:.2} mm, {} iterations, max force {:.1} N, {:.1} s",
         v1::ExamOutcome::try_from(report.outcome),
         report.mec_diameter_mm,
-        report.ellipse_minor_mm,
+        report.minor_diameter_mm,
         report.iterations,
         report.max_force_n,
         (report.finished_ns - report.started_ns) as f64 * 1e-9
@@ -207,7 +207,7 @@ fn a_whole_exam_runs_with_the_c_controller_as_the_robot() {
     assert_eq!(report.outcome, v1::ExamOutcome::Measured as i32, "{report:?}\n{}", planner.log_text());
     // P017's aorta is 20.6–20.7 mm across (its file); the sim robot's exams read 20.4–20.8 on
     // the minor axis (simulate-exam, seeds 1–4).
-    assert!((report.ellipse_minor_mm - 20.6).abs() < 1.5, "{report:?}");
+    assert!((report.minor_diameter_mm - 20.6).abs() < 1.5, "{report:?}");
     assert!(report.max_force_n > 1.0 && report.max_force_n <= 20.0 * 1.25, "{report:?}");
     let mut controller = controller;
     assert!(controller.still_running(), "{}", controller.log_text());

@@ -43,7 +43,7 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
         "patient_id",
         "detected",
         "diameter_mm",
-        "diameter_minor_mm",
+        "minor_diameter_mm",
         "classification",
         "level1_iterations",
         "level2_iterations",
@@ -61,7 +61,7 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
     assert_eq!(r["patient_id"], "P017");
     assert_eq!(r["detected"], true, "{r}");
     assert!(r["failure"].is_null());
-    let minor = r["diameter_minor_mm"].as_f64().unwrap();
+    let minor = r["minor_diameter_mm"].as_f64().unwrap();
     let truth = r["truth"]["diameter_mm"].as_f64().unwrap();
     assert!((minor - truth).abs() < 2.5, "measured {minor} mm, true {truth} mm");
     assert!(
@@ -92,7 +92,7 @@ fn with_the_mpc_between_planner_and_robot_the_exam_still_measures() {
     assert!(ok, "{err}");
     let r = report(&out);
     assert_eq!(r["detected"], true, "{r}");
-    let minor = r["diameter_minor_mm"].as_f64().unwrap();
+    let minor = r["minor_diameter_mm"].as_f64().unwrap();
     let truth = r["truth"]["diameter_mm"].as_f64().unwrap();
     assert!((minor - truth).abs() < 2.5, "measured {minor} mm, true {truth} mm");
     let mpc = &r["mpc"];
@@ -134,7 +134,7 @@ fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let (ok, err) = simulate(&patient, &["--sweep"], &swept);
     assert!(ok, "{err}");
     let r = report(&swept);
-    let minor = r["diameter_minor_mm"].as_f64().unwrap();
+    let minor = r["minor_diameter_mm"].as_f64().unwrap();
     assert!(minor < 25.0);
     let truth = r["truth"]["diameter_mm"].as_f64().unwrap();
     assert!(
@@ -148,7 +148,7 @@ fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     assert_eq!(r["classification"], "aneurysm-small", "classified by the largest section: {r}");
     let sweep = r["sweep"].as_array().unwrap();
     assert_eq!(sweep.len(), 11);
-    assert!(sweep.iter().all(|s| s.get("y_mm").is_some() && s.get("diameter_minor_mm").is_some()));
+    assert!(sweep.iter().all(|s| s.get("y_mm").is_some() && s.get("minor_diameter_mm").is_some()));
 }
 
 #[test]
@@ -189,7 +189,7 @@ fn a_cohort_gives_a_table_a_summary_and_plots() {
     assert!(summary["minor_abs_error_p95_mm"].as_f64().unwrap() < 2.5, "{summary}");
     let table = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(table.lines().count(), 3, "{table}");
-    assert!(table.starts_with("patient,detected,diameter_mm,diameter_minor_mm,"));
+    assert!(table.starts_with("patient,detected,diameter_mm,minor_diameter_mm,"));
     for png in ["results.bland-altman.png", "results.costs.png"] {
         assert_eq!(&std::fs::read(dir.path().join(png)).unwrap()[1..4], b"PNG");
     }

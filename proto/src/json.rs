@@ -5,17 +5,23 @@ use serde_json::{Value, json};
 
 use crate::v1;
 
+/// Version of the exam report's JSON: 2 names the obliquity-corrected diameter
+/// `minor_diameter_mm` (in the report and in each sweep section), as the messages, the records
+/// and the dashboard do; version 1's `ellipse_minor_mm` is gone.
+pub const EXAM_REPORT_SCHEMA_VERSION: u32 = 2;
+
 /// An exam report as JSON.
 pub fn exam_report(r: &v1::ExamReport) -> Value {
     let outcome = v1::ExamOutcome::try_from(r.outcome).map_or("unknown".into(), |o| format!("{o:?}").to_lowercase());
     let class = v1::AortaClassification::try_from(r.classification).map_or("unknown".into(), |c| format!("{c:?}"));
     json!({
+        "schema_version": EXAM_REPORT_SCHEMA_VERSION,
         "exam_id": r.exam_id,
         "patient_pseudonym": r.patient_pseudonym,
         "outcome": outcome,
         "reason": r.reason,
         "mec_diameter_mm": r.mec_diameter_mm,
-        "ellipse_minor_mm": r.ellipse_minor_mm,
+        "minor_diameter_mm": r.minor_diameter_mm,
         "classification": class,
         "recommendation": r.recommendation,
         "max_force_n": r.max_force_n,
@@ -24,7 +30,7 @@ pub fn exam_report(r: &v1::ExamReport) -> Value {
         "finished_ns": r.finished_ns,
         "duration_s": r.finished_ns.saturating_sub(r.started_ns) as f64 * 1e-9,
         "max_diameter_mm": r.max_diameter_mm,
-        "sweep": r.sweep.iter().map(|s| json!({"position_mm": s.position_mm, "ellipse_minor_mm": s.ellipse_minor_mm})).collect::<Vec<_>>(),
+        "sweep": r.sweep.iter().map(|s| json!({"position_mm": s.position_mm, "minor_diameter_mm": s.minor_diameter_mm})).collect::<Vec<_>>(),
     })
 }
 
@@ -54,7 +60,7 @@ pub fn aorta_measurement(m: &v1::AortaMeasurement) -> Value {
         "center_px": p2(&m.center_px),
         "offset_mm": p2(&m.offset_mm),
         "mec_diameter_mm": m.mec_diameter_mm,
-        "ellipse_minor_mm": m.ellipse_minor_mm,
+        "minor_diameter_mm": m.minor_diameter_mm,
         "confidence": m.confidence,
         "latency_ms": m.latency_ms,
     })
@@ -158,10 +164,18 @@ mod tests {
             classification: v1::AortaClassification::AneurysmSmall as i32,
             started_ns: 1_000_000_000,
             finished_ns: 3_500_000_000,
+            minor_diameter_mm: 31.5,
+            sweep: vec![v1::SweepSample { position_mm: 5.0, mec_diameter_mm: 33.0, minor_diameter_mm: 32.0 }],
             ..Default::default()
         };
         let j = exam_report(&r);
         assert_eq!((j["outcome"].as_str(), j["classification"].as_str()), (Some("measured"), Some("AneurysmSmall")));
+        assert_eq!(j["schema_version"].as_u64(), Some(2));
+        assert_eq!(
+            (j["minor_diameter_mm"].as_f64(), j["sweep"][0]["minor_diameter_mm"].as_f64()),
+            (Some(31.5), Some(32.0))
+        );
+        assert!(j.get("ellipse_minor_mm").is_none(), "schema 1's name is gone");
         assert!((j["duration_s"].as_f64().unwrap() - 2.5).abs() < 1e-12);
     }
 

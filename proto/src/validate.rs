@@ -388,7 +388,7 @@ impl Validate for v1::AortaMeasurement {
             let scalars = [
                 ("mec_diameter_mm", self.mec_diameter_mm),
                 ("ellipse_major_mm", self.ellipse_major_mm),
-                ("ellipse_minor_mm", self.ellipse_minor_mm),
+                ("minor_diameter_mm", self.minor_diameter_mm),
                 ("ellipse_angle_rad", self.ellipse_angle_rad),
             ];
             for (name, v) in scalars {
@@ -410,7 +410,7 @@ impl Validate for v1::AortaMeasurement {
         point2(p.field("offset_mm"), &self.offset_mm, 1000.0, " mm")?;
         range(p.field("mec_diameter_mm"), self.mec_diameter_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
         range(p.field("ellipse_major_mm"), self.ellipse_major_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
-        range(p.field("ellipse_minor_mm"), self.ellipse_minor_mm, 0.0, self.ellipse_major_mm, " mm")?;
+        range(p.field("minor_diameter_mm"), self.minor_diameter_mm, 0.0, self.ellipse_major_mm, " mm")?;
         range(p.field("ellipse_angle_rad"), self.ellipse_angle_rad, -std::f64::consts::PI, std::f64::consts::PI, " rad")
     }
 }
@@ -533,7 +533,7 @@ impl Validate for v1::ExamReport {
         max_len(p.field("recommendation"), self.recommendation.len(), 4 * MAX_STRING_BYTES)?;
         for (name, v) in [
             ("mec_diameter_mm", self.mec_diameter_mm),
-            ("ellipse_minor_mm", self.ellipse_minor_mm),
+            ("minor_diameter_mm", self.minor_diameter_mm),
             ("max_diameter_mm", self.max_diameter_mm),
         ] {
             range(p.field(name), v, 0.0, MAX_DIAMETER_MM, " mm")?;
@@ -550,7 +550,7 @@ impl Validate for v1::ExamReport {
             let ps = ps.at(i);
             range(ps.field("position_mm"), s.position_mm, -1000.0, 1000.0, " mm")?;
             range(ps.field("mec_diameter_mm"), s.mec_diameter_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
-            range(ps.field("ellipse_minor_mm"), s.ellipse_minor_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
+            range(ps.field("minor_diameter_mm"), s.minor_diameter_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
         }
         Ok(())
     }

@@ -390,7 +390,7 @@ impl SimulatedReference {
         let f = |v: &serde_json::Value, key: &str| v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
         SimulatedReference {
             mec_mm: reports.iter().map(|r| f(r, "diameter_mm")).collect(),
-            minor_mm: reports.iter().map(|r| f(r, "diameter_minor_mm")).collect(),
+            minor_mm: reports.iter().map(|r| f(r, "minor_diameter_mm")).collect(),
             classification: reports.iter().map(|r| r["classification"].as_str().unwrap_or_default().into()).collect(),
             truth_mm: f(&reports[0]["truth"], "diameter_mm"),
         }
@@ -402,7 +402,7 @@ impl SimulatedReference {
     /// Returns a line describing the comparison.
     pub fn assert_agrees(&self, report: &serde_json::Value) -> String {
         let f = |key: &str| report[key].as_f64().unwrap_or_else(|| panic!("{key} in {report}"));
-        let (mec, minor) = (f("mec_diameter_mm"), f("ellipse_minor_mm"));
+        let (mec, minor) = (f("mec_diameter_mm"), f("minor_diameter_mm"));
         let (sim_mec, mec_half) = mean_half_spread(&self.mec_mm);
         let (sim_minor, minor_half) = mean_half_spread(&self.minor_mm);
         let line = format!(

@@ -102,7 +102,7 @@ fn save_frame(path: &Path, exam: &SimulatedExam) -> anyhow::Result<()> {
 }
 
 fn summary_line(r: &SimReport) -> String {
-    match (r.diameter_minor_mm, &r.failure) {
+    match (r.minor_diameter_mm, &r.failure) {
         (Some(d), _) => format!(
             "{}: {:.1} mm (true {:.1}), {}, L1 {} L2 {} layers {}, offset {:.1} mm, {:.1} s, max {:.1} N",
             r.patient_id,
@@ -168,11 +168,11 @@ struct CohortSummary {
 fn summarise(reports: &[SimReport]) -> CohortSummary {
     let measured: Vec<&SimReport> = reports.iter().filter(|r| r.detected).collect();
     let errors: Vec<f64> =
-        measured.iter().filter_map(|r| r.diameter_minor_mm.map(|d| d - r.truth.diameter_mm)).collect();
+        measured.iter().filter_map(|r| r.minor_diameter_mm.map(|d| d - r.truth.diameter_mm)).collect();
     let mut abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
     abs.sort_by(f64::total_cmp);
     let mut mec: Vec<f64> =
-        measured.iter().filter_map(|r| r.diameter_mm.map(|d| (d - r.truth.diameter_mm).abs())).collect();
+        measured.iter().filter_map(|r| r.mec_diameter_mm.map(|d| (d - r.truth.diameter_mm).abs())).collect();
     mec.sort_by(f64::total_cmp);
     let n = errors.len().max(1) as f64;
     let bias = errors.iter().sum::<f64>() / n;
@@ -211,8 +211,8 @@ fn csv_row(r: &SimReport) -> String {
         "{},{},{},{},{},{:.2},{},{},{},{},{},{:.2},{:.2},{:.1},{},{},{}\n",
         r.patient_id,
         r.detected,
-        opt(r.diameter_mm),
-        opt(r.diameter_minor_mm),
+        opt(r.mec_diameter_mm),
+        opt(r.minor_diameter_mm),
         r.classification.unwrap_or(""),
         r.truth.diameter_mm,
         r.truth.classification,
@@ -246,7 +246,7 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
         std::fs::create_dir_all(dir).with_context(|| format!("--reports {}", dir.display()))?;
     }
     let mut csv = String::from(
-        "patient,detected,diameter_mm,diameter_minor_mm,classification,true_diameter_mm,true_class,level1_iterations,level2_iterations,layers_used,final_offset_mm,exam_time_s,max_force_n,true_max_diameter_mm,sweep_max_diameter_mm,restarts,failure\n",
+        "patient,detected,mec_diameter_mm,minor_diameter_mm,classification,true_diameter_mm,true_class,level1_iterations,level2_iterations,layers_used,final_offset_mm,exam_time_s,max_force_n,true_max_diameter_mm,sweep_max_diameter_mm,restarts,failure\n",
     );
     let mut reports = Vec::with_capacity(patients.len());
     let n = patients.len();
@@ -265,7 +265,7 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
     let summary = summarise(&reports);
     let pairs: Vec<(f64, f64)> = reports
         .iter()
-        .filter_map(|r| r.diameter_minor_mm.map(|d| ((d + r.truth.diameter_mm) / 2.0, d - r.truth.diameter_mm)))
+        .filter_map(|r| r.minor_diameter_mm.map(|d| ((d + r.truth.diameter_mm) / 2.0, d - r.truth.diameter_mm)))
         .collect();
     let ba = args.out.with_extension("bland-altman.png");
     crate::plots::bland_altman(

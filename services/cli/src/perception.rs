@@ -338,8 +338,8 @@ fn infer(args: InferArgs) -> anyhow::Result<ExitCode> {
         "center_px": { "x": m.center_px[0], "y": m.center_px[1] },
         "center_mm": { "x": m.center_mm[0], "y": m.center_mm[1] },
         "offset_mm": { "x": m.offset_mm[0], "y": m.offset_mm[1] },
-        "diameter_mm": m.diameter_mm,
-        "diameter_minor_mm": m.diameter_minor_mm,
+        "mec_diameter_mm": m.mec_diameter_mm,
+        "minor_diameter_mm": m.minor_diameter_mm,
         "ellipse_major_mm": m.ellipse_major_mm,
         "ellipse_angle_rad": m.ellipse_angle_rad,
         "confidence": m.confidence,
@@ -487,7 +487,7 @@ pub fn bench(args: PerceptionBenchArgs) -> anyhow::Result<ExitCode> {
         "service_end_to_end": end_to_end,
         "transport_512": transports,
         "detected": m.detected,
-        "diameter_mm": m.diameter_mm,
+        "mec_diameter_mm": m.mec_diameter_mm,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(ExitCode::SUCCESS)

@@ -1,9 +1,12 @@
-//! The MPC in the simulated cell: the planner's reference every 0.1 s, both layers every T₂
-//! (layer 1 on each new set of inputs, as the service's thread does), the twist to the robot —
-//! the code the `aorta mpc` service runs, without a clock (deterministic; solve times are `aorta
-//! bench mpc`'s). Nobody is in the cell: the speed limit is the cap.
+//! The MPC in the simulated cell: the planner's reference every 0.1 s and, every T₂, the `aorta
+//! mpc` service's own cycle ([`aorta_mpc::cycle::Cycle`]: speed and separation, the gate, layer
+//! 2) with layer 1 on the same inputs (the service runs it on its own thread), the twist to the
+//! robot — without a clock (deterministic; solve times are `aorta bench mpc`'s). Nobody is in
+//! the cell: the speed limit is the cap.
 
-use aorta_mpc::controller::{ControlInputs, ControlSettings, Layer1, Layer2, ReferenceSample, TimedReference};
+use aorta_mpc::controller::{InputAges, Layer1, ReferenceSample, TimedReference};
+use aorta_mpc::cycle::{Cycle, RobotView, Settings, Twist};
+use aorta_mpc::solver::NoClock;
 use aorta_planner::reference::{PERIOD_S, straight_line};
 use aorta_robot::control::Command;
 use nalgebra::{Isometry3, Vector3};
@@ -21,10 +24,10 @@ pub struct MpcSummary {
     pub max_speed_m_s: f64,
 }
 
-/// Both MPC layers between the planner and the simulated robot.
+/// The MPC service's cycle and layer 1 between the planner and the simulated robot.
 pub struct MpcLoop {
+    cycle: Cycle,
     layer1: Layer1,
-    layer2: Layer2,
     every_ticks: u64,
     reference: Option<TimedReference>,
     summary: MpcSummary,
@@ -32,13 +35,13 @@ pub struct MpcLoop {
 }
 
 impl Default for MpcLoop {
-    /// Both layers with the service's default settings.
+    /// The service's default settings.
     fn default() -> Self {
-        let control = ControlSettings::default();
+        let settings = Settings::default();
         MpcLoop {
-            layer1: Layer1::new(control),
-            layer2: Layer2::new(control),
-            every_ticks: (control.t2_s / 1e-3).round() as u64,
+            layer1: Layer1::new(settings.control),
+            every_ticks: (settings.control.t2_s / 1e-3).round() as u64,
+            cycle: Cycle::new(settings),
             reference: None,
             summary: MpcSummary { solves: 0, clamps: 0, max_speed_m_s: 0.0 },
             twist_seq: 0,
@@ -61,49 +64,55 @@ impl MpcLoop {
         self.reference = Some(TimedReference { start_s: stamp_ns as f64 * 1e-9, period_s: PERIOD_S, samples });
     }
 
-    /// Both layers at robot tick `tick` when a T₂ period starts and a reference is known: the
-    /// twist that moves the equilibrium.
+    /// One period of the MPC service at robot tick `tick` when a T₂ period starts: the cycle
+    /// among nobody (an empty, fresh human track), layer 1 on its inputs, layer 2 on layer 1's
+    /// plan — the twist that moves the equilibrium, or zero when the cycle's gate stops it (the
+    /// reference went stale after the exam).
     pub fn cycle(
         &mut self,
         equilibrium: &Isometry3<f64>,
         tcp: &Isometry3<f64>,
+        speed_m_s: f64,
         tick: u64,
         t_s: f64,
     ) -> Option<Command> {
         if !tick.is_multiple_of(self.every_ticks) {
             return None;
         }
-        let reference = self.reference.clone()?;
-        let (p, q) = (equilibrium.translation.vector, equilibrium.rotation);
-        let (pt, qt) = (tcp.translation.vector, tcp.rotation);
-        let (p, q) = ([p.x, p.y, p.z], [q.w, q.i, q.j, q.k]);
-        let inputs = ControlInputs {
-            now_s: t_s,
-            p,
-            q,
-            robot_capsule: aorta_mpc::controller::capsule_at_tcp(
-                &aorta_mpc::service::Settings::default().robot_capsule,
-                p,
-                q,
-                [pt.x, pt.y, pt.z],
-                [qt.w, qt.i, qt.j, qt.k],
-            ),
-            obstacle: None,
-            v_max: aorta_mpc::ssm::SeparationSettings::default().v_cap_mps,
-            reference,
+        let reference = self.reference.as_ref()?;
+        let (p, q, pt, qt) =
+            (equilibrium.translation.vector, equilibrium.rotation, tcp.translation.vector, tcp.rotation);
+        let robot = RobotView {
+            equilibrium_p: [p.x, p.y, p.z],
+            equilibrium_q: [q.w, q.i, q.j, q.k],
+            tcp_p: [pt.x, pt.y, pt.z],
+            tcp_q: [qt.w, qt.i, qt.j, qt.k],
+            ee_speed_m_s: speed_m_s,
+            estop: false,
         };
-        let plan = self.layer1.plan(&inputs, &aorta_mpc::solver::NoClock);
-        let c = self.layer2.command(&inputs, Some(&plan), &aorta_mpc::solver::NoClock);
-        self.summary.solves += 1;
-        self.summary.clamps = self.layer2.clamps;
-        self.summary.max_speed_m_s = self.summary.max_speed_m_s.max(Vector3::from(c.linear).norm());
+        let ages = InputAges { robot_s: Some(0.0), humans_s: Some(0.0), reference_s: Some(t_s - reference.start_s) };
+        let (_, verdict) = self.cycle.inputs(t_s, ages, Some(&robot), Some(&[]), Some(reference));
+        let twist = match verdict {
+            Ok(inputs) => {
+                let plan = self.layer1.plan(&inputs, &NoClock);
+                let c = self.cycle.command(&inputs, Some(&plan), &NoClock);
+                self.summary.solves += 1;
+                self.summary.clamps = self.cycle.layer2().clamps;
+                self.summary.max_speed_m_s = self.summary.max_speed_m_s.max(Vector3::from(c.linear).norm());
+                Twist::of(Ok(&c))
+            }
+            Err(why) => {
+                self.cycle.standstill();
+                Twist::of(Err(&why))
+            }
+        };
+        let (linear, angular) = match twist {
+            Twist::Move { linear, angular } => (Vector3::from(linear), Vector3::from(angular)),
+            Twist::Zero => (Vector3::zeros(), Vector3::zeros()),
+            Twist::Nothing => return None,
+        };
         self.twist_seq += 1;
-        Some(Command::Twist {
-            linear: Vector3::from(c.linear),
-            angular: Vector3::from(c.angular),
-            stamp_s: t_s,
-            seq: self.twist_seq,
-        })
+        Some(Command::Twist { linear, angular, stamp_s: t_s, seq: self.twist_seq })
     }
 
     /// What the MPC did so far.

@@ -76,7 +76,7 @@ pub struct SweepRow {
     /// Cranio-caudal position of the section (patient y), mm.
     pub y_mm: f64,
     /// Obliquity-corrected diameter, mm (`null` when not detected).
-    pub diameter_minor_mm: Option<f64>,
+    pub minor_diameter_mm: Option<f64>,
 }
 
 /// What the simulator knows and the exam does not: the ground truth at the measured section.
@@ -94,17 +94,24 @@ pub struct Truth {
     pub classification: &'static str,
 }
 
+/// Version of the `report.json` schema: 2 names the diameters as everywhere else
+/// (`mec_diameter_mm`, `minor_diameter_mm`; version 1's `diameter_mm` and `diameter_minor_mm`
+/// are gone).
+pub const REPORT_SCHEMA_VERSION: u32 = 2;
+
 /// `report.json` of `aorta simulate-exam`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SimReport {
+    /// [`REPORT_SCHEMA_VERSION`].
+    pub schema_version: u32,
     /// The patient's pseudonym.
     pub patient_id: String,
     /// The aorta was found and measured.
     pub detected: bool,
     /// Minimum-enclosing-circle diameter (the thesis' measurement), mm.
-    pub diameter_mm: Option<f64>,
+    pub mec_diameter_mm: Option<f64>,
     /// Obliquity-corrected diameter (ellipse minor axis), mm.
-    pub diameter_minor_mm: Option<f64>,
+    pub minor_diameter_mm: Option<f64>,
     /// Screening class of the largest measured diameter.
     pub classification: Option<&'static str>,
     /// The report's recommendation.
@@ -286,8 +293,8 @@ impl Cell<'_> {
             t_s,
             detected: m.detected,
             offset_mm: m.offset_mm,
-            mec_diameter_mm: m.diameter_mm,
-            minor_diameter_mm: m.diameter_minor_mm,
+            mec_diameter_mm: m.mec_diameter_mm,
+            minor_diameter_mm: m.minor_diameter_mm,
         };
         Ok((sample, MeasuringFrame { frame, measurement: m, tcp, probe, force_n, t_s }))
     }
@@ -310,8 +317,9 @@ impl Cell<'_> {
         if let Some(r) = &step.reference {
             mpc.reference(&r.from, &r.to, t_s);
         }
-        let tcp = self.driver.output().arm.pose;
-        if let Some(cmd) = mpc.cycle(equilibrium, &tcp, tick, t_s)
+        let arm = &self.driver.output().arm;
+        let (tcp, speed) = (arm.pose, arm.linear_velocity.norm());
+        if let Some(cmd) = mpc.cycle(equilibrium, &tcp, speed, tick, t_s)
             && let Err(e) = self.driver.command(cmd, t_s)
         {
             runner.abort(t_s, &format!("robot refused the MPC's twist: {e}"));
@@ -418,10 +426,11 @@ fn report(
     };
     let sweep_y = |offset: &PoseOffset| world.to_patient_mm(&offset.apply(start).translation.vector).y;
     SimReport {
+        schema_version: REPORT_SCHEMA_VERSION,
         patient_id: patient.id.clone(),
         detected: result.minor_diameter_mm.is_some(),
-        diameter_mm: result.mec_diameter_mm,
-        diameter_minor_mm: result.minor_diameter_mm,
+        mec_diameter_mm: result.mec_diameter_mm,
+        minor_diameter_mm: result.minor_diameter_mm,
         classification: result.classification.map(|c| c.name()),
         recommendation: result.classification.map(|c| c.recommendation()),
         level1_iterations: result.level1_iterations,
@@ -434,13 +443,13 @@ fn report(
         sweep: result
             .sweep
             .iter()
-            .map(|s| SweepRow { y_mm: sweep_y(&s.pose), diameter_minor_mm: s.detected.then_some(s.diameter_minor_mm) })
+            .map(|s| SweepRow { y_mm: sweep_y(&s.pose), minor_diameter_mm: s.detected.then_some(s.minor_diameter_mm) })
             .collect(),
         max_diameter_mm: result.max_diameter_mm,
         max_diameter_y_mm: result
             .sweep
             .iter()
-            .filter(|s| s.detected && Some(s.diameter_minor_mm) == result.max_diameter_mm)
+            .filter(|s| s.detected && Some(s.minor_diameter_mm) == result.max_diameter_mm)
             .map(|s| sweep_y(&s.pose))
             .next(),
         failure: result.failure.clone(),

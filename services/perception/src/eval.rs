@@ -134,9 +134,9 @@ pub fn evaluate(segmenter: &mut Segmenter, samples: &[Sample]) -> Result<EvalRep
         let (dice, iou) = dice_iou(&predicted, &truth);
         missed += usize::from(!m.detected);
         if m.detected {
-            minor_err.push(m.diameter_minor_mm - s.row.diameter_mm);
+            minor_err.push(m.minor_diameter_mm - s.row.diameter_mm);
             if s.row.view == "on" {
-                mec_err.push(m.diameter_mm - s.row.diameter_mm);
+                mec_err.push(m.mec_diameter_mm - s.row.diameter_mm);
             }
         }
         scores.push((difficulty(&s.row), dice, iou));

@@ -132,10 +132,10 @@ pub fn preview(pixels: &[u8], width: usize, height: usize, mm_per_px: f64, m: &M
     let s = (width / 256).max(1) as i64;
     c.cross((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0, 6.0 * s as f64, s, CYAN);
     if m.detected {
-        let r = m.diameter_mm / mm_per_px / 2.0;
+        let r = m.mec_diameter_mm / mm_per_px / 2.0;
         c.circle(m.center_px[0], m.center_px[1], r, s, GREEN);
         c.cross(m.center_px[0], m.center_px[1], 3.0 * s as f64, s, YELLOW);
-        let label = format!("D {:.1} MM  MIN {:.1} MM", m.diameter_mm, m.diameter_minor_mm);
+        let label = format!("D {:.1} MM  MIN {:.1} MM", m.mec_diameter_mm, m.minor_diameter_mm);
         c.text(4 * s, 4 * s, s, GREEN, &label);
         c.text(4 * s, 14 * s, s, WHITE, &format!("CONF {:.0}%", 100.0 * m.confidence));
     } else {
@@ -206,8 +206,8 @@ mod tests {
         let m = Measurement {
             detected: true,
             center_px: [100.0, 80.0],
-            diameter_mm: 20.0,
-            diameter_minor_mm: 19.0,
+            mec_diameter_mm: 20.0,
+            minor_diameter_mm: 19.0,
             confidence: 0.9,
             ..Measurement::default()
         };

@@ -118,11 +118,11 @@ pub struct Measurement {
     /// Centre minus image centre, mm (x right, y down).
     pub offset_mm: [f64; 2],
     /// Minimum enclosing circle diameter, mm (the thesis' measurement).
-    pub diameter_mm: f64,
+    pub mec_diameter_mm: f64,
     /// Ellipse major axis, mm.
     pub ellipse_major_mm: f64,
     /// Ellipse minor axis, mm: the obliquity-corrected diameter.
-    pub diameter_minor_mm: f64,
+    pub minor_diameter_mm: f64,
     /// Ellipse major-axis angle from +x, rad.
     pub ellipse_angle_rad: f64,
     /// Mean aorta probability over the component, [0, 1] (0 when nothing is detected).
@@ -296,14 +296,14 @@ impl Segmenter {
         m.offset_mm = [(m.center_px[0] - centre[0]) * mm_per_px, (m.center_px[1] - centre[1]) * mm_per_px];
         // A pixel covers ±½ px around its centre, so the circle through the outermost centres
         // under-reads the diameter by one pixel.
-        m.diameter_mm = (2.0 * mec.r + 1.0) * scale * mm_per_px;
+        m.mec_diameter_mm = (2.0 * mec.r + 1.0) * scale * mm_per_px;
         if let Some(e) = ellipse {
             m.ellipse_major_mm = e.major * scale * mm_per_px;
-            m.diameter_minor_mm = e.minor * scale * mm_per_px;
+            m.minor_diameter_mm = e.minor * scale * mm_per_px;
             m.ellipse_angle_rad = e.angle_deg.to_radians();
         } else {
-            m.diameter_minor_mm = m.diameter_mm;
-            m.ellipse_major_mm = m.diameter_mm;
+            m.minor_diameter_mm = m.mec_diameter_mm;
+            m.ellipse_major_mm = m.mec_diameter_mm;
         }
         self.component = region;
         Ok(m)

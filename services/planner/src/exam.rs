@@ -128,7 +128,7 @@ pub struct SweepSample {
     /// Detected at this section.
     pub detected: bool,
     /// Obliquity-corrected diameter (median of the frames), mm; 0 when not detected.
-    pub diameter_minor_mm: f64,
+    pub minor_diameter_mm: f64,
     /// Minimum-enclosing-circle diameter, mm; 0 when not detected.
     pub mec_diameter_mm: f64,
 }
@@ -728,7 +728,7 @@ impl Exam {
                     offset_mm: p.at.0[1] - centre.0[1],
                     pose: p.at,
                     detected: obs.detected,
-                    diameter_minor_mm: if obs.detected { obs.minor_mm } else { 0.0 },
+                    minor_diameter_mm: if obs.detected { obs.minor_mm } else { 0.0 },
                     mec_diameter_mm: if obs.detected { obs.mec_mm } else { 0.0 },
                 });
                 self.next_station(stations, next, centre, p.at, t_s);
@@ -938,7 +938,7 @@ impl Exam {
                 offset_mm: p.at.0[1] - centre.0[1],
                 pose: p.at,
                 detected: false,
-                diameter_minor_mm: 0.0,
+                minor_diameter_mm: 0.0,
                 mec_diameter_mm: 0.0,
             });
             self.next_station(stations, next, centre, p.at, t_s);
@@ -966,12 +966,12 @@ impl Exam {
             .sweep
             .iter()
             .filter(|s| s.detected)
-            .max_by(|a, b| a.diameter_minor_mm.total_cmp(&b.diameter_minor_mm))
+            .max_by(|a, b| a.minor_diameter_mm.total_cmp(&b.minor_diameter_mm))
             .copied();
         if let Some(b) = best {
-            self.result.max_diameter_mm = Some(b.diameter_minor_mm);
+            self.result.max_diameter_mm = Some(b.minor_diameter_mm);
             self.result.max_diameter_offset_mm = Some(b.offset_mm);
-            let largest = b.diameter_minor_mm.max(self.result.minor_diameter_mm.unwrap_or(0.0));
+            let largest = b.minor_diameter_mm.max(self.result.minor_diameter_mm.unwrap_or(0.0));
             self.result.classification = Classification::of(largest);
         }
         self.result.outcome = Outcome::Measured;

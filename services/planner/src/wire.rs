@@ -58,7 +58,7 @@ pub fn aorta_sample(m: &v1::AortaMeasurement) -> AortaSample {
         detected: m.detected,
         offset_mm: offset,
         mec_diameter_mm: m.mec_diameter_mm,
-        minor_diameter_mm: m.ellipse_minor_mm,
+        minor_diameter_mm: m.minor_diameter_mm,
     }
 }
 
@@ -110,7 +110,7 @@ pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finish
         outcome: outcome as i32,
         reason: r.failure.clone().unwrap_or_default(),
         mec_diameter_mm: r.mec_diameter_mm.unwrap_or(0.0),
-        ellipse_minor_mm: r.minor_diameter_mm.unwrap_or(0.0),
+        minor_diameter_mm: r.minor_diameter_mm.unwrap_or(0.0),
         classification: classification(r.classification) as i32,
         recommendation: r.classification.map(|c| c.recommendation().to_owned()).unwrap_or_default(),
         final_pose: r.measurement_pose.as_ref().and_then(to_pose),
@@ -124,7 +124,7 @@ pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finish
             .map(|s| v1::SweepSample {
                 position_mm: s.offset_mm,
                 mec_diameter_mm: s.mec_diameter_mm,
-                ellipse_minor_mm: s.diameter_minor_mm,
+                minor_diameter_mm: s.minor_diameter_mm,
             })
             .collect(),
         max_diameter_mm: r.max_diameter_mm.unwrap_or(0.0),

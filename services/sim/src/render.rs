@@ -84,7 +84,7 @@ pub struct Section {
     /// Ellipse major axis (outer), mm: `diameter / |cos φ|`, φ between plane normal and vessel axis.
     pub ellipse_major_mm: f64,
     /// Ellipse minor axis (outer), mm.
-    pub ellipse_minor_mm: f64,
+    pub minor_diameter_mm: f64,
     /// Angle of the major axis from the image x axis, rad.
     pub ellipse_angle_rad: f64,
     /// Pixel spacing, mm.
@@ -583,7 +583,7 @@ impl Simulator {
             center_mm: [x_mm, z_mm],
             diameter_mm: d,
             ellipse_major_mm: d / cos_phi,
-            ellipse_minor_mm: d,
+            minor_diameter_mm: d,
             ellipse_angle_rad: if tx.abs() + tz.abs() < 1e-9 { 0.0 } else { tz.atan2(tx) },
             mm_per_px: g.mm_per_px,
             centerline_y_mm: y,

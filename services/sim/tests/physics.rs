@@ -278,7 +278,7 @@ fn a_plane_rotated_about_the_beam_cuts_an_ellipse_of_ratio_1_over_cos() {
         eprintln!("θ = {theta}°: major/minor {ratio:.3}, expected {expected:.3}");
         assert!((ratio / expected - 1.0).abs() < 0.05, "θ = {theta}°: ratio {ratio:.3}, expected {expected:.3}");
         let s = sim.section(&p, &probe, 10.0, 0.0);
-        assert!((s.ellipse_major_mm / s.ellipse_minor_mm / expected - 1.0).abs() < 1e-6);
+        assert!((s.ellipse_major_mm / s.minor_diameter_mm / expected - 1.0).abs() < 1e-6);
         assert!(
             (minor * f.mm_per_px / s.diameter_mm - 1.0).abs() < 0.06,
             "minor {:.1} mm vs {:.1}",
@@ -356,7 +356,7 @@ mod properties {
             let probe = pose([0.0, y, 0.0, 0.0, 0.0, theta]);
             let s = sim.section(&p, &probe, force, 0.0);
             prop_assert!(s.visible);
-            prop_assert!((s.ellipse_major_mm / s.ellipse_minor_mm * theta.to_radians().cos() - 1.0).abs() < 1e-6);
+            prop_assert!((s.ellipse_major_mm / s.minor_diameter_mm * theta.to_radians().cos() - 1.0).abs() < 1e-6);
             prop_assert!((s.diameter_mm - 20.0).abs() < 1e-9);
         }
 

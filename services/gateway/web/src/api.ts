@@ -72,7 +72,7 @@ export interface Report {
   outcome: string;
   reason: string;
   mec_diameter_mm: number;
-  ellipse_minor_mm: number;
+  minor_diameter_mm: number;
   classification: string;
   recommendation: string;
   max_force_n: number;
@@ -81,7 +81,7 @@ export interface Report {
   finished_ns: number;
   duration_s: number;
   max_diameter_mm: number;
-  sweep: { position_mm: number; ellipse_minor_mm: number }[];
+  sweep: { position_mm: number; minor_diameter_mm: number }[];
   best_frame?: boolean;
 }
 export const exams = () => call<{ exams: Report[] }>("GET", "/api/exams");

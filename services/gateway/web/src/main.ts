@@ -210,7 +210,7 @@ function liveControls(view: LiveView) {
 function showLastExam(r: any) {
   const dd = document.querySelector("#last-exam");
   if (!dd) return;
-  const what = r.outcome === "measured" ? `measured ${fmt(r.ellipse_minor_mm)} mm (${r.classification})` : r.outcome;
+  const what = r.outcome === "measured" ? `measured ${fmt(r.minor_diameter_mm)} mm (${r.classification})` : r.outcome;
   const link = el("a", { href: `#/report/${encodeURIComponent(r.exam_id)}` }, r.exam_id);
   dd.replaceChildren(link, `: ${what}${r.reason ? ` — ${r.reason}` : ""}`);
 }
@@ -232,7 +232,7 @@ function liveStreams(view: LiveView, plots: Plots, onPreview: (bitmap: ImageBitm
   c.on("perception/aorta", (m) => {
     view.latest.measurement = m;
     // Stamped with its frame; published once segmented (latency_ms later).
-    plots.diameter.add(m.stamp_ns + m.latency_ms * 1e6, m.detected ? [m.mec_diameter_mm, m.ellipse_minor_mm] : [null, null]);
+    plots.diameter.add(m.stamp_ns + m.latency_ms * 1e6, m.detected ? [m.mec_diameter_mm, m.minor_diameter_mm] : [null, null]);
   });
   c.on("mpc/safety", (s) => {
     view.latest.safety = s;
@@ -268,7 +268,7 @@ const text = (id: string, t: string) => {
 function showMeasurement(m: any) {
   text("#diameter", m.detected ? fmt(m.mec_diameter_mm) : "—");
   text("#diameter-note", m.detected ? "mm (enclosing circle)" : "no aorta in view");
-  text("#minor", m.detected ? fmt(m.ellipse_minor_mm) : "—");
+  text("#minor", m.detected ? fmt(m.minor_diameter_mm) : "—");
   text("#offset", m.detected && m.offset_mm ? `${fmt(m.offset_mm[0])}, ${fmt(m.offset_mm[1])}` : "—");
   text("#confidence", fmt(m.confidence, 2));
 }
@@ -376,7 +376,7 @@ async function historyPage() {
       link,
       r.patient_pseudonym,
       r.outcome,
-      r.outcome === "measured" ? fmt(r.ellipse_minor_mm) : "—",
+      r.outcome === "measured" ? fmt(r.minor_diameter_mm) : "—",
       r.outcome === "measured" ? r.classification : "—",
     ];
     for (const c of cells) {
@@ -399,7 +399,7 @@ async function reportPage(id: string) {
   const rows: [string, string][] = [
     ["Patient", r.patient_pseudonym],
     ["Outcome", r.outcome + (r.reason ? ` — ${r.reason}` : "")],
-    ["Diameter (obliquity-corrected)", measured ? `${fmt(r.ellipse_minor_mm)} mm` : "—"],
+    ["Diameter (obliquity-corrected)", measured ? `${fmt(r.minor_diameter_mm)} mm` : "—"],
     ["Diameter (enclosing circle)", measured ? `${fmt(r.mec_diameter_mm)} mm` : "—"],
     ["Classification", measured ? r.classification : "—"],
     ["Recommendation", r.recommendation || "—"],
@@ -421,7 +421,7 @@ async function reportPage(id: string) {
     const t = el("table");
     t.innerHTML = "<thead><tr><th>Position (mm)</th><th>Diameter (mm)</th></tr></thead>";
     const tb = el("tbody");
-    for (const s of r.sweep) tb.append(Object.assign(el("tr"), { innerHTML: `<td>${fmt(s.position_mm)}</td><td>${fmt(s.ellipse_minor_mm)}</td>` }));
+    for (const s of r.sweep) tb.append(Object.assign(el("tr"), { innerHTML: `<td>${fmt(s.position_mm)}</td><td>${fmt(s.minor_diameter_mm)}</td>` }));
     t.append(tb);
     $<HTMLElement>("#sweep").append(el("h2", {}, "Sweep"), t);
   }
