@@ -20,7 +20,7 @@ use common::*;
 
 fn percentile_ms(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
+    aorta_runtime::percentile(v, p).unwrap_or(f64::NAN)
 }
 
 #[test]

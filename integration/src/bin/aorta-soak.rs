@@ -151,11 +151,8 @@ async fn run_exam(
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
     v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
+    aorta_runtime::percentile(v, p).unwrap_or(f64::NAN)
 }
 
 fn main() -> ExitCode {

@@ -134,12 +134,9 @@ pub fn run_exam(args: SimulateExamArgs) -> anyhow::Result<std::process::ExitCode
     Ok(std::process::ExitCode::SUCCESS)
 }
 
-/// Percentile `q` of sorted values (nearest rank).
+/// Percentile `q` of sorted values (nearest rank; NaN for none).
 fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+    aorta_runtime::percentile(sorted, q).unwrap_or(f64::NAN)
 }
 
 /// The cohort's summary statistics (the screening targets: measured share, diameter error,

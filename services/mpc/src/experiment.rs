@@ -288,7 +288,7 @@ pub fn run(
     }
     let mut sorted = dt2.clone();
     sorted.sort_by(f64::total_cmp);
-    let p99 = sorted.get(((sorted.len().max(1) - 1) as f64 * 0.99).round() as usize).copied().unwrap_or(0.0);
+    let p99 = aorta_runtime::percentile(&sorted, 0.99).unwrap_or(0.0);
     let ev: Vec<f64> = trace.iter().map(|r| norm([0, 1, 2].map(|k| r.v[k] - scenario.ee_velocity[k]))).collect();
     let ep: Vec<f64> = trace.iter().map(|r| norm([0, 1, 2].map(|k| r.p[k] - r.p_desired[k]))).collect();
     let costs: Vec<f64> = trace.iter().map(|r| r.cost).collect();

@@ -20,7 +20,7 @@ pub mod stats;
 pub use config::{ConfigError, Mode, NoSettings, NodeArgs, NodeConfig, ServiceConfig};
 pub use node::{AliveWatch, LinkState, Node, PendingQuery, QueryError, RuntimeError, Subscription, TypedPublisher};
 pub use shutdown::Shutdown;
-pub use stats::{NodeStats, TopicCounters};
+pub use stats::{NodeStats, TopicCounters, percentile};
 
 /// Installs the `tracing` subscriber for a service process. `filter` is an `EnvFilter` directive
 /// such as `info` or `aorta_runtime=debug,info`; `RUST_LOG`, when set, wins.

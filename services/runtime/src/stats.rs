@@ -5,6 +5,15 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+/// The `q`-quantile of ascending `sorted` values by nearest rank (`sorted[round((n − 1)·q)]`,
+/// `q` in [0, 1]): a value that occurred, so a p99 of loop periods is a period that happened.
+/// `None` for no values. Every percentile the project reports is this one.
+pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    let last = sorted.len().checked_sub(1)?;
+    let rank = (last as f64 * q.clamp(0.0, 1.0)).round() as usize;
+    sorted.get(rank.min(last)).copied()
+}
+
 /// Shortest interval between two warnings about the same key.
 pub const WARN_INTERVAL: Duration = Duration::from_secs(1);
 
@@ -91,6 +100,17 @@ pub fn reject(counters: &TopicCounters, key: &str, error: &dyn std::fmt::Display
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn percentiles_are_values_that_occurred() {
+        let v = [1.0, 2.0, 3.0, 4.0, 10.0];
+        assert_eq!(percentile(&v, 0.5), Some(3.0));
+        assert_eq!(percentile(&v, 0.99), Some(10.0));
+        assert_eq!(percentile(&v, 0.0), Some(1.0));
+        assert_eq!(percentile(&v, 0.6), Some(3.0), "rank round(4 · 0.6) = 2");
+        assert_eq!(percentile(&[], 0.5), None);
+        assert_eq!(percentile(&[7.0], 2.0), Some(7.0), "q is clamped");
+    }
 
     #[test]
     fn counts_every_rejection_but_warns_rarely() {
