@@ -39,10 +39,11 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
     }
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same inputs, same report");
     let r = report(&a);
+    assert_eq!(r["schema_version"], 2, "{r}");
     for key in [
         "patient_id",
         "detected",
-        "diameter_mm",
+        "mec_diameter_mm",
         "minor_diameter_mm",
         "classification",
         "level1_iterations",
@@ -65,7 +66,7 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
     let truth = r["truth"]["diameter_mm"].as_f64().unwrap();
     assert!((minor - truth).abs() < 2.5, "measured {minor} mm, true {truth} mm");
     assert!(
-        r["diameter_mm"].as_f64().unwrap() >= minor - 0.5,
+        r["mec_diameter_mm"].as_f64().unwrap() >= minor - 0.5,
         "the enclosing circle is not smaller than the minor axis"
     );
     assert_eq!(r["classification"], "normal");
@@ -189,7 +190,7 @@ fn a_cohort_gives_a_table_a_summary_and_plots() {
     assert!(summary["minor_abs_error_p95_mm"].as_f64().unwrap() < 2.5, "{summary}");
     let table = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(table.lines().count(), 3, "{table}");
-    assert!(table.starts_with("patient,detected,diameter_mm,minor_diameter_mm,"));
+    assert!(table.starts_with("patient,detected,mec_diameter_mm,minor_diameter_mm,"));
     for png in ["results.bland-altman.png", "results.costs.png"] {
         assert_eq!(&std::fs::read(dir.path().join(png)).unwrap()[1..4], b"PNG");
     }
