@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use crate::SimError;
+use crate::error::SimError;
 
 /// Writes an 8-bit greyscale image as PNG.
 pub fn save_png_gray(path: &Path, width: usize, height: usize, pixels: &[u8]) -> Result<(), SimError> {

@@ -14,6 +14,8 @@
 //!
 //! Everything is pure and deterministic: the same inputs give a byte-identical image.
 
+mod error;
+
 pub mod cohort;
 pub mod image;
 pub mod patient;
@@ -22,39 +24,8 @@ pub mod render;
 pub mod rng;
 pub mod tissue;
 
+pub use error::SimError;
 pub use patient::Patient;
 pub use probe::{ProbePose, ScannerSettings};
 pub use render::{Frame, LineData, Section, Simulator};
 pub use tissue::Label;
-
-/// Errors of the simulator library.
-#[derive(Debug, thiserror::Error)]
-pub enum SimError {
-    /// A patient file breaks the schema; `path` is the JSON path (`$.aorta.diameter_mm[1]`).
-    #[error("patient {path}: {reason}")]
-    Patient {
-        /// JSON path, possibly prefixed by the file name.
-        path: String,
-        /// What is wrong.
-        reason: String,
-    },
-    /// Scanner settings or a probe pose are out of range.
-    #[error("{field}: {reason}")]
-    Settings {
-        /// The setting.
-        field: &'static str,
-        /// What is wrong.
-        reason: String,
-    },
-    /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: std::path::PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// Encoding an image failed.
-    #[error("{0}")]
-    Encode(String),
-}

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::SimError;
+use crate::error::SimError;
 
 /// The schema tag every patient file carries.
 pub const SCHEMA: &str = "aorta.patient.v1";

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::SimError;
+use crate::error::SimError;
 
 /// 3-vector, mm or unitless.
 pub type V3 = [f64; 3];

@@ -15,7 +15,8 @@
 //! grows with depth — envelope-detected (|·|: fully developed speckle is Rayleigh, SNR 1.91),
 //! time-gain compensated, log compressed to the dynamic range and scan converted to the fan.
 
-use crate::SimError;
+use crate::error::SimError;
+use crate::patient::Patient;
 use crate::probe::{ProbePose, ScannerSettings, V3, apply};
 use crate::rng::{SplitMix64, hash3, mix};
 use crate::tissue::{Label, Medium, Scene};
@@ -337,7 +338,7 @@ impl Simulator {
     }
 
     /// Renders `patient` under the probe at `pose` pressed with `force_n`, at time `t_s`.
-    pub fn render_patient(&mut self, patient: &crate::Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Frame {
+    pub fn render_patient(&mut self, patient: &Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Frame {
         let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
         let face = scene.face_position();
         let imaging = ProbePose { position_mm: face, rotation: pose.rotation };
@@ -543,7 +544,7 @@ impl Simulator {
 
     /// The true aorta section cut by the image plane of the probe at `pose` pressed with
     /// `force_n` at time `t_s` (analytic: a locally straight tube cut by a plane).
-    pub fn section(&self, patient: &crate::Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Section {
+    pub fn section(&self, patient: &Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Section {
         let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
         let face = scene.face_position();
         let (ax, ay, az) = (pose.axis(0), pose.axis(1), pose.axis(2));
