@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use aorta_proto::{Topic, v1};
 use aorta_runtime::{Node, Shutdown};
-use aorta_sim::{Patient, ProbePose, ScannerSettings, Simulator};
+use aorta_sim::{EXAMPLE_PATIENT, Patient, ProbePose, ScannerSettings, Simulator};
 
 mod common;
 use common::*;
@@ -17,7 +17,7 @@ type Log<M> = Arc<Mutex<Vec<M>>>;
 
 /// A 512×512 frame over the example patient's aorta and the true section diameter, mm.
 fn frame_over_the_aorta() -> (Vec<u8>, f64, f64) {
-    let patient = Patient::from_json(aorta_robot::service::EXAMPLE_PATIENT).unwrap();
+    let patient = Patient::from_json(EXAMPLE_PATIENT).unwrap();
     let mut sim = Simulator::new(ScannerSettings::default()).unwrap();
     let y = patient.aorta.centerline_mm[0][1] + 60.0;
     let pose = ProbePose::from_xyz_rxyz_deg([patient.aorta_center(y)[0], y, 0.0, 0.0, 0.0, 0.0]).unwrap();

@@ -4,8 +4,8 @@ use std::process::Command;
 
 const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");
 
-/// The schema example of issue #3, verbatim.
-const EXAMPLE: &str = include_str!("../../services/sim/examples/P017.json");
+/// The documented example patient P017 (`services/sim/examples/P017.json`), verbatim.
+const EXAMPLE: &str = aorta_sim::EXAMPLE_PATIENT;
 
 fn run(args: &[&str]) -> std::process::Output {
     Command::new(AORTA).args(args).output().expect("run aorta")

@@ -389,8 +389,8 @@ fn time_ms(iterations: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyh
 
 /// The example patient's aorta in a 512×512 frame: pixels and spacing.
 fn example_frame() -> anyhow::Result<(Vec<u8>, f64)> {
-    use aorta_sim::{Patient, ProbePose, ScannerSettings, Simulator};
-    let patient = Patient::from_json(aorta_robot::service::EXAMPLE_PATIENT)?;
+    use aorta_sim::{EXAMPLE_PATIENT, Patient, ProbePose, ScannerSettings, Simulator};
+    let patient = Patient::from_json(EXAMPLE_PATIENT)?;
     let mut sim = Simulator::new(ScannerSettings::default())?;
     let y = patient.aorta.centerline_mm[0][1] + 60.0;
     let pose = ProbePose::from_xyz_rxyz_deg([patient.aorta_center(y)[0], y, 0.0, 0.0, 0.0, 0.0])?;

@@ -119,7 +119,7 @@ where
 
 /// `aorta sim scanner`.
 pub fn run_scanner(args: &NodeArgs) -> anyhow::Result<ExitCode> {
-    run_with(aorta_robot::scanner::NAME, args, aorta_robot::scanner::run)
+    run_with(aorta_sim::service::NAME, args, aorta_sim::service::run)
 }
 
 pub fn run(service: Service, args: NodeArgs) -> anyhow::Result<ExitCode> {

@@ -7,8 +7,7 @@ use aorta_perception::segment::Segmenter;
 use aorta_robot::control::{Command, Controller, Impedance, Mode, SafetyLimits};
 use aorta_robot::driver::{Driver, SimDriver};
 use aorta_robot::kinematics::Chain;
-use aorta_robot::world::PatientWorld;
-use aorta_sim::{Frame, Patient, ScannerSettings, Simulator};
+use aorta_sim::{Frame, Patient, PatientWorld, ScannerSettings, Simulator};
 use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 

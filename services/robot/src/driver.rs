@@ -2,10 +2,10 @@
 //! patient and the contact in-process; `udp` forwards to an external controller
 //! ([`crate::udp`]). Also the loop-period statistics every driver reports.
 
-use nalgebra::Isometry3;
+use aorta_sim::PatientWorld;
+use nalgebra::{Isometry3, Vector3};
 
-use crate::control::{Command, Controller, Rejection, RobotOutput, SafetyCounters};
-use crate::world::PatientWorld;
+use crate::control::{Command, ContactModel, Controller, Rejection, RobotOutput, SafetyCounters};
 
 /// One robot behind the control loop. `now_s` is the wall clock (command stamps are compared
 /// with it), `dt` the measured loop period.
@@ -29,6 +29,17 @@ pub trait Driver: Send {
     /// Counters of the link to an external controller (UDP driver only).
     fn link_counters(&self) -> Option<crate::udp::LinkCounters> {
         None
+    }
+}
+
+/// The simulated abdomen as the controller feels it: the tissue model's contact force.
+impl ContactModel for PatientWorld {
+    fn force(&self, pose: &Isometry3<f64>, velocity: &Vector3<f64>, t_s: f64) -> Vector3<f64> {
+        self.contact_force(pose, velocity, t_s)
+    }
+
+    fn normal(&self) -> Vector3<f64> {
+        self.surface_normal()
     }
 }
 
@@ -159,6 +170,15 @@ impl LoopStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::{Impedance, Mode, SafetyLimits};
+    use crate::kinematics::Chain;
+    use aorta_sim::Patient;
+    use aorta_sim::tissue::indentation_mm;
+
+    fn world() -> PatientWorld {
+        let patient = Patient::from_json(aorta_sim::EXAMPLE_PATIENT).unwrap();
+        PatientWorld::new(patient, Vector3::new(0.55, 0.0, 0.25))
+    }
 
     #[test]
     fn loop_stats_percentiles_and_overruns() {
@@ -173,5 +193,45 @@ mod tests {
         assert!((p.p50_s - 1.05e-3).abs() < 1e-5 + 1e-9, "{p:?}");
         assert!(p.p99_s <= 5e-3 && p.p99_s >= 1.09e-3);
         assert_eq!(LoopStats::new(1e-3, 10).summary().p50_s, 0.0);
+    }
+
+    #[test]
+    fn impedance_into_the_abdomen_settles_at_the_force_cap() {
+        let w = world();
+        let chain = Chain::from_urdf_str(crate::KUKA_URDF, "probe_tcp").unwrap();
+        let home = w.probe_pose_above(0.0, 0.0, -30.0);
+        let seed = vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0];
+        let mut c =
+            Controller::at_home(SafetyLimits { force_cap_n: 15.0, ..Default::default() }, chain, seed, &home).unwrap();
+        // An equilibrium 60 mm under the skin; breathing is frozen by evaluating at t = 0 each step.
+        let target = w.probe_pose_above(0.0, 0.0, 60.0);
+        let cmd = Command::Impedance {
+            pose: target,
+            impedance: Impedance::default(),
+            force_cap_n: 15.0,
+            stamp_s: 0.0,
+            seq: 1,
+        };
+        c.command(cmd, 0.0).unwrap();
+        struct Frozen<'a>(&'a PatientWorld);
+        impl ContactModel for Frozen<'_> {
+            fn force(&self, p: &Isometry3<f64>, v: &Vector3<f64>, _: f64) -> Vector3<f64> {
+                self.0.force(p, v, 0.0)
+            }
+            fn normal(&self) -> Vector3<f64> {
+                self.0.normal()
+            }
+        }
+        let mut peak: f64 = 0.0;
+        for i in 1..=4000 {
+            peak = peak.max(c.step(i as f64 * 1e-3, 1e-3, &Frozen(&w)).arm.contact_force.norm());
+        }
+        let o = c.output();
+        assert_eq!(o.mode, Mode::Impedance);
+        assert!((o.arm.contact_force.norm() - 15.0).abs() < 0.5, "contact {} N", o.arm.contact_force.norm());
+        assert!(peak < 15.0 * 1.25, "peak {peak} N");
+        let depth = w.indentation_mm(&o.arm.pose, 0.0);
+        let expected = indentation_mm(w.patient.stiffness_n_per_mm, 15.0);
+        assert!((depth - expected).abs() < 1.0, "indentation {depth} mm, tissue model says {expected} mm");
     }
 }

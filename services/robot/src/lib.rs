@@ -5,25 +5,23 @@
 //!   manipulability.
 //! * [`control`] — Cartesian impedance with the force cap, modes and the actuator-side safety
 //!   layer (pure; time is an argument).
-//! * [`world`] — the patient on the table and the probe–abdomen contact from the simulator's
-//!   tissue model.
-//! * [`driver`] — the driver trait, the `sim` driver and loop-period statistics.
+//! * [`driver`] — the driver trait, the `sim` driver (the arm pressing on the simulator's
+//!   [`aorta_sim::PatientWorld`]) and loop-period statistics.
 //! * [`udp`] — the `udp` driver and its datagram protocol for an external controller.
 //! * [`wire`] — conversions to and from the `aorta.v1` messages.
 //! * [`service`] — the `aorta robot` process: the 1 kHz loop, `robot/state` at 100 Hz,
-//!   `us/frame` at 30 Hz, `robot/diag` at 1 Hz.
+//!   `robot/diag` at 1 Hz and, with the sim driver, `us/frame` at 30 Hz (on zenoh and, for a
+//!   perception on the same host, zero-copy in iceoryx2 shared memory).
 //!
-//! **Status (issue #4):** kinematics, impedance control, safety, the `sim` and `udp` drivers
-//! landed; the iceoryx2 same-host frame path has not (frames go over zenoh).
+//! A robot this crate does not simulate (the UDP driver's external arm, a vendor controller on
+//! the C shim) is imaged by `aorta sim scanner` ([`aorta_sim::scanner`]).
 
 pub mod control;
 pub mod driver;
 pub mod kinematics;
-pub mod scanner;
 pub mod service;
 pub mod udp;
 pub mod wire;
-pub mod world;
 
 /// The Franka Panda + probe URDF shipped with the crate.
 pub const PANDA_URDF: &str = include_str!("../urdf/franka_panda_probe.urdf");

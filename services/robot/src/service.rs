@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use aorta_proto::{Topic, v1};
 use aorta_runtime::shm::{FrameHeader, FramePublisher};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
-use aorta_sim::{Patient, ScannerSettings, Simulator};
+use aorta_sim::{EXAMPLE_PATIENT, Patient, PatientWorld, ScannerSettings, Simulator};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc as tmpsc;
@@ -31,7 +31,6 @@ use crate::driver::{Driver, LoopStats, SimDriver, home_pose};
 use crate::kinematics::Chain;
 use crate::udp::{Transport, UdpDriver, UdpSettings};
 use crate::wire;
-use crate::world::PatientWorld;
 
 /// Liveliness name of this service (`alive/robot`).
 pub const NAME: &str = "robot";
@@ -104,9 +103,6 @@ impl Default for Settings {
         }
     }
 }
-
-/// The built-in example patient (`services/sim/examples/P017.json`).
-pub const EXAMPLE_PATIENT: &str = include_str!("../../sim/examples/P017.json");
 
 fn invalid(msg: String) -> RuntimeError {
     RuntimeError::Config(ConfigError::Invalid(msg))
@@ -561,7 +557,7 @@ fn scanner_loop(
             g.1 += 1;
         }
         let header = v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() };
-        let m = crate::scanner::frame_message(frame, &settings, header, req.tcp);
+        let m = aorta_sim::wire::frame_message(frame, &settings, header, req.tcp);
         if let Some(p) = &shm
             && let Err(e) = p.send(&FrameHeader::of(&m), &m.pixels)
         {

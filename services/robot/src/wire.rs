@@ -1,9 +1,13 @@
 //! Conversions between the wire messages (`aorta.v1`, already validated by the decoder) and the
 //! controller's types. Stamps are nanoseconds since the Unix epoch on the wire and seconds in the
-//! controller.
+//! controller. Poses and vectors convert as in [`aorta_sim::wire`], which the scanner imaging
+//! this robot's pose shares (it cannot depend on this crate, which depends on it).
 
 use aorta_proto::v1;
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use aorta_sim::wire::{to_vector, vector};
+use nalgebra::Vector3;
+
+pub use aorta_sim::wire::{pose, to_pose};
 
 use crate::control::{Command, Impedance, Mode, RobotOutput, SafetyCounters};
 
@@ -15,33 +19,6 @@ pub fn ns_to_s(ns: u64) -> f64 {
 /// Seconds → nanoseconds (negative or non-finite → 0).
 pub fn s_to_ns(s: f64) -> u64 {
     if s.is_finite() && s > 0.0 { (s * 1e9) as u64 } else { 0 }
-}
-
-fn vector(v: &Option<v1::Vector3>) -> Vector3<f64> {
-    v.as_ref().map_or(Vector3::repeat(f64::NAN), |v| Vector3::new(v.x, v.y, v.z))
-}
-
-fn to_vector(v: &Vector3<f64>) -> Option<v1::Vector3> {
-    Some(v1::Vector3 { x: v.x, y: v.y, z: v.z })
-}
-
-/// A wire pose; a missing part becomes NaN, which the controller rejects.
-pub fn pose(p: &Option<v1::Pose>) -> Isometry3<f64> {
-    let (t, q) = match p {
-        Some(p) => (vector(&p.position), p.orientation.as_ref()),
-        None => (Vector3::repeat(f64::NAN), None),
-    };
-    let q = q.map_or(Quaternion::new(f64::NAN, 0.0, 0.0, 0.0), |q| Quaternion::new(q.w, q.x, q.y, q.z));
-    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::new_unchecked(q))
-}
-
-/// An isometry as a wire pose.
-pub fn to_pose(p: &Isometry3<f64>) -> Option<v1::Pose> {
-    let q = p.rotation;
-    Some(v1::Pose {
-        position: to_vector(&p.translation.vector),
-        orientation: Some(v1::Quaternion { w: q.w, x: q.i, y: q.j, z: q.k }),
-    })
 }
 
 /// `robot/cmd/twist` → [`Command::Twist`].
@@ -147,6 +124,7 @@ pub fn fill_counters(d: &mut v1::RobotDiagnostics, c: &SafetyCounters) {
 mod tests {
     use super::*;
     use aorta_proto::{Validate, samples};
+    use nalgebra::Isometry3;
 
     #[test]
     fn twist_and_impedance_commands_carry_stamp_sequence_and_values() {

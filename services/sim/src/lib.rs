@@ -11,8 +11,13 @@
 //!   frequency and depth, attenuation, envelope detection, TGC, log compression and scan
 //!   conversion to the fan, with ground-truth labels and the true section.
 //! * [`image`] — PNG output and the labelled gallery contact sheet.
+//! * [`world`] — the patient on the table in the robot base frame and the probe–abdomen contact.
+//! * [`scanner`] — the simulated scanner for an external arm: robot state in, frame out.
+//! * [`wire`] — conversions to and from the `aorta.v1` messages.
+//! * [`service`] — the `aorta sim scanner` process (zenoh wiring only).
 //!
-//! Everything is pure and deterministic: the same inputs give a byte-identical image.
+//! Everything but [`service`] is pure and deterministic: the same inputs give a byte-identical
+//! image.
 
 mod error;
 
@@ -22,10 +27,15 @@ pub mod patient;
 pub mod probe;
 pub mod render;
 pub mod rng;
+pub mod scanner;
+pub mod service;
 pub mod tissue;
+pub mod wire;
+pub mod world;
 
 pub use error::SimError;
-pub use patient::Patient;
+pub use patient::{EXAMPLE_PATIENT, Patient};
 pub use probe::{ProbePose, ScannerSettings};
 pub use render::{Frame, LineData, Section, Simulator};
 pub use tissue::Label;
+pub use world::PatientWorld;

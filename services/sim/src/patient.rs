@@ -12,6 +12,10 @@ use crate::error::SimError;
 /// The schema tag every patient file carries.
 pub const SCHEMA: &str = "aorta.patient.v1";
 
+/// The built-in example patient P017 (`services/sim/examples/P017.json`), the documented example
+/// of the schema: what the robot and the scanner image when no patient file is configured.
+pub const EXAMPLE_PATIENT: &str = include_str!("../examples/P017.json");
+
 /// Thicknesses of the abdominal wall layers, mm.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -315,11 +319,8 @@ impl Patient {
 mod tests {
     use super::*;
 
-    /// The schema example of issue #3.
-    const EXAMPLE: &str = include_str!("../examples/P017.json");
-
     fn with(f: impl FnOnce(&mut serde_json::Value)) -> String {
-        let mut v: serde_json::Value = serde_json::from_str(EXAMPLE).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(EXAMPLE_PATIENT).unwrap();
         f(&mut v);
         v.to_string()
     }
@@ -330,7 +331,7 @@ mod tests {
 
     #[test]
     fn the_documented_example_parses() {
-        let p = Patient::from_json(EXAMPLE).unwrap();
+        let p = Patient::from_json(EXAMPLE_PATIENT).unwrap();
         assert_eq!(p.id, "P017");
         assert_eq!(p.aorta_diameter(0.0), 21.0);
         assert!((p.aorta_diameter(60.0) - 20.25).abs() < 1e-12);
@@ -377,7 +378,7 @@ mod tests {
 
     #[test]
     fn save_and_load_round_trip() {
-        let p = Patient::from_json(EXAMPLE).unwrap();
+        let p = Patient::from_json(EXAMPLE_PATIENT).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("p.json");
         p.save(&path).unwrap();

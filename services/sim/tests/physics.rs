@@ -1,17 +1,15 @@
-//! Tests that check the physics of the simulator (issue #3). Each compares a measured quantity
-//! with what acoustics predicts, with a tolerance that a wrong model would break.
+//! Tests that check the physics of the simulator. Each compares a measured quantity with what
+//! acoustics predicts, with a tolerance that a wrong model would break.
 
 #![allow(clippy::unwrap_used)]
 
 use aorta_sim::probe::REFERENCE;
 use aorta_sim::tissue::Phantom;
-use aorta_sim::{Label, Patient, ProbePose, ScannerSettings, Simulator};
+use aorta_sim::{EXAMPLE_PATIENT, Label, Patient, ProbePose, ScannerSettings, Simulator};
 
-/// The schema example of issue #3 (`services/sim/examples/P017.json`).
-const EXAMPLE: &str = include_str!("../examples/P017.json");
-
+/// The documented example patient P017.
 fn patient() -> Patient {
-    Patient::from_json(EXAMPLE).unwrap()
+    Patient::from_json(EXAMPLE_PATIENT).unwrap()
 }
 
 /// The example with a straight aorta of constant diameter along y (for geometric checks).

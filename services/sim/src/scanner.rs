@@ -1,29 +1,26 @@
-//! The simulated patient and ultrasound machine for a robot this service does not simulate
+//! The simulated patient and ultrasound machine for a robot this crate does not simulate
 //! (`aorta sim scanner`): a vendor controller on the C shim, or the UDP driver's external arm.
 //!
-//! It follows the probe pose that robot publishes on `robot/state`, computes the tissue
+//! The scanner follows the probe pose that robot publishes on `robot/state`, computes the tissue
 //! indentation and indenting force there from the patient model ([`PatientWorld`]), and renders
 //! `us/frame` with the same simulator the sim driver uses — what the ultrasound machine and the
 //! patient on the table are for a real arm. States older than `max_state_age_s` give no frames
 //! (the scanner does not image a probe it has lost track of).
+//!
+//! This module is the pure part: the settings and the state → frame step, with the time passed
+//! in; [`crate::service`] runs it on zenoh.
 
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
 
-use aorta_proto::{Topic, v1};
-use aorta_runtime::{RuntimeError, ServiceConfig, Shutdown};
-use aorta_sim::{Frame, Patient, ScannerSettings, Simulator};
+use aorta_proto::v1;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use tokio::sync::mpsc;
 
-use crate::service::EXAMPLE_PATIENT;
+use crate::patient::Patient;
+use crate::probe::ScannerSettings;
+use crate::render::Simulator;
 use crate::wire;
 use crate::world::PatientWorld;
-
-/// Liveliness name (`alive/scanner`).
-pub const NAME: &str = "scanner";
 
 /// Settings of `aorta sim scanner` (`[service]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -74,34 +71,14 @@ impl ScannerServiceSettings {
         self.scanner.validate().map_err(|e| format!("service.scanner: {e}"))
     }
 
-    fn world(&self) -> Result<PatientWorld, String> {
+    /// The configured patient (the file, or the built-in example) on the table.
+    pub(crate) fn world(&self) -> Result<PatientWorld, String> {
         let patient = if self.patient.is_empty() {
-            Patient::from_json(EXAMPLE_PATIENT).map_err(|e| format!("built-in patient: {e}"))?
+            Patient::from_json(crate::patient::EXAMPLE_PATIENT).map_err(|e| format!("built-in patient: {e}"))?
         } else {
             Patient::load(&PathBuf::from(&self.patient)).map_err(|e| format!("service.patient: {e}"))?
         };
         Ok(PatientWorld::new(patient, Vector3::from(self.navel_m)))
-    }
-}
-
-/// The wire frame of a rendered `frame`, stamped with the robot state it was imaged at.
-pub fn frame_message(
-    frame: Frame,
-    settings: &ScannerSettings,
-    header: v1::Header,
-    probe_pose: Option<v1::Pose>,
-) -> v1::UltrasoundFrame {
-    v1::UltrasoundFrame {
-        header: Some(header),
-        width: frame.width as u32,
-        height: frame.height as u32,
-        mm_per_px: frame.mm_per_px,
-        depth_mm: settings.depth_mm,
-        frequency_mhz: settings.frequency_mhz,
-        gain_db: settings.gain_db,
-        dynamic_range_db: settings.dynamic_range_db,
-        probe_pose,
-        pixels: frame.pixels,
     }
 }
 
@@ -120,73 +97,12 @@ pub fn image(
         return None;
     }
     let tcp = wire::pose(&state.ee_pose);
-    let t_s = wire::ns_to_s(now_ns);
+    let t_s = now_ns as f64 * 1e-9;
     let probe = world.sim_probe_pose(&tcp, t_s);
     let force = world.indenting_force_n(&tcp, t_s);
     let frame = sim.render_patient(&world.patient, &probe, force, t_s);
     let header = v1::Header { stamp_ns: now_ns, seq, frame_id: "probe".into() };
-    Some(frame_message(frame, sim.settings(), header, state.ee_pose))
-}
-
-/// Runs `aorta sim scanner` until `shutdown`.
-pub async fn run(config: ServiceConfig<ScannerServiceSettings>, shutdown: Shutdown) -> Result<(), RuntimeError> {
-    let s = config.service.clone();
-    let invalid = |e: String| RuntimeError::Config(aorta_runtime::ConfigError::Invalid(e));
-    s.check().map_err(invalid)?;
-    let world = s.world().map_err(invalid)?;
-    let mut sim = Simulator::new(s.scanner.clone())
-        .map_err(|e| invalid(format!("service.scanner: {e}")))?
-        .with_threads(s.scanner_threads);
-    let node = aorta_runtime::Node::start(NAME, &config, shutdown.clone()).await?;
-    let frames = node.publisher::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
-    let latest: Arc<Mutex<Option<v1::RobotState>>> = Arc::default();
-    let l = latest.clone();
-    let _states = node
-        .subscribe(Topic::RobotState, move |m: v1::RobotState| {
-            if let Ok(mut g) = l.lock() {
-                *g = Some(m);
-            }
-        })
-        .await?;
-    tracing::info!(rate_hz = s.frame_rate_hz, "scanner ready: imaging the robot's probe pose");
-
-    // Rendering takes milliseconds: its own thread, frames handed to the publisher.
-    let (tx, mut rx) = mpsc::channel::<v1::UltrasoundFrame>(2);
-    let stop = shutdown.clone();
-    let period = Duration::from_secs_f64(1.0 / s.frame_rate_hz);
-    let renderer = std::thread::spawn(move || {
-        let (mut seq, mut next) = (0u64, Instant::now());
-        while !stop.is_triggered() {
-            next += period;
-            let state = latest.lock().ok().and_then(|g| g.clone());
-            if let Some(frame) =
-                state.and_then(|st| image(&mut sim, &world, &st, aorta_runtime::now_ns(), s.max_state_age_s, seq + 1))
-            {
-                seq += 1;
-                if tx.try_send(frame).is_err() && tx.is_closed() {
-                    break;
-                }
-            }
-            std::thread::sleep(next.saturating_duration_since(Instant::now()));
-        }
-    });
-    loop {
-        tokio::select! {
-            _ = shutdown.wait() => break,
-            f = rx.recv() => match f {
-                Some(f) => {
-                    if let Err(e) = frames.put(&f).await {
-                        tracing::warn!("us/frame not sent: {e}");
-                    }
-                }
-                None => break,
-            },
-        }
-    }
-    drop(rx);
-    let _ = renderer.join();
-    node.close().await;
-    Ok(())
+    Some(wire::frame_message(frame, sim.settings(), header, state.ee_pose))
 }
 
 #[cfg(test)]

@@ -1,19 +1,19 @@
-//! The simulated world around the robot: where the patient lies, and the contact between the
-//! probe and the abdomen computed from the simulator's tissue model (so the contact force is an
-//! output of the simulation, not an input).
+//! The patient on the table in front of the robot: where the patient lies in the robot base
+//! frame, and the contact between the probe and the abdomen computed from the tissue model (so
+//! the contact force is an output of the simulation, not an input).
 //!
 //! Patient placement: the navel at `navel_m` in the robot base frame, the patient lying along the
 //! base x axis, head towards +x, anterior up: patient y (cranial) = base +x, patient z (anterior)
 //! = base +z, patient x (left) = base −y.
 
-use aorta_sim::tissue::contact_force_n;
-use aorta_sim::{Patient, ProbePose};
 use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 
-use crate::control::ContactModel;
+use crate::patient::Patient;
+use crate::probe::ProbePose;
+use crate::tissue::contact_force_n;
 
 /// Tissue damping at the probe contact, N·s/m.
-pub const TISSUE_DAMPING_N_S_PER_M: f64 = 40.0;
+const TISSUE_DAMPING_N_S_PER_M: f64 = 40.0;
 
 /// A patient on the table in front of the robot.
 pub struct PatientWorld {
@@ -37,12 +37,12 @@ impl PatientWorld {
     }
 
     /// A patient-frame point (mm) in the base frame, m.
-    pub fn to_base_m(&self, p_mm: &Vector3<f64>) -> Vector3<f64> {
+    fn to_base_m(&self, p_mm: &Vector3<f64>) -> Vector3<f64> {
         self.patient_to_base * (p_mm / 1000.0) + self.navel_m
     }
 
     /// Skin height above the navel at time `t_s` (breathing), mm.
-    pub fn skin_lift_mm(&self, t_s: f64) -> f64 {
+    fn skin_lift_mm(&self, t_s: f64) -> f64 {
         self.patient.breathing.amplitude_mm * self.patient.breathing_phase(t_s)
     }
 
@@ -81,29 +81,29 @@ impl PatientWorld {
             ],
         }
     }
-}
 
-impl PatientWorld {
     /// The elastic part of the contact force (what indents the tissue), N: the force the
     /// simulator renders the frame with.
     pub fn indenting_force_n(&self, tcp: &Isometry3<f64>, t_s: f64) -> f64 {
         let depth = self.indentation_mm(tcp, t_s);
         if depth <= 0.0 { 0.0 } else { contact_force_n(self.patient.stiffness_n_per_mm, depth) }
     }
-}
 
-impl ContactModel for PatientWorld {
-    fn force(&self, pose: &Isometry3<f64>, velocity: &Vector3<f64>, t_s: f64) -> Vector3<f64> {
+    /// The force the abdomen applies to a TCP at `pose` moving with `velocity` at time `t_s`
+    /// (base frame, N): the elastic force plus tissue damping along the surface normal. Tissue
+    /// pushes and never pulls, so a fast withdrawal gives zero, not a negative force.
+    pub fn contact_force(&self, pose: &Isometry3<f64>, velocity: &Vector3<f64>, t_s: f64) -> Vector3<f64> {
         let spring = self.indenting_force_n(pose, t_s);
         if spring <= 0.0 {
             return Vector3::zeros();
         }
-        let n = self.normal();
+        let n = self.surface_normal();
         let viscous = -TISSUE_DAMPING_N_S_PER_M * velocity.dot(&n);
         n * (spring + viscous).max(0.0)
     }
 
-    fn normal(&self) -> Vector3<f64> {
+    /// Unit normal of the abdomen at the contact (base frame), pointing out of the body.
+    pub fn surface_normal(&self) -> Vector3<f64> {
         self.patient_to_base * Vector3::z()
     }
 }
@@ -111,12 +111,10 @@ impl ContactModel for PatientWorld {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::{Command, Controller, Impedance, Mode, SafetyLimits};
-    use crate::kinematics::Chain;
-    use aorta_sim::tissue::indentation_mm;
+    use crate::tissue::indentation_mm;
 
     fn world() -> PatientWorld {
-        let patient = Patient::from_json(include_str!("../../sim/examples/P017.json")).unwrap();
+        let patient = Patient::from_json(crate::patient::EXAMPLE_PATIENT).unwrap();
         PatientWorld::new(patient, Vector3::new(0.55, 0.0, 0.25))
     }
 
@@ -129,7 +127,7 @@ mod tests {
         assert!((left - Vector3::new(0.55, -0.1, 0.25)).norm() < 1e-12);
         let p = Vector3::new(12.0, -34.0, -56.0);
         assert!((w.to_patient_mm(&w.to_base_m(&p)) - p).norm() < 1e-9);
-        assert!((w.normal() - Vector3::z()).norm() < 1e-12);
+        assert!((w.surface_normal() - Vector3::z()).norm() < 1e-12);
     }
 
     #[test]
@@ -140,7 +138,7 @@ mod tests {
         let pose = w.sim_probe_pose(&tcp, t);
         assert!((pose.position_mm[0] - 10.0).abs() < 1e-9 && (pose.position_mm[1] + 20.0).abs() < 1e-9);
         assert!(pose.position_mm[2].abs() < 1e-9, "the face meets the resting skin");
-        for (r, row) in aorta_sim::probe::REFERENCE.iter().enumerate() {
+        for (r, row) in crate::probe::REFERENCE.iter().enumerate() {
             for (c, v) in row.iter().enumerate() {
                 assert!((pose.rotation[r][c] - v).abs() < 1e-12);
             }
@@ -150,45 +148,5 @@ mod tests {
         let f = w.indenting_force_n(&tcp, t);
         assert!((indentation_mm(w.patient.stiffness_n_per_mm, f) - 8.0).abs() < 1e-6);
         assert_eq!(w.indenting_force_n(&w.probe_pose_above(0.0, 0.0, -5.0), t), 0.0);
-    }
-
-    #[test]
-    fn impedance_into_the_abdomen_settles_at_the_force_cap() {
-        let w = world();
-        let chain = Chain::from_urdf_str(crate::KUKA_URDF, "probe_tcp").unwrap();
-        let home = w.probe_pose_above(0.0, 0.0, -30.0);
-        let seed = vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0];
-        let mut c =
-            Controller::at_home(SafetyLimits { force_cap_n: 15.0, ..Default::default() }, chain, seed, &home).unwrap();
-        // An equilibrium 60 mm under the skin; breathing is frozen by evaluating at t = 0 each step.
-        let target = w.probe_pose_above(0.0, 0.0, 60.0);
-        let cmd = Command::Impedance {
-            pose: target,
-            impedance: Impedance::default(),
-            force_cap_n: 15.0,
-            stamp_s: 0.0,
-            seq: 1,
-        };
-        c.command(cmd, 0.0).unwrap();
-        struct Frozen<'a>(&'a PatientWorld);
-        impl ContactModel for Frozen<'_> {
-            fn force(&self, p: &Isometry3<f64>, v: &Vector3<f64>, _: f64) -> Vector3<f64> {
-                self.0.force(p, v, 0.0)
-            }
-            fn normal(&self) -> Vector3<f64> {
-                self.0.normal()
-            }
-        }
-        let mut peak: f64 = 0.0;
-        for i in 1..=4000 {
-            peak = peak.max(c.step(i as f64 * 1e-3, 1e-3, &Frozen(&w)).arm.contact_force.norm());
-        }
-        let o = c.output();
-        assert_eq!(o.mode, Mode::Impedance);
-        assert!((o.arm.contact_force.norm() - 15.0).abs() < 0.5, "contact {} N", o.arm.contact_force.norm());
-        assert!(peak < 15.0 * 1.25, "peak {peak} N");
-        let depth = w.indentation_mm(&o.arm.pose, 0.0);
-        let expected = indentation_mm(w.patient.stiffness_n_per_mm, 15.0);
-        assert!((depth - expected).abs() < 1.0, "indentation {depth} mm, tissue model says {expected} mm");
     }
 }
