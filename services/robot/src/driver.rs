@@ -27,9 +27,22 @@ pub trait Driver: Send {
         None
     }
     /// Counters of the link to an external controller (UDP driver only).
-    fn link_counters(&self) -> Option<crate::udp::LinkCounters> {
+    fn link_counters(&self) -> Option<LinkCounters> {
         None
     }
+}
+
+/// Counters of the link to an external controller.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkCounters {
+    /// STATE datagrams accepted.
+    pub states_accepted: u64,
+    /// Datagrams dropped: malformed, corrupted, or not newer than the last accepted one.
+    pub datagrams_rejected: u64,
+    /// COMMAND datagrams sent.
+    pub commands_sent: u64,
+    /// Times the link was lost.
+    pub link_losses: u64,
 }
 
 /// The simulated abdomen as the controller feels it: the tissue model's contact force.

@@ -42,7 +42,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::control::{ArmState, Command, Controller, Mode, Rejection, RobotOutput, SafetyCounters};
-use crate::driver::Driver;
+use crate::driver::{Driver, LinkCounters};
 
 /// Magic bytes at the start of every datagram.
 pub const MAGIC: [u8; 4] = *b"AOR1";
@@ -302,19 +302,6 @@ pub trait Transport: Send {
     fn send(&mut self, datagram: &[u8]);
     /// The next pending datagram, without blocking.
     fn recv<'a>(&mut self, buf: &'a mut [u8]) -> Option<&'a [u8]>;
-}
-
-/// Counters of the UDP link.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct LinkCounters {
-    /// STATE datagrams accepted.
-    pub states_accepted: u64,
-    /// Datagrams dropped (any [`DatagramError`]).
-    pub datagrams_rejected: u64,
-    /// COMMAND datagrams sent.
-    pub commands_sent: u64,
-    /// Times the link was lost.
-    pub link_losses: u64,
 }
 
 /// The robot behind an external controller.
