@@ -10,8 +10,8 @@ use tract_core::ops::array::{MultiBroadcastTo, TypedConcat};
 use tract_core::ops::cnn::{Conv, KernelFormat, MaxPool, PaddingSpec, PoolSpec};
 use tract_core::ops::nn::DataFormat;
 
+use crate::error::PerceptionError;
 use crate::model::{ConvBlock, UNet};
-use crate::segment::PerceptionError;
 
 /// Which engine runs the network.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

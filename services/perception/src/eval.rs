@@ -9,8 +9,9 @@
 
 use std::collections::BTreeMap;
 
+use crate::error::PerceptionError;
 use crate::model::dice_iou;
-use crate::segment::{PerceptionError, Segmenter};
+use crate::segment::Segmenter;
 use crate::train::{ManifestRow, Sample};
 
 /// Dice / IoU over a group of frames with an aorta.

@@ -6,6 +6,7 @@
 //! * [`train`] — the training loop, checkpoints, history and training curve.
 //! * [`engine`] — the same weights on burn or tract (chosen by `aorta bench perception`).
 //! * [`segment`] — inference from a model directory and the measurement of a frame.
+//! * [`error`] — what loading a model or measuring a frame can fail with.
 //! * [`eval`] — Dice / IoU / false detections on held-out patients.
 //! * [`geometry`] — largest connected component, exact minimum enclosing circle (Welzl),
 //!   least-squares ellipse of the boundary.
@@ -16,6 +17,7 @@
 pub mod augment;
 pub mod dataset;
 pub mod engine;
+pub mod error;
 pub mod eval;
 pub mod geometry;
 pub mod model;

@@ -5,8 +5,9 @@
 
 use aorta_proto::v1;
 
+use crate::error::PerceptionError;
 use crate::overlay;
-use crate::segment::{Measurement, PerceptionError, Segmenter};
+use crate::segment::{Measurement, Segmenter};
 
 /// Settings of the pipeline.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

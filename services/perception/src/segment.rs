@@ -7,15 +7,15 @@
 //! A model directory holds `weights.bpk` (burn's burnpack record) and `model.json`
 //! ([`ModelInfo`]: architecture, input size and how it was trained).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Device;
 
 use crate::engine::{Engine, EngineKind};
-
-use crate::geometry::{self, GeometryError};
+use crate::error::PerceptionError;
+use crate::geometry;
 use crate::model::{UNet, UNetConfig};
 
 /// Schema tag of `model.json`.
@@ -29,25 +29,6 @@ pub const INFO_FILE: &str = "model.json";
 const BUILTIN_INFO: &str = include_str!("../models/aorta-unet/model.json");
 /// `services/perception/models/aorta-unet/weights.bpk`, built in.
 const BUILTIN_WEIGHTS: &[u8] = include_bytes!("../models/aorta-unet/weights.bpk");
-
-/// Errors of inference.
-#[derive(Debug, thiserror::Error)]
-pub enum PerceptionError {
-    /// The model directory is missing a file or it does not parse.
-    #[error("model {path}: {reason}")]
-    Model {
-        /// The offending file.
-        path: PathBuf,
-        /// What is wrong.
-        reason: String,
-    },
-    /// The frame cannot be measured (size, spacing).
-    #[error("frame: {0}")]
-    Frame(String),
-    /// Geometry failed.
-    #[error(transparent)]
-    Geometry(#[from] GeometryError),
-}
 
 /// `model.json`: what a model directory holds.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -19,6 +19,7 @@ use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
 use tokio::sync::mpsc;
 
 use crate::engine::EngineKind;
+use crate::error::PerceptionError;
 use crate::pipeline::{FrameIn, Output, Pipeline, PipelineSettings};
 use crate::segment::{PostSettings, Segmenter};
 
@@ -77,7 +78,7 @@ impl Settings {
         self.pipeline.validate().map_err(|e| format!("service.pipeline: {e}"))
     }
 
-    fn load_model(&self) -> Result<Segmenter, crate::segment::PerceptionError> {
+    fn load_model(&self) -> Result<Segmenter, PerceptionError> {
         let segmenter = if self.model.is_empty() {
             Segmenter::builtin(self.post)?
         } else {

@@ -16,6 +16,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::augment::{AugmentSettings, Augmentation};
 use crate::dataset::Split;
+use crate::error::PerceptionError;
 use crate::eval::{EvalReport, evaluate};
 use crate::model::{UNet, UNetConfig, segmentation_loss};
 use crate::segment::{INFO_FILE, MODEL_SCHEMA, ModelInfo, PostSettings, Segmenter, WEIGHTS_FILE};
@@ -44,7 +45,7 @@ pub enum TrainError {
     },
     /// Validation failed.
     #[error(transparent)]
-    Perception(#[from] crate::segment::PerceptionError),
+    Perception(#[from] PerceptionError),
 }
 
 /// One row of `manifest.csv` (written by [`crate::dataset::write_dataset`]).
