@@ -212,9 +212,9 @@ fn split_by_name(name: &str) -> anyhow::Result<aorta_perception::dataset::Split>
 }
 
 fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
-    use aorta_perception::dataset::Split;
+    use aorta_perception::dataset::{Split, load_split};
     use aorta_perception::model::UNetConfig;
-    use aorta_perception::train::{TrainEvent, TrainSettings, load_split, train};
+    use aorta_perception::train::{TrainEvent, TrainSettings, train};
     use std::io::Write;
     if !empty_or_absent(&args.out) {
         anyhow::bail!("--out {} exists and is not empty: refusing to overwrite a model", args.out.display());
@@ -304,7 +304,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
     };
     post.validate().map_err(anyhow::Error::msg)?;
     let mut seg = Segmenter::load(&args.model, post)?.with_engine(engine_by_name(&args.engine)?)?;
-    let samples = aorta_perception::train::load_split(&args.data, split).context("--data")?;
+    let samples = aorta_perception::dataset::load_split(&args.data, split).context("--data")?;
     eprintln!("eval: {} {} frames", samples.len(), args.split);
     let report = aorta_perception::eval::evaluate(&mut seg, &samples)?;
     println!("{}", serde_json::to_string_pretty(&report)?);

@@ -3,7 +3,8 @@
 //! depth, gain, dynamic range) and breathing/pulse phases, split **by patient** into
 //! train / val / test so no patient's anatomy leaks across splits.
 //!
-//! [`plan`] is pure (specs from a seed); [`write_dataset`] renders and writes the files.
+//! [`plan`] is pure (specs from a seed); [`write_dataset`] renders and writes the files;
+//! [`load_split`] reads one split back (frames, masks and their [`ManifestRow`]s).
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -54,7 +55,7 @@ impl Default for DatasetSettings {
     }
 }
 
-/// Errors while building a dataset.
+/// Errors while building or reading a dataset.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     /// A setting is unusable.
@@ -73,6 +74,14 @@ pub enum DatasetError {
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
+    },
+    /// A dataset being read is malformed.
+    #[error("{path}: {reason}")]
+    Data {
+        /// The offending file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
     },
 }
 
@@ -347,6 +356,138 @@ pub fn write_dataset(
     Ok(summary)
 }
 
+/// One row of `manifest.csv` (written by [`write_dataset`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ManifestRow {
+    /// `train`, `val` or `test`.
+    pub split: String,
+    /// Patient pseudonym.
+    pub patient: String,
+    /// Frame PNG, relative to the dataset.
+    pub file: String,
+    /// Mask PNG, relative to the dataset.
+    pub mask: String,
+    /// `on`, `oblique`, `off`, `lifted`.
+    pub view: String,
+    /// The mask is not empty.
+    pub aorta_visible: bool,
+    /// True section diameter (minor axis), mm.
+    pub diameter_mm: f64,
+    /// True section major axis, mm.
+    pub ellipse_major_mm: f64,
+    /// Patient BMI.
+    pub bmi: f64,
+    /// Bowel gas under the probe.
+    pub gas: bool,
+    /// Probe force, N.
+    pub force_n: f64,
+    /// Scanner frequency, MHz.
+    pub frequency_mhz: f64,
+    /// Imaging depth, mm.
+    pub depth_mm: f64,
+    /// Pixel spacing, mm.
+    pub mm_per_px: f64,
+}
+
+/// A frame, its mask and its manifest row.
+#[derive(Clone, Debug)]
+pub struct Sample {
+    /// Frame pixels (square).
+    pub image: Vec<u8>,
+    /// Mask pixels (255 = aorta).
+    pub mask: Vec<u8>,
+    /// Side, px.
+    pub size: usize,
+    /// Manifest row.
+    pub row: ManifestRow,
+}
+
+/// Parses `manifest.csv` (header names, any column order).
+fn read_manifest(data: &Path) -> Result<Vec<ManifestRow>, DatasetError> {
+    let path = data.join("manifest.csv");
+    let bad = |reason: String| DatasetError::Data { path: path.clone(), reason };
+    let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or_else(|| bad("empty manifest".into()))?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).ok_or_else(|| bad(format!("no column {name:?}")));
+    let names = [
+        "split",
+        "patient",
+        "file",
+        "mask",
+        "view",
+        "aorta_visible",
+        "diameter_mm",
+        "ellipse_major_mm",
+        "bmi",
+        "gas",
+        "force_n",
+        "frequency_mhz",
+        "depth_mm",
+        "mm_per_px",
+    ];
+    let idx = names.iter().map(|n| col(n)).collect::<Result<Vec<_>, _>>()?;
+    let mut rows = Vec::new();
+    for (k, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let f: Vec<&str> = line.split(',').collect();
+        let field = |c: usize| {
+            f.get(idx[c]).copied().ok_or_else(|| bad(format!("line {}: missing column {:?}", k + 2, names[c])))
+        };
+        let num = |c: usize| -> Result<f64, DatasetError> {
+            let s = field(c)?;
+            s.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| bad(format!("line {}: {:?} = {s:?} is not a number", k + 2, names[c])))
+        };
+        let flag = |c: usize| -> Result<bool, DatasetError> { Ok(num(c)? != 0.0) };
+        rows.push(ManifestRow {
+            split: field(0)?.to_owned(),
+            patient: field(1)?.to_owned(),
+            file: field(2)?.to_owned(),
+            mask: field(3)?.to_owned(),
+            view: field(4)?.to_owned(),
+            aorta_visible: flag(5)?,
+            diameter_mm: num(6)?,
+            ellipse_major_mm: num(7)?,
+            bmi: num(8)?,
+            gas: flag(9)?,
+            force_n: num(10)?,
+            frequency_mhz: num(11)?,
+            depth_mm: num(12)?,
+            mm_per_px: num(13)?,
+        });
+    }
+    Ok(rows)
+}
+
+/// Loads the frames of one split.
+pub fn load_split(data: &Path, split: Split) -> Result<Vec<Sample>, DatasetError> {
+    let mut out = Vec::new();
+    for row in read_manifest(data)?.into_iter().filter(|r| r.split == split.name()) {
+        let load = |rel: &str| {
+            let path = data.join(rel);
+            aorta_sim::image::load_png_gray(&path).map_err(|e| DatasetError::Data { path, reason: e.to_string() })
+        };
+        let (w, h, image) = load(&row.file)?;
+        let (mw, mh, mask) = load(&row.mask)?;
+        if w != h || (mw, mh) != (w, h) {
+            return Err(DatasetError::Data {
+                path: data.join(&row.mask),
+                reason: format!("frame {w}×{h} and mask {mw}×{mh} must be the same square size"),
+            });
+        }
+        out.push(Sample { image, mask, size: w, row });
+    }
+    if out.is_empty() {
+        return Err(DatasetError::Data {
+            path: data.join("manifest.csv"),
+            reason: format!("no {} frames", split.name()),
+        });
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -375,5 +516,29 @@ mod tests {
         }
         assert!(a.iter().all(|x| x.scanner.width_px == 256 && x.scanner.validate().is_ok()));
         assert!(a.iter().any(|x| x.force_n > 15.0) && a.iter().any(|x| x.force_n > 0.0 && x.force_n < 4.0));
+    }
+
+    #[test]
+    fn malformed_manifests_name_the_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = |text: &str| {
+            std::fs::write(dir.path().join("manifest.csv"), text).unwrap();
+            read_manifest(dir.path()).unwrap_err().to_string()
+        };
+        assert!(err("").contains("empty manifest"));
+        assert!(err("split,patient\n").contains("no column"));
+        let header = "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,mm_per_px";
+        assert!(
+            err(&format!("{header}\ntrain,P1,a.png,a.mask.png,on,1,x,20,25,0,5,3.5,160,0.6\n"))
+                .contains("\"diameter_mm\"")
+        );
+        assert!(err(&format!("{header}\ntrain,P1\n")).contains("missing column"));
+        std::fs::write(
+            dir.path().join("manifest.csv"),
+            format!("{header}\ntrain,P1,a.png,a.mask.png,on,1,20,20,25,0,5,3.5,160,0.6\n"),
+        )
+        .unwrap();
+        assert!(load_split(dir.path(), Split::Train).unwrap_err().to_string().contains("a.png"));
+        assert!(load_split(dir.path(), Split::Val).is_err());
     }
 }

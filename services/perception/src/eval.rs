@@ -9,10 +9,10 @@
 
 use std::collections::BTreeMap;
 
+use crate::dataset::{ManifestRow, Sample};
 use crate::error::PerceptionError;
 use crate::model::dice_iou;
 use crate::segment::Segmenter;
-use crate::train::{ManifestRow, Sample};
 
 /// Dice / IoU over a group of frames with an aorta.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]

@@ -1,6 +1,7 @@
 //! Perception: U-Net aorta segmentation per frame, minimum enclosing circle, ellipse fit, pixel→mm, confidence and latency.
 //!
-//! * [`dataset`] — frames and masks from the simulator, split by patient.
+//! * [`dataset`] — frames and masks from the simulator, split by patient, and their
+//!   `manifest.csv` read back for training and evaluation.
 //! * [`augment`] — training augmentation (brightness/contrast, flip, scale, rotation).
 //! * [`model`] — the compact U-Net, BCE + Dice loss, Dice/IoU (burn, `flex` CPU backend).
 //! * [`train`] — the training loop, checkpoints, history and training curve.
@@ -10,7 +11,7 @@
 //! * [`eval`] — Dice / IoU / false detections on held-out patients.
 //! * [`geometry`] — largest connected component, exact minimum enclosing circle (Welzl),
 //!   least-squares ellipse of the boundary.
-//! * [`overlay`] — the `us/preview` picture and the training curve.
+//! * [`overlay`] — the RGB canvas and the `us/preview` picture.
 //! * [`pipeline`] — frame in → measurement + preview out, time as an argument.
 //! * [`service`] — the `aorta perception` process (zenoh / iceoryx2 wiring only).
 

@@ -1,20 +1,20 @@
-//! Pictures: the `us/preview` overlay (enclosing circle, its centre, the image-centre marker
-//! and the diameter, like thesis Figures 22d and 24) and the training curve (like Figure 23).
+//! Pictures: an RGB canvas with lines, circles and text, and the `us/preview` overlay (enclosing
+//! circle, its centre, the image-centre marker and the diameter, like thesis Figures 22d and
+//! 24). The training curve ([`crate::train`]) is drawn with the same canvas and palette.
 
 use std::path::Path;
 
 use crate::segment::Measurement;
-use crate::train::EpochMetrics;
 
 /// An RGB colour.
 pub type Rgb = [u8; 3];
 
-const GREEN: Rgb = [60, 220, 90];
-const YELLOW: Rgb = [250, 210, 40];
-const CYAN: Rgb = [40, 200, 240];
-const RED: Rgb = [240, 70, 60];
-const WHITE: Rgb = [255, 255, 255];
-const GREY: Rgb = [150, 150, 150];
+pub(crate) const GREEN: Rgb = [60, 220, 90];
+pub(crate) const YELLOW: Rgb = [250, 210, 40];
+pub(crate) const CYAN: Rgb = [40, 200, 240];
+pub(crate) const RED: Rgb = [240, 70, 60];
+pub(crate) const WHITE: Rgb = [255, 255, 255];
+pub(crate) const GREY: Rgb = [150, 150, 150];
 
 /// An RGB raster, row-major.
 pub struct RgbCanvas {
@@ -140,59 +140,6 @@ pub fn preview(pixels: &[u8], width: usize, height: usize, mm_per_px: f64, m: &M
         c.text(4 * s, 14 * s, s, WHITE, &format!("CONF {:.0}%", 100.0 * m.confidence));
     } else {
         c.text(4 * s, 4 * s, s, RED, "NO AORTA");
-    }
-    c
-}
-
-/// One plotted line: panel x, full-scale value, colour, value of an epoch.
-type Series = (f64, f64, Rgb, fn(&EpochMetrics) -> f64);
-
-/// The training curve: training loss (left panel) and validation Dice, IoU and false-detection
-/// rate (right panel) per epoch.
-pub fn training_curve(history: &[EpochMetrics]) -> RgbCanvas {
-    let (w, h) = (900usize, 360usize);
-    let mut c = RgbCanvas::new(w, h, [20, 22, 28]);
-    let panels = [(40.0, "TRAIN LOSS (BCE+DICE)"), (490.0, "VALIDATION DICE / IOU / FALSE DET.")];
-    let (pw, ph, top) = (400.0, 270.0, 40.0);
-    for (x0, title) in panels {
-        c.text(x0 as i64, 12, 2, WHITE, title);
-        c.line((x0, top), (x0, top + ph), 1, GREY);
-        c.line((x0, top + ph), (x0 + pw, top + ph), 1, GREY);
-    }
-    let n = history.len().max(2) as f64 - 1.0;
-    let x_at = |x0: f64, i: usize| x0 + pw * i as f64 / n;
-    let max_loss = history.iter().map(|m| m.train_loss).fold(1e-9, f64::max);
-    let series: [Series; 4] = [
-        (40.0, max_loss, YELLOW, |m| m.train_loss),
-        (490.0, 1.0, GREEN, |m| m.val.dice),
-        (490.0, 1.0, CYAN, |m| m.val.iou),
-        (490.0, 1.0, RED, |m| m.val.false_detection_rate),
-    ];
-    for (x0, scale, colour, f) in series {
-        let pts: Vec<(f64, f64)> = history
-            .iter()
-            .enumerate()
-            .map(|(i, m)| (x_at(x0, i), top + ph * (1.0 - (f(m) / scale).clamp(0.0, 1.0))))
-            .collect();
-        for p in pts.windows(2) {
-            c.line(p[0], p[1], 2, colour);
-        }
-        for p in &pts {
-            c.cross(p.0, p.1, 2.0, 1, colour);
-        }
-    }
-    c.text(40, (top + ph + 10.0) as i64, 2, GREY, &format!("EPOCH 1-{}   MAX LOSS {max_loss:.3}", history.len()));
-    c.text(490, (top + ph + 10.0) as i64, 2, GREEN, "DICE");
-    c.text(560, (top + ph + 10.0) as i64, 2, CYAN, "IOU");
-    c.text(620, (top + ph + 10.0) as i64, 2, RED, "FALSE DET.");
-    if let Some(last) = history.last() {
-        c.text(
-            490,
-            (top + ph + 30.0) as i64,
-            2,
-            WHITE,
-            &format!("LAST DICE {:.3} IOU {:.3}", last.val.dice, last.val.iou),
-        );
     }
     c
 }

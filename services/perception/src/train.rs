@@ -15,26 +15,19 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::augment::{AugmentSettings, Augmentation};
-use crate::dataset::Split;
+use crate::dataset::Sample;
 use crate::error::PerceptionError;
 use crate::eval::{EvalReport, evaluate};
 use crate::model::{UNet, UNetConfig, segmentation_loss};
+use crate::overlay::{CYAN, GREEN, GREY, RED, Rgb, RgbCanvas, WHITE, YELLOW};
 use crate::segment::{INFO_FILE, MODEL_SCHEMA, ModelInfo, PostSettings, Segmenter, WEIGHTS_FILE};
 
-/// Errors of loading data and training.
+/// Errors of training.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// A setting is unusable.
     #[error("{0}")]
     Settings(String),
-    /// The dataset is malformed.
-    #[error("{path}: {reason}")]
-    Data {
-        /// The offending file.
-        path: PathBuf,
-        /// What is wrong.
-        reason: String,
-    },
     /// Writing results failed.
     #[error("{path}: {reason}")]
     Write {
@@ -46,138 +39,6 @@ pub enum TrainError {
     /// Validation failed.
     #[error(transparent)]
     Perception(#[from] PerceptionError),
-}
-
-/// One row of `manifest.csv` (written by [`crate::dataset::write_dataset`]).
-#[derive(Clone, Debug, PartialEq)]
-pub struct ManifestRow {
-    /// `train`, `val` or `test`.
-    pub split: String,
-    /// Patient pseudonym.
-    pub patient: String,
-    /// Frame PNG, relative to the dataset.
-    pub file: String,
-    /// Mask PNG, relative to the dataset.
-    pub mask: String,
-    /// `on`, `oblique`, `off`, `lifted`.
-    pub view: String,
-    /// The mask is not empty.
-    pub aorta_visible: bool,
-    /// True section diameter (minor axis), mm.
-    pub diameter_mm: f64,
-    /// True section major axis, mm.
-    pub ellipse_major_mm: f64,
-    /// Patient BMI.
-    pub bmi: f64,
-    /// Bowel gas under the probe.
-    pub gas: bool,
-    /// Probe force, N.
-    pub force_n: f64,
-    /// Scanner frequency, MHz.
-    pub frequency_mhz: f64,
-    /// Imaging depth, mm.
-    pub depth_mm: f64,
-    /// Pixel spacing, mm.
-    pub mm_per_px: f64,
-}
-
-/// A frame, its mask and its manifest row.
-#[derive(Clone, Debug)]
-pub struct Sample {
-    /// Frame pixels (square).
-    pub image: Vec<u8>,
-    /// Mask pixels (255 = aorta).
-    pub mask: Vec<u8>,
-    /// Side, px.
-    pub size: usize,
-    /// Manifest row.
-    pub row: ManifestRow,
-}
-
-/// Parses `manifest.csv` (header names, any column order).
-pub fn read_manifest(data: &Path) -> Result<Vec<ManifestRow>, TrainError> {
-    let path = data.join("manifest.csv");
-    let bad = |reason: String| TrainError::Data { path: path.clone(), reason };
-    let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or_else(|| bad("empty manifest".into()))?.split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).ok_or_else(|| bad(format!("no column {name:?}")));
-    let names = [
-        "split",
-        "patient",
-        "file",
-        "mask",
-        "view",
-        "aorta_visible",
-        "diameter_mm",
-        "ellipse_major_mm",
-        "bmi",
-        "gas",
-        "force_n",
-        "frequency_mhz",
-        "depth_mm",
-        "mm_per_px",
-    ];
-    let idx = names.iter().map(|n| col(n)).collect::<Result<Vec<_>, _>>()?;
-    let mut rows = Vec::new();
-    for (k, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let f: Vec<&str> = line.split(',').collect();
-        let field = |c: usize| {
-            f.get(idx[c]).copied().ok_or_else(|| bad(format!("line {}: missing column {:?}", k + 2, names[c])))
-        };
-        let num = |c: usize| -> Result<f64, TrainError> {
-            let s = field(c)?;
-            s.parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| bad(format!("line {}: {:?} = {s:?} is not a number", k + 2, names[c])))
-        };
-        let flag = |c: usize| -> Result<bool, TrainError> { Ok(num(c)? != 0.0) };
-        rows.push(ManifestRow {
-            split: field(0)?.to_owned(),
-            patient: field(1)?.to_owned(),
-            file: field(2)?.to_owned(),
-            mask: field(3)?.to_owned(),
-            view: field(4)?.to_owned(),
-            aorta_visible: flag(5)?,
-            diameter_mm: num(6)?,
-            ellipse_major_mm: num(7)?,
-            bmi: num(8)?,
-            gas: flag(9)?,
-            force_n: num(10)?,
-            frequency_mhz: num(11)?,
-            depth_mm: num(12)?,
-            mm_per_px: num(13)?,
-        });
-    }
-    Ok(rows)
-}
-
-/// Loads the frames of one split.
-pub fn load_split(data: &Path, split: Split) -> Result<Vec<Sample>, TrainError> {
-    let mut out = Vec::new();
-    for row in read_manifest(data)?.into_iter().filter(|r| r.split == split.name()) {
-        let load = |rel: &str| {
-            let path = data.join(rel);
-            aorta_sim::image::load_png_gray(&path).map_err(|e| TrainError::Data { path, reason: e.to_string() })
-        };
-        let (w, h, image) = load(&row.file)?;
-        let (mw, mh, mask) = load(&row.mask)?;
-        if w != h || (mw, mh) != (w, h) {
-            return Err(TrainError::Data {
-                path: data.join(&row.mask),
-                reason: format!("frame {w}×{h} and mask {mw}×{mh} must be the same square size"),
-            });
-        }
-        out.push(Sample { image, mask, size: w, row });
-    }
-    if out.is_empty() {
-        return Err(TrainError::Data {
-            path: data.join("manifest.csv"),
-            reason: format!("no {} frames", split.name()),
-        });
-    }
-    Ok(out)
 }
 
 /// Settings of a training run.
@@ -416,7 +277,60 @@ pub fn write_history(out: &Path, history: &[EpochMetrics]) -> Result<(), TrainEr
     let mut f = std::fs::File::create(&path).map_err(|e| write_err(&path)(e.to_string()))?;
     f.write_all(text.as_bytes()).map_err(|e| write_err(&path)(e.to_string()))?;
     let curve = out.join("training_curve.png");
-    crate::overlay::training_curve(history).save_png(&curve).map_err(|e| write_err(&curve)(e))
+    training_curve(history).save_png(&curve).map_err(|e| write_err(&curve)(e))
+}
+
+/// One plotted line: panel x, full-scale value, colour, value of an epoch.
+type Series = (f64, f64, Rgb, fn(&EpochMetrics) -> f64);
+
+/// The training curve (like thesis Figure 23): training loss (left panel) and validation Dice, IoU and false-detection
+/// rate (right panel) per epoch.
+fn training_curve(history: &[EpochMetrics]) -> RgbCanvas {
+    let (w, h) = (900usize, 360usize);
+    let mut c = RgbCanvas::new(w, h, [20, 22, 28]);
+    let panels = [(40.0, "TRAIN LOSS (BCE+DICE)"), (490.0, "VALIDATION DICE / IOU / FALSE DET.")];
+    let (pw, ph, top) = (400.0, 270.0, 40.0);
+    for (x0, title) in panels {
+        c.text(x0 as i64, 12, 2, WHITE, title);
+        c.line((x0, top), (x0, top + ph), 1, GREY);
+        c.line((x0, top + ph), (x0 + pw, top + ph), 1, GREY);
+    }
+    let n = history.len().max(2) as f64 - 1.0;
+    let x_at = |x0: f64, i: usize| x0 + pw * i as f64 / n;
+    let max_loss = history.iter().map(|m| m.train_loss).fold(1e-9, f64::max);
+    let series: [Series; 4] = [
+        (40.0, max_loss, YELLOW, |m| m.train_loss),
+        (490.0, 1.0, GREEN, |m| m.val.dice),
+        (490.0, 1.0, CYAN, |m| m.val.iou),
+        (490.0, 1.0, RED, |m| m.val.false_detection_rate),
+    ];
+    for (x0, scale, colour, f) in series {
+        let pts: Vec<(f64, f64)> = history
+            .iter()
+            .enumerate()
+            .map(|(i, m)| (x_at(x0, i), top + ph * (1.0 - (f(m) / scale).clamp(0.0, 1.0))))
+            .collect();
+        for p in pts.windows(2) {
+            c.line(p[0], p[1], 2, colour);
+        }
+        for p in &pts {
+            c.cross(p.0, p.1, 2.0, 1, colour);
+        }
+    }
+    c.text(40, (top + ph + 10.0) as i64, 2, GREY, &format!("EPOCH 1-{}   MAX LOSS {max_loss:.3}", history.len()));
+    c.text(490, (top + ph + 10.0) as i64, 2, GREEN, "DICE");
+    c.text(560, (top + ph + 10.0) as i64, 2, CYAN, "IOU");
+    c.text(620, (top + ph + 10.0) as i64, 2, RED, "FALSE DET.");
+    if let Some(last) = history.last() {
+        c.text(
+            490,
+            (top + ph + 30.0) as i64,
+            2,
+            WHITE,
+            &format!("LAST DICE {:.3} IOU {:.3}", last.val.dice, last.val.iou),
+        );
+    }
+    c
 }
 
 #[cfg(test)]
@@ -432,29 +346,5 @@ mod tests {
         assert!((s.learning_rate_at(0, 100) - s.learning_rate).abs() < 1e-12);
         assert!((s.learning_rate_at(100, 100) - 0.01 * s.learning_rate).abs() < 1e-12);
         assert!(s.learning_rate_at(30, 100) > s.learning_rate_at(60, 100));
-    }
-
-    #[test]
-    fn malformed_manifests_name_the_problem() {
-        let dir = tempfile::tempdir().unwrap();
-        let err = |text: &str| {
-            std::fs::write(dir.path().join("manifest.csv"), text).unwrap();
-            read_manifest(dir.path()).unwrap_err().to_string()
-        };
-        assert!(err("").contains("empty manifest"));
-        assert!(err("split,patient\n").contains("no column"));
-        let header = "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,mm_per_px";
-        assert!(
-            err(&format!("{header}\ntrain,P1,a.png,a.mask.png,on,1,x,20,25,0,5,3.5,160,0.6\n"))
-                .contains("\"diameter_mm\"")
-        );
-        assert!(err(&format!("{header}\ntrain,P1\n")).contains("missing column"));
-        std::fs::write(
-            dir.path().join("manifest.csv"),
-            format!("{header}\ntrain,P1,a.png,a.mask.png,on,1,20,20,25,0,5,3.5,160,0.6\n"),
-        )
-        .unwrap();
-        assert!(load_split(dir.path(), Split::Train).unwrap_err().to_string().contains("a.png"));
-        assert!(load_split(dir.path(), Split::Val).is_err());
     }
 }
