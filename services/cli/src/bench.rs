@@ -1,6 +1,9 @@
-//! `aorta bench transport`: zenoh round-trip latency and throughput on loopback, as JSON.
+//! The benchmarks of `aorta bench` that belong to no one service, as JSON: `transport` (zenoh
+//! round-trip latency and throughput on loopback), `frames` (one-way latency of an ultrasound
+//! frame over iceoryx2 and zenoh, also part of `aorta bench perception`) and `sim` (the
+//! simulator's frame rate).
 //!
-//! Two topologies, both in this process over real TCP sockets on 127.0.0.1:
+//! `transport` uses two topologies, both in this process over real TCP sockets on 127.0.0.1:
 //! * `router` — two client sessions through a router session (how services talk in `aorta up`);
 //! * `peer` — two peer sessions connected directly (no router).
 //!
@@ -18,23 +21,6 @@ use aorta_proto::KeySpace;
 use serde::Serialize;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
-
-#[derive(clap::Subcommand)]
-pub enum BenchCommand {
-    /// Round-trip latency (median, p99) and throughput for 64 B and 256 KiB payloads.
-    Transport(TransportArgs),
-    /// Simulated B-mode frames: frames/s and single-frame latency at 512×512.
-    Sim(SimArgs),
-    /// Robot kinematics (FK, Jacobian, IK) and the 1 kHz loop's period jitter under the sim.
-    Robot(crate::robot::RobotBenchArgs),
-    /// One-way latency of a 512×512 ultrasound frame: iceoryx2 shared memory vs zenoh.
-    Frames(FramesArgs),
-    /// Segmentation latency and frames/s at 256×256 (batch 1), the whole measurement, the
-    /// running service end to end (frame stamp → perception/aorta), frame transports.
-    Perception(crate::perception::PerceptionBenchArgs),
-    /// MPC solve times (mean, p99) of layer 1 (MBAL) and layer 2 (SQP) at ph 1, 10, 50.
-    Mpc(crate::mpc::MpcBenchArgs),
-}
 
 #[derive(clap::Args)]
 pub struct FramesArgs {
@@ -152,7 +138,8 @@ async fn zenoh_frames(topology: &'static str, frames: usize) -> anyhow::Result<V
     Ok(v.split_off(v.len().min(20)))
 }
 
-fn frames_bench(args: FramesArgs) -> anyhow::Result<ExitCode> {
+/// `aorta bench frames`.
+pub fn run_frames(args: FramesArgs) -> anyhow::Result<ExitCode> {
     println!("{}", serde_json::to_string_pretty(&frames_report(args.frames)?)?);
     Ok(ExitCode::SUCCESS)
 }
@@ -292,22 +279,18 @@ struct Report {
     cases: Vec<Case>,
 }
 
-pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
-    let args = match cmd {
-        BenchCommand::Transport(args) => args,
-        BenchCommand::Robot(args) => return crate::robot::bench(args),
-        BenchCommand::Frames(args) => return frames_bench(args),
-        BenchCommand::Perception(args) => return crate::perception::bench(args),
-        BenchCommand::Mpc(args) => return crate::mpc::bench(args),
-        BenchCommand::Sim(args) => {
-            let report = sim_bench(args)?;
-            println!("{}", serde_json::to_string_pretty(&report)?);
-            return Ok(ExitCode::SUCCESS);
-        }
-    };
+/// `aorta bench transport`.
+pub fn run_transport(args: TransportArgs) -> anyhow::Result<ExitCode> {
     aorta_runtime::init_logging("warn,zenoh=error");
     let rt = crate::services::runtime()?;
     let report = rt.block_on(transport(args))?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `aorta bench sim`.
+pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
+    let report = sim_bench(args)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(ExitCode::SUCCESS)
 }

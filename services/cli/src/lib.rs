@@ -50,7 +50,7 @@ enum Command {
     Replay(replay::ReplayArgs),
     /// Benchmarks that print JSON.
     #[command(subcommand)]
-    Bench(bench::BenchCommand),
+    Bench(BenchCommand),
     /// The clinic's TLS certificates: a CA and one certificate per zenoh identity.
     Certs(certs::CertsArgs),
     /// The zenoh router (configured from deploy/router/*.json5).
@@ -107,6 +107,35 @@ struct MpcArgs {
     node: aorta_runtime::NodeArgs,
 }
 
+/// `aorta bench …`: each benchmark lives with what it measures; this only dispatches.
+#[derive(clap::Subcommand)]
+enum BenchCommand {
+    /// Round-trip latency (median, p99) and throughput for 64 B and 256 KiB payloads.
+    Transport(bench::TransportArgs),
+    /// Simulated B-mode frames: frames/s and single-frame latency at 512×512.
+    Sim(bench::SimArgs),
+    /// Robot kinematics (FK, Jacobian, IK) and the 1 kHz loop's period jitter under the sim.
+    Robot(robot::RobotBenchArgs),
+    /// One-way latency of a 512×512 ultrasound frame: iceoryx2 shared memory vs zenoh.
+    Frames(bench::FramesArgs),
+    /// Segmentation latency and frames/s at 256×256 (batch 1), the whole measurement, the
+    /// running service end to end (frame stamp → perception/aorta), frame transports.
+    Perception(perception::PerceptionBenchArgs),
+    /// MPC solve times (mean, p99) of layer 1 (MBAL) and layer 2 (SQP) at ph 1, 10, 50.
+    Mpc(mpc::MpcBenchArgs),
+}
+
+fn run_bench(cmd: BenchCommand) -> anyhow::Result<std::process::ExitCode> {
+    match cmd {
+        BenchCommand::Transport(args) => bench::run_transport(args),
+        BenchCommand::Sim(args) => bench::run_sim(args),
+        BenchCommand::Robot(args) => robot::bench(args),
+        BenchCommand::Frames(args) => bench::run_frames(args),
+        BenchCommand::Perception(args) => perception::bench(args),
+        BenchCommand::Mpc(args) => mpc::bench(args),
+    }
+}
+
 /// Parses the command line and runs the command; the `aorta` binary is just this.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
@@ -118,7 +147,7 @@ pub fn main() -> std::process::ExitCode {
         Command::SimulateExam(a) => exam::run_exam(a),
         Command::SimulateCohort(a) => exam::run_cohort(a),
         Command::Replay(a) => replay::run(a),
-        Command::Bench(b) => bench::run(b),
+        Command::Bench(b) => run_bench(b),
         Command::Certs(a) => certs::run(a),
         Command::Router(a) => services::run_router(a),
         Command::Robot(RobotArgs { tool: Some(t), .. }) => robot::run(t),
