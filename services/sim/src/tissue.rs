@@ -176,6 +176,18 @@ struct AortaSlice {
     spine_top: f64,
 }
 
+impl AortaSlice {
+    /// The part of `pw − centre` across the aorta's axis, and its length (the distance from
+    /// the axis).
+    fn radial(&self, pw: V3) -> (V3, f64) {
+        let (c, t) = (self.center, self.tangent);
+        let rel = sub(pw, c);
+        let along = dot(rel, t);
+        let radial = [rel[0] - along * t[0], rel[1] - along * t[1], rel[2] - along * t[2]];
+        (radial, norm(radial))
+    }
+}
+
 impl<'p> Scene<'p> {
     /// The scene under `pose` pressed with `force_n` at time `t_s`. The pose is the probe face
     /// where it meets the resting skin; the face then moves with the breathing wall and sinks
@@ -322,13 +334,30 @@ impl Medium for Scene<'_> {
     }
 
     fn eval(&self, pw: V3, q: V3, beam: V3) -> TissueSample {
+        // The structures in the order they win where they overlap: gas, the aorta, the IVC, the
+        // spine, then the layers of the abdominal wall and the cavity below them.
         let depth = -q[2];
-        let soft = self.soft_attenuation;
         if depth < 0.0 {
             return TissueSample { diffuse: 0.0, specular: 0.0, attenuation: 0.0, reverb: 0.0, label: Label::Outside };
         }
-        let seed = self.seed;
+        if let Some(gas) = self.gas_at(pw, beam) {
+            return gas;
+        }
+        // The pressurised aorta does not deform: it moves as a body with the tissue around it.
+        let slice = self.slice(q[1]);
+        let (radial, dist) = slice.radial(pw);
+        let found = self
+            .aorta_at(&slice, pw, radial, dist, beam)
+            .or_else(|| self.ivc_at(slice.center, pw, beam))
+            .or_else(|| spine_at(slice.spine_top, pw, beam))
+            .or_else(|| self.wall_at(depth, q, beam));
+        found.unwrap_or_else(|| self.cavity_at(pw, q, dist - slice.radius, slice.spine_top))
+    }
+}
 
+impl Scene<'_> {
+    /// Bowel gas at `pw`, if a pocket contains it.
+    fn gas_at(&self, pw: V3, beam: V3) -> Option<TissueSample> {
         for g in &self.gas {
             let rel = sub(pw, g.center);
             let r = norm(rel);
@@ -337,150 +366,147 @@ impl Medium for Scene<'_> {
                 // The gas–tissue interface reflects almost everything (a thick bright arc with
                 // ring-down); the gas behind it passes nothing (the shadow).
                 let shell = r > g.radius - 1.5;
-                return TissueSample {
+                return Some(TissueSample {
                     diffuse: if shell { 2.5 } else { 0.05 },
                     specular: if shell { specular(12.0, n, beam) + 3.0 } else { 0.0 },
                     attenuation: if shell { 12.0 } else { 80.0 },
                     reverb: if shell { 0.5 } else { 0.0 },
                     label: Label::Gas,
-                };
+                });
             }
         }
+        None
+    }
 
-        let p = self.patient;
-        // The pressurised aorta does not deform: it moves as a body with the tissue around it.
-        let slice = self.slice(q[1]);
-        let (c, t) = (slice.center, slice.tangent);
-        let rel = sub(pw, c);
-        let along = dot(rel, t);
-        let radial = [rel[0] - along * t[0], rel[1] - along * t[1], rel[2] - along * t[2]];
-        let dist = norm(radial);
+    /// The aorta at `pw` (wall, lumen or thrombus), if `pw` is inside its outer radius; `radial`
+    /// and `dist` are from [`AortaSlice::radial`].
+    fn aorta_at(&self, slice: &AortaSlice, pw: V3, radial: V3, dist: f64, beam: V3) -> Option<TissueSample> {
         let r_out = slice.radius;
-        let r_in = r_out - p.aorta.wall_mm;
+        let r_in = r_out - self.patient.aorta.wall_mm;
         if dist < r_in {
-            // Aneurysms carry eccentric mural thrombus: a residual channel of blood hugs the
-            // posterior wall; the rest of the sac is layered, hypoechoic thrombus.
-            let thrombus = (r_in - 11.0).max(0.0) * 0.55;
-            if thrombus > 0.5 {
-                let r_lumen = r_in - thrombus;
-                let shift = r_in - r_lumen - 0.5;
-                let lc = [c[0] - 0.3 * shift, c[1], c[2] - 0.95 * shift];
-                let lr = sub(pw, lc);
-                let lr_along = dot(lr, t);
-                let lr_perp = [lr[0] - lr_along * t[0], lr[1] - lr_along * t[1], lr[2] - lr_along * t[2]];
-                if norm(lr_perp) > r_lumen {
-                    let layers = 0.7 + 0.3 * (std::f64::consts::TAU * dist / 2.5).cos();
-                    return TissueSample {
-                        diffuse: (0.09 * layers) as f32,
-                        specular: 0.0,
-                        attenuation: soft,
-                        reverb: 0.0,
-                        label: Label::AortaLumen,
-                    };
-                }
-            }
-            return TissueSample {
-                diffuse: 0.003,
-                specular: 0.0,
-                attenuation: 0.18,
-                reverb: 0.0,
-                label: Label::AortaLumen,
-            };
+            return Some(self.lumen_at(slice, pw, dist, r_in));
         }
         if dist < r_out {
             let n = [radial[0] / dist, radial[1] / dist, radial[2] / dist];
-            return TissueSample {
+            return Some(TissueSample {
                 diffuse: 0.35,
                 specular: specular(3.5, n, beam),
-                attenuation: soft * 1.5,
+                attenuation: self.soft_attenuation * 1.5,
                 reverb: 0.0,
                 label: Label::AortaWall,
-            };
+            });
         }
+        None
+    }
 
-        // IVC: an elliptic tube beside the aorta, flattened by probe force.
-        let ivc = &p.ivc;
+    /// Inside the aortic wall (`dist` from the axis, inner radius `r_in`): blood, or in an
+    /// aneurysm the thrombus around the residual channel.
+    fn lumen_at(&self, slice: &AortaSlice, pw: V3, dist: f64, r_in: f64) -> TissueSample {
+        let (c, t) = (slice.center, slice.tangent);
+        // Aneurysms carry eccentric mural thrombus: a residual channel of blood hugs the
+        // posterior wall; the rest of the sac is layered, hypoechoic thrombus.
+        let thrombus = (r_in - 11.0).max(0.0) * 0.55;
+        if thrombus > 0.5 {
+            let r_lumen = r_in - thrombus;
+            let shift = r_in - r_lumen - 0.5;
+            let lc = [c[0] - 0.3 * shift, c[1], c[2] - 0.95 * shift];
+            let lr = sub(pw, lc);
+            let lr_along = dot(lr, t);
+            let lr_perp = [lr[0] - lr_along * t[0], lr[1] - lr_along * t[1], lr[2] - lr_along * t[2]];
+            if norm(lr_perp) > r_lumen {
+                let layers = 0.7 + 0.3 * (std::f64::consts::TAU * dist / 2.5).cos();
+                return TissueSample {
+                    diffuse: (0.09 * layers) as f32,
+                    specular: 0.0,
+                    attenuation: self.soft_attenuation,
+                    reverb: 0.0,
+                    label: Label::AortaLumen,
+                };
+            }
+        }
+        TissueSample { diffuse: 0.003, specular: 0.0, attenuation: 0.18, reverb: 0.0, label: Label::AortaLumen }
+    }
+
+    /// The IVC at `pw`: an elliptic tube beside the aorta (centre `c`), flattened by probe force.
+    fn ivc_at(&self, c: V3, pw: V3, beam: V3) -> Option<TissueSample> {
+        let ivc = &self.patient.ivc;
         let (cx, cz) = (c[0] + ivc.offset_mm[0], c[2] + ivc.offset_mm[1]);
         let a = 0.5 * ivc.width_mm * self.ivc_width_factor;
         let b = 0.5 * ivc.height_mm * self.ivc_height_factor;
         let (ex, ez) = ((pw[0] - cx) / a, (pw[2] - cz) / b);
         let e = ex * ex + ez * ez;
-        if e < 1.0 {
-            let wall = e > 0.85;
-            let n = {
-                let (nx, nz) = (ex / a, ez / b);
-                let l = (nx * nx + nz * nz).sqrt().max(1e-9);
-                [nx / l, 0.0, nz / l]
-            };
-            return TissueSample {
-                diffuse: if wall { 0.35 } else { 0.008 },
-                specular: if wall { specular(1.5, n, beam) } else { 0.0 },
-                attenuation: 0.2,
-                reverb: 0.0,
-                label: Label::Ivc,
-            };
+        if e >= 1.0 {
+            return None;
         }
+        let wall = e > 0.85;
+        let n = {
+            let (nx, nz) = (ex / a, ez / b);
+            let l = (nx * nx + nz * nz).sqrt().max(1e-9);
+            [nx / l, 0.0, nz / l]
+        };
+        Some(TissueSample {
+            diffuse: if wall { 0.35 } else { 0.008 },
+            specular: if wall { specular(1.5, n, beam) } else { 0.0 },
+            attenuation: 0.2,
+            reverb: 0.0,
+            label: Label::Ivc,
+        })
+    }
 
-        // Vertebral body behind the aorta: bright cortex, then an acoustic shadow.
-        let spine_top = slice.spine_top;
-        let (sx, sz) = (pw[0] / 24.0, (pw[2] - (spine_top - 16.0)) / 16.0);
-        let s = sx * sx + sz * sz;
-        if s < 1.0 {
-            let cortex = pw[2] > spine_top - 2.0;
-            let n = {
-                let (nx, nz) = (sx / 24.0, sz / 16.0);
-                let l = (nx * nx + nz * nz).sqrt().max(1e-9);
-                [nx / l, 0.0, nz / l]
-            };
-            return TissueSample {
-                diffuse: if cortex { 1.2 } else { 0.3 },
-                specular: if cortex { specular(8.0, n, beam) + 0.5 } else { 0.0 },
-                attenuation: 30.0,
-                reverb: 0.0,
-                label: Label::Spine,
-            };
-        }
-
+    /// The abdominal wall at `depth` under the skin (rest position `q`): skin, subcutaneous fat
+    /// or muscle; `None` below it.
+    fn wall_at(&self, depth: f64, q: V3, beam: V3) -> Option<TissueSample> {
+        let soft = self.soft_attenuation;
         if depth < self.skin {
-            return TissueSample {
+            return Some(TissueSample {
                 diffuse: 1.0,
                 specular: 0.0,
                 attenuation: soft * 1.6,
                 reverb: 0.0,
                 label: Label::Skin,
-            };
+            });
         }
         if depth < self.fat_bottom {
-            // Hypoechoic fat crossed by thin, slightly wavy echogenic septa.
-            let wave = 2.5 * (q[0] / 13.0 + q[1] / 29.0).sin() + 4.0 * (value_noise(seed ^ 0x5E98, q, 18.0) - 0.5);
-            let cell = ((depth + wave) / 4.0).floor() as i32;
-            let h = hash3(seed ^ 0x5E97, cell, (q[0] / 25.0).floor() as i32, (q[1] / 25.0).floor() as i32);
-            let phase = (h >> 40) as f64 / (1u64 << 24) as f64;
-            let within = (depth + wave) / 4.0 - f64::from(cell);
-            let septum = (within - phase).abs() < 0.05 && h & 3 != 0;
-            let near_fascia = self.fat_bottom - depth < 0.7;
-            return TissueSample {
-                diffuse: if septum { 0.42 } else { 0.15 },
-                specular: if near_fascia { specular(2.0, [0.0, 0.0, 1.0], beam) } else { 0.0 },
-                attenuation: soft * 1.2,
-                reverb: 0.0,
-                label: Label::Fat,
-            };
+            return Some(self.fat_at(depth, q, beam));
         }
         if depth < self.wall_bottom {
             let striation = 0.75 + 0.25 * (std::f64::consts::TAU * depth / 1.6 + 0.2 * q[0].sin()).cos();
             let near_peritoneum = self.wall_bottom - depth < 0.8;
-            return TissueSample {
+            return Some(TissueSample {
                 diffuse: (0.33 * striation) as f32,
                 specular: if near_peritoneum { specular(2.5, [0.0, 0.0, 1.0], beam) } else { 0.0 },
                 attenuation: soft * 2.0,
                 reverb: 0.0,
                 label: Label::Muscle,
-            };
+            });
         }
-        // Bowel and mesentery: heterogeneous; bright retroperitoneal fat hugs the great vessels.
-        let texture = 0.3 + 0.7 * value_noise(seed ^ 0xB0E1, q, 6.0);
-        let periaortic = (dist - r_out) < 3.0;
+        None
+    }
+
+    /// Hypoechoic fat crossed by thin, slightly wavy echogenic septa.
+    fn fat_at(&self, depth: f64, q: V3, beam: V3) -> TissueSample {
+        let seed = self.seed;
+        let wave = 2.5 * (q[0] / 13.0 + q[1] / 29.0).sin() + 4.0 * (value_noise(seed ^ 0x5E98, q, 18.0) - 0.5);
+        let cell = ((depth + wave) / 4.0).floor() as i32;
+        let h = hash3(seed ^ 0x5E97, cell, (q[0] / 25.0).floor() as i32, (q[1] / 25.0).floor() as i32);
+        let phase = (h >> 40) as f64 / (1u64 << 24) as f64;
+        let within = (depth + wave) / 4.0 - f64::from(cell);
+        let septum = (within - phase).abs() < 0.05 && h & 3 != 0;
+        let near_fascia = self.fat_bottom - depth < 0.7;
+        TissueSample {
+            diffuse: if septum { 0.42 } else { 0.15 },
+            specular: if near_fascia { specular(2.0, [0.0, 0.0, 1.0], beam) } else { 0.0 },
+            attenuation: self.soft_attenuation * 1.2,
+            reverb: 0.0,
+            label: Label::Fat,
+        }
+    }
+
+    /// Bowel and mesentery: heterogeneous; bright retroperitoneal fat hugs the great vessels
+    /// (`beyond_aorta_mm` outside the aortic wall) and the psoas lies beside the spine.
+    fn cavity_at(&self, pw: V3, q: V3, beyond_aorta_mm: f64, spine_top: f64) -> TissueSample {
+        let texture = 0.3 + 0.7 * value_noise(self.seed ^ 0xB0E1, q, 6.0);
+        let periaortic = beyond_aorta_mm < 3.0;
         let psoas = (pw[0].abs() - 40.0).abs() < 14.0 && (pw[2] - spine_top).abs() < 18.0;
         let diffuse = if periaortic {
             0.45
@@ -489,8 +515,37 @@ impl Medium for Scene<'_> {
         } else {
             0.32 * texture
         };
-        TissueSample { diffuse: diffuse as f32, specular: 0.0, attenuation: soft, reverb: 0.0, label: Label::Cavity }
+        TissueSample {
+            diffuse: diffuse as f32,
+            specular: 0.0,
+            attenuation: self.soft_attenuation,
+            reverb: 0.0,
+            label: Label::Cavity,
+        }
     }
+}
+
+/// The vertebral body behind the aorta (its top at `spine_top`): bright cortex, then an
+/// acoustic shadow.
+fn spine_at(spine_top: f64, pw: V3, beam: V3) -> Option<TissueSample> {
+    let (sx, sz) = (pw[0] / 24.0, (pw[2] - (spine_top - 16.0)) / 16.0);
+    let s = sx * sx + sz * sz;
+    if s >= 1.0 {
+        return None;
+    }
+    let cortex = pw[2] > spine_top - 2.0;
+    let n = {
+        let (nx, nz) = (sx / 24.0, sz / 16.0);
+        let l = (nx * nx + nz * nz).sqrt().max(1e-9);
+        [nx / l, 0.0, nz / l]
+    };
+    Some(TissueSample {
+        diffuse: if cortex { 1.2 } else { 0.3 },
+        specular: if cortex { specular(8.0, n, beam) + 0.5 } else { 0.0 },
+        attenuation: 30.0,
+        reverb: 0.0,
+        label: Label::Spine,
+    })
 }
 
 /// A homogeneous medium: uniform diffuse scattering and attenuation, for calibration tests.
