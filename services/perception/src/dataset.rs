@@ -105,7 +105,7 @@ impl DatasetSettings {
 /// The split of each of `n` patients (in the given order): a seeded permutation, the first
 /// `test_fraction` to test, the next `val_fraction` to validation (each at least one patient when
 /// the fraction is positive and there are three or more patients), the rest to training.
-pub fn split_patients(n: usize, settings: &DatasetSettings) -> Vec<Split> {
+fn split_patients(n: usize, settings: &DatasetSettings) -> Vec<Split> {
     let mut order: Vec<usize> = (0..n).collect();
     let mut rng = aorta_sim::rng::SplitMix64::new(settings.seed ^ 0x5157_1175);
     for i in (1..n).rev() {
@@ -167,7 +167,7 @@ pub struct SampleSpec {
 }
 
 /// A probe face this far above the resting skin is not coupled (the simulator's rule), mm.
-pub const LIFT_THRESHOLD_MM: f64 = 1.0;
+const LIFT_THRESHOLD_MM: f64 = 1.0;
 
 /// Frequencies, depths, gains and dynamic ranges drawn from (a small set, so simulators are reused).
 const FREQUENCIES_MHZ: [f64; 3] = [2.5, 3.5, 5.0];
@@ -237,7 +237,7 @@ pub fn plan(patient: &Patient, index: usize, settings: &DatasetSettings) -> Vec<
 }
 
 /// Whether a bowel-gas pocket lies under the probe (within 40 mm laterally).
-pub fn gas_under_probe(patient: &Patient, probe: &[f64; 6]) -> bool {
+fn gas_under_probe(patient: &Patient, probe: &[f64; 6]) -> bool {
     patient.gas.iter().any(|g| (g.center_mm[0] - probe[0]).hypot(g.center_mm[1] - probe[1]) < 40.0)
 }
 
@@ -257,7 +257,7 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
 }
 
 /// The patient files of a cohort directory, sorted by name.
-pub fn cohort_files(cohort: &Path) -> Result<Vec<PathBuf>, DatasetError> {
+fn cohort_files(cohort: &Path) -> Result<Vec<PathBuf>, DatasetError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(cohort)
         .map_err(io(cohort))?
         .filter_map(|e| e.ok().map(|e| e.path()))

@@ -64,7 +64,7 @@ pub struct EvalReport {
 }
 
 /// The difficulty score of a frame (module docs).
-pub fn difficulty(row: &ManifestRow) -> f64 {
+fn difficulty(row: &ManifestRow) -> f64 {
     let elongation = if row.diameter_mm > 0.0 { row.ellipse_major_mm / row.diameter_mm - 1.0 } else { 0.0 };
     (row.bmi - 18.0) / 12.0 + f64::from(u8::from(row.gas)) + f64::from(u8::from(row.view == "oblique")) + elongation
 }

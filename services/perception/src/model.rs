@@ -196,7 +196,7 @@ pub fn depth_to_space(x: Tensor<4>, f: usize) -> Tensor<4> {
 
 /// Binary cross-entropy on logits, in the stable form `max(z, 0) − z·y + ln(1 + e^−|z|)`
 /// (burn's BCE expects integer targets), averaged over every pixel.
-pub fn bce_with_logits(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+fn bce_with_logits(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     let positive = logits.clone().clamp_min(0.0);
     let soft = (logits.clone().abs().neg().exp() + 1.0).log();
     (positive - logits * target + soft).mean()
@@ -204,7 +204,7 @@ pub fn bce_with_logits(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
 
 /// Soft Dice loss `1 − (2 Σ p·y + 1) / (Σ p + Σ y + 1)` over the whole batch (+1 smooths frames
 /// without an aorta).
-pub fn dice_loss(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+fn dice_loss(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     let p = activation::sigmoid(logits);
     let inter = (p.clone() * target.clone()).sum();
     let total = p.sum() + target.sum();

@@ -33,7 +33,7 @@ impl RgbCanvas {
     }
 
     /// A grey frame as RGB.
-    pub fn from_gray(width: usize, height: usize, gray: &[u8]) -> RgbCanvas {
+    fn from_gray(width: usize, height: usize, gray: &[u8]) -> RgbCanvas {
         RgbCanvas { width, height, pixels: gray.iter().flat_map(|&g| [g, g, g]).collect() }
     }
 

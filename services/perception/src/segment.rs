@@ -290,12 +290,6 @@ impl Segmenter {
         Ok(m)
     }
 
-    /// The thresholded mask (255 = aorta, every component) of the last frame, at the network
-    /// resolution.
-    pub fn last_mask(&self) -> &[u8] {
-        &self.mask
-    }
-
     /// Pixel indices (network resolution) of the last frame's detected component; empty when
     /// nothing was detected.
     pub fn last_component(&self) -> &[usize] {
@@ -304,7 +298,7 @@ impl Segmenter {
 }
 
 /// Refuses frames that cannot be measured.
-pub fn check_frame(pixels: &[u8], width: usize, height: usize) -> Result<(), PerceptionError> {
+fn check_frame(pixels: &[u8], width: usize, height: usize) -> Result<(), PerceptionError> {
     if width == 0 || height == 0 || width > 4096 || height > 4096 {
         return Err(PerceptionError::Frame(format!("size {width}×{height} outside 1..=4096 px")));
     }

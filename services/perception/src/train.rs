@@ -98,7 +98,7 @@ impl TrainSettings {
     }
 
     /// Cosine decay from the initial rate to 1 % of it over `total` steps.
-    pub fn learning_rate_at(&self, step: usize, total: usize) -> f64 {
+    fn learning_rate_at(&self, step: usize, total: usize) -> f64 {
         let t = step as f64 / total.max(1) as f64;
         self.learning_rate * (0.01 + 0.99 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
     }
@@ -265,7 +265,7 @@ pub fn train(
 }
 
 /// Writes `history.csv` and `training_curve.png`.
-pub fn write_history(out: &Path, history: &[EpochMetrics]) -> Result<(), TrainError> {
+fn write_history(out: &Path, history: &[EpochMetrics]) -> Result<(), TrainError> {
     let path = out.join("history.csv");
     let mut text = String::from("epoch,train_loss,val_dice,val_iou,val_false_detection_rate,learning_rate\n");
     for m in history {

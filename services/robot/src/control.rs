@@ -172,7 +172,7 @@ impl Default for Impedance {
 }
 
 /// Virtual mass of the Cartesian impedance, kg.
-pub const VIRTUAL_MASS_KG: f64 = 2.0;
+const VIRTUAL_MASS_KG: f64 = 2.0;
 
 /// A command to the robot, as decoded (and wire-validated) from zenoh or UDP.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -806,7 +806,7 @@ pub const MAX_TWIST_LINEAR_M_S: f64 = 2.0;
 /// Angular twists faster than this are malformed, rad/s.
 pub const MAX_TWIST_ANGULAR_RAD_S: f64 = 10.0;
 /// Probe + flange inertia about the TCP used for the orientation response, kg·m².
-pub const PROBE_INERTIA_KG_M2: f64 = 0.02;
+const PROBE_INERTIA_KG_M2: f64 = 0.02;
 
 #[cfg(test)]
 mod tests {

@@ -77,7 +77,7 @@ pub enum JointKind {
 
 impl JointKind {
     /// Whether the joint contributes a joint value.
-    pub fn is_movable(self) -> bool {
+    fn is_movable(self) -> bool {
         !matches!(self, JointKind::Fixed)
     }
 
@@ -382,7 +382,7 @@ pub struct IkSolver {
 }
 
 /// Pose error `[p* − p; θ·k]` with θ·k the axis-angle of `R* Rᵀ` (root frame).
-pub fn pose_error(target: &Isometry3<f64>, current: &Isometry3<f64>) -> Vector6<f64> {
+fn pose_error(target: &Isometry3<f64>, current: &Isometry3<f64>) -> Vector6<f64> {
     let dp = target.translation.vector - current.translation.vector;
     let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
     Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)

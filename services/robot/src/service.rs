@@ -157,7 +157,7 @@ impl Settings {
     }
 
     /// The patient (the file, or the built-in example).
-    pub fn load_patient(&self) -> Result<Patient, String> {
+    fn load_patient(&self) -> Result<Patient, String> {
         if self.patient.is_empty() {
             Patient::from_json(EXAMPLE_PATIENT).map_err(|e| format!("built-in patient: {e}"))
         } else {
@@ -178,13 +178,13 @@ impl Settings {
 
 /// A non-blocking UDP socket connected to the external controller (datagrams from any other
 /// address are discarded by the kernel).
-pub struct UdpTransport {
+struct UdpTransport {
     socket: std::net::UdpSocket,
 }
 
 impl UdpTransport {
     /// Binds `settings.bind` and connects to `settings.controller`.
-    pub fn open(settings: &UdpSettings) -> Result<UdpTransport, String> {
+    fn open(settings: &UdpSettings) -> Result<UdpTransport, String> {
         let socket = std::net::UdpSocket::bind(&settings.bind)
             .map_err(|e| format!("service.udp.bind = {:?}: {e}", settings.bind))?;
         socket
@@ -215,7 +215,7 @@ impl Transport for UdpTransport {
 impl Settings {
     /// The UDP driver with the configured chain and limits (the arm's joints start at the IK seed
     /// until the controller reports).
-    pub fn udp_driver(&self) -> Result<UdpDriver<UdpTransport>, String> {
+    fn udp_driver(&self) -> Result<UdpDriver<UdpTransport>, String> {
         let chain = self.chain()?;
         let q0 = self.seed(chain.dof());
         let controller = Controller::new(self.safety.clone(), chain, q0).map_err(|e| e.to_string())?;

@@ -98,9 +98,6 @@ pub enum DatagramError {
     /// Payload inconsistent (e.g. dof above 32, NaN values).
     #[error("malformed payload")]
     Payload,
-    /// Sequence number not above the last accepted one.
-    #[error("out-of-order sequence number")]
-    OutOfOrder,
 }
 
 /// A decoded STATE datagram.
@@ -317,7 +314,6 @@ pub struct UdpDriver<T: Transport> {
     counters: LinkCounters,
     tx: Vec<u8>,
     rx: Vec<u8>,
-    last_error: Option<DatagramError>,
 }
 
 impl<T: Transport> UdpDriver<T> {
@@ -336,18 +332,12 @@ impl<T: Transport> UdpDriver<T> {
             counters: LinkCounters::default(),
             tx: Vec::with_capacity(HEADER_BYTES + COMMAND_PAYLOAD_BYTES + 4),
             rx: vec![0; 2048],
-            last_error: None,
         }
     }
 
     /// Link counters.
     pub fn link_counters(&self) -> LinkCounters {
         self.counters
-    }
-
-    /// The last datagram error, for logs.
-    pub fn take_last_error(&mut self) -> Option<DatagramError> {
-        self.last_error.take()
     }
 
     /// The newest valid STATE among the pending datagrams.
@@ -358,21 +348,16 @@ impl<T: Transport> UdpDriver<T> {
             match decode_state(d) {
                 Ok(s) if self.last_seq.is_some_and(|last| s.seq <= last) => {
                     self.counters.datagrams_rejected += 1;
-                    self.last_error = Some(DatagramError::OutOfOrder);
                 }
                 Ok(s) if s.measured.joints.len() != self.joint_names.len() => {
                     self.counters.datagrams_rejected += 1;
-                    self.last_error = Some(DatagramError::Payload);
                 }
                 Ok(s) => {
                     self.last_seq = Some(s.seq);
                     self.counters.states_accepted += 1;
                     newest = Some(s);
                 }
-                Err(e) => {
-                    self.counters.datagrams_rejected += 1;
-                    self.last_error = Some(e);
-                }
+                Err(_) => self.counters.datagrams_rejected += 1,
             }
         }
         self.rx = rx;

@@ -299,11 +299,6 @@ impl Patient {
         1.0 + self.pulse.amplitude_pct / 100.0 * (std::f64::consts::TAU * self.pulse.rate_bpm / 60.0 * t_s).sin()
     }
 
-    /// Ground-truth diameter at height `y` and time `t_s`, pulse included, mm.
-    pub fn aorta_diameter_at(&self, y: f64, t_s: f64) -> f64 {
-        self.aorta_diameter(y) * self.pulse_factor(t_s)
-    }
-
     /// Breathing phase in [0, 1]: 0 at end-expiration, 1 at peak inspiration.
     pub fn breathing_phase(&self, t_s: f64) -> f64 {
         0.5 * (1.0 - (std::f64::consts::TAU * t_s / self.breathing.period_s).cos())

@@ -161,7 +161,7 @@ impl Default for ScannerSettings {
 }
 
 /// Speed of sound in soft tissue, mm/µs.
-pub const SOUND_SPEED_MM_PER_US: f64 = 1.54;
+const SOUND_SPEED_MM_PER_US: f64 = 1.54;
 
 impl ScannerSettings {
     /// Checks every setting; errors name it.
@@ -198,7 +198,7 @@ impl ScannerSettings {
     }
 
     /// Wavelength, mm.
-    pub fn wavelength_mm(&self) -> f64 {
+    fn wavelength_mm(&self) -> f64 {
         SOUND_SPEED_MM_PER_US / self.frequency_mhz
     }
 

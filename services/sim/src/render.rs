@@ -29,7 +29,7 @@ use crate::tissue::{Label, Medium, Scene};
 /// sample is then the physical "PSF ⊛ scatterers" at that point, so the pattern stays coherent
 /// under sub-millimetre probe motion; the depth- and frequency-dependent part of the PSF is
 /// applied on the line data afterwards.
-pub const SCATTERER_SPACING_MM: [f64; 3] = [1.0, 1.0, 0.35];
+const SCATTERER_SPACING_MM: [f64; 3] = [1.0, 1.0, 0.35];
 /// Electronic noise amplitude relative to skin echo (≈ −90 dB), before TGC.
 const NOISE_AMPLITUDE: f32 = 3e-5;
 /// Echo amplitude shown at 0 dB (the top of the dynamic range) at zero gain.
@@ -37,7 +37,7 @@ const REFERENCE_AMPLITUDE: f32 = 12.0;
 const GAUSS_TABLE_BITS: u32 = 16;
 /// Largest time-gain compensation a scanner applies, dB (beyond it, deep echoes fade into noise
 /// as on a real machine at high frequency).
-pub const MAX_TGC_DB: f64 = 60.0;
+const MAX_TGC_DB: f64 = 60.0;
 
 /// One rendered frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,11 +63,6 @@ impl Frame {
             .iter()
             .map(|&l| if l == Label::AortaWall as u8 || l == Label::AortaLumen as u8 { 255 } else { 0 })
             .collect()
-    }
-
-    /// Pixel of probe-frame point `(x, z)` mm.
-    pub fn px_of(&self, x_mm: f64, z_mm: f64) -> (f64, f64) {
-        (self.origin_px.0 + x_mm / self.mm_per_px, self.origin_px.1 + z_mm / self.mm_per_px)
     }
 }
 

@@ -40,13 +40,6 @@ pub enum Label {
     Phantom = 10,
 }
 
-impl Label {
-    /// Whether the label belongs to the aorta mask (lumen + wall, DESIGN §6).
-    pub fn is_aorta(self) -> bool {
-        matches!(self, Label::AortaWall | Label::AortaLumen)
-    }
-}
-
 /// What the beam meets at one point.
 #[derive(Clone, Copy, Debug)]
 pub struct TissueSample {
@@ -77,7 +70,7 @@ pub trait Medium: Sync {
 }
 
 /// Largest indentation the abdominal wall allows, mm (the tissue stiffens towards it).
-pub const MAX_INDENTATION_MM: f64 = 45.0;
+const MAX_INDENTATION_MM: f64 = 45.0;
 
 /// Probe indentation for contact force `force_n` on a wall of small-indentation stiffness
 /// `k` N/mm: a stiffening spring `δ = δmax·(1 − exp(−F/(k·δmax)))`.
@@ -93,9 +86,9 @@ pub fn contact_force_n(stiffness_n_per_mm: f64, depth_mm: f64) -> f64 {
 }
 
 /// Force at which the IVC would be fully flat (it never goes below [`IVC_MIN_HEIGHT`]).
-pub const IVC_COLLAPSE_FORCE_N: f64 = 25.0;
+const IVC_COLLAPSE_FORCE_N: f64 = 25.0;
 /// Smallest fraction of its height a compressed IVC keeps.
-pub const IVC_MIN_HEIGHT: f64 = 0.2;
+const IVC_MIN_HEIGHT: f64 = 0.2;
 
 const INDENT_DECAY_MM: f64 = 35.0;
 const INDENT_FOOTPRINT_MM: f64 = 45.0;
@@ -275,11 +268,6 @@ impl<'p> Scene<'p> {
     /// Indentation of the wall under the probe, mm.
     pub fn indentation_mm(&self) -> f64 {
         self.indentation
-    }
-
-    /// IVC height as a fraction of its uncompressed height.
-    pub fn ivc_height_factor(&self) -> f64 {
-        self.ivc_height_factor
     }
 
     /// Aorta outer radius at height `y` now (pulse included), mm.
