@@ -79,8 +79,9 @@ fn every_crate_uses_only_the_layers_below_it() {
     }
 }
 
-/// The modules of a crate (one per file below `src/`, `lib.rs` and `main.rs` left out: they
-/// declare the modules) and the modules each one refers to through `crate::`.
+/// The modules of a crate (one per file below `src/`; `lib` is the crate root) and the modules
+/// each one refers to: through `crate::module`, `crate::Item` (an item of the root, or one it
+/// re-exports: an edge to `lib`), and from the root through `module::` paths and re-exports.
 fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
     let mut files = Vec::new();
     let mut stack = vec![src.to_path_buf()];
@@ -99,8 +100,14 @@ fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
         let rel = rel.to_string_lossy().replace('\\', "/");
         rel.strip_suffix("/mod").unwrap_or(&rel).split('/').next().unwrap_or_default().to_owned()
     };
-    let modules: BTreeSet<String> = files.iter().map(|f| name(f)).filter(|m| m != "lib" && m != "main").collect();
+    let modules: BTreeSet<String> = files.iter().map(|f| name(f)).filter(|m| m != "main").collect();
     let mut graph: BTreeMap<String, BTreeSet<String>> = modules.iter().map(|m| (m.clone(), BTreeSet::new())).collect();
+    // Modules written inline in the root (`pub mod v1 { … }`) are their own leaves.
+    let root = std::fs::read_to_string(src.join("lib.rs")).unwrap_or_default();
+    let inline: BTreeSet<String> = root
+        .lines()
+        .filter_map(|l| l.trim().trim_start_matches("pub ").strip_prefix("mod ")?.strip_suffix(" {").map(str::to_owned))
+        .collect();
     for f in &files {
         let from = name(f);
         if !modules.contains(&from) {
@@ -123,7 +130,17 @@ fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
                 );
             }
         }
+        if from == "lib" {
+            // The root's own paths into its modules (`pub mod` declares, it does not import).
+            for line in code.lines().filter(|l| !l.contains("mod ")) {
+                refs.extend(modules.iter().filter(|m| line.contains(&format!("{m}::"))).cloned());
+            }
+        }
         for to in refs {
+            if inline.contains(&to) {
+                continue;
+            }
+            let to = if modules.contains(&to) || to.is_empty() { to } else { "lib".to_owned() };
             if to != from && modules.contains(&to) {
                 graph.get_mut(&from).unwrap().insert(to);
             }

@@ -212,9 +212,9 @@ fn split_by_name(name: &str) -> anyhow::Result<aorta_perception::dataset::Split>
 }
 
 fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
-    use aorta_perception::dataset::Split;
+    use aorta_perception::dataset::{Split, load_split};
     use aorta_perception::model::UNetConfig;
-    use aorta_perception::train::{TrainEvent, TrainSettings, load_split, train};
+    use aorta_perception::train::{TrainEvent, TrainSettings, train};
     use std::io::Write;
     if !empty_or_absent(&args.out) {
         anyhow::bail!("--out {} exists and is not empty: refusing to overwrite a model", args.out.display());
@@ -304,7 +304,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
     };
     post.validate().map_err(anyhow::Error::msg)?;
     let mut seg = Segmenter::load(&args.model, post)?.with_engine(engine_by_name(&args.engine)?)?;
-    let samples = aorta_perception::train::load_split(&args.data, split).context("--data")?;
+    let samples = aorta_perception::dataset::load_split(&args.data, split).context("--data")?;
     eprintln!("eval: {} {} frames", samples.len(), args.split);
     let report = aorta_perception::eval::evaluate(&mut seg, &samples)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
@@ -366,7 +366,7 @@ pub struct PerceptionBenchArgs {
 /// Latency statistics of a set of timings, ms.
 fn latency(name: &str, mut ms: Vec<f64>) -> serde_json::Value {
     ms.sort_by(f64::total_cmp);
-    let at = |q: f64| ms.get(((ms.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(f64::NAN);
+    let at = |q: f64| aorta_runtime::percentile(&ms, q).unwrap_or(f64::NAN);
     let mean = ms.iter().sum::<f64>() / ms.len().max(1) as f64;
     serde_json::json!({
         "what": name, "n": ms.len(), "p50_ms": at(0.5), "p99_ms": at(0.99), "max_ms": ms.last(),
@@ -389,8 +389,8 @@ fn time_ms(iterations: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyh
 
 /// The example patient's aorta in a 512×512 frame: pixels and spacing.
 fn example_frame() -> anyhow::Result<(Vec<u8>, f64)> {
-    use aorta_sim::{Patient, ProbePose, ScannerSettings, Simulator};
-    let patient = Patient::from_json(aorta_robot::service::EXAMPLE_PATIENT)?;
+    use aorta_sim::{EXAMPLE_PATIENT, Patient, ProbePose, ScannerSettings, Simulator};
+    let patient = Patient::from_json(EXAMPLE_PATIENT)?;
     let mut sim = Simulator::new(ScannerSettings::default())?;
     let y = patient.aorta.centerline_mm[0][1] + 60.0;
     let pose = ProbePose::from_xyz_rxyz_deg([patient.aorta_center(y)[0], y, 0.0, 0.0, 0.0, 0.0])?;

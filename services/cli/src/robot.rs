@@ -92,7 +92,7 @@ struct Percentiles {
 
 fn percentiles(mut v: Vec<f64>) -> Percentiles {
     v.sort_by(f64::total_cmp);
-    let at = |q: f64| if v.is_empty() { 0.0 } else { v[((v.len() - 1) as f64 * q).round() as usize] };
+    let at = |q: f64| aorta_runtime::percentile(&v, q).unwrap_or(0.0);
     Percentiles { p50: at(0.5), p99: at(0.99), max: at(1.0) }
 }
 

@@ -8,9 +8,8 @@
 //! the human and the robot. Solving `S_p(v_r) ≤ S` for v_r gives
 //! `v_r ≤ (S − v_h(T_r + T_s) − C − Z_d − Z_r) / (T_r + T_s/2)`, floored at 0 and capped.
 
-/// The hard speed cap of the thesis scenario, m/s: the default v_cap and the largest one the
-/// settings accept.
-pub const SPEED_CAP_M_S: f64 = 0.25;
+/// The probe's speed cap, m/s: v_max never exceeds it.
+pub const SPEED_CAP_M_S: f64 = aorta_proto::defaults::TCP_SPEED_CAP_M_S;
 
 /// Parameters of the protective separation distance (config `[service.separation]`).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

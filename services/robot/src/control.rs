@@ -24,6 +24,9 @@
 //! clamped to it); joint limits (the differential IK never leaves them); watchdog; e-stop
 //! latched; NaN, out-of-range, stale and out-of-order commands rejected and counted.
 
+use aorta_proto::defaults::{
+    SCAN_DAMPING_RATIO, SCAN_ROTATIONAL_STIFFNESS_NM_PER_RAD, SCAN_STIFFNESS_N_PER_M, TCP_SPEED_CAP_M_S,
+};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use crate::kinematics::{Chain, IkSettings, IkSolver, KinematicsError};
@@ -43,7 +46,7 @@ pub enum ControlError {
 }
 
 /// ISO/TS 15066:2016 Table A.2, abdomen, quasi-static contact: 110 N.
-pub const ISO_TS_15066_ABDOMEN_N: f64 = 110.0;
+pub const ISO_TS_15066_ABDOMEN_N: f64 = aorta_proto::validate::MAX_FORCE_CAP_N;
 
 /// Operating mode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -91,7 +94,7 @@ impl Default for SafetyLimits {
     fn default() -> Self {
         Self {
             force_cap_n: 20.0,
-            max_speed_m_s: 0.25,
+            max_speed_m_s: TCP_SPEED_CAP_M_S,
             max_angular_speed_rad_s: 1.0,
             workspace_min: [0.2, -0.5, 0.05],
             workspace_max: [0.9, 0.5, 0.9],
@@ -113,12 +116,12 @@ impl SafetyLimits {
             )));
         }
         for (name, v, max) in [
-            ("max_speed_m_s", self.max_speed_m_s, 0.25),
+            ("max_speed_m_s", self.max_speed_m_s, TCP_SPEED_CAP_M_S),
             ("max_angular_speed_rad_s", self.max_angular_speed_rad_s, 3.0),
             ("watchdog_s", self.watchdog_s, 1.0),
             ("max_command_age_s", self.max_command_age_s, 5.0),
-            ("max_approach_speed_m_s", self.max_approach_speed_m_s, 0.25),
-            ("backoff_speed_m_s", self.backoff_speed_m_s, 0.25),
+            ("max_approach_speed_m_s", self.max_approach_speed_m_s, TCP_SPEED_CAP_M_S),
+            ("backoff_speed_m_s", self.backoff_speed_m_s, TCP_SPEED_CAP_M_S),
         ] {
             if !(v.is_finite() && v > 0.0 && v <= max) {
                 return Err(ControlError::Limits(format!("{name} = {v} must be in (0, {max}]")));
@@ -164,15 +167,15 @@ pub struct Impedance {
 impl Default for Impedance {
     fn default() -> Self {
         Self {
-            stiffness_n_per_m: Vector3::new(1500.0, 1500.0, 800.0),
-            rotational_stiffness_nm_per_rad: 150.0,
-            damping_ratio: 0.9,
+            stiffness_n_per_m: Vector3::from(SCAN_STIFFNESS_N_PER_M),
+            rotational_stiffness_nm_per_rad: SCAN_ROTATIONAL_STIFFNESS_NM_PER_RAD,
+            damping_ratio: SCAN_DAMPING_RATIO,
         }
     }
 }
 
 /// Virtual mass of the Cartesian impedance, kg.
-pub const VIRTUAL_MASS_KG: f64 = 2.0;
+const VIRTUAL_MASS_KG: f64 = 2.0;
 
 /// A command to the robot, as decoded (and wire-validated) from zenoh or UDP.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -806,7 +809,7 @@ pub const MAX_TWIST_LINEAR_M_S: f64 = 2.0;
 /// Angular twists faster than this are malformed, rad/s.
 pub const MAX_TWIST_ANGULAR_RAD_S: f64 = 10.0;
 /// Probe + flange inertia about the TCP used for the orientation response, kg·m².
-pub const PROBE_INERTIA_KG_M2: f64 = 0.02;
+const PROBE_INERTIA_KG_M2: f64 = 0.02;
 
 #[cfg(test)]
 mod tests {

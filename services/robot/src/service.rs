@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use aorta_proto::{Topic, v1};
 use aorta_runtime::shm::{FrameHeader, FramePublisher};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
-use aorta_sim::{Patient, ScannerSettings, Simulator};
+use aorta_sim::{EXAMPLE_PATIENT, Patient, PatientWorld, ScannerSettings, Simulator};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc as tmpsc;
@@ -31,7 +31,6 @@ use crate::driver::{Driver, LoopStats, SimDriver, home_pose};
 use crate::kinematics::Chain;
 use crate::udp::{Transport, UdpDriver, UdpSettings};
 use crate::wire;
-use crate::world::PatientWorld;
 
 /// Liveliness name of this service (`alive/robot`).
 pub const NAME: &str = "robot";
@@ -105,9 +104,6 @@ impl Default for Settings {
     }
 }
 
-/// The built-in example patient (`services/sim/examples/P017.json`).
-pub const EXAMPLE_PATIENT: &str = include_str!("../../sim/examples/P017.json");
-
 fn invalid(msg: String) -> RuntimeError {
     RuntimeError::Config(ConfigError::Invalid(msg))
 }
@@ -161,7 +157,7 @@ impl Settings {
     }
 
     /// The patient (the file, or the built-in example).
-    pub fn load_patient(&self) -> Result<Patient, String> {
+    fn load_patient(&self) -> Result<Patient, String> {
         if self.patient.is_empty() {
             Patient::from_json(EXAMPLE_PATIENT).map_err(|e| format!("built-in patient: {e}"))
         } else {
@@ -182,13 +178,13 @@ impl Settings {
 
 /// A non-blocking UDP socket connected to the external controller (datagrams from any other
 /// address are discarded by the kernel).
-pub struct UdpTransport {
+struct UdpTransport {
     socket: std::net::UdpSocket,
 }
 
 impl UdpTransport {
     /// Binds `settings.bind` and connects to `settings.controller`.
-    pub fn open(settings: &UdpSettings) -> Result<UdpTransport, String> {
+    fn open(settings: &UdpSettings) -> Result<UdpTransport, String> {
         let socket = std::net::UdpSocket::bind(&settings.bind)
             .map_err(|e| format!("service.udp.bind = {:?}: {e}", settings.bind))?;
         socket
@@ -219,7 +215,7 @@ impl Transport for UdpTransport {
 impl Settings {
     /// The UDP driver with the configured chain and limits (the arm's joints start at the IK seed
     /// until the controller reports).
-    pub fn udp_driver(&self) -> Result<UdpDriver<UdpTransport>, String> {
+    fn udp_driver(&self) -> Result<UdpDriver<UdpTransport>, String> {
         let chain = self.chain()?;
         let q0 = self.seed(chain.dof());
         let controller = Controller::new(self.safety.clone(), chain, q0).map_err(|e| e.to_string())?;
@@ -561,7 +557,7 @@ fn scanner_loop(
             g.1 += 1;
         }
         let header = v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() };
-        let m = crate::scanner::frame_message(frame, &settings, header, req.tcp);
+        let m = aorta_sim::wire::frame_message(frame, &settings, header, req.tcp);
         if let Some(p) = &shm
             && let Err(e) = p.send(&FrameHeader::of(&m), &m.pixels)
         {

@@ -11,26 +11,15 @@ pub mod acl;
 pub mod certs;
 pub mod service;
 
-use aorta_runtime::{Mode, ServiceConfig};
-
-/// `deploy/router/loopback.json5`, the default router configuration.
-pub const LOOPBACK_JSON5: &str = include_str!("../../../deploy/router/loopback.json5");
+pub use service::{LOOPBACK_JSON5, default_config};
 
 /// What this crate does today, shown by `aorta up`.
 pub const STATUS: &str = "zenoh router";
 
-/// Default configuration of `aorta router`: router mode, listening on the loopback endpoint.
-pub fn default_config() -> ServiceConfig<service::Settings> {
-    let mut c = ServiceConfig::<service::Settings>::default();
-    c.zenoh.mode = Mode::Router;
-    c.zenoh.connect.clear();
-    c.zenoh.listen = vec![aorta_runtime::config::LOOPBACK_ROUTER.to_owned()];
-    c
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use aorta_runtime::Mode;
 
     #[test]
     fn embedded_loopback_config_parses_and_is_a_loopback_router() {

@@ -3,6 +3,18 @@
 use aorta_runtime::{ConfigError, Mode, Node, RuntimeError, ServiceConfig, Shutdown};
 use serde::{Deserialize, Serialize};
 
+/// `deploy/router/loopback.json5`, the default router configuration.
+pub const LOOPBACK_JSON5: &str = include_str!("../../../deploy/router/loopback.json5");
+
+/// Default configuration of `aorta router`: router mode, listening on the loopback endpoint.
+pub fn default_config() -> ServiceConfig<Settings> {
+    let mut c = ServiceConfig::<Settings>::default();
+    c.zenoh.mode = Mode::Router;
+    c.zenoh.connect.clear();
+    c.zenoh.listen = vec![aorta_runtime::config::LOOPBACK_ROUTER.to_owned()];
+    c
+}
+
 /// Liveliness name of the router (`alive/router`).
 pub const NAME: &str = "router";
 
@@ -52,7 +64,7 @@ pub fn zenoh_config(config: &ServiceConfig<Settings>) -> Result<zenoh::Config, C
     let base = match config.zenoh.config_file.take() {
         Some(path) => zenoh::Config::from_file(&path)
             .map_err(|e| ConfigError::File { path: path.clone(), message: e.to_string() })?,
-        None => zenoh::Config::from_json5(crate::LOOPBACK_JSON5)
+        None => zenoh::Config::from_json5(LOOPBACK_JSON5)
             .map_err(|e| ConfigError::Invalid(format!("embedded loopback.json5: {e}")))?,
     };
     let mut c = config.zenoh_config_over(Some(base))?;
@@ -87,7 +99,7 @@ mod tests {
     use aorta_runtime::config::TlsSettings;
 
     fn acl_config(listen: &[&str], mutual: bool) -> ServiceConfig<Settings> {
-        let mut c = crate::default_config();
+        let mut c = default_config();
         c.service.access_control = true;
         c.zenoh.listen = listen.iter().map(|s| (*s).to_owned()).collect();
         c.zenoh.tls = Some(TlsSettings {
@@ -114,7 +126,7 @@ mod tests {
         assert_eq!(ok.get_json("access_control/enabled").expect("acl"), "true");
         assert_eq!(ok.get_json("access_control/default_permission").expect("acl"), "\"deny\"");
         // Loopback: no access control unless asked for.
-        let plain = zenoh_config(&crate::default_config()).expect("loopback");
+        let plain = zenoh_config(&default_config()).expect("loopback");
         assert_ne!(plain.get_json("access_control/enabled").unwrap_or_default(), "true");
     }
 }

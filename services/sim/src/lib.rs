@@ -11,8 +11,15 @@
 //!   frequency and depth, attenuation, envelope detection, TGC, log compression and scan
 //!   conversion to the fan, with ground-truth labels and the true section.
 //! * [`image`] — PNG output and the labelled gallery contact sheet.
+//! * [`world`] — the patient on the table in the robot base frame and the probe–abdomen contact.
+//! * [`scanner`] — the simulated scanner for an external arm: robot state in, frame out.
+//! * [`wire`] — conversions to and from the `aorta.v1` messages.
+//! * [`service`] — the `aorta sim scanner` process (zenoh wiring only).
 //!
-//! Everything is pure and deterministic: the same inputs give a byte-identical image.
+//! Everything but [`service`] is pure and deterministic: the same inputs give a byte-identical
+//! image.
+
+mod error;
 
 pub mod cohort;
 pub mod image;
@@ -20,41 +27,15 @@ pub mod patient;
 pub mod probe;
 pub mod render;
 pub mod rng;
+pub mod scanner;
+pub mod service;
 pub mod tissue;
+pub mod wire;
+pub mod world;
 
-pub use patient::Patient;
+pub use error::SimError;
+pub use patient::{EXAMPLE_PATIENT, Patient};
 pub use probe::{ProbePose, ScannerSettings};
 pub use render::{Frame, LineData, Section, Simulator};
 pub use tissue::Label;
-
-/// Errors of the simulator library.
-#[derive(Debug, thiserror::Error)]
-pub enum SimError {
-    /// A patient file breaks the schema; `path` is the JSON path (`$.aorta.diameter_mm[1]`).
-    #[error("patient {path}: {reason}")]
-    Patient {
-        /// JSON path, possibly prefixed by the file name.
-        path: String,
-        /// What is wrong.
-        reason: String,
-    },
-    /// Scanner settings or a probe pose are out of range.
-    #[error("{field}: {reason}")]
-    Settings {
-        /// The setting.
-        field: &'static str,
-        /// What is wrong.
-        reason: String,
-    },
-    /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: std::path::PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// Encoding an image failed.
-    #[error("{0}")]
-    Encode(String),
-}
+pub use world::PatientWorld;

@@ -15,7 +15,8 @@
 //! grows with depth — envelope-detected (|·|: fully developed speckle is Rayleigh, SNR 1.91),
 //! time-gain compensated, log compressed to the dynamic range and scan converted to the fan.
 
-use crate::SimError;
+use crate::error::SimError;
+use crate::patient::Patient;
 use crate::probe::{ProbePose, ScannerSettings, V3, apply};
 use crate::rng::{SplitMix64, hash3, mix};
 use crate::tissue::{Label, Medium, Scene};
@@ -28,7 +29,7 @@ use crate::tissue::{Label, Medium, Scene};
 /// sample is then the physical "PSF ⊛ scatterers" at that point, so the pattern stays coherent
 /// under sub-millimetre probe motion; the depth- and frequency-dependent part of the PSF is
 /// applied on the line data afterwards.
-pub const SCATTERER_SPACING_MM: [f64; 3] = [1.0, 1.0, 0.35];
+const SCATTERER_SPACING_MM: [f64; 3] = [1.0, 1.0, 0.35];
 /// Electronic noise amplitude relative to skin echo (≈ −90 dB), before TGC.
 const NOISE_AMPLITUDE: f32 = 3e-5;
 /// Echo amplitude shown at 0 dB (the top of the dynamic range) at zero gain.
@@ -36,7 +37,7 @@ const REFERENCE_AMPLITUDE: f32 = 12.0;
 const GAUSS_TABLE_BITS: u32 = 16;
 /// Largest time-gain compensation a scanner applies, dB (beyond it, deep echoes fade into noise
 /// as on a real machine at high frequency).
-pub const MAX_TGC_DB: f64 = 60.0;
+const MAX_TGC_DB: f64 = 60.0;
 
 /// One rendered frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -62,11 +63,6 @@ impl Frame {
             .iter()
             .map(|&l| if l == Label::AortaWall as u8 || l == Label::AortaLumen as u8 { 255 } else { 0 })
             .collect()
-    }
-
-    /// Pixel of probe-frame point `(x, z)` mm.
-    pub fn px_of(&self, x_mm: f64, z_mm: f64) -> (f64, f64) {
-        (self.origin_px.0 + x_mm / self.mm_per_px, self.origin_px.1 + z_mm / self.mm_per_px)
     }
 }
 
@@ -337,7 +333,7 @@ impl Simulator {
     }
 
     /// Renders `patient` under the probe at `pose` pressed with `force_n`, at time `t_s`.
-    pub fn render_patient(&mut self, patient: &crate::Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Frame {
+    pub fn render_patient(&mut self, patient: &Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Frame {
         let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
         let face = scene.face_position();
         let imaging = ProbePose { position_mm: face, rotation: pose.rotation };
@@ -543,7 +539,7 @@ impl Simulator {
 
     /// The true aorta section cut by the image plane of the probe at `pose` pressed with
     /// `force_n` at time `t_s` (analytic: a locally straight tube cut by a plane).
-    pub fn section(&self, patient: &crate::Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Section {
+    pub fn section(&self, patient: &Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Section {
         let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
         let face = scene.face_position();
         let (ax, ay, az) = (pose.axis(0), pose.axis(1), pose.axis(2));
