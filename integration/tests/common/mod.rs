@@ -389,7 +389,7 @@ impl SimulatedReference {
             .collect();
         let f = |v: &serde_json::Value, key: &str| v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
         SimulatedReference {
-            mec_mm: reports.iter().map(|r| f(r, "diameter_mm")).collect(),
+            mec_mm: reports.iter().map(|r| f(r, "mec_diameter_mm")).collect(),
             minor_mm: reports.iter().map(|r| f(r, "minor_diameter_mm")).collect(),
             classification: reports.iter().map(|r| r["classification"].as_str().unwrap_or_default().into()).collect(),
             truth_mm: f(&reports[0]["truth"], "diameter_mm"),
