@@ -40,7 +40,7 @@ pub enum Label {
     Phantom = 10,
 }
 
-/// What the beam meets at one point.
+/// What the beam meets at one point. The default is nothing: no echo, no attenuation, outside.
 #[derive(Clone, Copy, Debug)]
 pub struct TissueSample {
     /// Amplitude of the diffuse (speckle) backscatter.
@@ -53,6 +53,12 @@ pub struct TissueSample {
     pub reverb: f32,
     /// Ground truth.
     pub label: Label,
+}
+
+impl Default for TissueSample {
+    fn default() -> Self {
+        TissueSample { diffuse: 0.0, specular: 0.0, attenuation: 0.0, reverb: 0.0, label: Label::Outside }
+    }
 }
 
 /// Anything the renderer can image.
@@ -326,7 +332,7 @@ impl Medium for Scene<'_> {
         // spine, then the layers of the abdominal wall and the cavity below them.
         let depth = -q[2];
         if depth < 0.0 {
-            return TissueSample { diffuse: 0.0, specular: 0.0, attenuation: 0.0, reverb: 0.0, label: Label::Outside };
+            return TissueSample::default();
         }
         if let Some(gas) = self.gas_at(pw, beam) {
             return gas;
