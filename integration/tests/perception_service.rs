@@ -21,7 +21,7 @@ fn frame_over_the_aorta() -> (Vec<u8>, f64, f64) {
     let mut sim = Simulator::new(ScannerSettings::default()).unwrap();
     let y = patient.aorta.centerline_mm[0][1] + 60.0;
     let pose = ProbePose::from_xyz_rxyz_deg([patient.aorta_center(y)[0], y, 0.0, 0.0, 0.0, 0.0]).unwrap();
-    let frame = sim.render_patient(&patient, &pose, 8.0, 0.0);
+    let frame = sim.render_patient(&patient, &pose, 8.0, 0.0, &aorta_sim::TissueState::default());
     let truth = sim.section(&patient, &pose, 8.0, 0.0).diameter_mm;
     (frame.pixels, frame.mm_per_px, truth)
 }

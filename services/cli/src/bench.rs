@@ -210,7 +210,7 @@ fn sim_bench(args: SimArgs) -> anyhow::Result<SimReport> {
             5.0 * (t * 0.3).sin(),
         ])?;
         let t0 = Instant::now();
-        let frame = sim.render_patient(&patient, &pose, 10.0, t);
+        let frame = sim.render_patient(&patient, &pose, 10.0, t, &aorta_sim::TissueState::default());
         if k >= 5 {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
         }

@@ -33,7 +33,7 @@ pub struct ExamOptions {
 /// `aorta simulate-exam`.
 #[derive(clap::Args)]
 pub struct SimulateExamArgs {
-    /// The patient (`aorta.patient.v1` JSON).
+    /// The patient (`aorta.patient.v2` JSON, or v1 upgraded on load).
     #[arg(long)]
     patient: PathBuf,
     /// Where to write the report (JSON); the best frame with its overlay goes next to it as PNG.

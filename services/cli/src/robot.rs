@@ -181,7 +181,7 @@ pub fn bench(args: RobotBenchArgs) -> anyhow::Result<ExitCode> {
             let mut pacer = Pacer::new(std::time::Duration::from_secs_f64(1.0 / 30.0));
             while scanning && !stop.load(Ordering::Relaxed) {
                 pacer.wait();
-                sim.render_patient(&patient, &probe, force, frames as f64 / 30.0);
+                sim.render_patient(&patient, &probe, force, frames as f64 / 30.0, &aorta_sim::TissueState::default());
                 frames += 1;
             }
             frames

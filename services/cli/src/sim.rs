@@ -1,4 +1,4 @@
-//! `aorta sim cohort|frame|gallery`: virtual patients and simulated B-mode frames.
+//! `aorta sim cohort|frame|upgrade|gallery`: virtual patients and simulated B-mode frames.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -12,7 +12,7 @@ pub enum SimCommand {
     /// The simulated patient and ultrasound machine for an external robot (the C shim, UDP):
     /// renders `us/frame` at the probe pose it publishes on `robot/state`.
     Scanner(aorta_runtime::NodeArgs),
-    /// Write N seeded virtual patients (aorta.patient.v1) and cohort.csv.
+    /// Write N seeded virtual patients (aorta.patient.v2) and cohort.csv.
     Cohort {
         /// Cohort seed.
         #[arg(long, default_value_t = 1)]
@@ -24,9 +24,10 @@ pub enum SimCommand {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Render one frame (PNG) with its ground-truth mask and true section (JSON).
+    /// Render one frame (PNG) with its aorta mask, its label image (label value × 10) and true
+    /// section (JSON).
     Frame {
-        /// Patient file (aorta.patient.v1).
+        /// Patient file (aorta.patient.v2, or v1 upgraded on load).
         #[arg(long)]
         patient: PathBuf,
         /// Probe face centre and orientation: x,y,z (mm, patient frame), rx,ry,rz (degrees).
@@ -41,9 +42,21 @@ pub enum SimCommand {
         /// Scanner settings (JSON; keys of ScannerSettings).
         #[arg(long)]
         settings: Option<PathBuf>,
-        /// Output PNG; `.mask.png` and `.json` are written beside it.
+        /// Output PNG; `.mask.png`, `.labels.png` and `.json` are written beside it.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Upgrade a patient file to aorta.patient.v2 (a v1 file gets the documented defaults; a v2
+    /// file is validated and rewritten). Writes to stdout unless `-o` or `--in-place` is given.
+    Upgrade {
+        /// Patient file (aorta.patient.v1 or v2).
+        input: PathBuf,
+        /// Output file.
+        #[arg(short, long, conflicts_with = "in_place")]
+        out: Option<PathBuf>,
+        /// Overwrite the input file.
+        #[arg(long)]
+        in_place: bool,
     },
     /// Render the labelled contact sheet of typical cases.
     Gallery {
@@ -60,6 +73,9 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
             frame_cmd(&patient, &probe, force, time, settings.as_deref(), &out)
         }
         SimCommand::Gallery { out } => gallery_cmd(&out),
+        SimCommand::Upgrade { input, out, in_place } => {
+            upgrade_cmd(&input, if in_place { Some(input.as_path()) } else { out.as_deref() })
+        }
         SimCommand::Scanner(args) => crate::services::run_scanner(&args),
     }
 }
@@ -87,6 +103,19 @@ fn cohort_cmd(seed: u64, n: usize, out: &Path) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn upgrade_cmd(input: &Path, out: Option<&Path>) -> anyhow::Result<ExitCode> {
+    let patient = Patient::load(input)?;
+    let text = patient.to_json()?;
+    match out {
+        Some(path) => {
+            std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+            eprintln!("{} → {} ({})", input.display(), path.display(), aorta_sim::patient::SCHEMA);
+        }
+        None => print!("{text}"),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn sibling(out: &Path, suffix: &str) -> PathBuf {
     let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("frame");
     out.with_file_name(format!("{stem}{suffix}"))
@@ -108,11 +137,12 @@ fn frame_cmd(
     }
     let json_path = sibling(out, ".json");
     let mask_path = sibling(out, ".mask.png");
+    let labels_path = sibling(out, ".labels.png");
     let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
         (Ok(x), Ok(y)) => x == y,
         _ => false,
     };
-    if same(&json_path, patient) || same(out, patient) || same(&mask_path, patient) {
+    if same(&json_path, patient) || same(out, patient) || same(&mask_path, patient) || same(&labels_path, patient) {
         bail!("--out {} would overwrite the patient file {}; choose another name", out.display(), patient.display());
     }
     let patient = Patient::load(patient)?;
@@ -122,10 +152,13 @@ fn frame_cmd(
         None => ScannerSettings::default(),
     };
     let mut sim = Simulator::new(settings)?;
-    let frame = sim.render_patient(&patient, &pose, force, time);
+    let frame = sim.render_patient(&patient, &pose, force, time, &aorta_sim::TissueState::default());
     let section = sim.section(&patient, &pose, force, time);
     save_png_gray(out, frame.width, frame.height, &frame.pixels)?;
     save_png_gray(&mask_path, frame.width, frame.height, &frame.aorta_mask())?;
+    // Label values spread over the grey range (value × 10) so each class is told apart.
+    let labels: Vec<u8> = frame.labels.iter().map(|l| l.saturating_mul(10)).collect();
+    save_png_gray(&labels_path, frame.width, frame.height, &labels)?;
     let json = serde_json::json!({
         "patient": patient.id,
         "width": frame.width,
@@ -138,7 +171,7 @@ fn frame_cmd(
     });
     std::fs::write(&json_path, serde_json::to_string_pretty(&json)? + "\n")
         .with_context(|| format!("cannot write {}", json_path.display()))?;
-    println!("{} {} {}", out.display(), mask_path.display(), json_path.display());
+    println!("{} {} {} {}", out.display(), mask_path.display(), labels_path.display(), json_path.display());
     Ok(ExitCode::SUCCESS)
 }
 
@@ -146,11 +179,11 @@ fn gallery_cmd(out: &Path) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let members = cohort::generate(2026, 400);
     let pick = |f: &dyn Fn(&Patient) -> bool| members.iter().map(|m| &m.patient).find(|p| f(p)).cloned();
-    let normal = pick(&|p| p.max_diameter() < 23.0 && p.gas.is_empty() && p.bmi < 28.0).context("no normal patient")?;
+    let normal = pick(&|p| p.max_diameter() < 23.0 && !p.has_gas() && p.bmi < 28.0).context("no normal patient")?;
     let aneurysm = members
         .iter()
         .map(|m| &m.patient)
-        .filter(|p| p.gas.is_empty())
+        .filter(|p| !p.has_gas())
         .max_by(|a, b| a.max_diameter().total_cmp(&b.max_diameter()))
         .cloned()
         .context("no aneurysm")?;
@@ -159,9 +192,13 @@ fn gallery_cmd(out: &Path) -> anyhow::Result<ExitCode> {
     let mut gas = normal.clone();
     gas.id = "GAS".into();
     let c = gas.aorta_center(0.0);
-    gas.gas = vec![aorta_sim::patient::Gas {
+    gas.bowel = vec![aorta_sim::patient::BowelLoop {
         center_mm: [c[0] - 12.0, 0.0, -(gas.layers().wall_mm() + 12.0)],
         radius_mm: 9.0,
+        length_mm: 0.0,
+        direction_deg: 0.0,
+        wall_mm: 2.0,
+        content: aorta_sim::patient::BowelContent::Gas,
     }];
     let at = |p: &Patient| {
         let c = p.aorta_center(0.0);
@@ -215,7 +252,7 @@ fn gallery_cmd(out: &Path) -> anyhow::Result<ExitCode> {
         let settings = ScannerSettings { width_px: tile, height_px: tile, ..settings.clone() };
         let mut sim = Simulator::new(settings)?;
         let pose = ProbePose::from_xyz_rxyz_deg(*probe)?;
-        let frame = sim.render_patient(patient, &pose, *force, 0.0);
+        let frame = sim.render_patient(patient, &pose, *force, 0.0, &aorta_sim::TissueState::default());
         let (x, y) = ((k % cols) * tile, (k / cols) * (tile_h + label_h));
         sheet.text(x + 8, y + 7, 2, 230, label);
         sheet.blit(x, y + label_h, frame.width, tile_h, &frame.pixels[..frame.width * tile_h]);

@@ -60,7 +60,7 @@ impl Default for SimulationSettings {
     }
 }
 
-/// A pose in the patient frame of `aorta.patient.v1`.
+/// A pose in the patient frame of `aorta.patient.v2`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct PatientPose {
     /// TCP position, mm.
@@ -268,6 +268,8 @@ struct MeasuringFrame {
 /// The simulated cell: the robot (with the patient), the scanner, perception and the MPC.
 struct Cell<'a> {
     patient: &'a Patient,
+    /// The bowel's graded compression, carried from frame to frame.
+    tissue: aorta_sim::TissueState,
     driver: SimDriver,
     scanner: Simulator,
     segmenter: &'a mut Segmenter,
@@ -282,7 +284,8 @@ impl Cell<'_> {
         let Some((probe, force_n)) = self.driver.scan_input(t_s) else {
             return Err(HarnessError::Sim("the sim driver gave no probe pose".into()));
         };
-        let frame = self.scanner.render_patient(self.patient, &probe, force_n, t_s);
+        self.tissue = self.tissue.advanced(self.patient, force_n, t_s);
+        let frame = self.scanner.render_patient(self.patient, &probe, force_n, t_s, &self.tissue);
         let m = self
             .segmenter
             .measure(&frame.pixels, frame.width, frame.height, frame.mm_per_px)
@@ -350,6 +353,7 @@ pub fn simulate_exam(
     let exam = Exam::new(settings.exam.clone(), start, t0).map_err(|e| HarnessError::Settings(e.to_string()))?;
     let mut cell = Cell {
         patient,
+        tissue: aorta_sim::TissueState::default(),
         driver: SimDriver::new(controller, world),
         scanner,
         segmenter,

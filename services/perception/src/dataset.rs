@@ -238,7 +238,10 @@ pub fn plan(patient: &Patient, index: usize, settings: &DatasetSettings) -> Vec<
 
 /// Whether a bowel-gas pocket lies under the probe (within 40 mm laterally).
 fn gas_under_probe(patient: &Patient, probe: &[f64; 6]) -> bool {
-    patient.gas.iter().any(|g| (g.center_mm[0] - probe[0]).hypot(g.center_mm[1] - probe[1]) < 40.0)
+    patient.bowel.iter().any(|g| {
+        g.content == aorta_sim::patient::BowelContent::Gas
+            && (g.center_mm[0] - probe[0]).hypot(g.center_mm[1] - probe[1]) < 40.0
+    })
 }
 
 /// Counts of a written dataset.
@@ -309,7 +312,7 @@ pub fn write_dataset(
                 std::collections::hash_map::Entry::Vacant(e) => e.insert(Simulator::new(s.clone())?),
             };
             let pose = ProbePose::from_xyz_rxyz_deg(spec.probe)?;
-            let frame = sim.render_patient(patient, &pose, spec.force_n, spec.t_s);
+            let frame = sim.render_patient(patient, &pose, spec.force_n, spec.t_s, &aorta_sim::TissueState::default());
             let section = sim.section(patient, &pose, spec.force_n, spec.t_s);
             // A probe above the skin has no acoustic coupling: the image shows nothing, so neither
             // may the target mask.

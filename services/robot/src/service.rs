@@ -59,7 +59,7 @@ pub struct Settings {
     pub seed_joints: Vec<f64>,
     /// Home: the TCP this far above the navel, probe facing into the body, mm.
     pub home_above_skin_mm: f64,
-    /// Patient file (`aorta.patient.v1`); empty: the built-in example patient P017.
+    /// Patient file (`aorta.patient.v2`, or v1 upgraded on load); empty: the built-in example patient P017.
     pub patient: String,
     /// Where the navel lies in the robot base frame, m.
     pub navel_m: [f64; 3],
@@ -549,9 +549,12 @@ fn scanner_loop(
             None
         }
     });
+    // The bowel's graded compression, carried from frame to frame.
+    let mut tissue = aorta_sim::TissueState::default();
     while let Ok(req) = rx.recv() {
         let t0 = Instant::now();
-        let frame = sim.render_patient(&view.patient, &req.probe, req.force_n, req.t_s);
+        tissue = tissue.advanced(&view.patient, req.force_n, req.t_s);
+        let frame = sim.render_patient(&view.patient, &req.probe, req.force_n, req.t_s, &tissue);
         if let Ok(mut g) = render_time.lock() {
             g.0 += t0.elapsed().as_secs_f64();
             g.1 += 1;

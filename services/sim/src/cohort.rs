@@ -6,7 +6,10 @@
 
 use std::fmt::Write as _;
 
-use crate::patient::{Aorta, Breathing, Gas, Ivc, Layers, Patient, Pulse, SCHEMA};
+use crate::patient::{
+    Aorta, BowelContent, BowelLoop, BowelMotion, Branches, Breathing, Ivc, Layers, Organs, Patient, Pulse, SCHEMA,
+    Thrombus, V1_BIFURCATION_Y_MM,
+};
 use crate::rng::SplitMix64;
 
 /// Aneurysm shape of a generated patient.
@@ -133,13 +136,17 @@ fn member(seed: u64, i: usize) -> CohortMember {
             let radius = rng.range(4.0, 13.0);
             let top = -(wall + radius + 2.0);
             let bottom = (aorta_top_z + radius + 4.0).min(top);
-            Gas {
+            BowelLoop {
                 center_mm: [
                     round1(rng.range(-45.0, 45.0)),
                     round1(rng.range(-70.0, 90.0)),
                     round1(rng.range(bottom, top)),
                 ],
                 radius_mm: round1(radius),
+                length_mm: 0.0,
+                direction_deg: 0.0,
+                wall_mm: 2.0,
+                content: BowelContent::Gas,
             }
         })
         .collect();
@@ -149,10 +156,22 @@ fn member(seed: u64, i: usize) -> CohortMember {
         seed: crate::rng::mix(seed.wrapping_add(i as u64)) >> 11,
         bmi: round1(bmi),
         layers_mm: Some(Layers { skin: round1(layers.skin), fat: round1(layers.fat), muscle: round1(layers.muscle) }),
-        aorta: Aorta { centerline_mm: centerline, diameter_mm: diameters, wall_mm: round1(rng.range(1.5, 2.5)) },
+        aorta: Aorta {
+            centerline_mm: centerline,
+            diameter_mm: diameters,
+            wall_mm: round1(rng.range(1.5, 2.5)),
+            // Below any sac this generator places, so its aneurysms stay on the aorta.
+            bifurcation_y_mm: V1_BIFURCATION_Y_MM.min(peak_y - half_len).max(-60.0),
+            wall_echogenicity: 1.0,
+            thrombus: Thrombus::default(),
+            plaque: Vec::new(),
+        },
         ivc,
         spine_offset_mm: round1(rng.range(4.0, 20.0)),
-        gas,
+        branches: Branches::default(),
+        organs: Organs::default(),
+        bowel: gas,
+        bowel_motion: BowelMotion::default(),
         breathing: Breathing { amplitude_mm: round1(rng.range(3.0, 10.0)), period_s: round1(rng.range(3.0, 6.0)) },
         pulse: Pulse { amplitude_pct: round1(rng.range(2.0, 6.0)), rate_bpm: round1(rng.range(55.0, 95.0)) },
         stiffness_n_per_mm: (rng.range(0.25, 0.9) * 100.0).round() / 100.0,
@@ -200,7 +219,7 @@ pub fn summary_csv(members: &[CohortMember]) -> String {
             classify(p.max_diameter()),
             m.aneurysm.as_str(),
             tort,
-            p.gas.len(),
+            p.bowel.len(),
             m.ivc_variant
         );
     }

@@ -1,12 +1,14 @@
 //! Virtual patients and a physically grounded B-mode ultrasound simulator — the project's data
 //! source and test world (DESIGN §5).
 //!
-//! * [`patient`] — the `aorta.patient.v1` file: schema, validation naming the JSON path, geometry.
+//! * [`patient`] — the `aorta.patient.v2` file (v1 upgraded on load): schema, validation naming the
+//!   JSON path, geometry.
 //! * [`cohort`] — a seeded generator of realistic virtual patients.
 //! * [`probe`] — probe pose (6-DoF) and scanner settings (convex array, frequency, depth, gain,
 //!   dynamic range, TGC).
-//! * [`tissue`] — the tissue model: layers, aorta, IVC, spine, bowel gas; probe indentation,
-//!   breathing and pulsation; a homogeneous phantom for calibration.
+//! * [`tissue`] — the tissue model: layers, aorta with bifurcation, branches, plaque and
+//!   thrombus, IVC, left renal vein, liver, psoas, crura, mesenteric fat, spine, bowel loops;
+//!   probe indentation, graded compression, peristalsis, breathing and pulsation; a homogeneous phantom for calibration.
 //! * [`render`] — image formation: scatterers fixed in tissue, point spread function from
 //!   frequency and depth, attenuation, envelope detection, TGC, log compression and scan
 //!   conversion to the fan, with ground-truth labels and the true section.
@@ -37,5 +39,5 @@ pub use error::SimError;
 pub use patient::{EXAMPLE_PATIENT, Patient};
 pub use probe::{ProbePose, ScannerSettings};
 pub use render::{Frame, LineData, Section, Simulator};
-pub use tissue::Label;
+pub use tissue::{Label, TissueState};
 pub use world::PatientWorld;

@@ -19,7 +19,7 @@ use crate::error::SimError;
 use crate::patient::Patient;
 use crate::probe::{ProbePose, ScannerSettings, V3, apply};
 use crate::rng::{SplitMix64, hash3, mix};
-use crate::tissue::{Label, Medium, Scene};
+use crate::tissue::{Label, Medium, Scene, TissueState};
 
 /// Correlation lengths of the scatterer field fixed in tissue (patient x, y, z), mm.
 ///
@@ -57,19 +57,18 @@ pub struct Frame {
 }
 
 impl Frame {
-    /// The aorta mask (lumen + wall): 255 inside, 0 outside.
+    /// The aorta mask (lumen, wall, mural thrombus and plaque; not the iliacs, SMA or IVC): 255
+    /// inside, 0 outside.
     pub fn aorta_mask(&self) -> Vec<u8> {
-        self.labels
-            .iter()
-            .map(|&l| if l == Label::AortaWall as u8 || l == Label::AortaLumen as u8 { 255 } else { 0 })
-            .collect()
+        self.labels.iter().map(|&l| if Label::is_aorta_value(l) { 255 } else { 0 }).collect()
     }
 }
 
 /// The true aorta section in a frame's image plane.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Section {
-    /// Whether the centreline crosses the image plane inside the fan.
+    /// Whether the aorta's centreline crosses the image plane inside the fan at or above the
+    /// bifurcation (below it there is no aorta, only the iliacs).
     pub visible: bool,
     /// Centre, px (x = column, y = row).
     pub center_px: [f64; 2],
@@ -332,9 +331,18 @@ impl Simulator {
         }
     }
 
-    /// Renders `patient` under the probe at `pose` pressed with `force_n`, at time `t_s`.
-    pub fn render_patient(&mut self, patient: &Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Frame {
-        let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
+    /// Renders `patient` under the probe at `pose` pressed with `force_n`, at time `t_s`, the
+    /// bowel's compression from `tissue` advanced to `t_s` (`TissueState::default()`: no
+    /// history, the bowel settled under `force_n`).
+    pub fn render_patient(
+        &mut self,
+        patient: &Patient,
+        pose: &ProbePose,
+        force_n: f64,
+        t_s: f64,
+        tissue: &TissueState,
+    ) -> Frame {
+        let scene = Scene::new(patient, pose, force_n, t_s, &self.settings, tissue);
         let face = scene.face_position();
         let imaging = ProbePose { position_mm: face, rotation: pose.rotation };
         self.render(&scene, &imaging, t_s)
@@ -540,7 +548,7 @@ impl Simulator {
     /// The true aorta section cut by the image plane of the probe at `pose` pressed with
     /// `force_n` at time `t_s` (analytic: a locally straight tube cut by a plane).
     pub fn section(&self, patient: &Patient, pose: &ProbePose, force_n: f64, t_s: f64) -> Section {
-        let scene = Scene::new(patient, pose, force_n, t_s, &self.settings);
+        let scene = Scene::new(patient, pose, force_n, t_s, &self.settings, &TissueState::default());
         let face = scene.face_position();
         let (ax, ay, az) = (pose.axis(0), pose.axis(1), pose.axis(2));
         let dotv = |a: V3, b: V3| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
@@ -574,7 +582,7 @@ impl Simulator {
         let in_fan = theta.abs() <= -g.theta0 && r >= 0.0 && r <= self.settings.depth_mm;
         let (tx, tz) = (dotv(t, ax), dotv(t, az));
         Section {
-            visible: crosses && in_fan,
+            visible: crosses && in_fan && patient.has_aorta_at(y),
             center_px: [g.origin_px.0 + x_mm / g.mm_per_px, g.origin_px.1 + z_mm / g.mm_per_px],
             center_mm: [x_mm, z_mm],
             diameter_mm: d,

@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::patient::Patient;
 use crate::probe::ScannerSettings;
 use crate::render::Simulator;
+use crate::tissue::TissueState;
 use crate::wire;
 use crate::world::PatientWorld;
 
@@ -26,7 +27,7 @@ use crate::world::PatientWorld;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ScannerServiceSettings {
-    /// `aorta.patient.v1` file; empty: the built-in example patient P017.
+    /// `aorta.patient.v2` file (or v1, upgraded on load); empty: the built-in example patient P017.
     pub patient: String,
     /// The navel in the robot base frame, m (patient head towards +x, supine).
     pub navel_m: [f64; 3],
@@ -83,10 +84,11 @@ impl ScannerServiceSettings {
 }
 
 /// Renders the frame for the robot `state` at time `now_ns`, or `None` when the state is older
-/// than `max_age_s`.
+/// than `max_age_s`; `tissue` carries the bowel's graded compression from frame to frame.
 pub fn image(
     sim: &mut Simulator,
     world: &PatientWorld,
+    tissue: &mut TissueState,
     state: &v1::RobotState,
     now_ns: u64,
     max_age_s: f64,
@@ -100,7 +102,8 @@ pub fn image(
     let t_s = now_ns as f64 * 1e-9;
     let probe = world.sim_probe_pose(&tcp, t_s);
     let force = world.indenting_force_n(&tcp, t_s);
-    let frame = sim.render_patient(&world.patient, &probe, force, t_s);
+    *tissue = tissue.advanced(&world.patient, force, t_s);
+    let frame = sim.render_patient(&world.patient, &probe, force, t_s, tissue);
     let header = v1::Header { stamp_ns: now_ns, seq, frame_id: "probe".into() };
     Some(wire::frame_message(frame, sim.settings(), header, state.ee_pose))
 }
@@ -126,7 +129,7 @@ mod tests {
         let now = 1_800_000_000_000_000_000;
         // 10 mm into the abdomen over the navel: the aorta is in the image.
         let pressed = world.probe_pose_above(0.0, 20.0, 10.0);
-        let f = image(&mut sim, &world, &state_at(&pressed, now), now, 0.1, 7).expect("a frame");
+        let f = image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now), now, 0.1, 7).expect("a frame");
         assert_eq!((f.width, f.height), (512, 512));
         assert_eq!(f.pixels.len(), 512 * 512);
         assert_eq!(f.header.as_ref().map(|h| h.seq), Some(7));
@@ -136,10 +139,10 @@ mod tests {
             |f: &v1::UltrasoundFrame| f.pixels.iter().map(|p| f64::from(*p)).sum::<f64>() / f.pixels.len() as f64;
         // In the air above the skin the probe sees nothing.
         let lifted = world.probe_pose_above(0.0, 20.0, -30.0);
-        let air = image(&mut sim, &world, &state_at(&lifted, now), now, 0.1, 8).expect("a frame");
+        let air = image(&mut sim, &world, &mut TissueState::default(), &state_at(&lifted, now), now, 0.1, 8).expect("a frame");
         assert!(mean(&f) > 5.0 * mean(&air).max(0.2), "tissue {} vs air {}", mean(&f), mean(&air));
         // A state older than max_state_age_s: no frame.
-        assert!(image(&mut sim, &world, &state_at(&pressed, now - 200_000_000), now, 0.1, 9).is_none());
+        assert!(image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now - 200_000_000), now, 0.1, 9).is_none());
     }
 
     #[test]

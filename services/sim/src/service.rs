@@ -43,11 +43,12 @@ pub async fn run(config: ServiceConfig<ScannerServiceSettings>, shutdown: Shutdo
     let period = Duration::from_secs_f64(1.0 / s.frame_rate_hz);
     let renderer = std::thread::spawn(move || {
         let (mut seq, mut next) = (0u64, Instant::now());
+        let mut tissue = crate::TissueState::default();
         while !stop.is_triggered() {
             next += period;
             let state = latest.lock().ok().and_then(|g| g.clone());
             if let Some(frame) = state.and_then(|st| {
-                scanner::image(&mut sim, &world, &st, aorta_runtime::now_ns(), s.max_state_age_s, seq + 1)
+                scanner::image(&mut sim, &world, &mut tissue, &st, aorta_runtime::now_ns(), s.max_state_age_s, seq + 1)
             }) {
                 seq += 1;
                 if tx.try_send(frame).is_err() && tx.is_closed() {

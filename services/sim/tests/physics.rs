@@ -18,7 +18,7 @@ fn straight_patient() -> Patient {
     p.aorta.centerline_mm = vec![[0.0, -150.0, -70.0], [0.0, 150.0, -70.0]];
     p.aorta.diameter_mm = vec![20.0, 20.0];
     p.pulse.amplitude_pct = 0.0;
-    p.gas.clear();
+    p.bowel.clear();
     p
 }
 
@@ -64,7 +64,7 @@ fn homogeneous_speckle_envelope_is_rayleigh() {
 fn aortic_lumen_is_at_least_20_db_darker_than_surrounding_tissue() {
     let mut sim = Simulator::new(ScannerSettings::default()).unwrap();
     let p = patient();
-    sim.render_patient(&p, &pose([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), 10.0, 0.0);
+    sim.render_patient(&p, &pose([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), 10.0, 0.0, &aorta_sim::TissueState::default());
     let d = sim.line_data();
     let (mut lumen, mut tissue) = (Vec::new(), Vec::new());
     for l in 0..d.lines {
@@ -113,15 +113,22 @@ fn spine_and_gas_cast_shadows_at_least_15_db_deep() {
     let mut sim = Simulator::new(settings).unwrap();
     let p = straight_patient();
     let probe = pose([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-    sim.render_patient(&p, &probe, 10.0, 0.0);
+    sim.render_patient(&p, &probe, 10.0, 0.0, &aorta_sim::TissueState::default());
     let d = sim.line_data();
     let drop = shadow_drop(&d, Label::Spine, 8.0, 25.0);
     eprintln!("spine shadow {drop:.1} dB");
     assert!(drop >= 15.0, "spine shadow only {drop:.1} dB");
 
     let mut g = straight_patient();
-    g.gas = vec![aorta_sim::patient::Gas { center_mm: [-30.0, 0.0, -55.0], radius_mm: 8.0 }];
-    sim.render_patient(&g, &probe, 2.0, 0.0);
+    g.bowel = vec![aorta_sim::patient::BowelLoop {
+        center_mm: [-30.0, 0.0, -55.0],
+        radius_mm: 8.0,
+        length_mm: 0.0,
+        direction_deg: 0.0,
+        wall_mm: 2.0,
+        content: aorta_sim::patient::BowelContent::Gas,
+    }];
+    sim.render_patient(&g, &probe, 2.0, 0.0, &aorta_sim::TissueState::default());
     let drop = shadow_drop(&sim.line_data(), Label::Gas, 10.0, 30.0);
     eprintln!("gas shadow {drop:.1} dB");
     assert!(drop >= 15.0, "gas shadow only {drop:.1} dB");
@@ -269,7 +276,7 @@ fn a_plane_rotated_about_the_beam_cuts_an_ellipse_of_ratio_1_over_cos() {
     let p = straight_patient();
     for theta in [0.0f64, 25.0, 40.0] {
         let probe = pose([0.0, 0.0, 0.0, 0.0, 0.0, theta]);
-        let f = sim.render_patient(&p, &probe, 10.0, 0.0);
+        let f = sim.render_patient(&p, &probe, 10.0, 0.0, &aorta_sim::TissueState::default());
         let (major, minor, _, _) = mask_axes(&f.aorta_mask(), f.width);
         let ratio = major / minor;
         let expected = 1.0 / theta.to_radians().cos();
@@ -296,8 +303,8 @@ fn the_ivc_flattens_under_force_the_aorta_does_not() {
     let mut sim = Simulator::new(ScannerSettings::default()).unwrap();
     let p = straight_patient();
     let probe = pose([-10.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-    let light = sim.render_patient(&p, &probe, 2.0, 0.0);
-    let hard = sim.render_patient(&p, &probe, 15.0, 0.0);
+    let light = sim.render_patient(&p, &probe, 2.0, 0.0, &aorta_sim::TissueState::default());
+    let hard = sim.render_patient(&p, &probe, 15.0, 0.0, &aorta_sim::TissueState::default());
     let (ivc_light, ivc_hard) = (label_rows(&light, Label::Ivc), label_rows(&hard, Label::Ivc));
     eprintln!("IVC {ivc_light} px → {ivc_hard} px");
     assert!(ivc_light > 20 && (ivc_hard as f64) < 0.7 * ivc_light as f64, "IVC {ivc_light} px → {ivc_hard} px");
@@ -314,10 +321,10 @@ fn the_ivc_flattens_under_force_the_aorta_does_not() {
 fn same_inputs_give_byte_identical_images() {
     let p = patient();
     let probe = pose([5.0, 10.0, 0.0, 5.0, -3.0, 10.0]);
-    let a = Simulator::new(ScannerSettings::default()).unwrap().render_patient(&p, &probe, 8.0, 1.3);
-    let b = Simulator::new(ScannerSettings::default()).unwrap().with_threads(1).render_patient(&p, &probe, 8.0, 1.3);
+    let a = Simulator::new(ScannerSettings::default()).unwrap().render_patient(&p, &probe, 8.0, 1.3, &aorta_sim::TissueState::default());
+    let b = Simulator::new(ScannerSettings::default()).unwrap().with_threads(1).render_patient(&p, &probe, 8.0, 1.3, &aorta_sim::TissueState::default());
     assert_eq!(a, b);
-    let c = Simulator::new(ScannerSettings::default()).unwrap().render_patient(&p, &probe, 8.0, 1.4);
+    let c = Simulator::new(ScannerSettings::default()).unwrap().render_patient(&p, &probe, 8.0, 1.4, &aorta_sim::TissueState::default());
     assert_ne!(a.pixels, c.pixels, "time moves breathing, pulse and noise");
 }
 
