@@ -11,9 +11,28 @@
 //!    below gas, and electronic noise.
 //!
 //! The complex line data is then convolved with the point spread function — axial Gaussian from
-//! the pulse length (∝ 1/f), lateral Gaussian with FWHM ≈ λ·depth/aperture, so lateral speckle
-//! grows with depth — envelope-detected (|·|: fully developed speckle is Rayleigh, SNR 1.91),
-//! time-gain compensated, log compressed to the dynamic range and scan converted to the fan.
+//! the pulse length (∝ 1/f), lateral Gaussian narrowest at the transmit focus and growing with
+//! depth, plus a broad low side-lobe pedestal — envelope-detected (|·|: fully developed speckle
+//! is Rayleigh, SNR 1.91), time-gain compensated, log compressed to the dynamic range and scan
+//! converted to the fan.
+//!
+//! # Artefacts
+//! Each comes from the physics of a real scanner and has a [`ScannerSettings`] field:
+//! * **reverberation** ([`ScannerSettings::face_reflection`]): echoes of strong interfaces
+//!   bounce off the probe face and come back at 2×, 3×… their depth, each time weaker by
+//!   `R_face·R·T` (see [`add_reverberation`]);
+//! * **side-lobe clutter** ([`ScannerSettings::side_lobe_db`]): the lateral PSF's side lobes
+//!   pick up echoes from beside the beam, partly filling anechoic lumens;
+//! * **refraction edge shadows** ([`ScannerSettings::vessel_speed_ratio`]): beams that graze a
+//!   round vessel beyond the critical angle are reflected away, leaving dark bands below its sides;
+//! * **speckle decorrelation** ([`ScannerSettings::speckle_decorrelation_mm`]): deforming tissue
+//!   rearranges its scatterers, so its speckle changes with its displacement;
+//! * **electronic noise** ([`ScannerSettings::noise_db`]), amplified with gain and TGC;
+//! * **mis-set TGC** ([`ScannerSettings::tgc_slope_error_db_cm`],
+//!   [`ScannerSettings::tgc_sliders_db`]) and gain;
+//! * **motion** ([`Simulator::set_probe_velocity`], [`ScannerSettings::persistence_frames`]):
+//!   lines are fired one after another, so a moving probe skews the frame, and persistence
+//!   averages frames taken at earlier poses, blurring what moves.
 
 use crate::error::SimError;
 use crate::patient::Patient;
@@ -30,14 +49,19 @@ use crate::tissue::{Label, Medium, Scene};
 /// under sub-millimetre probe motion; the depth- and frequency-dependent part of the PSF is
 /// applied on the line data afterwards.
 const SCATTERER_SPACING_MM: [f64; 3] = [1.0, 1.0, 0.35];
-/// Electronic noise amplitude relative to skin echo (≈ −90 dB), before TGC.
-const NOISE_AMPLITUDE: f32 = 3e-5;
 /// Echo amplitude shown at 0 dB (the top of the dynamic range) at zero gain.
 const REFERENCE_AMPLITUDE: f32 = 12.0;
 const GAUSS_TABLE_BITS: u32 = 16;
-/// Largest time-gain compensation a scanner applies, dB (beyond it, deep echoes fade into noise
-/// as on a real machine at high frequency).
-const MAX_TGC_DB: f64 = 60.0;
+/// Pressure reflection coefficient per unit of [`TissueSample::specular`](crate::tissue::TissueSample)
+/// per mm of interface crossed, for reverberation. Calibrated on the strongest reflector, bowel
+/// gas: its 1.5 mm shell of specular amplitude 15 at normal incidence reflects everything
+/// (R ≈ 1 for tissue/air). The vertebral cortex (8.5 over ≈ 2 mm) then reflects R ≈ 0.75,
+/// close to the 0.65 of the bone/tissue impedances (7.8 vs 1.6 MRayl).
+pub const REFLECTION_PER_SPECULAR_MM: f64 = 1.0 / 22.5;
+/// Strongest reflectors per line kept for the higher reverberation orders.
+const REVERB_TOP: usize = 16;
+/// Highest reverberation order (echo at `n ×` the interface depth).
+const REVERB_MAX_ORDER: usize = 4;
 
 /// One rendered frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -106,6 +130,9 @@ struct Geometry {
     lut_weight: Vec<[u8; 2]>,
     axial_kernel: Vec<f32>,
     lateral_kernels: Vec<Vec<f32>>,
+    /// Side lobes: half-width in lines of the box across lines, and its amplitude per sample.
+    side_lobe_half: usize,
+    side_lobe_weight: Vec<f32>,
     tgc_db: Vec<f32>,
 }
 
@@ -186,16 +213,26 @@ impl Geometry {
                 kernel
             })
             .collect();
-        let tgc_db = (0..samples)
+        // The side lobes as a box of ±W lines (a constant angle), scaled per depth so that in
+        // uniform speckle the power it adds is `side_lobe_db` below the main lobe's (the box sums
+        // scatterers that correlate across closely spaced lines: divide by that power gain too).
+        let side_lobe_half = (s.side_lobe_half_width_rad() / dtheta).round().max(1.0) as usize;
+        let side_lobe_ratio = 10f64.powf(s.side_lobe_db / 10.0);
+        let side_lobe_weight = (0..samples)
             .map(|k| {
-                let d_cm = (k as f64 + 0.5) * step_mm / 10.0;
-                if s.tgc {
-                    (2.0 * s.attenuation_db_cm_mhz * s.frequency_mhz * d_cm).min(MAX_TGC_DB) as f32
-                } else {
-                    0.0
-                }
+                let d = (k as f64 + 0.5) * step_mm;
+                let spacing = (radius + d) * dtheta;
+                let n = 2 * side_lobe_half + 1;
+                let gain: f64 = (0..n)
+                    .map(|lag| {
+                        let rho = field_correlation(lag as f64 * spacing / SCATTERER_SPACING_MM[0]);
+                        if lag == 0 { n as f64 * rho } else { 2.0 * (n - lag) as f64 * rho }
+                    })
+                    .sum();
+                (side_lobe_ratio / gain).sqrt() as f32
             })
             .collect();
+        let tgc_db = (0..samples).map(|k| s.tgc_db((k as f64 + 0.5) * step_mm) as f32).collect();
         Geometry {
             lines: s.lines,
             samples,
@@ -211,6 +248,8 @@ impl Geometry {
             lut_weight,
             axial_kernel,
             lateral_kernels,
+            side_lobe_half,
+            side_lobe_weight,
             tgc_db,
         }
     }
@@ -218,7 +257,117 @@ impl Geometry {
     fn line_angle(&self, l: usize) -> f64 {
         self.theta0 + (l as f64 + 0.5) * self.dtheta
     }
+
+    /// Probe-frame (lateral x, depth z) of sample `s` of line `l`, mm.
+    fn position_mm(&self, l: usize, s: usize) -> (f64, f64) {
+        let theta = self.line_angle(l);
+        let r = self.radius + (s as f64 + 0.5) * self.step_mm;
+        (r * theta.sin(), r * theta.cos() - self.radius)
+    }
+
+    /// Fractional (line, sample) of probe-frame point (x, z), if inside the polar grid.
+    fn polar_index(&self, x: f64, z: f64) -> Option<(f64, f64)> {
+        let r = (x * x + (z + self.radius) * (z + self.radius)).sqrt();
+        let lf = (x.atan2(z + self.radius) - self.theta0) / self.dtheta - 0.5;
+        let sf = (r - self.radius) / self.step_mm - 0.5;
+        let inside = lf >= 0.0 && lf <= (self.lines - 1) as f64 && sf >= 0.0 && sf <= (self.samples - 1) as f64;
+        inside.then_some((lf, sf))
+    }
 }
+
+/// Adds to `line` the multiple reflections between the probe face and the line's interfaces
+/// (reverberation).
+///
+/// An echo of amplitude `a_j` (reflection coefficient × two-way attenuation, from depth `z_j`)
+/// meets the probe face, a fraction `R_face` of it goes back into the body, reflects again at
+/// depth `z_k` and returns after the round trip of depth `z_j + z_k`: the second order is
+/// `R_face · (a ⊛ a)`, the n-th `R_face^(n−1) · a^⊛n`. A strong reflector at depth `d` thus
+/// repeats at `2d, 3d…`, each repeat weaker by `R_face·a`. `specular` holds the line's specular
+/// echoes (model units, attenuated); `to_reflection` turns them into reflection coefficients
+/// (`REFLECTION_PER_SPECULAR_MM × step`). Only the [`REVERB_TOP`] strongest reflectors seed the
+/// higher orders (the others' products are below the noise). `cur` and `next` are scratch.
+fn add_reverberation(
+    line: &mut [[f32; 2]],
+    specular: &[f32],
+    to_reflection: f32,
+    face: f32,
+    cur: &mut Vec<f32>,
+    next: &mut Vec<f32>,
+) {
+    let n = line.len();
+    let mut top = [(0usize, 0.0f32); REVERB_TOP];
+    let mut count = 0;
+    for (j, &v) in specular.iter().enumerate() {
+        let a = v * to_reflection;
+        if a < 1e-4 {
+            continue;
+        }
+        if count < REVERB_TOP {
+            top[count] = (j, a);
+            count += 1;
+        } else if let Some(weakest) = top.iter_mut().min_by(|x, y| x.1.total_cmp(&y.1))
+            && weakest.1 < a
+        {
+            *weakest = (j, a);
+        }
+    }
+    if count == 0 || face <= 0.0 {
+        return;
+    }
+    let top = &top[..count];
+    let strongest = top.iter().map(|t| t.1).fold(0.0, f32::max);
+    cur.clear();
+    cur.extend(specular.iter().map(|v| v * to_reflection));
+    for _order in 2..=REVERB_MAX_ORDER {
+        next.clear();
+        next.resize(n, 0.0);
+        let mut peak = 0.0f32;
+        for &(j, a) in top {
+            for (m, out) in next.iter_mut().enumerate().skip(j + 1) {
+                *out += face * a * cur[m - j - 1];
+            }
+        }
+        for (sample, r) in line.iter_mut().zip(next.iter()) {
+            sample[0] += r / to_reflection;
+            peak = peak.max(r.abs());
+        }
+        if peak * face * strongest < 1e-7 {
+            break;
+        }
+        std::mem::swap(cur, next);
+    }
+}
+
+/// Transmission (amplitude, two-way, through both walls) of a ray that crosses an elliptic
+/// vessel of lateral half-width `a` and axial half-height `b` at lateral offset `x`, for a
+/// blood/tissue speed ratio `n` (Snell) and impedance ratio `n·m` (`m` the density ratio):
+/// each wall passes the intensity `4·Z₂Z₁·cos θi·cos θt / (Z₂ cos θi + Z₁ cos θt)²`, nothing
+/// beyond the critical angle `sin θi = 1/n` (Kinsler et al., *Fundamentals of Acoustics*, §6.3).
+fn vessel_transmission(x: f64, a: f64, b: f64, n: f64, m: f64) -> f64 {
+    let u = x / a;
+    if u.abs() >= 1.0 {
+        return 1.0;
+    }
+    let w = 1.0 - u * u;
+    // Ellipse normal at the entry point ∝ (x/a², −z/b²); the ray runs along z.
+    let cos_i = (w.sqrt() / b) / (u * u / (a * a) + w / (b * b)).sqrt();
+    let sin_t = n * (1.0 - cos_i * cos_i).max(0.0).sqrt();
+    if sin_t >= 1.0 {
+        return 0.0;
+    }
+    let cos_t = (1.0 - sin_t * sin_t).sqrt();
+    let z = n * m;
+    let t = 4.0 * z * cos_i * cos_t / (z * cos_i + cos_t).powi(2);
+    t * t
+}
+
+/// Density of blood over that of the fat around the vessels (1060 / 950 kg/m³, Duck 1990).
+const VESSEL_DENSITY_RATIO: f64 = 1060.0 / 950.0;
+
+/// The round vessels whose sides cast refraction edge shadows: each a set of labels forming
+/// one tube (wall and lumen).
+const REFRACTING_VESSELS: [&[Label]; 2] = [&[Label::AortaWall, Label::AortaLumen], &[Label::Ivc]];
+
 
 /// The simulator: settings plus every buffer, allocated once and reused frame after frame.
 pub struct Simulator {
@@ -230,7 +379,13 @@ pub struct Simulator {
     polar: Vec<u8>,
     envelope: Vec<f32>,
     labels: Vec<u8>,
+    /// Prefix sums across lines of the axially filtered line data (for the side-lobe box).
+    iq_cum: Vec<[f32; 2]>,
     threads: usize,
+    /// Probe face velocity (mm/s) and angular velocity (rad/s), patient frame.
+    velocity: (V3, V3),
+    /// Imaging pose of the last frame (its centre line's time).
+    pose: ProbePose,
 }
 
 /// Read-only view of the last frame's beamformed line data (before log compression).
@@ -249,10 +404,7 @@ pub struct LineData<'a> {
 impl LineData<'_> {
     /// Probe-frame position (lateral x, depth z) of sample `s` of line `l`, mm.
     pub fn position_mm(&self, l: usize, s: usize) -> (f64, f64) {
-        let g = self.geometry;
-        let theta = g.line_angle(l);
-        let r = g.radius + (s as f64 + 0.5) * g.step_mm;
-        (r * theta.sin(), r * theta.cos() - g.radius)
+        self.geometry.position_mm(l, s)
     }
 
     /// Depth below the probe face along the line of sample `s`, mm.
@@ -291,6 +443,7 @@ impl Simulator {
             })
             .collect();
         let n = geometry.lines * geometry.samples;
+        let cum = n + geometry.samples;
         let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(8);
         Ok(Simulator {
             settings,
@@ -301,8 +454,25 @@ impl Simulator {
             polar: vec![0; n],
             envelope: vec![0.0; n],
             labels: vec![0; n],
+            iq_cum: vec![[0.0; 2]; cum],
             threads,
+            velocity: ([0.0; 3], [0.0; 3]),
+            pose: ProbePose { position_mm: [0.0; 3], rotation: crate::probe::REFERENCE },
         })
+    }
+
+    /// Sets the probe's velocity for the next frames: face velocity `linear_mm_s` and angular
+    /// velocity `angular_rad_s`, both in the patient frame (zero by default). Lines are fired
+    /// one after another over the frame ([`ScannerSettings::line_period_s`] each, the frame's
+    /// time at its middle line), each from where the probe is then; and with
+    /// [`ScannerSettings::persistence_frames`] > 1 the frames averaged were taken at earlier poses.
+    pub fn set_probe_velocity(&mut self, linear_mm_s: V3, angular_rad_s: V3) {
+        let finite = |v: V3| if v.iter().all(|x| x.is_finite()) { v } else { [0.0; 3] };
+        self.velocity = (finite(linear_mm_s), finite(angular_rad_s));
+    }
+
+    fn moving(&self) -> bool {
+        self.velocity.0.iter().chain(&self.velocity.1).any(|&v| v != 0.0)
     }
 
     /// Limits the worker threads (1 = single-threaded; results are identical either way).
@@ -342,8 +512,13 @@ impl Simulator {
 
     /// Renders any medium with the probe face at `pose` (already indented), at time `t_s`.
     pub fn render(&mut self, medium: &dyn Medium, pose: &ProbePose, t_s: f64) -> Frame {
+        self.pose = *pose;
         self.acquire(medium, pose, t_s);
+        self.refraction_shadows();
         self.beamform();
+        if self.settings.persistence_frames > 1 && self.moving() {
+            self.persist();
+        }
         self.scan_convert()
     }
 
@@ -374,6 +549,24 @@ impl Simulator {
         cscale(acc, 1.0 / w2.sqrt())
     }
 
+    /// Scatterer field of tissue at rest position `q` that has deformed by `tau` decorrelation
+    /// lengths: a blend of independent fields at the integers around `tau`, normalised to unit
+    /// variance, so two deformation states correlate less the further apart they are, and not
+    /// at all two lengths apart. At `tau = 0` it is the undeformed field.
+    #[inline]
+    fn tissue_field(gauss: &[[f32; 2]], seed: u64, q: V3, tau: f64) -> [f32; 2] {
+        let k = tau.floor();
+        let t = (tau - k) as f32;
+        let seed_k = |k: f64| seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let a = Self::field(gauss, seed_k(k), q);
+        if t < 1e-3 {
+            return a;
+        }
+        let b = Self::field(gauss, seed_k(k + 1.0), q);
+        let (wa, wb) = (1.0 - t, t);
+        cscale(cadd(cscale(a, wa), cscale(b, wb)), 1.0 / (wa * wa + wb * wb).sqrt())
+    }
+
     fn acquire(&mut self, medium: &dyn Medium, pose: &ProbePose, t_s: f64) {
         let g = &self.geometry;
         let s = &self.settings;
@@ -383,6 +576,13 @@ impl Simulator {
         let loss_per_db = (2.0 * s.frequency_mhz * g.step_mm / 10.0) as f32; // two-way, per dB/cm/MHz
         let ln10_20 = std::f32::consts::LN_10 / 20.0;
         let noise_seed = mix(t_s.to_bits() ^ 0x0153);
+        let noise_amplitude = s.noise_amplitude() as f32;
+        let inv_decorrelation = 1.0 / s.speckle_decorrelation_mm;
+        let to_reflection = (REFLECTION_PER_SPECULAR_MM * g.step_mm) as f32;
+        let face = s.face_reflection as f32;
+        let (linear, angular) = self.velocity;
+        let moving = self.moving();
+        let line_period = s.line_period_s();
         let samples = g.samples;
         let parts = self.threads;
         let iq_parts = split_rows(&mut self.iq, samples, parts);
@@ -391,31 +591,41 @@ impl Simulator {
             for ((first, iq), (_, labels)) in iq_parts.into_iter().zip(label_parts.iter_mut()) {
                 let labels: &mut [u8] = labels;
                 scope.spawn(move || {
+                    let (mut specular, mut cur, mut next) = (vec![0.0f32; samples], Vec::new(), Vec::new());
                     for (k, (line, lab)) in iq.chunks_mut(samples).zip(labels.chunks_mut(samples)).enumerate() {
                         let l = first + k;
                         let theta = g.line_angle(l);
                         let (st, ct) = theta.sin_cos();
-                        let beam = apply(&pose.rotation, [st, 0.0, ct]);
+                        // Lines are fired in turn: this one from where the probe is at its time.
+                        let line_pose = if moving {
+                            pose.advanced(linear, angular, (l as f64 + 0.5 - g.lines as f64 / 2.0) * line_period)
+                        } else {
+                            *pose
+                        };
+                        let beam = apply(&line_pose.rotation, [st, 0.0, ct]);
                         let mut amp = coupling;
                         let mut reverb = 0.0f32;
                         let (mut last_alpha, mut last_factor) = (f32::NAN, 1.0f32);
                         for (si, (out, lb)) in line.iter_mut().zip(lab.iter_mut()).enumerate() {
                             let d = (si as f64 + 0.5) * g.step_mm;
                             let r = g.radius + d;
-                            let p = pose.to_patient([r * st, 0.0, r * ct - g.radius]);
+                            let p = line_pose.to_patient([r * st, 0.0, r * ct - g.radius]);
                             let q = medium.rest(p);
                             let ts = medium.eval(p, q, beam);
                             *lb = ts.label as u8;
                             let speckle = if ts.diffuse > 0.0 {
-                                cscale(Self::field(gauss, seed, q), ts.diffuse)
+                                let u = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+                                let tau = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt() * inv_decorrelation;
+                                cscale(Self::tissue_field(gauss, seed, q, tau), ts.diffuse)
                             } else {
                                 [0.0; 2]
                             };
+                            specular[si] = ts.specular * amp;
                             let echo = [speckle[0] + ts.specular, speckle[1]];
                             reverb = reverb * 0.975 + ts.reverb * amp;
                             let hn = hash3(noise_seed, l as i32, si as i32, 7);
                             let noise = gauss[(hn & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
-                            let mut sample = cadd(cscale(echo, amp), cscale(noise, NOISE_AMPLITUDE));
+                            let mut sample = cadd(cscale(echo, amp), cscale(noise, noise_amplitude));
                             if reverb > 1e-5 {
                                 let hr = hash3(seed ^ 0x2EFE, l as i32, si as i32, 3);
                                 let rev = gauss[(hr & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
@@ -429,6 +639,7 @@ impl Simulator {
                             }
                             amp *= last_factor;
                         }
+                        add_reverberation(line, &specular, to_reflection, face, &mut cur, &mut next);
                     }
                 });
             }
@@ -467,8 +678,23 @@ impl Simulator {
                 }
             });
         }
-        // Lateral PSF across lines, envelope, TGC, gain and log compression: iq_tmp → polar.
+        // Prefix sums across lines for the side-lobe box (one line's worth of running sums).
+        {
+            let (src, cum) = (&self.iq_tmp, &mut self.iq_cum);
+            cum[..samples].fill([0.0; 2]);
+            for l in 0..lines {
+                let (done, rest) = cum.split_at_mut((l + 1) * samples);
+                let prev = &done[l * samples..];
+                for ((out, p), x) in rest[..samples].iter_mut().zip(prev).zip(&src[l * samples..(l + 1) * samples]) {
+                    *out = cadd(*p, *x);
+                }
+            }
+        }
+        // Lateral PSF across lines (main lobe and side lobes), envelope, TGC, gain and log
+        // compression: iq_tmp → polar.
         let src = &self.iq_tmp;
+        let cum = &self.iq_cum;
+        let side = g.side_lobe_half;
         let dr = s.dynamic_range_db as f32;
         let gain = s.gain_db as f32;
         let ref_db = 20.0 * REFERENCE_AMPLITUDE.log10();
@@ -490,9 +716,126 @@ impl Simulator {
                                     acc = cadd(acc, cscale(src[li as usize * samples + i], *w));
                                 }
                             }
+                            let (lo, hi) = (l.saturating_sub(side), (l + side + 1).min(lines));
+                            let (a, b) = (cum[hi * samples + i], cum[lo * samples + i]);
+                            acc = cadd(acc, cscale([a[0] - b[0], a[1] - b[1]], g.side_lobe_weight[i]));
                             let power = acc[0] * acc[0] + acc[1] * acc[1];
                             *e = power.sqrt();
                             let db = 10.0 * power.max(1e-20).log10() - ref_db + gain + g.tgc_db[i];
+                            *out = ((db + dr) / dr * 255.0).clamp(0.0, 255.0) as u8;
+                        }
+                    }
+                });
+            }
+        });
+    }
+
+    /// Refraction edge shadows: for each round vessel in the frame (from the line labels), the
+    /// lines whose beam grazes its sides lose what [`vessel_transmission`] does not pass,
+    /// averaged over the beam's lateral profile at the vessel's depth, below the vessel.
+    fn refraction_shadows(&mut self) {
+        let s = &self.settings;
+        if s.vessel_speed_ratio <= 1.0 {
+            return;
+        }
+        let g = &self.geometry;
+        let samples = g.samples;
+        for vessel in REFRACTING_VESSELS {
+            let inside = |lab: u8| vessel.iter().any(|&v| v as u8 == lab);
+            // The first run of the vessel along each line: (first sample, length).
+            let runs: Vec<Option<(usize, usize)>> = (0..g.lines)
+                .map(|l| {
+                    let labels = &self.labels[l * samples..(l + 1) * samples];
+                    let start = labels.iter().position(|&x| inside(x))?;
+                    let len = labels[start..].iter().take_while(|&&x| inside(x)).count();
+                    Some((start, len))
+                })
+                .collect();
+            let hit: Vec<usize> = (0..g.lines).filter(|&l| runs[l].is_some()).collect();
+            let (Some(&l_first), Some(&l_last)) = (hit.first(), hit.last()) else { continue };
+            let Some((start, len)) = runs.iter().flatten().max_by_key(|r| r.1).copied() else { continue };
+            // Ellipse across the beam: half-height from the longest chord, half-width from the
+            // angular span of the lines that meet it, centre between its first and last lines.
+            let b = 0.5 * len as f64 * g.step_mm;
+            let depth_c = (start as f64 + 0.5 * len as f64) * g.step_mm;
+            let arm = g.radius + depth_c;
+            let a = 0.5 * (l_last - l_first + 1) as f64 * g.dtheta * arm;
+            let theta_c = 0.5 * (g.line_angle(l_first) + g.line_angle(l_last));
+            if a < 0.5 || b < 0.5 {
+                continue;
+            }
+            let sigma = s.lateral_sigma_mm(depth_c);
+            const TAPS: usize = 25;
+            for l in 0..g.lines {
+                let dx = (g.line_angle(l) - theta_c) * arm;
+                if dx.abs() > a + 3.0 * sigma {
+                    continue;
+                }
+                // Two-way beam profile: Gaussian of σ across ±3σ.
+                let (mut sum, mut wsum) = (0.0, 0.0);
+                for k in 0..TAPS {
+                    let off = (k as f64 / (TAPS - 1) as f64 - 0.5) * 6.0 * sigma;
+                    let w = (-(off * off) / (2.0 * sigma * sigma)).exp();
+                    sum += w * vessel_transmission(dx + off, a, b, s.vessel_speed_ratio, VESSEL_DENSITY_RATIO);
+                    wsum += w;
+                }
+                let t = (sum / wsum) as f32;
+                if t > 0.999 {
+                    continue;
+                }
+                let u = (dx / a).clamp(-1.0, 1.0);
+                let below_mm = depth_c + b * (1.0 - u * u).sqrt();
+                let first = ((below_mm / g.step_mm) as usize).min(samples);
+                for v in &mut self.iq[l * samples + first..(l + 1) * samples] {
+                    *v = cscale(*v, t);
+                }
+            }
+        }
+    }
+
+    /// Persistence with a moving probe: the displayed power is the mean of the last
+    /// `persistence_frames` frames, each taken one frame period earlier at the pose the probe
+    /// had then; the tissue they show at a point is found in this frame where that point of the
+    /// earlier image plane lies now (the in-plane part of the motion; out-of-plane motion is
+    /// left to the sequential firing).
+    fn persist(&mut self) {
+        let g = &self.geometry;
+        let s = &self.settings;
+        let frame_period = s.line_period_s() * g.lines as f64;
+        let (linear, angular) = self.velocity;
+        let now = self.pose;
+        let earlier: Vec<ProbePose> = (1..s.persistence_frames)
+            .map(|k| now.advanced(linear, angular, -(k as f64) * frame_period))
+            .collect();
+        let n = s.persistence_frames as f32;
+        let samples = g.samples;
+        let env = &self.envelope;
+        let power_at = |lf: f64, sf: f64| {
+            let (l0, s0) = ((lf.floor() as usize).min(g.lines - 2), (sf.floor() as usize).min(samples - 2));
+            let (tl, ts) = ((lf - l0 as f64) as f32, (sf - s0 as f64) as f32);
+            let p = |l: usize, s: usize| env[l * samples + s] * env[l * samples + s];
+            (p(l0, s0) * (1.0 - ts) + p(l0, s0 + 1) * ts) * (1.0 - tl) + (p(l0 + 1, s0) * (1.0 - ts) + p(l0 + 1, s0 + 1) * ts) * tl
+        };
+        let dr = s.dynamic_range_db as f32;
+        let gain = s.gain_db as f32;
+        let ref_db = 20.0 * REFERENCE_AMPLITUDE.log10();
+        let parts = self.threads;
+        let polar_parts = split_rows(&mut self.polar, samples, parts);
+        std::thread::scope(|scope| {
+            for (first, dst) in polar_parts {
+                let earlier = &earlier;
+                scope.spawn(move || {
+                    for (j, out_line) in dst.chunks_mut(samples).enumerate() {
+                        let l = first + j;
+                        for (i, out) in out_line.iter_mut().enumerate() {
+                            let own = env[l * samples + i] * env[l * samples + i];
+                            let (x, z) = g.position_mm(l, i);
+                            let mut power = own;
+                            for pose in earlier {
+                                let c = now.to_probe(pose.to_patient([x, 0.0, z]));
+                                power += g.polar_index(c[0], c[2]).map_or(own, |(lf, sf)| power_at(lf, sf));
+                            }
+                            let db = 10.0 * (power / n).max(1e-20).log10() - ref_db + gain + g.tgc_db[i];
                             *out = ((db + dr) / dr * 255.0).clamp(0.0, 255.0) as u8;
                         }
                     }

@@ -370,3 +370,403 @@ mod properties {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Artefacts (issue 20): each check prints what it measures.
+// ---------------------------------------------------------------------------------------------
+
+use aorta_sim::probe::V3;
+use aorta_sim::render::REFLECTION_PER_SPECULAR_MM;
+use aorta_sim::tissue::{Medium, TissueSample};
+
+/// A medium given by a function of the probe-frame position (lateral x, depth z, elevation y):
+/// scatterers fixed (`rest` is the identity) unless `shift_mm` moves the tissue radially away
+/// from the array's virtual apex (each line's echoes then arrive `shift_mm` later).
+struct Custom<F: Fn(f64, f64, f64) -> TissueSample + Sync> {
+    seed: u64,
+    shift_mm: f64,
+    apex_z: f64,
+    sample: F,
+}
+
+impl<F: Fn(f64, f64, f64) -> TissueSample + Sync> Medium for Custom<F> {
+    fn seed(&self) -> u64 {
+        self.seed
+    }
+    fn rest(&self, p: V3) -> V3 {
+        if self.shift_mm == 0.0 {
+            return p;
+        }
+        let rel = [p[0], p[1], p[2] - self.apex_z];
+        let r = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
+        let k = (r - self.shift_mm) / r;
+        [rel[0] * k, rel[1] * k, rel[2] * k + self.apex_z]
+    }
+    fn eval(&self, p: V3, _q: V3, _beam: V3) -> TissueSample {
+        // REFERENCE pose at the origin: probe x = patient x, depth = −patient z.
+        (self.sample)(p[0], -p[2], p[1])
+    }
+    fn coupling(&self) -> f32 {
+        1.0
+    }
+}
+
+fn custom<F: Fn(f64, f64, f64) -> TissueSample + Sync>(seed: u64, sample: F) -> Custom<F> {
+    Custom { seed, shift_mm: 0.0, apex_z: 0.0, sample }
+}
+
+fn soft(diffuse: f32, attenuation: f32) -> TissueSample {
+    TissueSample { diffuse, attenuation, label: Label::Phantom, ..TissueSample::default() }
+}
+
+/// Sum of the envelope of lines `lines` over depths `z0..z1` mm.
+fn envelope_sum(d: &aorta_sim::LineData<'_>, lines: std::ops::Range<usize>, z0: f64, z1: f64) -> f64 {
+    lines
+        .flat_map(|l| (0..d.samples).map(move |s| (l, s)))
+        .filter(|&(_, s)| (z0..z1).contains(&d.depth_mm(s)))
+        .map(|(l, s)| f64::from(d.envelope[l * d.samples + s]))
+        .sum()
+}
+
+/// Quiet settings for artefact checks: no TGC, no side lobes, no noise, a wide aperture (a
+/// lateral PSF at its one-wavelength floor at every depth).
+fn quiet() -> ScannerSettings {
+    ScannerSettings { tgc: false, side_lobe_db: -80.0, noise_db: -140.0, aperture_mm: 100.0, ..Default::default() }
+}
+
+#[test]
+fn reverberation_repeats_a_strong_reflector_at_twice_and_three_times_its_depth() {
+    let settings = quiet();
+    let mut sim = Simulator::new(settings.clone()).unwrap();
+    sim.render(&phantom(1, 0.0), &at(0.0), 0.0);
+    let step = sim.line_data().depth_mm(1) - sim.line_data().depth_mm(0);
+    // A flat reflector of exactly four samples, reflection coefficient R = 0.5, 25 mm deep, in
+    // an echo-free medium attenuating 0.5 dB/cm/MHz.
+    let (top, thick, r_total, alpha) = ((83.25) * step, 4.0 * step, 0.5, 0.5f32);
+    let specular = (r_total / (REFLECTION_PER_SPECULAR_MM * thick)) as f32;
+    let medium = custom(1, move |_, z, _| TissueSample {
+        specular: if (top..top + thick).contains(&z) { specular } else { 0.0 },
+        ..soft(0.0, alpha)
+    });
+    sim.render(&medium, &at(0.0), 0.0);
+    let d = sim.line_data();
+    let central = d.lines / 2 - 1..d.lines / 2 + 1;
+    let (z0, z1) = (top, top + thick);
+    let echo = |n: f64| envelope_sum(&d, central.clone(), n * z0 - 3.0, n * z1 + 3.0);
+    let (a1, a2, a3) = (echo(1.0), echo(2.0), echo(3.0));
+    // Each order is weaker by R_face · Σ a: the layer's reflection times the two-way loss to it.
+    let loss = |z: f64| 10f64.powf(-2.0 * f64::from(alpha) * settings.frequency_mhz * z / 10.0 / 20.0);
+    let sum_a: f64 = (0..4).map(|j| r_total / 4.0 * loss(z0 + j as f64 * step)).sum();
+    let expected = 20.0 * (settings.face_reflection * sum_a).log10();
+    let (r21, r32) = (20.0 * (a2 / a1).log10(), 20.0 * (a3 / a2).log10());
+    let between = envelope_sum(&d, central.clone(), 1.5 * z1 + 2.0, 2.0 * z0 - 4.0);
+    eprintln!(
+        "reverberation of a R = 0.5 reflector at {z0:.1} mm: 2× depth {r21:.1} dB, 3× depth {r32:.1} dB per order \
+         (R_face·R·T predicts {expected:.1} dB); between the echoes {:.1e} of the primary",
+        between / a1
+    );
+    assert!((r21 - expected).abs() < 1.0 && (r32 - expected).abs() < 1.0, "{r21:.1} / {r32:.1} vs {expected:.1} dB");
+    assert!(between < 1e-3 * a1, "nothing between the repeats: {between:.3e}");
+    let mut none = Simulator::new(ScannerSettings { face_reflection: 0.0, ..settings }).unwrap();
+    none.render(&medium, &at(0.0), 0.0);
+    let d0 = none.line_data();
+    let off = envelope_sum(&d0, central.clone(), 2.0 * z0 - 3.0, 2.0 * z1 + 3.0);
+    assert!(off < 1e-3 * a2, "without face reflection there is no repeat ({off:.2e} vs {a2:.2e})");
+}
+
+#[test]
+fn side_lobes_fill_an_anechoic_cyst_beside_a_bright_reflector() {
+    // Speckle, a 5 mm-radius anechoic cyst 50 mm deep and a bright scatterer block beside it.
+    let medium = custom(21, |x, z, _| {
+        let cyst = x * x + (z - 50.0) * (z - 50.0) < 25.0;
+        let bright = (8.0..20.0).contains(&x) && (44.0..56.0).contains(&z);
+        soft(if cyst { 0.0 } else if bright { 3.0 } else { 0.3 }, 0.0)
+    });
+    let base = ScannerSettings { tgc: false, ..Default::default() };
+    let render = |s: &ScannerSettings, m: &dyn Medium| {
+        let mut sim = Simulator::new(s.clone()).unwrap();
+        sim.render(m, &at(0.0), 0.0);
+        let d = sim.line_data();
+        let power: Vec<f64> = d.envelope.iter().map(|&e| f64::from(e).powi(2)).collect();
+        let pos: Vec<(f64, f64)> =
+            (0..d.lines).flat_map(|l| (0..d.samples).map(move |s| (l, s))).map(|(l, s)| d.position_mm(l, s)).collect();
+        (power, pos, d.lines, d.samples)
+    };
+    let mean_where = |power: &[f64], pos: &[(f64, f64)], f: &dyn Fn(f64, f64) -> bool| {
+        let v: Vec<f64> = power.iter().zip(pos).filter(|(_, p)| f(p.0, p.1)).map(|(w, _)| *w).collect();
+        assert!(v.len() > 20);
+        mean_std(&v).0
+    };
+    let in_cyst = |x: f64, z: f64| x * x + (z - 50.0) * (z - 50.0) < 2.0 * 2.0;
+    let tissue = |x: f64, z: f64| (-30.0..-15.0).contains(&x) && (45.0..55.0).contains(&z);
+    let (on, pos, lines, samples) = render(&base, &medium);
+    let (off, _, _, _) = render(&ScannerSettings { side_lobe_db: -80.0, ..base.clone() }, &medium);
+    let (floor, _, _, _) = render(&base, &custom(21, |_, _, _| soft(0.0, 0.0)));
+    let (cyst_on, cyst_off) = (mean_where(&on, &pos, &in_cyst), mean_where(&off, &pos, &in_cyst));
+    let (tissue_on, noise) = (mean_where(&on, &pos, &tissue), mean_where(&floor, &pos, &in_cyst));
+    // Prediction: the side-lobe ratio times the mean power (without side lobes) over the lines of
+    // the side-lobe box, at the cyst's samples.
+    let half = (base.side_lobe_half_width_rad() / (base.sector_deg.to_radians() / lines as f64)).round() as usize;
+    let mut predicted = Vec::new();
+    for (i, &(x, z)) in pos.iter().enumerate() {
+        if in_cyst(x, z) {
+            let (l, s) = (i / samples, i % samples);
+            let box_lines = l.saturating_sub(half)..(l + half + 1).min(lines);
+            let n = box_lines.len() as f64;
+            predicted.push(box_lines.map(|k| off[k * samples + s]).sum::<f64>() / n * 10f64.powf(base.side_lobe_db / 10.0));
+        }
+    }
+    let predicted = mean_std(&predicted).0;
+    let clutter = cyst_on - cyst_off;
+    eprintln!(
+        "side lobes {} dB: cyst {:.1} dB below tissue ({:.1} dB without side lobes), {:.1} dB above the noise floor; \
+         clutter {:.1} dB vs predicted {:.1} dB",
+        base.side_lobe_db,
+        db(tissue_on / cyst_on),
+        db(tissue_on / cyst_off),
+        db(cyst_on / noise),
+        db(clutter),
+        db(predicted)
+    );
+    assert!((db(clutter) - db(predicted)).abs() < 2.0, "clutter {:.1} dB, predicted {:.1} dB", db(clutter), db(predicted));
+    assert!(db(cyst_on / noise) > 6.0, "clutter is above the noise floor");
+    let below = db(tissue_on / cyst_on);
+    assert!(below > 20.0 && below < -base.side_lobe_db, "cyst {below:.1} dB below tissue");
+}
+
+#[test]
+fn refraction_casts_edge_shadows_below_the_sides_of_the_aorta() {
+    let p = straight_patient();
+    let probe = pose([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    let base = ScannerSettings { tgc: false, ..Default::default() };
+    let power = |ratio: f64| {
+        let mut sim = Simulator::new(ScannerSettings { vessel_speed_ratio: ratio, ..base.clone() }).unwrap();
+        sim.render_patient(&p, &probe, 10.0, 0.0);
+        let section = sim.section(&p, &probe, 10.0, 0.0);
+        let d = sim.line_data();
+        let v: Vec<(f64, f64, f64)> = (0..d.lines)
+            .flat_map(|l| (0..d.samples).map(move |s| (l, s)))
+            .map(|(l, s)| {
+                let (x, z) = d.position_mm(l, s);
+                (x, z, f64::from(d.envelope[l * d.samples + s]).powi(2))
+            })
+            .collect();
+        (v, section)
+    };
+    let (on, section) = power(1.09);
+    let (off, _) = power(1.0);
+    let (xc, zc, r) = (section.center_mm[0], section.center_mm[1], section.diameter_mm / 2.0);
+    let band = |lo: f64, hi: f64| {
+        let pick = |v: &[(f64, f64, f64)]| {
+            let w: Vec<f64> = v
+                .iter()
+                .filter(|(x, z, _)| (lo..hi).contains(&(x - xc).abs()) && (zc + 3.0..zc + 15.0).contains(z))
+                .map(|t| t.2)
+                .collect();
+            assert!(w.len() > 50, "{} samples", w.len());
+            w.iter().sum::<f64>() / w.len() as f64
+        };
+        db(pick(&on) / pick(&off))
+    };
+    let (edge, centre, beside) = (band(r - 1.5, r + 1.0), band(0.0, r - 4.0), band(r + 4.0, r + 10.0));
+    eprintln!(
+        "edge shadows (c_blood/c_fat 1.09, aorta {:.0} mm): {edge:.1} dB below its sides, {centre:.1} dB below its middle, \
+         {beside:.1} dB beside it",
+        2.0 * r
+    );
+    assert!(edge < -3.0, "edge shadow only {edge:.1} dB");
+    assert!(centre.abs() < 0.5 && beside.abs() < 0.5, "no shadow away from the edges ({centre:.2}, {beside:.2} dB)");
+}
+
+/// Pearson correlation of two sample sets.
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let ((ma, sa), (mb, sb)) = (mean_std(a), mean_std(b));
+    a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum::<f64>() / (a.len() as f64 * sa * sb)
+}
+
+#[test]
+fn speckle_decorrelates_as_tissue_deforms() {
+    let settings = ScannerSettings { noise_db: -140.0, ..Default::default() };
+    let curve = |decorrelation_mm: f64| {
+        let s = ScannerSettings { speckle_decorrelation_mm: decorrelation_mm, ..settings.clone() };
+        let mut sim = Simulator::new(s.clone()).unwrap();
+        let medium = |shift_mm: f64| Custom { seed: 33, shift_mm, apex_z: s.radius_mm, sample: |_, _, _| soft(0.3, 0.0) };
+        sim.render(&medium(0.0), &at(0.0), 0.0);
+        let step = sim.line_data().depth_mm(1) - sim.line_data().depth_mm(0);
+        let reference = sim.line_data().envelope.to_vec();
+        let samples = sim.line_data().samples;
+        let lines = sim.line_data().lines;
+        [0usize, 2, 4, 7, 10, 14, 20]
+            .iter()
+            .map(|&k| {
+                sim.render(&medium(k as f64 * step), &at(0.0), 0.0);
+                let d = sim.line_data();
+                // Tissue moved k samples down every line: compare sample s with s + k.
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                for l in 16..lines - 16 {
+                    for s in 100..400 {
+                        a.push(f64::from(reference[l * samples + s]));
+                        b.push(f64::from(d.envelope[l * samples + s + k]));
+                    }
+                }
+                (k as f64 * step, correlation(&a, &b))
+            })
+            .collect::<Vec<_>>()
+    };
+    let moving = curve(settings.speckle_decorrelation_mm);
+    let rigid = curve(1000.0);
+    let show = |c: &[(f64, f64)]| c.iter().map(|(d, r)| format!("{d:.1} mm {r:.3}")).collect::<Vec<_>>().join(", ");
+    eprintln!("speckle correlation vs displacement (decorrelation {} mm): {}", settings.speckle_decorrelation_mm, show(&moving));
+    eprintln!("  with decorrelation off (1000 mm): {}", show(&rigid));
+    assert!(moving[0].1 > 0.99, "a frame correlates with itself: {:.3}", moving[0].1);
+    assert!(moving.windows(2).all(|w| w[1].1 <= w[0].1 + 0.02), "monotone fall: {}", show(&moving));
+    let far = moving.iter().filter(|(d, _)| *d >= 2.0 * settings.speckle_decorrelation_mm).map(|t| t.1.abs());
+    assert!(far.fold(0.0, f64::max) < 0.1, "two decorrelation lengths apart nothing is left: {}", show(&moving));
+    assert!(rigid.iter().all(|(_, r)| *r > 0.95), "without decorrelation the speckle only moves: {}", show(&rigid));
+}
+
+#[test]
+fn electronic_noise_sets_the_floor_at_depth() {
+    let band = |noise_db: f64, z0: f64, z1: f64| {
+        let mut sim = Simulator::new(ScannerSettings { noise_db, gain_db: 20.0, ..Default::default() }).unwrap();
+        sim.render(&phantom(41, 0.5), &at(0.0), 0.0);
+        band_power(&sim.line_data(), -10.0..10.0, z0, z1)
+    };
+    let (deep, shallow) = ((140.0, 155.0), (30.0, 40.0));
+    let deep_step = db(band(-50.0, deep.0, deep.1) / band(-60.0, deep.0, deep.1));
+    let shallow_step = db(band(-50.0, shallow.0, shallow.1) / band(-60.0, shallow.0, shallow.1));
+    // Echo (diffuse 0.3: −10.5 dB) against noise (before TGC) at depth, default −90 dB noise.
+    let snr_default = db(band(-140.0, deep.0, deep.1) / band(-90.0, deep.0, deep.1).max(1e-30));
+    let echo_deep = band(-140.0, deep.0, deep.1);
+    let noise_only = db(band(-50.0, deep.0, deep.1) / echo_deep);
+    eprintln!(
+        "noise +10 dB: deep band +{deep_step:.2} dB, shallow band +{shallow_step:.3} dB; at 140–155 mm a −50 dB noise is \
+         {noise_only:.1} dB above the echo (default −90 dB: echo+noise / echo {:.2} dB)",
+        -snr_default
+    );
+    assert!((deep_step - 10.0).abs() < 0.5, "the deep band is the noise: {deep_step:.2} dB");
+    assert!(shallow_step.abs() < 0.2, "shallow echoes are above it: {shallow_step:.3} dB");
+    assert!(noise_only > 6.0, "noise dominates at depth: {noise_only:.1} dB");
+}
+
+/// Mean displayed level (dB below the top of the dynamic range) per depth of the central
+/// columns, and the least-squares slope over `z0..z1` cm.
+fn displayed_slope(f: &aorta_sim::Frame, dr: f64, z0: f64, z1: f64) -> (f64, Vec<(f64, f64)>) {
+    let (cx, half) = (f.origin_px.0 as usize, (15.0 / f.mm_per_px) as usize);
+    let mut pts = Vec::new();
+    for r in 0..f.height {
+        let z_cm = (r as f64 - f.origin_px.1) * f.mm_per_px / 10.0;
+        if !(z0..z1).contains(&z_cm) {
+            continue;
+        }
+        let v: Vec<f64> =
+            (cx - half..cx + half).map(|c| f64::from(f.pixels[r * f.width + c]) / 255.0 * dr - dr).collect();
+        pts.push((z_cm, mean_std(&v).0));
+    }
+    let (xs, ys): (Vec<f64>, Vec<f64>) = pts.iter().copied().unzip();
+    let (mx, my) = (mean_std(&xs).0, mean_std(&ys).0);
+    let slope =
+        xs.iter().zip(&ys).map(|(x, y)| (x - mx) * (y - my)).sum::<f64>() / xs.iter().map(|x| (x - mx).powi(2)).sum::<f64>();
+    (slope, pts)
+}
+
+#[test]
+fn brightness_follows_a_mis_set_tgc() {
+    for error in [0.0, -1.0, 1.5] {
+        let s = ScannerSettings { tgc_slope_error_db_cm: error, noise_db: -140.0, ..Default::default() };
+        let dr = s.dynamic_range_db;
+        let f = Simulator::new(s).unwrap().render(&phantom(51, 0.5), &at(0.0), 0.0);
+        let (slope, _) = displayed_slope(&f, dr, 2.0, 12.0);
+        eprintln!("TGC slope error {error:+.1} dB/cm: brightness slope {slope:+.3} dB/cm");
+        assert!((slope - error).abs() < 0.15, "slope {slope:.3} dB/cm for a TGC error of {error} dB/cm");
+    }
+    // One console slider up 10 dB brightens its depth band by 10 dB.
+    let mut sliders = [0.0; 8];
+    sliders[4] = 10.0;
+    let level = |sliders: [f64; 8]| {
+        let s = ScannerSettings { tgc_sliders_db: sliders, noise_db: -140.0, ..Default::default() };
+        let dr = s.dynamic_range_db;
+        let at_depth = 4.5 / 8.0 * s.depth_mm / 10.0;
+        let f = Simulator::new(s).unwrap().render(&phantom(51, 0.5), &at(0.0), 0.0);
+        let (_, pts) = displayed_slope(&f, dr, at_depth - 0.3, at_depth + 0.3);
+        mean_std(&pts.iter().map(|p| p.1).collect::<Vec<_>>()).0
+    };
+    let lift = level(sliders) - level([0.0; 8]);
+    eprintln!("TGC slider 5 of 8 at +10 dB: its depth {lift:+.2} dB brighter");
+    assert!((lift - 10.0).abs() < 0.6, "slider lift {lift:.2} dB");
+}
+
+/// 20–80 % width of a falling edge in a lateral power profile `(x mm, power)`, mm.
+fn edge_width_mm(profile: &[(f64, f64)]) -> f64 {
+    let hi = profile.iter().take(10).map(|p| p.1).sum::<f64>() / 10.0;
+    let lo = profile.iter().rev().take(10).map(|p| p.1).sum::<f64>() / 10.0;
+    let cross = |frac: f64| {
+        let level = lo + frac * (hi - lo);
+        let i = profile.iter().position(|p| p.1 < level).unwrap();
+        let (a, b) = (profile[i - 1], profile[i]);
+        a.0 + (a.1 - level) / (a.1 - b.1) * (b.0 - a.0)
+    };
+    cross(0.2) - cross(0.8)
+}
+
+#[test]
+fn a_moving_probe_blurs_an_edge_with_speed() {
+    // A coherent bright half-space (x < 0) beside an echo-free one: the edge is the lateral PSF.
+    let medium = custom(61, |x, _, _| TissueSample { specular: if x < 0.0 { 1.0 } else { 0.0 }, ..soft(0.0, 0.0) });
+    let width = |speed: f64, persistence_frames: usize| {
+        let s = ScannerSettings { persistence_frames, noise_db: -140.0, side_lobe_db: -80.0, ..Default::default() };
+        let dr = s.dynamic_range_db;
+        let mut sim = Simulator::new(s).unwrap();
+        sim.set_probe_velocity([speed, 0.0, 0.0], [0.0; 3]);
+        let f = sim.render(&medium, &at(0.0), 0.0);
+        let (cx, mm) = (f.origin_px.0, f.mm_per_px);
+        let rows: Vec<usize> = (0..f.height).filter(|&r| ((r as f64 - f.origin_px.1) * mm - 60.0).abs() < 5.0).collect();
+        let profile: Vec<(f64, f64)> = (0..f.width)
+            .filter(|&c| ((c as f64 - cx) * mm).abs() < 20.0)
+            .map(|c| {
+                let p = rows.iter().map(|&r| 10f64.powf((f64::from(f.pixels[r * f.width + c]) / 255.0 * dr - dr) / 10.0));
+                ((c as f64 - cx) * mm, p.sum::<f64>() / rows.len() as f64)
+            })
+            .collect();
+        edge_width_mm(&profile)
+    };
+    let speeds = [0.0, 20.0, 50.0, 100.0];
+    let blurred: Vec<f64> = speeds.iter().map(|&v| width(v, 4)).collect();
+    let fired: Vec<f64> = speeds.iter().map(|&v| width(v, 1)).collect();
+    eprintln!(
+        "edge 20–80 % width at 0/20/50/100 mm/s: persistence 4 frames {:.2}/{:.2}/{:.2}/{:.2} mm; sequential firing alone {:.2}/{:.2}/{:.2}/{:.2} mm",
+        blurred[0], blurred[1], blurred[2], blurred[3], fired[0], fired[1], fired[2], fired[3]
+    );
+    assert!(blurred.windows(2).all(|w| w[1] > w[0]), "sharpness falls with speed: {blurred:?}");
+    // Four frames of 26.6 ms at 100 mm/s span 8 mm: the 20–80 % width of the staircase ≈ 5 mm.
+    assert!(blurred[3] > blurred[0] + 3.0, "{blurred:?}");
+    assert!((fired[3] - fired[0]).abs() < 0.3, "firing alone only skews: {fired:?}");
+}
+
+#[test]
+fn lateral_speckle_is_finest_at_the_focal_depth() {
+    let focal = [40.0, 60.0, 80.0, 100.0, 130.0, 180.0, 250.0];
+    let sizes: Vec<f64> = focal
+        .iter()
+        .map(|&f| {
+            let s = ScannerSettings {
+                focal_depth_mm: f,
+                width_px: 1050,
+                height_px: 830,
+                lines: 512,
+                noise_db: -140.0,
+                ..Default::default()
+            };
+            let img = Simulator::new(s).unwrap().render(&phantom(71, 0.5), &at(0.0), 0.0);
+            let mm = img.mm_per_px;
+            let row = |z: f64| (img.origin_px.1 + z / mm) as usize;
+            let (cx, half) = (img.origin_px.0 as usize, (15.0 / mm) as usize);
+            lateral_correlation_px(&img.pixels, img.width, row(90.0)..row(110.0), cx - half..cx + half) * mm
+        })
+        .collect();
+    let show = focal.iter().zip(&sizes).map(|(f, s)| format!("F {f:.0} mm: {s:.3}")).collect::<Vec<_>>().join(", ");
+    eprintln!("lateral speckle half-width at 90–110 mm (mm): {show}");
+    let best = focal[sizes.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).unwrap().0];
+    assert!((80.0..=130.0).contains(&best), "finest speckle with the focus at {best} mm: {show}");
+    assert!(sizes.iter().fold(0.0f64, |m, &s| m.max(s)) > 1.08 * sizes.iter().fold(f64::MAX, |m, &s| m.min(s)), "{show}");
+}
