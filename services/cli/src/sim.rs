@@ -12,7 +12,8 @@ pub enum SimCommand {
     /// The simulated patient and ultrasound machine for an external robot (the C shim, UDP):
     /// renders `us/frame` at the probe pose it publishes on `robot/state`.
     Scanner(aorta_runtime::NodeArgs),
-    /// Write N seeded virtual patients (aorta.patient.v1) and cohort.csv.
+    /// Write N seeded virtual patients (aorta.patient.v1), cohort.csv (one row per patient) and
+    /// cohort_stats.json (the cohort's statistics, also printed).
     Cohort {
         /// Cohort seed.
         #[arg(long, default_value_t = 1)]
@@ -79,11 +80,12 @@ fn cohort_cmd(seed: u64, n: usize, out: &Path) -> anyhow::Result<ExitCode> {
     eprintln!();
     let csv = out.join("cohort.csv");
     std::fs::write(&csv, cohort::summary_csv(&members)).with_context(|| format!("cannot write {}", csv.display()))?;
-    println!(
-        "{n} patients and {} in {}",
-        csv.file_name().and_then(|s| s.to_str()).unwrap_or("cohort.csv"),
-        out.display()
-    );
+    let stats = cohort::CohortStats::of(seed, &members);
+    let stats_path = out.join("cohort_stats.json");
+    std::fs::write(&stats_path, serde_json::to_string_pretty(&stats)? + "\n")
+        .with_context(|| format!("cannot write {}", stats_path.display()))?;
+    print!("{}", stats.table());
+    println!("{n} patients, cohort.csv and cohort_stats.json in {}", out.display());
     Ok(ExitCode::SUCCESS)
 }
 

@@ -62,6 +62,20 @@ impl PatientWorld {
         Isometry3::from_parts(self.to_base_m(&Vector3::new(x_mm, y_mm, -depth_mm)).into(), rot)
     }
 
+    /// [`Self::probe_pose_above`] turned about the TCP by `rotation_deg = [rx, ry, rz]`:
+    /// extrinsic rotations about the patient's x, then y, then z axes, degrees — the convention
+    /// of [`ProbePose::from_xyz_rxyz_deg`], so an operator's start placement reads the same in
+    /// `aorta sim frame --probe` and here.
+    pub fn probe_pose_rotated(&self, x_mm: f64, y_mm: f64, depth_mm: f64, rotation_deg: [f64; 3]) -> Isometry3<f64> {
+        let above = self.probe_pose_above(x_mm, y_mm, depth_mm);
+        let [rx, ry, rz] = rotation_deg.map(f64::to_radians);
+        let in_patient = Rotation3::from_axis_angle(&Vector3::z_axis(), rz)
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), ry)
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), rx);
+        let in_base = self.patient_to_base * in_patient * self.patient_to_base.inverse();
+        Isometry3::from_parts(above.translation, UnitQuaternion::from_rotation_matrix(&in_base) * above.rotation)
+    }
+
     /// The simulator's probe pose for a TCP at `tcp`: the face where it meets the resting skin
     /// (the simulator adds the indentation from the force itself).
     pub fn sim_probe_pose(&self, tcp: &Isometry3<f64>, t_s: f64) -> ProbePose {
@@ -148,5 +162,23 @@ mod tests {
         let f = w.indenting_force_n(&tcp, t);
         assert!((indentation_mm(w.patient.stiffness_n_per_mm, f) - 8.0).abs() < 1e-6);
         assert_eq!(w.indenting_force_n(&w.probe_pose_above(0.0, 0.0, -5.0), t), 0.0);
+    }
+
+    #[test]
+    fn a_rotated_start_matches_the_frame_commands_convention() {
+        let w = world();
+        let rotation_deg = [4.0, -7.0, 9.5];
+        let tcp = w.probe_pose_rotated(-12.0, 41.0, 0.0, rotation_deg);
+        let pose = w.sim_probe_pose(&tcp, 0.0);
+        let expected =
+            ProbePose::from_xyz_rxyz_deg([-12.0, 41.0, 0.0, rotation_deg[0], rotation_deg[1], rotation_deg[2]]).unwrap();
+        for (r, row) in expected.rotation.iter().enumerate() {
+            for (c, v) in row.iter().enumerate() {
+                assert!((pose.rotation[r][c] - v).abs() < 1e-12, "{:?} vs {:?}", pose.rotation, expected.rotation);
+            }
+        }
+        assert!((pose.position_mm[0] + 12.0).abs() < 1e-9 && (pose.position_mm[1] - 41.0).abs() < 1e-9);
+        let same = w.probe_pose_rotated(3.0, 5.0, 2.0, [0.0; 3]);
+        assert!((same.to_homogeneous() - w.probe_pose_above(3.0, 5.0, 2.0).to_homogeneous()).norm() < 1e-12);
     }
 }
