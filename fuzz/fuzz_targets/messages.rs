@@ -34,5 +34,6 @@ fuzz_target!(|data: &[u8]| {
         Topic::MpcDiagnostics => round_trip::<v1::MpcDiagnostics>(bytes),
         Topic::EStop => round_trip::<v1::EStop>(bytes),
         Topic::RobotDiagnostics => round_trip::<v1::RobotDiagnostics>(bytes),
+        Topic::ScannerSettings => round_trip::<v1::ScannerSettings>(bytes),
     }
 });

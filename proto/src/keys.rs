@@ -46,11 +46,14 @@ pub enum Topic {
     EStop,
     /// `robot/diag` — RobotDiagnostics (loop timing, safety counters), 1 Hz, robot → gateway.
     RobotDiagnostics,
+    /// `us/settings` — ScannerSettings (depth, gain, focal depth, frequency), on event, planner
+    /// and teleop → the robot's scanner (DESIGN §10); acknowledged in each `us/frame`.
+    ScannerSettings,
 }
 
 impl Topic {
-    /// All topics, in DESIGN §4 order.
-    pub const ALL: [Topic; 15] = [
+    /// All topics, in DESIGN §4 order, then §10's.
+    pub const ALL: [Topic; 16] = [
         Topic::RobotState,
         Topic::TwistCommand,
         Topic::ImpedanceTarget,
@@ -66,6 +69,7 @@ impl Topic {
         Topic::MpcDiagnostics,
         Topic::EStop,
         Topic::RobotDiagnostics,
+        Topic::ScannerSettings,
     ];
 
     /// Key suffix after `aorta/<site>/<cell>/`.
@@ -86,6 +90,7 @@ impl Topic {
             Topic::MpcDiagnostics => "mpc/diag",
             Topic::RobotDiagnostics => "robot/diag",
             Topic::EStop => "estop",
+            Topic::ScannerSettings => "us/settings",
         }
     }
 
@@ -108,6 +113,7 @@ impl Topic {
             Topic::MpcDiagnostics => "aorta.v1.MpcDiagnostics",
             Topic::EStop => "aorta.v1.EStop",
             Topic::RobotDiagnostics => "aorta.v1.RobotDiagnostics",
+            Topic::ScannerSettings => "aorta.v1.ScannerSettings",
         }
     }
 
@@ -238,6 +244,7 @@ mod tests {
         assert_eq!(k.topic(Topic::TwistCommand), "aorta/local/cell0/robot/cmd/twist");
         assert_eq!(k.alive("mpc").unwrap(), "aorta/local/cell0/alive/mpc");
         assert_eq!(k.everything(), "aorta/local/cell0/**");
+        assert_eq!(k.topic(Topic::ScannerSettings), "aorta/local/cell0/us/settings");
     }
 
     #[test]

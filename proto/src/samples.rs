@@ -81,6 +81,23 @@ pub fn ultrasound_frame(width: u32, height: u32) -> v1::UltrasoundFrame {
         dynamic_range_db: 60.0,
         probe_pose: pose(0.5, 0.0, 0.3),
         pixels: vec![128; width as usize * height as usize],
+        focal_depth_mm: 80.0,
+        settings_seq: 0,
+        refused_settings_seq: 0,
+        settings_refusal: String::new(),
+    }
+}
+
+/// The planner's request for a 120 mm image focused at 70 mm.
+pub fn scanner_settings() -> v1::ScannerSettings {
+    v1::ScannerSettings {
+        header: header(1, 1),
+        seq: 1,
+        depth_mm: 120.0,
+        gain_db: 0.0,
+        focal_depth_mm: 70.0,
+        frequency_mhz: 3.5,
+        source: "planner".into(),
     }
 }
 
@@ -110,6 +127,7 @@ pub fn aorta_measurement() -> v1::AortaMeasurement {
         ellipse_angle_rad: 0.1,
         confidence: 0.93,
         latency_ms: 21.0,
+        settings_seq: 0,
     }
 }
 

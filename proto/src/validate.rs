@@ -38,6 +38,13 @@ pub const MAX_ANGULAR_SPEED_RAD_S: f64 = 10.0;
 pub const MAX_POSITION_M: f64 = 20.0;
 /// Largest plausible aorta diameter, mm.
 pub const MAX_DIAMETER_MM: f64 = 150.0;
+/// Imaging and focal depths a message may carry, mm: abdominal convex probes image 30–300 mm;
+/// the wider limits leave the scanner to refuse what it cannot do, naming its own range.
+pub const DEPTH_RANGE_MM: (f64, f64) = (10.0, 400.0);
+/// Centre frequencies a message may carry, MHz (diagnostic ultrasound).
+pub const FREQUENCY_RANGE_MHZ: (f64, f64) = (0.5, 20.0);
+/// Receive gains a message may carry, dB.
+pub const GAIN_RANGE_DB: (f64, f64) = (-60.0, 100.0);
 
 /// What is wrong with a message, naming the field.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -351,11 +358,36 @@ impl Validate for v1::UltrasoundFrame {
             });
         }
         range(p.field("mm_per_px"), self.mm_per_px, 1e-3, 5.0, " mm/px")?;
-        range(p.field("depth_mm"), self.depth_mm, 10.0, 400.0, " mm")?;
-        range(p.field("frequency_mhz"), self.frequency_mhz, 0.5, 20.0, " MHz")?;
-        range(p.field("gain_db"), self.gain_db, -60.0, 100.0, " dB")?;
+        range(p.field("depth_mm"), self.depth_mm, DEPTH_RANGE_MM.0, DEPTH_RANGE_MM.1, " mm")?;
+        range(p.field("frequency_mhz"), self.frequency_mhz, FREQUENCY_RANGE_MHZ.0, FREQUENCY_RANGE_MHZ.1, " MHz")?;
+        range(p.field("gain_db"), self.gain_db, GAIN_RANGE_DB.0, GAIN_RANGE_DB.1, " dB")?;
         range(p.field("dynamic_range_db"), self.dynamic_range_db, 10.0, 120.0, " dB")?;
+        // 0: a scanner (or a recording) from before focal depths were reported.
+        if self.focal_depth_mm != 0.0 {
+            let (lo, hi) = DEPTH_RANGE_MM;
+            range(p.field("focal_depth_mm"), self.focal_depth_mm, lo, hi, " mm (or 0: not reported)")?;
+        }
+        text(p.field("settings_refusal"), &self.settings_refusal)?;
         pose(p.field("probe_pose"), &self.probe_pose)
+    }
+}
+
+impl Validate for v1::ScannerSettings {
+    fn validate(&self) -> R {
+        let p = root!("ScannerSettings");
+        header(p, &self.header)?;
+        if self.seq == 0 {
+            return Err(ValidationError::Invalid {
+                field: p.field("seq").s(),
+                reason: "must be > 0 (0 means the scanner's configured settings in a frame's acknowledgement)".into(),
+            });
+        }
+        let (lo, hi) = DEPTH_RANGE_MM;
+        range(p.field("depth_mm"), self.depth_mm, lo, hi, " mm")?;
+        range(p.field("focal_depth_mm"), self.focal_depth_mm, lo, hi, " mm")?;
+        range(p.field("gain_db"), self.gain_db, GAIN_RANGE_DB.0, GAIN_RANGE_DB.1, " dB")?;
+        range(p.field("frequency_mhz"), self.frequency_mhz, FREQUENCY_RANGE_MHZ.0, FREQUENCY_RANGE_MHZ.1, " MHz")?;
+        text(p.field("source"), &self.source)
     }
 }
 

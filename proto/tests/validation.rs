@@ -38,6 +38,7 @@ fn every_sample_is_valid_and_round_trips() {
     rt(samples::human_state());
     rt(samples::safety_status());
     rt(samples::mpc_diagnostics());
+    rt(samples::scanner_settings());
 }
 
 #[test]
@@ -92,6 +93,33 @@ fn wrong_pixel_count_is_rejected() {
     f.width = 0;
     f.pixels.clear();
     assert_names(&rejected(&f), "UltrasoundFrame.width");
+}
+
+#[test]
+fn scanner_settings_name_the_refused_field() {
+    let mut s = samples::scanner_settings();
+    s.depth_mm = 5.0;
+    let e = rejected(&s);
+    assert_names(&e, "ScannerSettings.depth_mm");
+    assert!(e.to_string().contains("[10, 400] mm"), "{e}");
+    let mut s = samples::scanner_settings();
+    s.focal_depth_mm = f64::NAN;
+    assert_names(&rejected(&s), "ScannerSettings.focal_depth_mm");
+    let mut s = samples::scanner_settings();
+    s.frequency_mhz = 0.0;
+    assert_names(&rejected(&s), "ScannerSettings.frequency_mhz");
+    let mut s = samples::scanner_settings();
+    s.gain_db = 200.0;
+    assert_names(&rejected(&s), "ScannerSettings.gain_db");
+    let mut s = samples::scanner_settings();
+    s.seq = 0;
+    assert_names(&rejected(&s), "ScannerSettings.seq");
+    // A frame's acknowledgement: focal depth 0 is "not reported" (older scanners, recordings).
+    let mut f = samples::ultrasound_frame(4, 4);
+    f.focal_depth_mm = 0.0;
+    assert!(f.validate().is_ok());
+    f.focal_depth_mm = 2.0;
+    assert_names(&rejected(&f), "UltrasoundFrame.focal_depth_mm");
 }
 
 #[test]

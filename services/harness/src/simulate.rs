@@ -1,6 +1,8 @@
 //! The whole exam in-process, in simulated time (`aorta simulate-exam`): the sim robot (URDF
-//! kinematics, 1 kHz Cartesian impedance, tissue contact), the ultrasound simulator, the
-//! perception model, optionally the MPC, and the planner's exam loop
+//! kinematics, 1 kHz Cartesian impedance, tissue contact), the ultrasound simulator behind the
+//! scanner control the robot service runs (`us/settings` requests validated as on the wire and
+//! applied by [`aorta_sim::ScannerControl`], acknowledged in the frames), the perception model,
+//! optionally the MPC, and the planner's exam loop
 //! ([`aorta_planner::runner::Runner`], the one the `aorta planner` service runs) — the libraries
 //! the services run, wired without zenoh. Deterministic: the same patient, settings and seed give
 //! the same report.
@@ -9,12 +11,13 @@ use std::collections::BTreeSet;
 
 use aorta_perception::segment::{Measurement, Segmenter};
 use aorta_planner::exam::{AortaSample, Exam, ExamResult, ObservationRecord, PoseOffset, RobotSample};
-use aorta_planner::runner::{Due, Motion, RobotInput, RobotMode, Runner, RunnerSettings, Step};
+use aorta_planner::imaging::ImagingSettings;
+use aorta_planner::runner::{Due, Measured, Motion, RobotInput, RobotMode, Runner, RunnerSettings, Step};
 use aorta_planner::settings::ExamSettings;
 use aorta_robot::control::{Command, Controller, Impedance, Mode, SafetyLimits};
 use aorta_robot::driver::{Driver, SimDriver};
 use aorta_robot::kinematics::Chain;
-use aorta_sim::{Frame, Patient, PatientWorld, ScannerSettings, Simulator};
+use aorta_sim::{Frame, Patient, PatientWorld, ScannerControl, ScannerSettings};
 use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
@@ -35,9 +38,11 @@ pub struct SimulationSettings {
     pub navel_m: [f64; 3],
     /// Frame rate of the scanner, Hz.
     pub frame_rate_hz: f64,
-    /// The scanner (default: the robot service's, 160 mm deep — 120 mm, which would put
-    /// shallow aortas nearer the image centre, cuts the far wall of deep aneurysms off).
+    /// The scanner's configured settings (the robot service's, 160 mm deep); the planner's
+    /// imaging policy changes depth, focus, gain and frequency from there.
     pub scanner: ScannerSettings,
+    /// The planner's imaging policy (`enabled = false`: the scanner keeps its settings).
+    pub imaging: ImagingSettings,
     /// Upper bound of simulated time, s (beyond the exam's own limit: the retract included).
     pub max_sim_s: f64,
     /// Put the MPC between the planner and the robot ([`aorta_mpc::controller`], both layers): the
@@ -54,6 +59,7 @@ impl Default for SimulationSettings {
             navel_m: [0.55, 0.0, 0.25],
             frame_rate_hz: 30.0,
             scanner: ScannerSettings::default(),
+            imaging: ImagingSettings::default(),
             max_sim_s: 600.0,
             with_mpc: false,
         }
@@ -121,8 +127,17 @@ pub struct SimReport {
     pub level2_iterations: usize,
     /// Grid layers explored.
     pub layers_used: usize,
-    /// Aorta centre to image centre at the measuring pose, mm.
+    /// Aorta centre to image centre at the measuring pose, mm (thesis Table 4's distance to
+    /// the image centre).
     pub final_offset_mm: Option<f64>,
+    /// The imaging depth the exam ended with, mm (acknowledged by the scanner).
+    pub imaging_depth_mm: f64,
+    /// `us/settings` requests the exam sent.
+    pub scanner_requests: u64,
+    /// Of those, refused by the scanner.
+    pub scanner_refusals: u64,
+    /// Measurements withheld from the exam while the scanner changed its settings.
+    pub frames_withheld: u64,
     /// Simulated exam time, motion and settling included, s.
     pub exam_time_s: f64,
     /// Largest contact force, N.
@@ -202,6 +217,7 @@ fn true_maximum(patient: &Patient) -> (f64, f64) {
 /// Checks the settings that are the simulation's own (the exam's are the exam's to check).
 fn validate(settings: &SimulationSettings) -> Result<(), HarnessError> {
     settings.exam.validate().map_err(|e| HarnessError::Settings(e.to_string()))?;
+    settings.imaging.validate().map_err(|e| HarnessError::Settings(e.to_string()))?;
     if !(settings.frame_rate_hz.is_finite() && (1.0..=200.0).contains(&settings.frame_rate_hz)) {
         return Err(HarnessError::Settings(format!(
             "frame_rate_hz must be within [1, 200], got {}",
@@ -226,6 +242,7 @@ fn runner_settings(settings: &SimulationSettings) -> RunnerSettings {
         final_reference_s: 10.0,
         perception_timeout_s: 1.5,
         pause_timeout_s: 60.0,
+        imaging: settings.imaging.clone(),
         exam: settings.exam.clone(),
     }
 }
@@ -269,20 +286,22 @@ struct MeasuringFrame {
 struct Cell<'a> {
     patient: &'a Patient,
     driver: SimDriver,
-    scanner: Simulator,
+    scanner: ScannerControl,
     segmenter: &'a mut Segmenter,
     mpc: Option<MpcLoop>,
     frames: usize,
+    scanner_requests: u64,
+    scanner_refusals: u64,
 }
 
 impl Cell<'_> {
     /// Renders and measures the frame at `t_s`.
-    fn frame(&mut self, t_s: f64) -> Result<(AortaSample, MeasuringFrame), HarnessError> {
+    fn frame(&mut self, t_s: f64) -> Result<(Measured, MeasuringFrame), HarnessError> {
         let tcp = self.driver.output().arm.pose;
         let Some((probe, force_n)) = self.driver.scan_input(t_s) else {
             return Err(HarnessError::Sim("the sim driver gave no probe pose".into()));
         };
-        let frame = self.scanner.render_patient(self.patient, &probe, force_n, t_s);
+        let frame = self.scanner.simulator_mut().render_patient(self.patient, &probe, force_n, t_s);
         let m = self
             .segmenter
             .measure(&frame.pixels, frame.width, frame.height, frame.mm_per_px)
@@ -295,11 +314,27 @@ impl Cell<'_> {
             mec_diameter_mm: m.mec_diameter_mm,
             minor_diameter_mm: m.minor_diameter_mm,
         };
-        Ok((sample, MeasuringFrame { frame, measurement: m, tcp, probe, force_n, t_s }))
+        // What perception passes on from the frame: the settings it was acquired with.
+        let measured = Measured {
+            sample,
+            settings_seq: self.scanner.applied_seq(),
+            aorta_depth_mm: if m.detected { m.center_mm[1] } else { 0.0 },
+        };
+        Ok((measured, MeasuringFrame { frame, measurement: m, tcp, probe, force_n, t_s }))
     }
 
     /// Sends what the exam loop asked for; a refusal aborts the exam, naming it.
     fn apply(&mut self, step: &Step<()>, runner: &mut Runner<()>, equilibrium: &Isometry3<f64>, tick: u64, t_s: f64) {
+        if let Some(r) = &step.scanner {
+            // As on the wire: the message the service publishes, checked and applied by the
+            // scanner before its next frame. A refusal leaves the frames unacknowledged (the
+            // exam loop's timeout says so in the record).
+            self.scanner_requests += 1;
+            let msg = aorta_planner::wire::scanner_settings(r, (t_s * 1e9) as u64);
+            if self.scanner.apply(&msg).is_err() {
+                self.scanner_refusals += 1;
+            }
+        }
         if let Some(c) = &step.impedance {
             let cmd = Command::Impedance {
                 pose: c.pose,
@@ -346,7 +381,9 @@ pub fn simulate_exam(
     let seed_q = vec![0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0];
     let controller =
         Controller::at_home(limits, chain, seed_q, &start).map_err(|e| HarnessError::Sim(e.to_string()))?;
-    let scanner = Simulator::new(settings.scanner.clone()).map_err(|e| HarnessError::Sim(e.to_string()))?;
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(8);
+    let scanner =
+        ScannerControl::new(settings.scanner.clone(), threads).map_err(|e| HarnessError::Sim(e.to_string()))?;
     let exam = Exam::new(settings.exam.clone(), start, t0).map_err(|e| HarnessError::Settings(e.to_string()))?;
     let mut cell = Cell {
         patient,
@@ -355,6 +392,8 @@ pub fn simulate_exam(
         segmenter,
         mpc: settings.with_mpc.then(MpcLoop::default),
         frames: 0,
+        scanner_requests: 0,
+        scanner_refusals: 0,
     };
     let mut runner = Runner::new(runner_settings(settings));
     runner.begin((), exam, t0);
@@ -372,7 +411,7 @@ pub fn simulate_exam(
         if tick > 0 && tick.is_multiple_of(frame_every) && runner.wants_frames() {
             frame = Some(cell.frame(t)?);
         }
-        let samples: Vec<AortaSample> = frame.iter().map(|f| f.0).collect();
+        let samples: Vec<Measured> = frame.iter().map(|f| f.0).collect();
         let step = runner.tick(t, &samples, &alive, Due { reference: tick.is_multiple_of(REFERENCE_EVERY) });
         if step.best.is_some() {
             measured = frame.map(|f| f.1);
@@ -399,7 +438,9 @@ pub fn simulate_exam(
             settings.max_sim_s
         )));
     };
+    let withheld = runner.imaging().withheld();
     let report = report(&cell, settings, &start, &result, measured.as_ref());
+    let report = SimReport { frames_withheld: withheld, ..report };
     let mpc = cell.mpc.as_ref().map(MpcLoop::summary);
     let best_frame = measured.map(|m| (m.frame, m.measurement));
     Ok(SimulatedExam { report: SimReport { mpc, ..report }, result, best_frame })
@@ -418,7 +459,7 @@ fn report(
     let (true_max, true_max_y) = true_maximum(patient);
     let (measured_tcp, section_y, true_d) = match (result.measurement_pose, measured) {
         (Some(_), Some(m)) => {
-            let s = cell.scanner.section(patient, &m.probe, m.force_n, m.t_s);
+            let s = cell.scanner.simulator().section(patient, &m.probe, m.force_n, m.t_s);
             (Some(m.tcp), s.centerline_y_mm, patient.aorta_diameter(s.centerline_y_mm))
         }
         _ => (None, f64::NAN, f64::NAN),
@@ -436,6 +477,10 @@ fn report(
         level2_iterations: result.level2_iterations,
         layers_used: result.layers_used,
         final_offset_mm: result.final_offset_mm,
+        imaging_depth_mm: cell.scanner.settings().depth_mm,
+        scanner_requests: cell.scanner_requests,
+        scanner_refusals: cell.scanner_refusals,
+        frames_withheld: 0,
         exam_time_s: result.finished_s - result.started_s,
         max_force_n: result.max_force_n,
         measurement_pose: measured_tcp.map(|p| patient_pose(world, &p)),

@@ -51,6 +51,9 @@ pub struct FrameIn<'a> {
     pub height: usize,
     /// Pixel spacing, mm.
     pub mm_per_px: f64,
+    /// The scanner settings the frame was acquired with (`UltrasoundFrame.settings_seq`), passed
+    /// on in the measurement so the planner knows which depth it was measured at.
+    pub settings_seq: u64,
     /// Grey pixels, row-major.
     pub pixels: &'a [u8],
 }
@@ -137,6 +140,7 @@ impl Pipeline {
             ellipse_angle_rad: m.ellipse_angle_rad,
             confidence: m.confidence.clamp(0.0, 1.0),
             latency_ms: latency_ms.min(60_000.0),
+            settings_seq: frame.settings_seq,
         };
         // Previews on a fixed grid of the interval, with a tenth of it as slack: frames at 30 Hz
         // land just before or after each 100 ms mark, and without slack every fourth frame
@@ -188,10 +192,11 @@ mod tests {
             // 30 frames/s, processed 5 ms after acquisition.
             let stamp = 1_000_000_000 + k * 33_333_333;
             now = now.max(stamp + 5_000_000);
-            let f = FrameIn { stamp_ns: stamp, seq: k, width: 256, height: 256, mm_per_px: 0.6, pixels: &pixels };
+            let f = FrameIn { stamp_ns: stamp, seq: k, width: 256, height: 256, mm_per_px: 0.6, settings_seq: 3, pixels: &pixels };
             let out = p.process(&f, &mut || now).unwrap();
             out.measurement.validate().unwrap();
             assert_eq!(out.measurement.frame_seq, k);
+            assert_eq!(out.measurement.settings_seq, 3, "the frame's settings acknowledgement is passed on");
             assert!((out.measurement.latency_ms - 5.0).abs() < 1e-9);
             if out.preview_due {
                 p.preview(&f).unwrap().validate().unwrap();
@@ -200,7 +205,7 @@ mod tests {
         }
         // One second of frames at a 100 ms interval: 10 previews.
         assert_eq!(previews, 10);
-        let bad = FrameIn { stamp_ns: now, seq: 99, width: 256, height: 255, mm_per_px: 0.6, pixels: &pixels };
+        let bad = FrameIn { stamp_ns: now, seq: 99, width: 256, height: 255, mm_per_px: 0.6, settings_seq: 0, pixels: &pixels };
         assert!(p.process(&bad, &mut || now).is_err());
         let c = p.counters();
         assert_eq!((c.processed, c.rejected, c.previews), (30, 1, 10));

@@ -271,6 +271,7 @@ fn worker(
             width: frame.width as usize,
             height: frame.height as usize,
             mm_per_px: frame.mm_per_px,
+            settings_seq: frame.settings_seq,
             pixels: &frame.pixels,
         };
         match p.process(&input, &mut aorta_runtime::now_ns) {
@@ -324,6 +325,10 @@ fn newest_shm(sub: &FrameSubscriber) -> Result<(Option<v1::UltrasoundFrame>, u64
             dynamic_range_db: h.dynamic_range_db,
             probe_pose: None,
             pixels: px.to_vec(),
+            focal_depth_mm: h.focal_depth_mm,
+            settings_seq: h.settings_seq,
+            refused_settings_seq: 0,
+            settings_refusal: String::new(),
         });
     })?;
     Ok((newest, n.saturating_sub(1) as u64))

@@ -6,6 +6,8 @@
 //! * [`exam`] — the exam as a pure state machine: robot samples and aorta measurements in, with
 //!   their time stamps; impedance targets, phase transitions and the result out.
 //! * [`classify`] — screening classes and surveillance recommendations, one table.
+//! * [`imaging`] — the imaging depth policy: the scanner settings (`us/settings`) a sonographer
+//!   would set, and which frames carry them (the scanner's acknowledgement).
 //! * [`runner`] — the exam loop around it as one pure step: the motion policy (impedance targets,
 //!   or force cap and reference for the MPC), pauses on outages, parking after the exam. The
 //!   service and the in-process simulation (`aorta-harness`) run the same runner.
@@ -32,6 +34,7 @@
 
 pub mod classify;
 pub mod exam;
+pub mod imaging;
 pub mod reference;
 pub mod runner;
 pub mod service;

@@ -14,7 +14,9 @@
 //!    equilibrium, so the pose does not jump past the MPC's speed supervision) when it changes,
 //!    and when due the straight-line reference from the equilibrium to the target — kept up
 //!    after the exam (**parking**) until the probe is on the retract pose or `final_reference_s`
-//!    have passed.
+//!    have passed. The **imaging policy** ([`crate::imaging`]) says which scanner settings to
+//!    request (`us/settings`) and which measurements the exam may use: only those made on frames
+//!    acquired with the acknowledged settings.
 //!
 //! No clock, no I/O: time comes in as an argument, commands go out as values.
 
@@ -23,6 +25,7 @@ use std::collections::BTreeSet;
 use nalgebra::Isometry3;
 
 use crate::exam::{AortaSample, Exam, ExamResult, Phase, RobotSample, Transition};
+use crate::imaging::{DepthPolicy, FrameGeometry, ImagingSettings, ScannerRequest};
 use crate::reference::arrived;
 use crate::settings::ExamSettings;
 
@@ -48,8 +51,21 @@ pub struct RunnerSettings {
     pub perception_timeout_s: f64,
     /// A pause longer than this aborts the exam, s.
     pub pause_timeout_s: f64,
+    /// The scanner settings the exam commands.
+    pub imaging: ImagingSettings,
     /// The exam.
     pub exam: ExamSettings,
+}
+
+/// One aorta measurement with what the imaging policy reads from its frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Measured {
+    /// What the exam reads.
+    pub sample: AortaSample,
+    /// The scanner settings the frame was acquired with (`settings_seq`; 0: the scanner's own).
+    pub settings_seq: u64,
+    /// Aorta centre below the image's top edge, mm (its depth; 0 when not detected).
+    pub aorta_depth_mm: f64,
 }
 
 /// The robot's operating mode, as far as the exam cares.
@@ -125,6 +141,8 @@ pub struct Step<T> {
     pub impedance: Option<ImpedanceCommand>,
     /// A reference to send now.
     pub reference: Option<ReferenceRequest>,
+    /// Scanner settings to send now (`us/settings`).
+    pub scanner: Option<ScannerRequest>,
     /// The last of this tick's measurements that detected the aorta while the exam measured:
     /// the candidate best frame (index into the measurements).
     pub best: Option<usize>,
@@ -210,12 +228,19 @@ pub struct Runner<T> {
     robot: Option<RobotInput>,
     /// After an exam: its retract pose and until when its reference is kept up, s.
     parking: Option<(Isometry3<f64>, f64)>,
+    imaging: DepthPolicy,
 }
 
 impl<T> Runner<T> {
     /// An idle runner.
     pub fn new(settings: RunnerSettings) -> Self {
-        Runner { settings, active: None, robot: None, parking: None }
+        let imaging = DepthPolicy::new(settings.imaging.clone());
+        Runner { settings, active: None, robot: None, parking: None, imaging }
+    }
+
+    /// The imaging policy (the acknowledged depth, the measurements it withheld).
+    pub fn imaging(&self) -> &DepthPolicy {
+        &self.imaging
     }
 
     /// The settings.
@@ -287,6 +312,7 @@ impl<T> Runner<T> {
     /// back when it ends. The previous exam's parking ends.
     pub fn begin(&mut self, tag: T, exam: Exam, now_s: f64) {
         self.parking = None;
+        self.imaging.begin();
         self.active = Some(Active {
             tag,
             exam,
@@ -350,24 +376,46 @@ impl<T> Runner<T> {
 
     /// Step 3 of an instant: the aorta measurements since the last tick, which services are
     /// alive, and what is due. Returns what to send.
-    pub fn tick(&mut self, now_s: f64, measurements: &[AortaSample], alive: &BTreeSet<String>, due: Due) -> Step<T> {
-        let mut step = Step { events: Vec::new(), impedance: None, reference: None, best: None, finished: None };
+    pub fn tick(&mut self, now_s: f64, measurements: &[Measured], alive: &BTreeSet<String>, due: Due) -> Step<T> {
+        let mut step =
+            Step { events: Vec::new(), impedance: None, reference: None, scanner: None, best: None, finished: None };
         let equilibrium = self.robot.as_ref().map(|r| r.equilibrium);
         let Some(a) = self.active.as_mut() else {
             self.park(now_s, equilibrium, due, &mut step);
             return step;
         };
-        let measuring = a.exam.phase() == Phase::Measuring;
-        for (i, m) in measurements.iter().enumerate() {
+        let phase = a.exam.phase();
+        // The depth stays put while the final measurement is taken (its offset is Table 4's).
+        let adjust = matches!(phase, Phase::Searching | Phase::Refining | Phase::Sweeping);
+        let frames: Vec<FrameGeometry> = measurements
+            .iter()
+            .map(|m| FrameGeometry {
+                settings_seq: m.settings_seq,
+                detected: m.sample.detected,
+                offset_y_mm: m.sample.offset_mm[1],
+                aorta_depth_mm: m.aorta_depth_mm,
+            })
+            .collect();
+        let imaging = self.imaging.tick(now_s, &frames, adjust);
+        step.scanner = imaging.request;
+        for (i, (m, trusted)) in measurements.iter().zip(&imaging.trusted).enumerate() {
+            // A withheld measurement still shows that perception is alive.
             a.last_measurement_s = now_s;
-            a.exam.on_frame(m, now_s);
-            if measuring && m.detected {
+            if !trusted {
+                continue;
+            }
+            a.exam.on_frame(&m.sample, now_s);
+            if phase == Phase::Measuring && m.sample.detected {
                 step.best = Some(i);
             }
         }
         a.outages(now_s, self.robot.as_ref(), &self.settings, alive);
         a.exam.poll(now_s);
         step.events = a.exam.take_events();
+        if let Some(message) = imaging.note {
+            let e = &a.exam;
+            step.events.push(Transition { t_s: now_s, phase: e.phase(), level: e.level(), layer: e.layer(), message });
+        }
         a.motion(self.settings.motion, equilibrium, due, &mut step);
         if let Some(result) = a.exam.result().cloned() {
             let target = a.exam.target().pose;
@@ -468,6 +516,7 @@ mod tests {
             final_reference_s: 2.0,
             perception_timeout_s: 1.5,
             pause_timeout_s: 60.0,
+            imaging: ImagingSettings::default(),
             exam: ExamSettings::default(),
         }
     }
@@ -550,6 +599,50 @@ mod tests {
         assert!(r.tick(0.0, &[], &alive(), Due::default()).finished.is_some());
         assert!(r.tick(1.0, &[], &alive(), Due { reference: true }).reference.is_some());
         assert!(r.tick(2.5, &[], &alive(), Due { reference: true }).reference.is_none(), "final_reference_s passed");
+    }
+
+    #[test]
+    fn the_scanner_is_set_at_the_start_and_frames_count_once_acknowledged() {
+        let mut r = started(Motion::Impedance);
+        let eq = Isometry3::translation(0.55, 0.0, 0.25);
+        r.sense(0.0, Some(&robot(0, 0.0, 0.0, eq)), false, &alive());
+        let start = r.tick(0.0, &[], &alive(), Due::default()).scanner.expect("the start settings");
+        assert_eq!((start.seq, start.depth_mm), (1, 160.0));
+        // Pressed on the skin, frames wanted: those from before the acknowledgement are withheld,
+        // yet show perception alive (no pause).
+        let mut t = 0.0;
+        while !r.wants_frames() && t < 20.0 {
+            t += 0.01;
+            r.sense(t, Some(&robot((t * 100.0) as u64, t, 5.0, eq)), false, &alive());
+            r.tick(t, &[], &alive(), Due::default());
+        }
+        assert!(r.wants_frames(), "observing by {t:.2} s");
+        let frame = |seq: u64, t_s: f64| Measured {
+            sample: AortaSample {
+                t_s,
+                detected: true,
+                offset_mm: [1.0, -40.0],
+                mec_diameter_mm: 20.0,
+                minor_diameter_mm: 19.0,
+            },
+            settings_seq: seq,
+            aorta_depth_mm: 65.0,
+        };
+        for k in 1..=20 {
+            let tk = t + f64::from(k) * 0.033;
+            r.sense(tk, Some(&robot(10_000 + k as u64, tk, 5.0, eq)), false, &alive());
+            let step = r.tick(tk, &[frame(0, tk)], &alive(), Due::default());
+            assert!(step.scanner.is_none());
+        }
+        assert!(!r.exam().unwrap().paused(), "withheld measurements are not an outage");
+        assert_eq!(r.exam().unwrap().phase(), Phase::Searching, "no observation from unacknowledged frames");
+        assert_eq!(r.imaging().withheld(), 20);
+        // Acknowledged: the detection counts and re-centres the aorta 40 mm above the centre.
+        let tk = t + 0.7;
+        r.sense(tk, Some(&robot(20_000, tk, 5.0, eq)), false, &alive());
+        let step = r.tick(tk, &[frame(1, tk)], &alive(), Due::default());
+        let recentre = step.scanner.expect("a shallower image");
+        assert_eq!((recentre.seq, recentre.depth_mm, recentre.focal_depth_mm), (2, 90.0, 65.0));
     }
 
     #[test]

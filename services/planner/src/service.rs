@@ -15,6 +15,9 @@
 //!   (the cap and stiffness change, the pose does not jump past the MPC's speed supervision).
 //!   With `motion = "impedance"` (a cell without the MPC): each new target as an impedance
 //!   target, and no reference.
+//! * `us/settings`: the imaging depth, focus, gain and frequency of [`crate::imaging`] — the
+//!   start settings with each exam, a re-centring depth once the aorta is found; measurements
+//!   count only once their frames acknowledge the request (`settings_seq`).
 //! * Also `planner/status` (5 Hz) and `exam/report` (once per exam).
 //! * Every exam is in the SQLite file `database` from its start; exams left `running` by a
 //!   planner that died are marked `interrupted` when the next one starts, which also publishes
@@ -31,6 +34,7 @@ use aorta_proto::{Topic, v1};
 use aorta_runtime::{ConfigError, Node, PendingQuery, RuntimeError, ServiceConfig, Shutdown, TypedPublisher};
 use tokio::sync::watch;
 
+use crate::imaging::ImagingSettings;
 use crate::reference::straight_line;
 pub use crate::runner::Motion;
 use crate::runner::{Due, Finished, Runner, RunnerSettings, Step};
@@ -62,6 +66,8 @@ pub struct Settings {
     pub perception_timeout_s: f64,
     /// A pause longer than this aborts the exam, s.
     pub pause_timeout_s: f64,
+    /// The scanner settings the exams command (`[service.imaging]`).
+    pub imaging: ImagingSettings,
     /// The exam.
     pub exam: ExamSettings,
 }
@@ -77,6 +83,7 @@ impl Default for Settings {
             robot_timeout_s: 0.5,
             perception_timeout_s: 1.5,
             pause_timeout_s: 60.0,
+            imaging: ImagingSettings::default(),
             exam: ExamSettings::default(),
         }
     }
@@ -100,6 +107,7 @@ impl Settings {
                 return Err(format!("{key} = {v} must be within [{lo}, {hi}]"));
             }
         }
+        self.imaging.validate().map_err(|e| format!("service.{e}"))?;
         self.exam.validate().map_err(|e| format!("service.exam: {e}"))
     }
 
@@ -110,6 +118,7 @@ impl Settings {
             final_reference_s: self.final_reference_s,
             perception_timeout_s: self.perception_timeout_s,
             pause_timeout_s: self.pause_timeout_s,
+            imaging: self.imaging.clone(),
             exam: self.exam.clone(),
         }
     }
@@ -224,7 +233,7 @@ impl Planner {
         let robot = self.fresh_robot(now).map(|r| wire::robot_input(&r));
         let alive = self.alive.borrow().clone();
         self.runner.sense(now, robot.as_ref(), self.estop_latched(), &alive);
-        let samples: Vec<_> = measurements.iter().map(wire::aorta_sample).collect();
+        let samples: Vec<_> = measurements.iter().map(wire::measured).collect();
         let mut step = self.runner.tick(now, &samples, &alive, due);
         if let Some(m) = step.best.and_then(|i| measurements.get(i))
             && let Some(frame) = self.frame.borrow().as_ref()
@@ -277,6 +286,7 @@ pub async fn run(
         reference: node.publisher(Topic::ReferenceTrajectory).await?,
         status: node.publisher(Topic::ExamStatus).await?,
         reports: node.publisher(Topic::ExamReport).await?,
+        scanner: node.publisher(Topic::ScannerSettings).await?,
     };
     let (_alive_watch, alive) = node.watch_alive().await?;
     tracing::info!(database = %settings.database, interrupted = interrupted.len(), "planner ready");
@@ -401,6 +411,7 @@ struct Outputs {
     reference: TypedPublisher<v1::ReferenceTrajectory>,
     status: TypedPublisher<v1::ExamStatus>,
     reports: TypedPublisher<v1::ExamReport>,
+    scanner: TypedPublisher<v1::ScannerSettings>,
 }
 
 /// Sends what the exam loop asked for, the status, and the report of an exam that ended.
@@ -417,6 +428,10 @@ async fn publish(
     }
     if let Some(r) = &step.reference {
         out.reference.put(&wire::reference(&straight_line(&r.from, &r.to), now_ns, seq)).await?;
+    }
+    if let Some(r) = &step.scanner {
+        tracing::info!(seq = r.seq, depth_mm = r.depth_mm, focal_depth_mm = r.focal_depth_mm, "scanner settings requested");
+        out.scanner.put(&wire::scanner_settings(r, now_ns)).await?;
     }
     let last = step.events.last().map(|e| e.message.clone());
     if status_due || last.is_some() {

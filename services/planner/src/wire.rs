@@ -8,8 +8,9 @@ use aorta_proto::v1;
 
 use crate::classify::Classification;
 use crate::exam::{AortaSample, Exam, ExamResult, Outcome, Phase, RobotSample};
+use crate::imaging::ScannerRequest;
 use crate::reference::{PERIOD_S, ReferenceSample};
-use crate::runner::{ImpedanceCommand, RobotInput, RobotMode, StartOptions};
+use crate::runner::{ImpedanceCommand, Measured, RobotInput, RobotMode, StartOptions};
 use crate::store::ExamRecord;
 
 /// Nanoseconds since the epoch → seconds.
@@ -59,6 +60,26 @@ pub fn aorta_sample(m: &v1::AortaMeasurement) -> AortaSample {
         offset_mm: offset,
         mec_diameter_mm: m.mec_diameter_mm,
         minor_diameter_mm: m.minor_diameter_mm,
+    }
+}
+
+/// `perception/aorta` as the exam loop reads it: the sample, and the frame's scanner settings
+/// and aorta depth for the imaging policy.
+pub fn measured(m: &v1::AortaMeasurement) -> Measured {
+    let depth = m.center_mm.as_ref().filter(|_| m.detected).map_or(0.0, |c| c.y);
+    Measured { sample: aorta_sample(m), settings_seq: m.settings_seq, aorta_depth_mm: depth }
+}
+
+/// `us/settings` for a request of the imaging policy.
+pub fn scanner_settings(r: &ScannerRequest, stamp_ns: u64) -> v1::ScannerSettings {
+    v1::ScannerSettings {
+        header: header(r.seq, "probe", stamp_ns),
+        seq: r.seq,
+        depth_mm: r.depth_mm,
+        gain_db: r.gain_db,
+        focal_depth_mm: r.focal_depth_mm,
+        frequency_mhz: r.frequency_mhz,
+        source: "planner".into(),
     }
 }
 

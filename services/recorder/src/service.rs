@@ -231,8 +231,10 @@ fn handle(
     Ok(())
 }
 
-/// Topics replay never republishes: commands would move the robot or start exams.
-pub const NOT_REPLAYED: [Topic; 4] = [Topic::TwistCommand, Topic::ImpedanceTarget, Topic::EStop, Topic::ExamCommand];
+/// Topics replay never republishes: commands would move the robot, start exams or change the
+/// scanner's settings.
+pub const NOT_REPLAYED: [Topic; 5] =
+    [Topic::TwistCommand, Topic::ImpedanceTarget, Topic::EStop, Topic::ExamCommand, Topic::ScannerSettings];
 
 /// The topic of a recorded key, whatever site and cell it was recorded in.
 fn topic_of_recorded(key: &str) -> Option<Topic> {

@@ -21,7 +21,8 @@ use std::time::{Duration, Instant};
 use aorta_proto::{Topic, v1};
 use aorta_runtime::shm::{FrameHeader, FramePublisher};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
-use aorta_sim::{EXAMPLE_PATIENT, Patient, PatientWorld, ScannerSettings, Simulator};
+use aorta_sim::control::ControlCounters;
+use aorta_sim::{EXAMPLE_PATIENT, Patient, PatientWorld, ScannerControl, ScannerSettings};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc as tmpsc;
@@ -244,12 +245,11 @@ enum Outbound {
 pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<(), RuntimeError> {
     let s = config.service.clone();
     s.check().map_err(invalid)?;
-    let (driver, scanner): (Box<dyn Driver>, Option<(Simulator, SimDriverView)>) = match s.driver {
+    let (driver, scanner): (Box<dyn Driver>, Option<(ScannerControl, SimDriverView)>) = match s.driver {
         DriverKind::Sim => {
             let d = s.sim_driver().map_err(invalid)?;
-            let sim = Simulator::new(s.scanner.clone())
-                .map_err(|e| invalid(format!("service.scanner: {e}")))?
-                .with_threads(s.scanner_threads.max(1));
+            let sim = ScannerControl::new(s.scanner.clone(), s.scanner_threads)
+                .map_err(|e| invalid(format!("service.scanner: {e}")))?;
             let view = SimDriverView { patient: d.world().patient.clone() };
             (Box::new(d), Some((sim, view)))
         }
@@ -290,15 +290,34 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let (frame_tx, mut frame_rx) = tmpsc::channel::<v1::UltrasoundFrame>(2);
     let (scan_tx, scan_rx) = mpsc::sync_channel::<ScanRequest>(1);
     let render_time = Arc::new(std::sync::Mutex::new((0.0f64, 0u64)));
+    let scanner_counters = Arc::new(std::sync::Mutex::new(ControlCounters::default()));
+    // us/settings for the sim driver's scanner (a real arm's scanner is not this service's):
+    // rare requests, applied by the scanner thread before its next frame.
+    let (settings_tx, settings_rx) = mpsc::sync_channel::<v1::ScannerSettings>(16);
+    let _settings = match scanner {
+        Some(_) => Some(
+            node.subscribe(Topic::ScannerSettings, move |m: v1::ScannerSettings| {
+                if settings_tx.try_send(m).is_err() {
+                    tracing::warn!("us/settings queue full: request dropped");
+                }
+            })
+            .await?,
+        ),
+        None => None,
+    };
 
     let scanner_thread = match scanner {
         Some((sim, view)) => {
             let rt = render_time.clone();
+            let counters = scanner_counters.clone();
             let shm_keys = s.shm_frames.then(|| config.keys());
             Some(
                 std::thread::Builder::new()
                     .name("robot-scanner".into())
-                    .spawn(move || scanner_loop(sim, view, scan_rx, frame_tx, rt, shm_keys))
+                    .spawn(move || {
+                        let channels = ScannerChannels { requests: scan_rx, settings: settings_rx, frames: frame_tx };
+                        scanner_loop(sim, view, channels, rt, counters, shm_keys)
+                    })
                     .map_err(|e| RuntimeError::Zenoh(format!("cannot start the scanner thread: {e}")))?,
             )
         }
@@ -311,9 +330,10 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     };
     let st = stop.clone();
     let rt = render_time.clone();
+    let counters = scanner_counters.clone();
     let control_thread = std::thread::Builder::new()
         .name("robot-control".into())
-        .spawn(move || control_loop(driver, loop_cfg, cmd_rx, estop_rx, out_tx, scan_tx, st, rt))
+        .spawn(move || control_loop(driver, loop_cfg, cmd_rx, estop_rx, out_tx, scan_tx, st, rt, counters))
         .map_err(|e| RuntimeError::Zenoh(format!("cannot start the control thread: {e}")))?;
     tracing::info!(
         driver = ?s.driver,
@@ -434,6 +454,7 @@ fn control_loop(
     scan_tx: mpsc::SyncSender<ScanRequest>,
     stop: Arc<AtomicBool>,
     render_time: Arc<std::sync::Mutex<(f64, u64)>>,
+    scanner_counters: Arc<std::sync::Mutex<ControlCounters>>,
 ) {
     let nominal_s = cfg.period.as_secs_f64();
     let mut stats = LoopStats::new(nominal_s, (1.0 / nominal_s).round() as usize);
@@ -511,6 +532,9 @@ fn control_loop(
                 ..Default::default()
             };
             wire::fill_counters(&mut d, &driver.counters());
+            let scanner = scanner_counters.lock().map(|g| *g).unwrap_or_default();
+            d.scanner_settings_applied = scanner.applied;
+            d.scanner_settings_refused = scanner.refused;
             if let Some(l) = driver.link_counters() {
                 if l.datagrams_rejected > d_rejected_logged {
                     tracing::warn!(
@@ -528,16 +552,26 @@ fn control_loop(
     }
 }
 
+/// What the scanner thread takes and gives.
+struct ScannerChannels {
+    /// Frames to render, from the control loop.
+    requests: mpsc::Receiver<ScanRequest>,
+    /// `us/settings` requests.
+    settings: mpsc::Receiver<v1::ScannerSettings>,
+    /// Rendered frames, to the publisher.
+    frames: tmpsc::Sender<v1::UltrasoundFrame>,
+}
+
 fn scanner_loop(
-    mut sim: Simulator,
+    mut scanner: ScannerControl,
     view: SimDriverView,
-    rx: mpsc::Receiver<ScanRequest>,
-    tx: tmpsc::Sender<v1::UltrasoundFrame>,
+    channels: ScannerChannels,
     render_time: Arc<std::sync::Mutex<(f64, u64)>>,
+    counters: Arc<std::sync::Mutex<ControlCounters>>,
     shm_keys: Option<aorta_proto::KeySpace>,
 ) {
     lower_thread_priority();
-    let settings = sim.settings().clone();
+    let ScannerChannels { requests: rx, settings, frames: tx } = channels;
     // iceoryx2 ports are not Send: the shared-memory publisher lives in this thread.
     let shm = shm_keys.and_then(|keys| match FramePublisher::new(&keys) {
         Ok(p) => {
@@ -550,14 +584,22 @@ fn scanner_loop(
         }
     });
     while let Ok(req) = rx.recv() {
+        let mut changed = false;
+        for request in settings.try_iter() {
+            scanner.apply_logged(&request);
+            changed = true;
+        }
+        if changed && let Ok(mut g) = counters.lock() {
+            *g = scanner.counters();
+        }
         let t0 = Instant::now();
-        let frame = sim.render_patient(&view.patient, &req.probe, req.force_n, req.t_s);
+        let frame = scanner.simulator_mut().render_patient(&view.patient, &req.probe, req.force_n, req.t_s);
         if let Ok(mut g) = render_time.lock() {
             g.0 += t0.elapsed().as_secs_f64();
             g.1 += 1;
         }
         let header = v1::Header { stamp_ns: req.stamp_ns, seq: req.seq, frame_id: "probe".into() };
-        let m = aorta_sim::wire::frame_message(frame, &settings, header, req.tcp);
+        let m = scanner.frame_message(frame, header, req.tcp);
         if let Some(p) = &shm
             && let Err(e) = p.send(&FrameHeader::of(&m), &m.pixels)
         {

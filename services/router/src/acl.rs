@@ -59,7 +59,7 @@ pub const GRANTS: &[Grant] = &[
     Grant {
         identity: "robot",
         publishes: &[Topic::RobotState, Topic::UltrasoundFrame, Topic::RobotDiagnostics],
-        subscribes: &[Topic::TwistCommand, Topic::ImpedanceTarget],
+        subscribes: &[Topic::TwistCommand, Topic::ImpedanceTarget, Topic::ScannerSettings],
         queries: &[],
         answers: &[],
         watches_health: false,
@@ -74,7 +74,13 @@ pub const GRANTS: &[Grant] = &[
     },
     Grant {
         identity: "planner",
-        publishes: &[Topic::ImpedanceTarget, Topic::ReferenceTrajectory, Topic::ExamStatus, Topic::ExamReport],
+        publishes: &[
+            Topic::ImpedanceTarget,
+            Topic::ReferenceTrajectory,
+            Topic::ExamStatus,
+            Topic::ExamReport,
+            Topic::ScannerSettings,
+        ],
         subscribes: &[Topic::AortaMeasurement, Topic::RobotState, Topic::UltrasoundFrame],
         queries: &[],
         answers: &[Topic::ExamCommand],

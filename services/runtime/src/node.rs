@@ -83,7 +83,8 @@ fn qos_for(topic: Topic) -> Qos {
         Topic::TwistCommand | Topic::ImpedanceTarget => {
             Qos { congestion: CongestionControl::Drop, priority: Priority::InteractiveHigh, express: true }
         }
-        Topic::ExamReport | Topic::ExamCommand => {
+        // Rare commands and records that must arrive (a scanner setting is sent once).
+        Topic::ExamReport | Topic::ExamCommand | Topic::ScannerSettings => {
             Qos { congestion: CongestionControl::Block, priority: Priority::DataHigh, express: false }
         }
         // Raw frames and previews are the bulk of the traffic: below everything else, so a

@@ -35,6 +35,10 @@ pub struct FrameHeader {
     pub dynamic_range_db: f64,
     /// Probe TCP pose in the base frame: x, y, z (m), qw, qx, qy, qz.
     pub probe_pose: [f64; 7],
+    /// Transmit focal depth, mm (0: not reported).
+    pub focal_depth_mm: f64,
+    /// The `us/settings` request the frame was acquired with (0: the configured settings).
+    pub settings_seq: u64,
 }
 
 impl FrameHeader {
@@ -56,6 +60,8 @@ impl FrameHeader {
             gain_db: m.gain_db,
             dynamic_range_db: m.dynamic_range_db,
             probe_pose: pose,
+            focal_depth_mm: m.focal_depth_mm,
+            settings_seq: m.settings_seq,
         }
     }
 }

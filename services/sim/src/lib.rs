@@ -12,6 +12,8 @@
 //!   conversion to the fan, with ground-truth labels and the true section.
 //! * [`image`] — PNG output and the labelled gallery contact sheet.
 //! * [`world`] — the patient on the table in the robot base frame and the probe–abdomen contact.
+//! * [`control`] — scanner control (`us/settings`): depth, gain, focal depth and frequency
+//!   requests checked, applied and acknowledged in each frame.
 //! * [`scanner`] — the simulated scanner for an external arm: robot state in, frame out.
 //! * [`wire`] — conversions to and from the `aorta.v1` messages.
 //! * [`service`] — the `aorta sim scanner` process (zenoh wiring only).
@@ -22,6 +24,7 @@
 mod error;
 
 pub mod cohort;
+pub mod control;
 pub mod image;
 pub mod patient;
 pub mod probe;
@@ -33,6 +36,7 @@ pub mod tissue;
 pub mod wire;
 pub mod world;
 
+pub use control::ScannerControl;
 pub use error::SimError;
 pub use patient::{EXAMPLE_PATIENT, Patient};
 pub use probe::{ProbePose, ScannerSettings};

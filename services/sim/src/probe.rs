@@ -138,6 +138,8 @@ pub struct ScannerSettings {
     pub aperture_mm: f64,
     /// Pulse length in cycles (axial point spread function).
     pub pulse_cycles: f64,
+    /// Transmit focal depth below the probe face, mm: the lateral point spread function is narrowest here.
+    pub focal_depth_mm: f64,
 }
 
 impl Default for ScannerSettings {
@@ -156,6 +158,7 @@ impl Default for ScannerSettings {
             height_px: 512,
             aperture_mm: 20.0,
             pulse_cycles: 2.0,
+            focal_depth_mm: 80.0,
         }
     }
 }
@@ -185,6 +188,7 @@ impl ScannerSettings {
         range("height_px", self.height_px as f64, 32.0, 2048.0)?;
         range("aperture_mm", self.aperture_mm, 2.0, 100.0)?;
         range("pulse_cycles", self.pulse_cycles, 0.5, 10.0)?;
+        range("focal_depth_mm", self.focal_depth_mm, 10.0, 300.0)?;
         Ok(())
     }
 

@@ -16,10 +16,9 @@ use aorta_proto::v1;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::control::ScannerControl;
 use crate::patient::Patient;
 use crate::probe::ScannerSettings;
-use crate::render::Simulator;
-use crate::wire;
 use crate::world::PatientWorld;
 
 /// Settings of `aorta sim scanner` (`[service]`).
@@ -36,7 +35,8 @@ pub struct ScannerServiceSettings {
     pub max_state_age_s: f64,
     /// Simulator threads.
     pub scanner_threads: usize,
-    /// The simulated scanner.
+    /// The simulated scanner's configured settings (`us/settings` requests change depth, gain,
+    /// focal depth and frequency while it runs).
     pub scanner: ScannerSettings,
 }
 
@@ -82,10 +82,10 @@ impl ScannerServiceSettings {
     }
 }
 
-/// Renders the frame for the robot `state` at time `now_ns`, or `None` when the state is older
-/// than `max_age_s`.
+/// Renders the frame for the robot `state` at time `now_ns` with the scanner's current settings
+/// (acknowledged in the frame), or `None` when the state is older than `max_age_s`.
 pub fn image(
-    sim: &mut Simulator,
+    scanner: &mut ScannerControl,
     world: &PatientWorld,
     state: &v1::RobotState,
     now_ns: u64,
@@ -100,9 +100,9 @@ pub fn image(
     let t_s = now_ns as f64 * 1e-9;
     let probe = world.sim_probe_pose(&tcp, t_s);
     let force = world.indenting_force_n(&tcp, t_s);
-    let frame = sim.render_patient(&world.patient, &probe, force, t_s);
+    let frame = scanner.simulator_mut().render_patient(&world.patient, &probe, force, t_s);
     let header = v1::Header { stamp_ns: now_ns, seq, frame_id: "probe".into() };
-    Some(wire::frame_message(frame, sim.settings(), header, state.ee_pose))
+    Some(scanner.frame_message(frame, header, state.ee_pose))
 }
 
 #[cfg(test)]
@@ -122,7 +122,7 @@ mod tests {
         let s = ScannerServiceSettings::default();
         s.check().expect("defaults are valid");
         let world = s.world().expect("world");
-        let mut sim = Simulator::new(s.scanner.clone()).expect("simulator");
+        let mut sim = ScannerControl::new(s.scanner.clone(), 1).expect("simulator");
         let now = 1_800_000_000_000_000_000;
         // 10 mm into the abdomen over the navel: the aorta is in the image.
         let pressed = world.probe_pose_above(0.0, 20.0, 10.0);
@@ -140,6 +140,19 @@ mod tests {
         assert!(mean(&f) > 5.0 * mean(&air).max(0.2), "tissue {} vs air {}", mean(&f), mean(&air));
         // A state older than max_state_age_s: no frame.
         assert!(image(&mut sim, &world, &state_at(&pressed, now - 200_000_000), now, 0.1, 9).is_none());
+        // A shallower image requested: the next frame is acquired with it and says so.
+        let request = v1::ScannerSettings {
+            header: Some(v1::Header::default()),
+            seq: 3,
+            depth_mm: 110.0,
+            gain_db: 0.0,
+            focal_depth_mm: 70.0,
+            frequency_mhz: 3.5,
+            source: "test".into(),
+        };
+        sim.apply(&request).expect("in range");
+        let f = image(&mut sim, &world, &state_at(&pressed, now), now, 0.1, 10).expect("a frame");
+        assert_eq!((f.depth_mm, f.focal_depth_mm, f.settings_seq), (110.0, 70.0, 3));
     }
 
     #[test]

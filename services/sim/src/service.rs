@@ -1,6 +1,8 @@
 //! The `aorta sim scanner` process: wiring only. It keeps the newest `robot/state`, and a
 //! renderer thread turns it into a `us/frame` at the configured rate with [`scanner::image`]
 //! (rendering takes milliseconds, so it never runs on the async side); frames go out on zenoh.
+//! `us/settings` requests are applied by the renderer before its next frame
+//! ([`ScannerControl::apply`]); a refusal is logged naming the field and shows in the frames.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -9,7 +11,7 @@ use aorta_proto::{Topic, v1};
 use aorta_runtime::{ConfigError, Node, RuntimeError, ServiceConfig, Shutdown};
 use tokio::sync::mpsc;
 
-use crate::render::Simulator;
+use crate::control::ScannerControl;
 use crate::scanner::{self, ScannerServiceSettings};
 
 /// Liveliness name (`alive/scanner`).
@@ -21,9 +23,8 @@ pub async fn run(config: ServiceConfig<ScannerServiceSettings>, shutdown: Shutdo
     let invalid = |e: String| RuntimeError::Config(ConfigError::Invalid(e));
     s.check().map_err(invalid)?;
     let world = s.world().map_err(invalid)?;
-    let mut sim = Simulator::new(s.scanner.clone())
-        .map_err(|e| invalid(format!("service.scanner: {e}")))?
-        .with_threads(s.scanner_threads);
+    let mut control = ScannerControl::new(s.scanner.clone(), s.scanner_threads)
+        .map_err(|e| invalid(format!("service.scanner: {e}")))?;
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let frames = node.publisher::<v1::UltrasoundFrame>(Topic::UltrasoundFrame).await?;
     let latest: Arc<Mutex<Option<v1::RobotState>>> = Arc::default();
@@ -32,6 +33,15 @@ pub async fn run(config: ServiceConfig<ScannerServiceSettings>, shutdown: Shutdo
         .subscribe(Topic::RobotState, move |m: v1::RobotState| {
             if let Ok(mut g) = l.lock() {
                 *g = Some(m);
+            }
+        })
+        .await?;
+    // Settings requests are rare: a short queue, applied by the renderer between frames.
+    let (settings_tx, settings_rx) = std::sync::mpsc::sync_channel::<v1::ScannerSettings>(16);
+    let _settings = node
+        .subscribe(Topic::ScannerSettings, move |m: v1::ScannerSettings| {
+            if settings_tx.try_send(m).is_err() {
+                tracing::warn!("us/settings queue full: request dropped");
             }
         })
         .await?;
@@ -45,9 +55,12 @@ pub async fn run(config: ServiceConfig<ScannerServiceSettings>, shutdown: Shutdo
         let (mut seq, mut next) = (0u64, Instant::now());
         while !stop.is_triggered() {
             next += period;
+            for request in settings_rx.try_iter() {
+                control.apply_logged(&request);
+            }
             let state = latest.lock().ok().and_then(|g| g.clone());
             if let Some(frame) = state.and_then(|st| {
-                scanner::image(&mut sim, &world, &st, aorta_runtime::now_ns(), s.max_state_age_s, seq + 1)
+                scanner::image(&mut control, &world, &st, aorta_runtime::now_ns(), s.max_state_age_s, seq + 1)
             }) {
                 seq += 1;
                 if tx.try_send(frame).is_err() && tx.is_closed() {

@@ -6,7 +6,8 @@ use aorta_proto::v1;
 use crate::probe::ScannerSettings;
 use crate::render::Frame;
 
-/// The wire frame of a rendered `frame`, stamped with the robot state it was imaged at.
+/// The wire frame of a rendered `frame`, stamped with the robot state it was imaged at, with no
+/// `us/settings` acknowledgement ([`crate::control::ScannerControl::frame_message`] adds it).
 pub fn frame_message(
     frame: Frame,
     settings: &ScannerSettings,
@@ -24,5 +25,9 @@ pub fn frame_message(
         dynamic_range_db: settings.dynamic_range_db,
         probe_pose,
         pixels: frame.pixels,
+        focal_depth_mm: settings.focal_depth_mm,
+        settings_seq: 0,
+        refused_settings_seq: 0,
+        settings_refusal: String::new(),
     }
 }
