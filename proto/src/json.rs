@@ -5,10 +5,48 @@ use serde_json::{Value, json};
 
 use crate::v1;
 
-/// Version of the exam report's JSON: 2 names the obliquity-corrected diameter
-/// `minor_diameter_mm` (in the report and in each sweep section), as the messages, the records
-/// and the dashboard do; version 1's `ellipse_minor_mm` is gone.
-pub const EXAM_REPORT_SCHEMA_VERSION: u32 = 2;
+/// Version of the exam report's JSON. 3 adds how the diameter was measured (`measurement`:
+/// frames used and rejected by reason, the interquartile range of the used frames' diameters,
+/// the window, whether it was consistent), the sweep's ends (`sweep_caudal_end`,
+/// `sweep_cranial_end`: status `found`, `limit_reached` or `detection_lost`, position, reason;
+/// `null` without a sweep) and where the largest section lies (`max_diameter_position_mm` from
+/// the measured section, + towards the feet; `max_diameter_above_bifurcation_mm`, `null` unless
+/// the bifurcation was found). 2 named the obliquity-corrected diameter `minor_diameter_mm`
+/// (version 1's `ellipse_minor_mm` is gone).
+pub const EXAM_REPORT_SCHEMA_VERSION: u32 = 3;
+
+/// A sweep end as JSON (`null` when there is none).
+fn sweep_end(e: &Option<v1::SweepEnd>) -> Value {
+    e.as_ref().map_or(Value::Null, |e| {
+        let status = v1::SweepEndStatus::try_from(e.status).map_or("unknown", |s| match s {
+            v1::SweepEndStatus::Unspecified => "unspecified",
+            v1::SweepEndStatus::Found => "found",
+            v1::SweepEndStatus::LimitReached => "limit_reached",
+            v1::SweepEndStatus::DetectionLost => "detection_lost",
+        });
+        json!({ "status": status, "position_mm": e.position_mm, "reason": e.reason })
+    })
+}
+
+/// How the diameter was measured, as JSON (`null` when it was not).
+fn measurement_quality(m: &Option<v1::MeasurementQuality>) -> Value {
+    m.as_ref().map_or(Value::Null, |m| {
+        json!({
+            "frames_used": m.frames_used,
+            "frames_rejected": m.frames_rejected,
+            "rejected": {
+                "not_detected": m.rejected_not_detected,
+                "low_confidence": m.rejected_low_confidence,
+                "size_jump": m.rejected_size_jump,
+                "shape_jump": m.rejected_shape_jump,
+                "position_jump": m.rejected_position_jump,
+            },
+            "minor_diameter_iqr_mm": m.minor_diameter_iqr_mm,
+            "window_s": m.window_s,
+            "consistent": m.consistent,
+        })
+    })
+}
 
 /// An exam report as JSON.
 pub fn exam_report(r: &v1::ExamReport) -> Value {
@@ -29,7 +67,14 @@ pub fn exam_report(r: &v1::ExamReport) -> Value {
         "started_ns": r.started_ns,
         "finished_ns": r.finished_ns,
         "duration_s": r.finished_ns.saturating_sub(r.started_ns) as f64 * 1e-9,
+        "measurement": measurement_quality(&r.measurement),
         "max_diameter_mm": r.max_diameter_mm,
+        "max_diameter_position_mm": r.max_diameter_position_mm,
+        "max_diameter_above_bifurcation_mm": (r.sweep_caudal_end.as_ref().map(|e| e.status)
+            == Some(v1::SweepEndStatus::Found as i32))
+        .then_some(r.max_diameter_above_bifurcation_mm),
+        "sweep_caudal_end": sweep_end(&r.sweep_caudal_end),
+        "sweep_cranial_end": sweep_end(&r.sweep_cranial_end),
         "sweep": r.sweep.iter().map(|s| json!({"position_mm": s.position_mm, "minor_diameter_mm": s.minor_diameter_mm})).collect::<Vec<_>>(),
     })
 }
@@ -166,11 +211,39 @@ mod tests {
             finished_ns: 3_500_000_000,
             minor_diameter_mm: 31.5,
             sweep: vec![v1::SweepSample { position_mm: 5.0, mec_diameter_mm: 33.0, minor_diameter_mm: 32.0 }],
+            measurement: Some(v1::MeasurementQuality {
+                frames_used: 30,
+                frames_rejected: 4,
+                rejected_size_jump: 3,
+                rejected_low_confidence: 1,
+                minor_diameter_iqr_mm: 1.1,
+                consistent: true,
+                ..Default::default()
+            }),
+            sweep_caudal_end: Some(v1::SweepEnd {
+                status: v1::SweepEndStatus::Found as i32,
+                position_mm: 35.0,
+                reason: "bifurcation".into(),
+            }),
+            sweep_cranial_end: Some(v1::SweepEnd {
+                status: v1::SweepEndStatus::LimitReached as i32,
+                position_mm: -65.0,
+                reason: "renal arteries not visible".into(),
+            }),
+            max_diameter_position_mm: 5.0,
+            max_diameter_above_bifurcation_mm: 30.0,
             ..Default::default()
         };
         let j = exam_report(&r);
+        assert_eq!(j["measurement"]["frames_used"].as_u64(), Some(30));
+        assert_eq!(j["measurement"]["rejected"]["size_jump"].as_u64(), Some(3));
+        assert_eq!(j["sweep_caudal_end"]["status"].as_str(), Some("found"));
+        assert_eq!(j["sweep_cranial_end"]["status"].as_str(), Some("limit_reached"));
+        assert_eq!(j["max_diameter_above_bifurcation_mm"].as_f64(), Some(30.0));
+        let unfound = v1::ExamReport { sweep_caudal_end: None, ..r.clone() };
+        assert!(exam_report(&unfound)["max_diameter_above_bifurcation_mm"].is_null(), "no bifurcation: null");
         assert_eq!((j["outcome"].as_str(), j["classification"].as_str()), (Some("measured"), Some("AneurysmSmall")));
-        assert_eq!(j["schema_version"].as_u64(), Some(2));
+        assert_eq!(j["schema_version"].as_u64(), Some(3));
         assert_eq!(
             (j["minor_diameter_mm"].as_f64(), j["sweep"][0]["minor_diameter_mm"].as_f64()),
             (Some(31.5), Some(32.0))

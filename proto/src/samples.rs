@@ -179,6 +179,19 @@ pub fn exam_report() -> v1::ExamReport {
         sweep: vec![],
         max_diameter_mm: 20.5,
         max_diameter_position_mm: 0.0,
+        measurement: Some(v1::MeasurementQuality {
+            frames_used: 33,
+            frames_rejected: 3,
+            rejected_not_detected: 1,
+            rejected_size_jump: 2,
+            minor_diameter_iqr_mm: 0.9,
+            window_s: 1.2,
+            consistent: true,
+            ..Default::default()
+        }),
+        sweep_caudal_end: None,
+        sweep_cranial_end: None,
+        max_diameter_above_bifurcation_mm: 0.0,
     }
 }
 

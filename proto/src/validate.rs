@@ -552,6 +552,39 @@ impl Validate for v1::ExamReport {
             range(ps.field("mec_diameter_mm"), s.mec_diameter_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
             range(ps.field("minor_diameter_mm"), s.minor_diameter_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
         }
+        if let Some(m) = &self.measurement {
+            let pm = p.field("measurement");
+            range(pm.field("minor_diameter_iqr_mm"), m.minor_diameter_iqr_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
+            range(pm.field("window_s"), m.window_s, 0.0, 3600.0, " s")?;
+            let reasons = [
+                m.rejected_not_detected,
+                m.rejected_low_confidence,
+                m.rejected_size_jump,
+                m.rejected_shape_jump,
+                m.rejected_position_jump,
+            ];
+            if reasons.iter().map(|&n| u64::from(n)).sum::<u64>() != u64::from(m.frames_rejected) {
+                return Err(ValidationError::Invalid {
+                    field: pm.field("frames_rejected").s(),
+                    reason: "is not the sum of the rejected_* counts".into(),
+                });
+            }
+        }
+        for (name, end) in [("sweep_caudal_end", &self.sweep_caudal_end), ("sweep_cranial_end", &self.sweep_cranial_end)] {
+            if let Some(e) = end {
+                let pe = p.field(name);
+                enum_value::<v1::SweepEndStatus>(pe.field("status"), e.status, true)?;
+                range(pe.field("position_mm"), e.position_mm, -1000.0, 1000.0, " mm")?;
+                text(pe.field("reason"), &e.reason)?;
+            }
+        }
+        range(
+            p.field("max_diameter_above_bifurcation_mm"),
+            self.max_diameter_above_bifurcation_mm,
+            -1000.0,
+            1000.0,
+            " mm",
+        )?;
         Ok(())
     }
 }

@@ -102,9 +102,16 @@ fn save_frame(path: &Path, exam: &SimulatedExam) -> anyhow::Result<()> {
 }
 
 fn summary_line(r: &SimReport) -> String {
+    let frames = r.measurement.map_or(String::new(), |q| {
+        format!(", {} frames used, {} rejected, IQR {:.1} mm", q.frames_used, q.rejected.total(), q.minor_diameter_iqr_mm)
+    });
+    let sweep = match (r.max_diameter_mm, r.max_diameter_y_mm, r.sweep_y_range_mm) {
+        (Some(d), Some(y), Some([lo, hi])) => format!(", sweep y {lo:.0}..{hi:.0} mm: max {d:.1} mm at y {y:.0}"),
+        _ => String::new(),
+    };
     match (r.minor_diameter_mm, &r.failure) {
         (Some(d), _) => format!(
-            "{}: {:.1} mm (true {:.1}), {}, L1 {} L2 {} layers {}, offset {:.1} mm, {:.1} s, max {:.1} N",
+            "{}: {:.1} mm (true {:.1}), {}, L1 {} L2 {} layers {}, offset {:.1} mm, {:.1} s, max {:.1} N{frames}{sweep}",
             r.patient_id,
             d,
             r.truth.diameter_mm,
@@ -160,6 +167,27 @@ struct CohortSummary {
     exam_time_median_s: f64,
     exam_time_max_s: f64,
     max_force_n: f64,
+    /// Exams that found the aorta but ended "measurement not consistent" (no diameter).
+    not_consistent: usize,
+    /// Median over the measured exams of the measuring frames used.
+    frames_used_median: f64,
+    /// Median over the measured exams of the measuring frames rejected.
+    frames_rejected_median: f64,
+    /// Median over the measured exams of the used frames' diameter interquartile range, mm.
+    minor_iqr_median_mm: f64,
+    /// Median cranio-caudal extent of the sweeps (patient y, lowest to highest section), mm.
+    sweep_extent_median_mm: f64,
+    /// Swept exams whose largest section lies within 10 % of the largest true diameter.
+    sweep_max_within_10pct: usize,
+    /// Swept exams.
+    swept: usize,
+}
+
+/// The median of `values` (NaN for none).
+fn median_of(values: impl Iterator<Item = f64>) -> f64 {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(f64::total_cmp);
+    percentile(&v, 0.5)
 }
 
 fn summarise(reports: &[SimReport]) -> CohortSummary {
@@ -199,13 +227,60 @@ fn summarise(reports: &[SimReport]) -> CohortSummary {
         exam_time_median_s: percentile(&times, 0.5),
         exam_time_max_s: times.last().copied().unwrap_or(f64::NAN),
         max_force_n: reports.iter().map(|r| r.max_force_n).fold(0.0, f64::max),
+        not_consistent: reports.iter().filter(|r| r.measurement.is_some_and(|q| !q.consistent)).count(),
+        frames_used_median: median_of(measured.iter().filter_map(|r| r.measurement.map(|q| q.frames_used as f64))),
+        frames_rejected_median: median_of(
+            measured.iter().filter_map(|r| r.measurement.map(|q| q.rejected.total() as f64)),
+        ),
+        minor_iqr_median_mm: median_of(measured.iter().filter_map(|r| r.measurement.map(|q| q.minor_diameter_iqr_mm))),
+        sweep_extent_median_mm: median_of(reports.iter().filter_map(|r| r.sweep_y_range_mm.map(|y| y[1] - y[0]))),
+        sweep_max_within_10pct: reports
+            .iter()
+            .filter(|r| r.max_diameter_mm.is_some_and(|d| (d - r.truth.max_diameter_mm).abs() <= 0.1 * r.truth.max_diameter_mm))
+            .count(),
+        swept: reports.iter().filter(|r| r.max_diameter_mm.is_some()).count(),
     }
 }
 
+/// The CSV's columns, in [`csv_row`]'s order.
+const CSV_HEADER: &str = "patient,detected,mec_diameter_mm,minor_diameter_mm,classification,true_diameter_mm,true_class,\
+level1_iterations,level2_iterations,layers_used,final_offset_mm,exam_time_s,max_force_n,true_max_diameter_mm,\
+sweep_max_diameter_mm,restarts,frames_used,frames_rejected,rejected_not_detected,rejected_low_confidence,\
+rejected_size_jump,rejected_shape_jump,rejected_position_jump,minor_diameter_iqr_mm,measuring_window_s,\
+true_max_diameter_y_mm,sweep_max_diameter_y_mm,sweep_from_y_mm,sweep_to_y_mm,sweep_caudal_end,sweep_cranial_end,failure\n";
+
 fn csv_row(r: &SimReport) -> String {
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.2}"));
+    let q = r.measurement.as_ref();
+    let count = |f: &dyn Fn(&aorta_planner::exam::MeasurementQuality) -> usize| q.map_or(String::new(), |q| f(q).to_string());
+    let end = |e: &Option<aorta_planner::exam::SweepEnd>| {
+        e.as_ref().map_or(String::new(), |e| {
+            serde_json::to_value(e.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
+        })
+    };
+    let quality = [
+        count(&|q| q.frames_used),
+        count(&|q| q.rejected.total()),
+        count(&|q| q.rejected.not_detected),
+        count(&|q| q.rejected.low_confidence),
+        count(&|q| q.rejected.size_jump),
+        count(&|q| q.rejected.shape_jump),
+        count(&|q| q.rejected.position_jump),
+        opt(q.map(|q| q.minor_diameter_iqr_mm)),
+        opt(q.map(|q| q.window_s)),
+    ]
+    .join(",");
+    let sweep = [
+        format!("{:.1}", r.truth.max_diameter_y_mm),
+        opt(r.max_diameter_y_mm),
+        opt(r.sweep_y_range_mm.map(|y| y[0])),
+        opt(r.sweep_y_range_mm.map(|y| y[1])),
+        end(&r.sweep_caudal_end),
+        end(&r.sweep_cranial_end),
+    ]
+    .join(",");
     format!(
-        "{},{},{},{},{},{:.2},{},{},{},{},{},{:.2},{:.2},{:.1},{},{},{}\n",
+        "{},{},{},{},{},{:.2},{},{},{},{},{},{:.2},{:.2},{:.1},{},{},{quality},{sweep},{}\n",
         r.patient_id,
         r.detected,
         opt(r.mec_diameter_mm),
@@ -242,9 +317,7 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
     if let Some(dir) = &args.reports {
         std::fs::create_dir_all(dir).with_context(|| format!("--reports {}", dir.display()))?;
     }
-    let mut csv = String::from(
-        "patient,detected,mec_diameter_mm,minor_diameter_mm,classification,true_diameter_mm,true_class,level1_iterations,level2_iterations,layers_used,final_offset_mm,exam_time_s,max_force_n,true_max_diameter_mm,sweep_max_diameter_mm,restarts,failure\n",
-    );
+    let mut csv = String::from(CSV_HEADER);
     let mut reports = Vec::with_capacity(patients.len());
     let n = patients.len();
     for (i, p) in patients.iter().enumerate() {

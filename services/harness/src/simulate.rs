@@ -8,7 +8,9 @@
 use std::collections::BTreeSet;
 
 use aorta_perception::segment::{Measurement, Segmenter};
-use aorta_planner::exam::{AortaSample, Exam, ExamResult, ObservationRecord, PoseOffset, RobotSample};
+use aorta_planner::exam::{
+    AortaSample, Exam, ExamResult, MeasurementQuality, ObservationRecord, PoseOffset, RobotSample, SweepEnd,
+};
 use aorta_planner::runner::{Due, Motion, RobotInput, RobotMode, Runner, RunnerSettings, Step};
 use aorta_planner::settings::ExamSettings;
 use aorta_robot::control::{Command, Controller, Impedance, Mode, SafetyLimits};
@@ -93,10 +95,14 @@ pub struct Truth {
     pub classification: &'static str,
 }
 
-/// Version of the `report.json` schema: 2 names the diameters as everywhere else
-/// (`mec_diameter_mm`, `minor_diameter_mm`; version 1's `diameter_mm` and `diameter_minor_mm`
-/// are gone).
-pub const REPORT_SCHEMA_VERSION: u32 = 2;
+/// Version of the `report.json` schema. 3 adds `measurement` (frames used, rejected by reason,
+/// the interquartile range of the used frames' diameters, the window, consistent or not), the
+/// sweep's ends (`sweep_caudal_end`, `sweep_cranial_end`: status `found`, `limit-reached` or
+/// `detection-lost`, `offset_mm` from the measured section + towards the feet, reason), the
+/// patient-y range the sweep covered (`sweep_y_range_mm`) and where its largest section lies
+/// (`max_diameter_offset_mm`, `max_diameter_above_bifurcation_mm`, besides `max_diameter_y_mm`).
+/// 2 named the diameters as everywhere else (`mec_diameter_mm`, `minor_diameter_mm`).
+pub const REPORT_SCHEMA_VERSION: u32 = 3;
 
 /// `report.json` of `aorta simulate-exam`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -111,6 +117,8 @@ pub struct SimReport {
     pub mec_diameter_mm: Option<f64>,
     /// Obliquity-corrected diameter (ellipse minor axis), mm.
     pub minor_diameter_mm: Option<f64>,
+    /// How it was measured: frames used and rejected, spread, window.
+    pub measurement: Option<MeasurementQuality>,
     /// Screening class of the largest measured diameter.
     pub classification: Option<&'static str>,
     /// The report's recommendation.
@@ -131,10 +139,21 @@ pub struct SimReport {
     pub measurement_pose: Option<PatientPose>,
     /// The sweep's sections.
     pub sweep: Vec<SweepRow>,
+    /// The sweep's caudal end (the bifurcation, or why not).
+    pub sweep_caudal_end: Option<SweepEnd>,
+    /// The sweep's cranial end.
+    pub sweep_cranial_end: Option<SweepEnd>,
+    /// Lowest and highest patient y of the sweep's sections, mm.
+    pub sweep_y_range_mm: Option<[f64; 2]>,
     /// Largest diameter of the sweep, mm.
     pub max_diameter_mm: Option<f64>,
     /// Where it was (patient y), mm.
     pub max_diameter_y_mm: Option<f64>,
+    /// Where it was, from the measured section along the probe's elevation axis (+ towards the
+    /// feet), mm.
+    pub max_diameter_offset_mm: Option<f64>,
+    /// Where it was, cranial of the bifurcation, mm (when the sweep found it).
+    pub max_diameter_above_bifurcation_mm: Option<f64>,
     /// Why the exam ended without a measurement.
     pub failure: Option<String>,
     /// Level-2 cost per iteration (the first value is at detection).
@@ -294,6 +313,8 @@ impl Cell<'_> {
             offset_mm: m.offset_mm,
             mec_diameter_mm: m.mec_diameter_mm,
             minor_diameter_mm: m.minor_diameter_mm,
+            major_diameter_mm: m.ellipse_major_mm,
+            confidence: m.confidence,
         };
         Ok((sample, MeasuringFrame { frame, measurement: m, tcp, probe, force_n, t_s }))
     }
@@ -430,6 +451,7 @@ fn report(
         detected: result.minor_diameter_mm.is_some(),
         mec_diameter_mm: result.mec_diameter_mm,
         minor_diameter_mm: result.minor_diameter_mm,
+        measurement: result.measurement_quality,
         classification: result.classification.map(|c| c.name()),
         recommendation: result.classification.map(|c| c.recommendation()),
         level1_iterations: result.level1_iterations,
@@ -444,7 +466,15 @@ fn report(
             .iter()
             .map(|s| SweepRow { y_mm: sweep_y(&s.pose), minor_diameter_mm: s.detected.then_some(s.minor_diameter_mm) })
             .collect(),
+        sweep_caudal_end: result.sweep_caudal_end.clone(),
+        sweep_cranial_end: result.sweep_cranial_end.clone(),
+        sweep_y_range_mm: result.sweep.iter().map(|s| sweep_y(&s.pose)).fold(None, |r, y| match r {
+            None => Some([y, y]),
+            Some([lo, hi]) => Some([lo.min(y), hi.max(y)]),
+        }),
         max_diameter_mm: result.max_diameter_mm,
+        max_diameter_offset_mm: result.max_diameter_offset_mm,
+        max_diameter_above_bifurcation_mm: result.max_diameter_above_bifurcation_mm,
         max_diameter_y_mm: result
             .sweep
             .iter()

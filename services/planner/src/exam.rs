@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::PlannerError;
 use crate::classify::Classification;
-use crate::settings::ExamSettings;
+use crate::settings::{ExamSettings, MeasureSettings};
 
 /// A pose relative to the exam's start pose, in the start pose's probe frame:
 /// `[x, y, z]` mm (x lateral, y elevation, z along the beam, into the body) and rotations about
@@ -61,6 +61,10 @@ pub struct AortaSample {
     pub mec_diameter_mm: f64,
     /// Ellipse minor axis (obliquity-corrected diameter), mm.
     pub minor_diameter_mm: f64,
+    /// Ellipse major axis, mm (with the minor axis, the section's shape).
+    pub major_diameter_mm: f64,
+    /// Perception's confidence: mean aorta probability over the component, [0, 1].
+    pub confidence: f64,
 }
 
 /// The exam's state, as published in `planner/status`.
@@ -133,6 +137,73 @@ pub struct SweepSample {
     pub mec_diameter_mm: f64,
 }
 
+/// How one end of the sweep was determined.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SweepEndStatus {
+    /// The anatomical end was seen (caudally: the bifurcation, a section that narrowed and moved
+    /// sideways into one iliac artery).
+    Found,
+    /// Not found: the sweep stopped at its limit (its reach, or the infrarenal length above the
+    /// caudal end: perception cannot see the renal arteries) with the aorta still in view.
+    LimitReached,
+    /// Not found: the aorta was lost (`lost_sections` undetected sections in a row).
+    DetectionLost,
+}
+
+/// One end of the sweep.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SweepEnd {
+    /// How it was determined.
+    pub status: SweepEndStatus,
+    /// Where it lies, mm from the measured section along the probe's elevation axis (+ towards
+    /// the feet): the last aortic section of that direction, or, for a found bifurcation, halfway
+    /// between it and the first iliac section (±½ step).
+    pub offset_mm: f64,
+    /// Why, in words (which rule, which sections).
+    pub reason: String,
+}
+
+/// Why measuring frames were left out of the diameter, counted by reason (the first rule a
+/// frame breaks, in this order).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct FrameRejections {
+    /// Perception detected no aorta.
+    pub not_detected: usize,
+    /// Confidence below `measure.min_confidence`.
+    pub low_confidence: usize,
+    /// Diameter off the window's median by more than `measure.max_size_jump`.
+    pub size_jump: usize,
+    /// Axis ratio off the median by more than `measure.max_axis_ratio_jump`.
+    pub shape_jump: usize,
+    /// Centre off the median centre by more than `measure.max_position_jump_mm`.
+    pub position_jump: usize,
+}
+
+impl FrameRejections {
+    /// All rejected frames.
+    pub fn total(&self) -> usize {
+        self.not_detected + self.low_confidence + self.size_jump + self.shape_jump + self.position_jump
+    }
+}
+
+/// How the reported diameter was measured ([`MeasureSettings`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct MeasurementQuality {
+    /// Frames the diameter is the mean of (consistent with the window's median).
+    pub frames_used: usize,
+    /// Frames left out, by reason.
+    pub rejected: FrameRejections,
+    /// Interquartile range (Q3 − Q1, linear interpolation) of the used frames' obliquity-corrected
+    /// diameters, mm: mostly the pulsation over the cycle.
+    pub minor_diameter_iqr_mm: f64,
+    /// How long the window ran, first frame to last, s (extended when too few frames were
+    /// consistent).
+    pub window_s: f64,
+    /// At least `measure.min_frames` frames were consistent: the diameter is reported.
+    pub consistent: bool,
+}
+
 /// How an exam ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -141,6 +212,9 @@ pub enum Outcome {
     Measured,
     /// The aorta was not found (or refinement did not converge) within the limits.
     NotFound,
+    /// The aorta was found, but fewer than `measure.min_frames` consistent frames arrived in the
+    /// longest measuring window: no diameter is reported ("measurement not consistent").
+    NotConsistent,
     /// Aborted.
     Aborted,
 }
@@ -152,10 +226,13 @@ pub struct ExamResult {
     pub outcome: Outcome,
     /// Why it ended without a measurement.
     pub failure: Option<String>,
-    /// Minimum-enclosing-circle diameter averaged over the measuring frames, mm.
+    /// Minimum-enclosing-circle diameter averaged over the consistent measuring frames, mm.
     pub mec_diameter_mm: Option<f64>,
     /// Obliquity-corrected diameter (ellipse minor axis) averaged likewise, mm.
     pub minor_diameter_mm: Option<f64>,
+    /// How the diameter was measured: frames used and rejected, spread, window (also when it was
+    /// not consistent).
+    pub measurement_quality: Option<MeasurementQuality>,
     /// Class of the largest obliquity-corrected diameter measured (the sweep's maximum when it ran).
     pub classification: Option<Classification>,
     /// The measuring pose relative to the start.
@@ -177,10 +254,16 @@ pub struct ExamResult {
     pub costs: Vec<f64>,
     /// The sweep's sections.
     pub sweep: Vec<SweepSample>,
+    /// The sweep's caudal end (the bifurcation, or why it was not found).
+    pub sweep_caudal_end: Option<SweepEnd>,
+    /// The sweep's cranial end (the renal arteries are not visible: always a limit or a loss).
+    pub sweep_cranial_end: Option<SweepEnd>,
     /// Largest obliquity-corrected diameter of the sweep, mm.
     pub max_diameter_mm: Option<f64>,
-    /// Where it was, along the elevation axis from the measured section, mm.
+    /// Where it was, along the elevation axis from the measured section (+ towards the feet), mm.
     pub max_diameter_offset_mm: Option<f64>,
+    /// Where it was, cranial of the bifurcation, mm (only when the bifurcation was found).
+    pub max_diameter_above_bifurcation_mm: Option<f64>,
     /// Start, s.
     pub started_s: f64,
     /// End, s.
@@ -206,13 +289,13 @@ pub struct ObservationRecord {
     pub detected: bool,
     /// Median offset of the aorta centre from the image centre, mm.
     pub offset_mm: [f64; 2],
-    /// Median (measuring: mean) obliquity-corrected diameter, mm.
+    /// Median (measuring: mean of the consistent frames) obliquity-corrected diameter, mm.
     pub minor_diameter_mm: f64,
     /// The cost c, mm (0 when not detected).
     pub cost: f64,
 }
 
-/// The medians of one observation's frames.
+/// The medians of one observation's frames (measuring: the consistent frames' means).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct Observation {
     detected: bool,
@@ -220,6 +303,8 @@ struct Observation {
     mec_mm: f64,
     minor_mm: f64,
     cost: f64,
+    /// Measuring only.
+    quality: Option<MeasurementQuality>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -239,6 +324,37 @@ struct Pending {
     since_s: f64,
     collecting_since: Option<f64>,
     frames: Vec<AortaSample>,
+    /// Measuring: how often the window has been extended for want of consistent frames.
+    extensions: u32,
+}
+
+/// Which way the sweep goes now.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Direction {
+    /// Towards the feet (+ offsets), looking for the bifurcation.
+    Caudal,
+    /// Towards the head (− offsets), up to the infrarenal length above the caudal end.
+    Cranial,
+}
+
+/// Where the sweep stands.
+#[derive(Clone, Debug, PartialEq)]
+struct SweepState {
+    direction: Direction,
+    /// The measured section: offsets run along its elevation axis from here.
+    centre: PoseOffset,
+    /// Offset of the section observed now, mm (+ towards the feet).
+    offset_mm: f64,
+    /// The farthest offset this direction may reach, mm (signed as the offsets).
+    limit_mm: f64,
+    /// Why the limit is where it is, for the end's reason.
+    limit_reason: String,
+    /// Undetected sections in a row.
+    lost: usize,
+    /// The last section of this direction that showed the aorta (the measured one at first), mm.
+    last_aortic_mm: f64,
+    /// The narrowest aortic diameter so far (the measured section's at first), mm.
+    narrowest_mm: f64,
 }
 
 /// Level 2's probing around `base`: the gradient components so far and the axis probed now.
@@ -256,7 +372,7 @@ enum Stage {
     Search { layer: usize, points: Vec<PoseOffset>, next: usize },
     Refine { base: PoseOffset, base_obs: Observation, probes: Vec<(usize, f64)>, axis: usize, layer: usize },
     Measure { at: PoseOffset, layer: usize },
-    Sweep { stations: Vec<f64>, next: usize, centre: PoseOffset },
+    Sweep(SweepState),
     Finished,
 }
 
@@ -300,6 +416,72 @@ fn spread(extent: f64, n: usize) -> impl Iterator<Item = f64> {
     (0..n).map(move |i| if n == 1 { 0.0 } else { -extent / 2.0 + extent * i as f64 / (n - 1) as f64 })
 }
 
+/// Q3 − Q1 of `values` (linear interpolation between order statistics); 0 for fewer than two.
+fn interquartile_range(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n < 2 {
+        return 0.0;
+    }
+    let quantile = |q: f64| {
+        let h = q * (n - 1) as f64;
+        let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+        values[lo] + (h - lo as f64) * (values[hi] - values[lo])
+    };
+    quantile(0.75) - quantile(0.25)
+}
+
+/// Whether at least `fraction` of `frames` (and at least one) detect the aorta.
+fn detected_enough(frames: &[AortaSample], fraction: f64) -> bool {
+    let detected = frames.iter().filter(|f| f.detected).count();
+    detected >= ((fraction * frames.len() as f64).ceil() as usize).max(1)
+}
+
+/// Section shape: ellipse minor / major axis (1 for a circle, or when no major axis was fitted).
+fn axis_ratio(f: &AortaSample) -> f64 {
+    if f.major_diameter_mm > 0.0 { (f.minor_diameter_mm / f.major_diameter_mm).min(1.0) } else { 1.0 }
+}
+
+/// The measuring frames consistent with the window's medians ([`MeasureSettings`]) and the
+/// others counted by the first rule they break: not detected, low confidence, then a jump in
+/// size (|d − median d| > `max_size_jump`·median d), shape (|ratio − median ratio| >
+/// `max_axis_ratio_jump`) or position (centre further than `max_position_jump_mm` from the median
+/// centre). The medians are those of the detected, confident frames.
+fn consistent_frames(frames: &[AortaSample], s: &MeasureSettings) -> (Vec<AortaSample>, FrameRejections) {
+    let mut rejected = FrameRejections::default();
+    let candidates: Vec<AortaSample> = frames
+        .iter()
+        .filter(|f| {
+            if !f.detected {
+                rejected.not_detected += 1;
+            } else if f.confidence < s.min_confidence {
+                rejected.low_confidence += 1;
+            }
+            f.detected && f.confidence >= s.min_confidence
+        })
+        .copied()
+        .collect();
+    let med = |f: &dyn Fn(&AortaSample) -> f64| median(&mut candidates.iter().map(f).collect::<Vec<_>>());
+    let (size, ratio) = (med(&|f| f.minor_diameter_mm), med(&|f| axis_ratio(f)));
+    let centre = [med(&|f| f.offset_mm[0]), med(&|f| f.offset_mm[1])];
+    let used = candidates
+        .into_iter()
+        .filter(|f| {
+            if (f.minor_diameter_mm - size).abs() > s.max_size_jump * size {
+                rejected.size_jump += 1;
+            } else if (axis_ratio(f) - ratio).abs() > s.max_axis_ratio_jump {
+                rejected.shape_jump += 1;
+            } else if (f.offset_mm[0] - centre[0]).hypot(f.offset_mm[1] - centre[1]) > s.max_position_jump_mm {
+                rejected.position_jump += 1;
+            } else {
+                return true;
+            }
+            false
+        })
+        .collect();
+    (used, rejected)
+}
+
 impl Exam {
     /// Starts an exam at `start` (the probe placed on the abdomen, transverse, in contact) at
     /// time `t_s`. The first target is the first grid point.
@@ -326,6 +508,7 @@ impl Exam {
                 failure: None,
                 mec_diameter_mm: None,
                 minor_diameter_mm: None,
+                measurement_quality: None,
                 classification: None,
                 measurement_offset: None,
                 measurement_pose: None,
@@ -336,8 +519,11 @@ impl Exam {
                 restarts: 0,
                 costs: Vec::new(),
                 sweep: Vec::new(),
+                sweep_caudal_end: None,
+                sweep_cranial_end: None,
                 max_diameter_mm: None,
                 max_diameter_offset_mm: None,
+                max_diameter_above_bifurcation_mm: None,
                 started_s: t_s,
                 finished_s: t_s,
                 max_force_n: 0.0,
@@ -447,6 +633,7 @@ impl Exam {
             since_s: t_s,
             collecting_since: None,
             frames: Vec::with_capacity(self.settings.observe.frames.max(48)),
+            extensions: 0,
         });
     }
 
@@ -538,11 +725,13 @@ impl Exam {
         let finite = m.t_s.is_finite()
             && m.offset_mm.iter().all(|v| v.is_finite())
             && m.mec_diameter_mm.is_finite()
-            && m.minor_diameter_mm.is_finite();
+            && m.minor_diameter_mm.is_finite()
+            && m.major_diameter_mm.is_finite()
+            && m.confidence.is_finite();
         if !finite {
             return;
         }
-        let measure_s = self.settings.measure_s;
+        let (measure_s, max_window_s) = (self.settings.measure_s, self.settings.measure.max_window_s);
         let wanted = match self.pending.as_ref() {
             Some(p) if matches!(p.purpose, Purpose::Measure) => 0,
             _ => self.settings.observe.frames,
@@ -553,7 +742,23 @@ impl Exam {
             return;
         }
         p.frames.push(*m);
-        let complete = if wanted == 0 { m.t_s - since >= measure_s } else { p.frames.len() >= wanted };
+        let complete = if wanted == 0 {
+            let window_s = measure_s * f64::from(p.extensions + 1);
+            if m.t_s - since < window_s {
+                false
+            } else if measure_s * f64::from(p.extensions + 2) <= max_window_s + 1e-9
+                && detected_enough(&p.frames, self.settings.observe.detect_fraction)
+                && consistent_frames(&p.frames, &self.settings.measure).0.len() < self.settings.measure.min_frames
+            {
+                // The aorta is in view but too few frames agree: one more window, bounded.
+                p.extensions += 1;
+                false
+            } else {
+                true
+            }
+        } else {
+            p.frames.len() >= wanted
+        };
         if complete && let Some(p) = self.pending.take() {
             self.observed(p, t_s);
         }
@@ -631,23 +836,52 @@ impl Exam {
     }
 
     fn aggregate(&self, p: &Pending) -> Observation {
-        let detected: Vec<&AortaSample> = p.frames.iter().filter(|f| f.detected).collect();
-        let needed = (self.settings.observe.detect_fraction * p.frames.len() as f64).ceil() as usize;
-        if detected.is_empty() || detected.len() < needed.max(1) {
+        if !detected_enough(&p.frames, self.settings.observe.detect_fraction) {
             return Observation::default();
         }
+        if matches!(p.purpose, Purpose::Measure) {
+            return self.aggregate_measurement(p);
+        }
+        let detected: Vec<&AortaSample> = p.frames.iter().filter(|f| f.detected).collect();
         let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut detected.iter().map(|s| f(s)).collect::<Vec<_>>());
         let offset_mm = [col(&|s| s.offset_mm[0]), col(&|s| s.offset_mm[1])];
-        let (mec_mm, minor_mm) = if matches!(p.purpose, Purpose::Measure) {
-            let n = detected.len() as f64;
-            (
-                detected.iter().map(|s| s.mec_diameter_mm).sum::<f64>() / n,
-                detected.iter().map(|s| s.minor_diameter_mm).sum::<f64>() / n,
-            )
-        } else {
-            (col(&|s| s.mec_diameter_mm), col(&|s| s.minor_diameter_mm))
+        let (mec_mm, minor_mm) = (col(&|s| s.mec_diameter_mm), col(&|s| s.minor_diameter_mm));
+        Observation { detected: true, offset_mm, mec_mm, minor_mm, cost: self.cost_of(offset_mm, minor_mm), quality: None }
+    }
+
+    /// The measuring window: the means of its consistent frames over the pulse cycle, their
+    /// spread, and what was left out; no diameter when fewer than K frames were consistent.
+    fn aggregate_measurement(&self, p: &Pending) -> Observation {
+        let (used, rejected) = consistent_frames(&p.frames, &self.settings.measure);
+        let window_s = match (p.frames.first(), p.frames.last()) {
+            (Some(a), Some(b)) => b.t_s - a.t_s,
+            _ => 0.0,
         };
-        Observation { detected: true, offset_mm, mec_mm, minor_mm, cost: self.cost_of(offset_mm, minor_mm) }
+        let consistent = used.len() >= self.settings.measure.min_frames;
+        let mut minors: Vec<f64> = used.iter().map(|f| f.minor_diameter_mm).collect();
+        let quality = MeasurementQuality {
+            frames_used: used.len(),
+            rejected,
+            minor_diameter_iqr_mm: interquartile_range(&mut minors),
+            window_s,
+            consistent,
+        };
+        if !consistent || used.is_empty() {
+            return Observation { detected: true, quality: Some(quality), ..Observation::default() };
+        }
+        let n = used.len() as f64;
+        let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut used.iter().map(|s| f(s)).collect::<Vec<_>>());
+        let offset_mm = [col(&|s| s.offset_mm[0]), col(&|s| s.offset_mm[1])];
+        let mec_mm = used.iter().map(|s| s.mec_diameter_mm).sum::<f64>() / n;
+        let minor_mm = used.iter().map(|s| s.minor_diameter_mm).sum::<f64>() / n;
+        Observation {
+            detected: true,
+            offset_mm,
+            mec_mm,
+            minor_mm,
+            cost: self.cost_of(offset_mm, minor_mm),
+            quality: Some(quality),
+        }
     }
 
     /// Clamps an offset into the region the planner may move in: rotations within the tilt limit,
@@ -720,19 +954,8 @@ impl Exam {
                 self.step_observed(base, base_obs, layer, &p, obs, t_s)
             }
             (Stage::Measure { at, layer }, Purpose::Measure) => self.measure_observed(at, layer, obs, t_s),
-            (Stage::Sweep { stations, next, centre }, Purpose::SweepStation) => {
-                self.station_observed(stations, next, centre, &p, obs, t_s)
-            }
-            (Stage::Sweep { stations, next, centre }, Purpose::SweepRecentred) => {
-                self.result.sweep.push(SweepSample {
-                    offset_mm: p.at.0[1] - centre.0[1],
-                    pose: p.at,
-                    detected: obs.detected,
-                    minor_diameter_mm: if obs.detected { obs.minor_mm } else { 0.0 },
-                    mec_diameter_mm: if obs.detected { obs.mec_mm } else { 0.0 },
-                });
-                self.next_station(stations, next, centre, p.at, t_s);
-            }
+            (Stage::Sweep(sweep), Purpose::SweepStation) => self.station_observed(sweep, &p, obs, t_s),
+            (Stage::Sweep(sweep), Purpose::SweepRecentred) => self.section_observed(sweep, &p, obs, t_s),
             (stage, _) => {
                 // An observation that no longer belongs to the stage (cannot happen: each stage
                 // only issues its own purposes); keep the stage and observe again.
@@ -885,16 +1108,37 @@ impl Exam {
         }
     }
 
-    /// The measurement over one pulse cycle: the result, then the sweep or done.
+    /// The measurement over one pulse cycle: the result (or "not consistent"), then the sweep or
+    /// done.
     fn measure_observed(&mut self, at: PoseOffset, layer: usize, obs: Observation, t_s: f64) {
         if !obs.detected {
             self.lost(at, layer, t_s);
             return;
         }
-        self.result.mec_diameter_mm = Some(obs.mec_mm);
-        self.result.minor_diameter_mm = Some(obs.minor_mm);
+        self.result.measurement_quality = obs.quality;
         self.result.measurement_offset = Some(at);
         self.result.measurement_pose = Some(at.apply(&self.start));
+        if let Some(q) = obs.quality.filter(|q| !q.consistent) {
+            let r = &q.rejected;
+            let reason = format!(
+                "measurement not consistent: {} of the {} frames needed agreed within {:.1} s \
+                 (rejected: {} not detected, {} low confidence, {} size jump, {} shape jump, {} position jump)",
+                q.frames_used,
+                self.settings.measure.min_frames,
+                q.window_s,
+                r.not_detected,
+                r.low_confidence,
+                r.size_jump,
+                r.shape_jump,
+                r.position_jump
+            );
+            self.result.outcome = Outcome::NotConsistent;
+            self.result.failure = Some(reason.clone());
+            self.finish(t_s, Phase::NotFound, reason);
+            return;
+        }
+        self.result.mec_diameter_mm = Some(obs.mec_mm);
+        self.result.minor_diameter_mm = Some(obs.minor_mm);
         self.result.final_offset_mm = Some(obs.offset_mm[0].hypot(obs.offset_mm[1]));
         self.result.classification = Classification::of(obs.minor_mm);
         if !self.settings.sweep.enabled {
@@ -902,47 +1146,175 @@ impl Exam {
             self.finish(t_s, Phase::Done, format!("measured {:.1} mm", obs.minor_mm));
             return;
         }
+        self.transition(t_s, Phase::Sweeping, format!("measured {:.1} mm: sweeping towards the feet", obs.minor_mm));
         let s = &self.settings.sweep;
-        let n = (s.length_mm / s.step_mm).round() as usize;
-        // The probe's elevation axis points caudally (probe y = −patient y).
-        let stations: Vec<f64> = (0..=n).map(|i| -s.cranial_mm + i as f64 * s.step_mm).collect();
-        let first = stations[0];
-        self.stage = Stage::Sweep { stations, next: 1, centre: at };
-        self.transition(t_s, Phase::Sweeping, format!("measured {:.1} mm: sweeping", obs.minor_mm));
-        let mut x = at;
-        x.0[1] += first;
+        let sweep = SweepState {
+            direction: Direction::Caudal,
+            centre: at,
+            offset_mm: s.step_mm,
+            limit_mm: s.length_mm,
+            limit_reason: format!("no bifurcation within the sweep's reach (sweep.length_mm = {} mm)", s.length_mm),
+            lost: 0,
+            last_aortic_mm: 0.0,
+            narrowest_mm: obs.minor_mm,
+        };
+        // The measured section is the sweep's first, at offset 0.
+        self.result.sweep.push(SweepSample {
+            offset_mm: 0.0,
+            pose: at,
+            detected: true,
+            minor_diameter_mm: obs.minor_mm,
+            mec_diameter_mm: obs.mec_mm,
+        });
+        self.observe_section(sweep, at, t_s);
+    }
+
+    /// Observes the section at `sweep.offset_mm`, laterally where `from` was.
+    fn observe_section(&mut self, sweep: SweepState, from: PoseOffset, t_s: f64) {
+        let mut x = from;
+        x.0[1] = sweep.centre.0[1] + sweep.offset_mm;
         let x = self.bounded_sweep(x);
+        self.stage = Stage::Sweep(sweep);
         self.observe(x, Purpose::SweepStation, t_s);
     }
 
-    /// A sweep station: re-centre laterally on a detected section before measuring it; an
-    /// undetected one is recorded as such.
-    fn station_observed(
-        &mut self,
-        stations: Vec<f64>,
-        next: usize,
-        centre: PoseOffset,
-        p: &Pending,
-        obs: Observation,
-        t_s: f64,
-    ) {
-        if obs.detected {
-            let mut x = p.at;
-            let bound = self.settings.refine.max_step_mm * 2.0;
-            x.0[0] += obs.offset_mm[0].clamp(-bound, bound);
-            let x = self.bounded_sweep(x);
-            self.stage = Stage::Sweep { stations, next, centre };
-            self.observe(x, Purpose::SweepRecentred, t_s);
-        } else {
-            self.result.sweep.push(SweepSample {
-                offset_mm: p.at.0[1] - centre.0[1],
-                pose: p.at,
-                detected: false,
-                minor_diameter_mm: 0.0,
-                mec_diameter_mm: 0.0,
-            });
-            self.next_station(stations, next, centre, p.at, t_s);
+    /// A sweep station: an iliac branch ends the caudal direction (the bifurcation); a detected
+    /// aorta is re-centred laterally before its section is measured; an undetected section is
+    /// recorded as such.
+    fn station_observed(&mut self, sweep: SweepState, p: &Pending, obs: Observation, t_s: f64) {
+        if !obs.detected {
+            self.section_observed(sweep, p, obs, t_s);
+            return;
         }
+        let s = &self.settings.sweep;
+        let branch = sweep.direction == Direction::Caudal
+            && obs.minor_mm < s.bifurcation_ratio * sweep.narrowest_mm
+            && obs.offset_mm[0].abs() >= s.bifurcation_shift_mm;
+        if branch {
+            let end = SweepEnd {
+                status: SweepEndStatus::Found,
+                offset_mm: 0.5 * (sweep.last_aortic_mm + sweep.offset_mm),
+                reason: format!(
+                    "bifurcation between {:+.0} and {:+.0} mm: the section at {:+.0} mm is {:.1} mm wide \
+                     (< {} × the narrowest aortic section, {:.1} mm) and {:.1} mm to the side",
+                    sweep.last_aortic_mm,
+                    sweep.offset_mm,
+                    sweep.offset_mm,
+                    obs.minor_mm,
+                    s.bifurcation_ratio,
+                    sweep.narrowest_mm,
+                    obs.offset_mm[0].abs()
+                ),
+            };
+            self.end_direction(sweep, end, t_s);
+            return;
+        }
+        let mut x = p.at;
+        let bound = self.settings.refine.max_step_mm * 2.0;
+        x.0[0] += obs.offset_mm[0].clamp(-bound, bound);
+        let x = self.bounded_sweep(x);
+        self.stage = Stage::Sweep(sweep);
+        self.observe(x, Purpose::SweepRecentred, t_s);
+    }
+
+    /// A section measured (or not detected): recorded; then the next section, or the end of this
+    /// direction after `lost_sections` undetected ones in a row or at the limit.
+    fn section_observed(&mut self, mut sweep: SweepState, p: &Pending, obs: Observation, t_s: f64) {
+        self.result.sweep.push(SweepSample {
+            offset_mm: sweep.offset_mm,
+            pose: p.at,
+            detected: obs.detected,
+            minor_diameter_mm: if obs.detected { obs.minor_mm } else { 0.0 },
+            mec_diameter_mm: if obs.detected { obs.mec_mm } else { 0.0 },
+        });
+        let s = &self.settings.sweep;
+        if obs.detected {
+            sweep.lost = 0;
+            sweep.last_aortic_mm = sweep.offset_mm;
+            sweep.narrowest_mm = sweep.narrowest_mm.min(obs.minor_mm);
+        } else {
+            sweep.lost += 1;
+            if sweep.lost >= s.lost_sections {
+                let end = SweepEnd {
+                    status: SweepEndStatus::DetectionLost,
+                    offset_mm: sweep.last_aortic_mm,
+                    reason: format!(
+                        "aorta not detected in {} sections in a row after {:+.0} mm",
+                        sweep.lost, sweep.last_aortic_mm
+                    ),
+                };
+                self.end_direction(sweep, end, t_s);
+                return;
+            }
+        }
+        let step = match sweep.direction {
+            Direction::Caudal => s.step_mm,
+            Direction::Cranial => -s.step_mm,
+        };
+        let next = sweep.offset_mm + step;
+        if (next - sweep.limit_mm) * step.signum() > 1e-9 {
+            let end = SweepEnd {
+                status: SweepEndStatus::LimitReached,
+                offset_mm: sweep.last_aortic_mm,
+                reason: sweep.limit_reason.clone(),
+            };
+            self.end_direction(sweep, end, t_s);
+            return;
+        }
+        sweep.offset_mm = next;
+        self.observe_section(sweep, p.at, t_s);
+    }
+
+    /// One direction ended: after the caudal end, the cranial direction up to the infrarenal
+    /// length above it (or the sweep's reach); after the cranial end, the sweep is done.
+    fn end_direction(&mut self, sweep: SweepState, end: SweepEnd, t_s: f64) {
+        if sweep.direction == Direction::Cranial {
+            self.result.sweep_cranial_end = Some(end);
+            self.finish_sweep(t_s);
+            return;
+        }
+        let s = &self.settings.sweep;
+        // Without the bifurcation the measured section may lie at it: cover the infrarenal
+        // length above the measured section.
+        let (bottom_mm, above) = if end.status == SweepEndStatus::Found {
+            (end.offset_mm, "the bifurcation")
+        } else {
+            (0.0, "the measured section (bifurcation not found)")
+        };
+        let anatomical_mm = bottom_mm - s.infrarenal_length_mm;
+        let (limit_mm, limit_reason) = if anatomical_mm >= -s.length_mm {
+            (
+                anatomical_mm,
+                format!(
+                    "renal arteries not visible: stopped {} mm (sweep.infrarenal_length_mm) above {above}",
+                    s.infrarenal_length_mm
+                ),
+            )
+        } else {
+            (-s.length_mm, format!("the sweep's reach (sweep.length_mm = {} mm) above the measured section", s.length_mm))
+        };
+        let message = format!("caudal end at {:+.0} mm ({}): sweeping towards the head", end.offset_mm, end.reason);
+        self.result.sweep_caudal_end = Some(end);
+        if -s.step_mm < limit_mm - 1e-9 {
+            self.result.sweep_cranial_end =
+                Some(SweepEnd { status: SweepEndStatus::LimitReached, offset_mm: 0.0, reason: limit_reason });
+            self.finish_sweep(t_s);
+            return;
+        }
+        let step_mm = s.step_mm;
+        self.transition(t_s, Phase::Sweeping, message);
+        let centre = sweep.centre;
+        let cranial = SweepState {
+            direction: Direction::Cranial,
+            centre,
+            offset_mm: -step_mm,
+            limit_mm,
+            limit_reason,
+            lost: 0,
+            last_aortic_mm: 0.0,
+            narrowest_mm: sweep.narrowest_mm,
+        };
+        self.observe_section(cranial, centre, t_s);
     }
 
     /// Sweep stations keep the tilt bound but may leave the search grid along the elevation axis.
@@ -952,15 +1324,9 @@ impl Exam {
         b
     }
 
-    fn next_station(&mut self, stations: Vec<f64>, next: usize, centre: PoseOffset, last: PoseOffset, t_s: f64) {
-        if next < stations.len() {
-            let mut x = last;
-            x.0[1] = centre.0[1] + stations[next];
-            let x = self.bounded_sweep(x);
-            self.stage = Stage::Sweep { stations, next: next + 1, centre };
-            self.observe(x, Purpose::SweepStation, t_s);
-            return;
-        }
+    /// Both ends known: the largest section (where it is, from the measured section and from the
+    /// bifurcation), the class of the largest diameter, done.
+    fn finish_sweep(&mut self, t_s: f64) {
         let best = self
             .result
             .sweep
@@ -971,12 +1337,30 @@ impl Exam {
         if let Some(b) = best {
             self.result.max_diameter_mm = Some(b.minor_diameter_mm);
             self.result.max_diameter_offset_mm = Some(b.offset_mm);
+            self.result.max_diameter_above_bifurcation_mm = self
+                .result
+                .sweep_caudal_end
+                .as_ref()
+                .filter(|e| e.status == SweepEndStatus::Found)
+                .map(|e| e.offset_mm - b.offset_mm);
             let largest = b.minor_diameter_mm.max(self.result.minor_diameter_mm.unwrap_or(0.0));
             self.result.classification = Classification::of(largest);
         }
         self.result.outcome = Outcome::Measured;
         let detected = self.result.sweep.iter().filter(|s| s.detected).count();
-        self.finish(t_s, Phase::Done, format!("sweep done: {detected}/{} sections measured", stations.len()));
+        let name = |e: &Option<SweepEnd>| match e.as_ref().map(|e| e.status) {
+            Some(SweepEndStatus::Found) => "found",
+            Some(SweepEndStatus::LimitReached) => "not found (limit reached)",
+            Some(SweepEndStatus::DetectionLost) => "not found (detection lost)",
+            None => "not reached",
+        };
+        let message = format!(
+            "sweep done: {detected}/{} sections measured; caudal end {}, cranial end {}",
+            self.result.sweep.len(),
+            name(&self.result.sweep_caudal_end),
+            name(&self.result.sweep_cranial_end)
+        );
+        self.finish(t_s, Phase::Done, message);
     }
 }
 
@@ -1004,6 +1388,8 @@ mod tests {
                 offset_mm: [x, self.vertical_mm],
                 mec_diameter_mm: self.diameter_mm + 1.0,
                 minor_diameter_mm: self.diameter_mm,
+                major_diameter_mm: self.diameter_mm + 1.0,
+                confidence: 0.9,
             }
         }
     }
@@ -1168,23 +1554,198 @@ mod tests {
         assert!(matches!(exam.stage, Stage::Search { .. }), "{:?}", exam.stage);
     }
 
+    /// A straight aorta along the elevation axis at the start pose's image centre laterally,
+    /// `diameter(y)` wide at elevation offset `y` (probe frame, + towards the feet).
+    fn section(at: &PoseOffset, t: f64, d: f64) -> AortaSample {
+        AortaSample {
+            t_s: t,
+            detected: true,
+            offset_mm: [-at.0[0], 0.0],
+            mec_diameter_mm: d,
+            minor_diameter_mm: d,
+            major_diameter_mm: d,
+            confidence: 0.9,
+        }
+    }
+
+    fn sweeping() -> ExamSettings {
+        let mut settings = ExamSettings::default();
+        settings.sweep.enabled = true;
+        settings
+    }
+
     #[test]
     fn sweep_finds_the_widest_section() {
         // An aneurysm 40 mm caudal of the measured section (+y in the probe frame).
-        let mut settings = ExamSettings::default();
-        settings.sweep.enabled = true;
-        let mut exam = Exam::new(settings, Isometry3::identity(), 0.0).unwrap();
-        drive_with(&mut exam, 300.0, &|at, t| {
-            let d = 20.0 + 25.0 * (-(at.0[1] - 40.0).powi(2) / 200.0).exp();
-            AortaSample { t_s: t, detected: true, offset_mm: [-at.0[0], 0.0], mec_diameter_mm: d, minor_diameter_mm: d }
-        });
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| section(at, t, 20.0 + 25.0 * (-(at.0[1] - 40.0).powi(2) / 200.0).exp()));
         let r = exam.result().unwrap();
         assert_eq!(r.outcome, Outcome::Measured);
-        assert_eq!(r.sweep.len(), 11, "100 mm in 10 mm steps");
         assert!((r.minor_diameter_mm.unwrap() - 20.0).abs() < 0.5, "the start section is normal");
         assert!((r.max_diameter_offset_mm.unwrap() - 40.0).abs() <= 5.0, "{:?}", r.max_diameter_offset_mm);
         assert!(r.max_diameter_mm.unwrap() > 40.0);
         assert_eq!(r.classification, Some(Classification::AneurysmMedium), "classified by the largest section");
+    }
+
+    #[test]
+    fn sweep_finds_an_aneurysm_70_mm_cranial_and_reports_the_end_it_did_not_find() {
+        // Today's simulated world: no bifurcation within reach. A localised aneurysm (45 mm,
+        // σ = 10 mm) 70 mm cranial of the measured section (−y).
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| section(at, t, 20.0 + 25.0 * (-(at.0[1] + 70.0).powi(2) / 200.0).exp()));
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        assert!((r.max_diameter_offset_mm.unwrap() + 70.0).abs() <= 5.0, "{:?}", r.max_diameter_offset_mm);
+        assert!(r.max_diameter_mm.unwrap() > 0.9 * 45.0, "within 10 %: {:?}", r.max_diameter_mm);
+        assert_eq!(r.classification, Some(Classification::AneurysmMedium));
+        let caudal = r.sweep_caudal_end.as_ref().unwrap();
+        assert_eq!(caudal.status, SweepEndStatus::LimitReached, "{caudal:?}");
+        assert!((caudal.offset_mm - 120.0).abs() < 1e-9 && caudal.reason.contains("no bifurcation"), "{caudal:?}");
+        let cranial = r.sweep_cranial_end.as_ref().unwrap();
+        assert_eq!(cranial.status, SweepEndStatus::LimitReached);
+        assert!(cranial.reason.contains("renal arteries not visible"), "{cranial:?}");
+        assert!((cranial.offset_mm + 110.0).abs() < 1e-9, "infrarenal length above the start section: {cranial:?}");
+        assert_eq!(r.max_diameter_above_bifurcation_mm, None, "no bifurcation, no distance from it");
+        let offsets: Vec<f64> = r.sweep.iter().map(|s| s.offset_mm).collect();
+        assert_eq!(offsets.len(), 13 + 11, "0..=120 and −10..=−110 in 10 mm steps: {offsets:?}");
+    }
+
+    #[test]
+    fn sweep_stops_at_the_bifurcation_and_measures_from_it() {
+        // The aorta bifurcates 30 mm caudal of the measured section: below it the largest
+        // component is the left iliac artery, 10 mm wide and 15 mm to the side. An aneurysm
+        // 90 mm above the bifurcation.
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let y = at.0[1];
+            if y >= 30.0 {
+                AortaSample { offset_mm: [15.0 - at.0[0], 0.0], ..section(at, t, 10.0) }
+            } else {
+                section(at, t, 20.0 + 20.0 * (-(y + 60.0).powi(2) / 200.0).exp())
+            }
+        });
+        let r = exam.result().unwrap();
+        let caudal = r.sweep_caudal_end.as_ref().unwrap();
+        assert_eq!(caudal.status, SweepEndStatus::Found, "{caudal:?}");
+        assert!((caudal.offset_mm - 25.0).abs() < 1e-9, "between +20 and +30: {caudal:?}");
+        assert!(r.sweep.iter().all(|s| s.offset_mm < 30.0), "no iliac section among the aorta's");
+        let cranial = r.sweep_cranial_end.as_ref().unwrap();
+        assert_eq!(cranial.status, SweepEndStatus::LimitReached);
+        assert!(cranial.reason.contains("above the bifurcation"), "{cranial:?}");
+        assert!(r.sweep.iter().all(|s| s.offset_mm >= 25.0 - 110.0), "not above the renal arteries' estimate");
+        assert!((r.max_diameter_offset_mm.unwrap() + 60.0).abs() <= 5.0, "{:?}", r.max_diameter_offset_mm);
+        let above = r.max_diameter_above_bifurcation_mm.unwrap();
+        assert!((above - 85.0).abs() <= 5.0, "90 mm above the bifurcation (±½ step): {above}");
+    }
+
+    #[test]
+    fn sweep_ends_where_the_aorta_is_lost_and_not_below_an_aneurysm() {
+        // Measured in a 45 mm aneurysm that narrows caudally in place (no bifurcation), and
+        // lost (bowel gas) from 60 mm towards the feet.
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let y = at.0[1];
+            AortaSample { detected: y < 55.0, ..section(at, t, 20.0 + 25.0 * (-y.powi(2) / 200.0).exp()) }
+        });
+        let r = exam.result().unwrap();
+        let caudal = r.sweep_caudal_end.as_ref().unwrap();
+        assert_eq!(caudal.status, SweepEndStatus::DetectionLost, "narrowing in place is no bifurcation: {caudal:?}");
+        assert!((caudal.offset_mm - 50.0).abs() < 1e-9 && caudal.reason.contains("2 sections"), "{caudal:?}");
+        assert_eq!(r.sweep.iter().filter(|s| !s.detected).count(), 2);
+        assert!((r.max_diameter_mm.unwrap() - 45.0).abs() < 0.5 && r.max_diameter_offset_mm == Some(0.0));
+    }
+
+    /// A measuring frame: `d` mm wide, axis ratio `ratio`, centre `x` mm right.
+    fn frame(d: f64, ratio: f64, x: f64, confidence: f64) -> AortaSample {
+        AortaSample {
+            t_s: 0.0,
+            detected: true,
+            offset_mm: [x, 1.0],
+            mec_diameter_mm: d / ratio,
+            minor_diameter_mm: d,
+            major_diameter_mm: d / ratio,
+            confidence,
+        }
+    }
+
+    #[test]
+    fn measuring_frames_are_rejected_by_reason() {
+        // 30 frames of a 20 mm aorta pulsating ±1 mm, and among them: two undetected, two of low
+        // confidence, three of another vessel's size, two flattened (merged with a neighbour),
+        // two shifted by 12 mm.
+        let mut frames: Vec<AortaSample> = (0..30)
+            .map(|i| frame(20.0 + (f64::from(i) * 0.7).sin(), 0.9, 2.0, 0.95))
+            .map(|f| AortaSample { t_s: 0.0, ..f })
+            .collect();
+        frames.extend([
+            AortaSample { detected: false, ..Default::default() },
+            AortaSample { detected: false, ..Default::default() },
+            frame(20.0, 0.9, 2.0, 0.3),
+            frame(20.0, 0.9, 2.0, 0.55),
+            frame(35.0, 0.9, 2.0, 0.9),
+            frame(34.0, 0.9, 2.0, 0.9),
+            frame(9.0, 0.9, 2.0, 0.9),
+            frame(20.0, 0.5, 2.0, 0.9),
+            frame(20.0, 0.6, 2.0, 0.9),
+            frame(20.0, 0.9, 14.0, 0.9),
+            frame(20.0, 0.9, -10.0, 0.9),
+        ]);
+        let (used, rejected) = consistent_frames(&frames, &MeasureSettings::default());
+        assert_eq!(used.len(), 30);
+        let expected =
+            FrameRejections { not_detected: 2, low_confidence: 2, size_jump: 3, shape_jump: 2, position_jump: 2 };
+        assert_eq!(rejected, expected);
+        assert_eq!(rejected.total(), 11);
+        let mean = used.iter().map(|f| f.minor_diameter_mm).sum::<f64>() / 30.0;
+        assert!((mean - 20.0).abs() < 0.2, "the outliers do not bias it: {mean}");
+        let mut d: Vec<f64> = used.iter().map(|f| f.minor_diameter_mm).collect();
+        let iqr = interquartile_range(&mut d);
+        assert!(iqr > 0.8 && iqr < 2.0, "a ±1 mm pulsation: {iqr}");
+        assert_eq!(interquartile_range(&mut [1.0, 2.0, 3.0, 4.0, 5.0]), 2.0);
+        assert_eq!(interquartile_range(&mut [7.0]), 0.0);
+    }
+
+    /// Drives an exam whose frames come from `scan` with the aorta centred and detected; returns
+    /// the result.
+    fn measure_with(scan: &dyn Fn(usize) -> AortaSample) -> ExamResult {
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let k = (t * 100.0).round() as usize / 3;
+            AortaSample { t_s: t, offset_mm: [-at.0[0] + scan(k).offset_mm[0], 0.0], ..scan(k) }
+        });
+        exam.result().unwrap().clone()
+    }
+
+    #[test]
+    fn a_jump_to_another_vessel_is_left_out_of_the_diameter() {
+        // Every fourth frame segments a 32 mm neighbour 15 mm to the side.
+        let r = measure_with(&|k| if k % 4 == 0 { frame(32.0, 0.9, 15.0, 0.9) } else { frame(20.0, 0.9, 0.0, 0.9) });
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        assert!((r.minor_diameter_mm.unwrap() - 20.0).abs() < 1e-9, "not biased: {:?}", r.minor_diameter_mm);
+        let q = r.measurement_quality.unwrap();
+        assert!(q.consistent && q.frames_used >= 25, "{q:?}");
+        assert!(q.rejected.size_jump >= 8 && q.rejected.total() == q.rejected.size_jump, "{q:?}");
+        assert!(q.minor_diameter_iqr_mm < 1e-9);
+        assert!(q.window_s >= 1.15 && q.window_s < 1.3, "one window: {q:?}");
+    }
+
+    #[test]
+    fn too_few_consistent_frames_extend_the_window_then_say_not_consistent() {
+        // One confident frame in six: 6 in the first 1.2 s window, 12 once it is extended to 2.4 s.
+        let r = measure_with(&|k| frame(20.0, 0.9, 0.0, if k % 6 == 0 { 0.9 } else { 0.2 }));
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        let q = r.measurement_quality.unwrap();
+        assert!(q.consistent && q.frames_used >= 8, "{q:?}");
+        assert!(q.window_s > 2.3 && q.window_s < 2.5, "extended once: {q:?}");
+        assert!(q.rejected.low_confidence > 50, "{q:?}");
+        // One in twenty: at most 6 in the longest window (3.6 s): no number.
+        let r = measure_with(&|k| frame(20.0, 0.9, 0.0, if k % 20 == 0 { 0.9 } else { 0.2 }));
+        assert_eq!(r.outcome, Outcome::NotConsistent);
+        assert_eq!((r.minor_diameter_mm, r.mec_diameter_mm, r.classification), (None, None, None));
+        assert!(r.failure.as_deref().unwrap().starts_with("measurement not consistent"), "{:?}", r.failure);
+        let q = r.measurement_quality.unwrap();
+        assert!(!q.consistent && q.frames_used < 8 && q.window_s > 3.5, "{q:?}");
+        assert_eq!(r.transitions.last().unwrap().phase, Phase::NotFound);
     }
 
     #[test]

@@ -144,25 +144,97 @@ impl Default for ObservationSettings {
 }
 
 /// The optional cranio-caudal sweep after the measurement (beyond the thesis, §4.2: a single
-/// section misses localised aneurysms). Sections run from `cranial_mm` above the measured
-/// section towards the feet over `length_mm`: the exam starts a few cm above the navel and most
-/// abdominal aneurysms are infrarenal, between there and the bifurcation below the navel.
+/// section misses localised aneurysms). It covers the infrarenal aorta, where abdominal aortic
+/// aneurysms are screened for, finding its range from the anatomy: first towards the feet, section
+/// by section from the measured one, until the **bifurcation** into the common iliac arteries (a
+/// section that narrows and moves sideways: one iliac branch), until the aorta is lost, or until
+/// `length_mm`; then towards the head, up to `infrarenal_length_mm` above the caudal end (the
+/// lowest renal artery, which perception cannot see) or `length_mm` above the measured section,
+/// whichever comes first, or until the aorta is lost.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SweepSettings {
     /// Sweep after measuring.
     pub enabled: bool,
-    /// Where the first section lies, cranial of the measured one, mm.
-    pub cranial_mm: f64,
-    /// Total length, towards the feet, mm.
+    /// Longest travel from the measured section in either direction, mm (the probe's reach on
+    /// the abdomen; `ExamOptions.sweep_length_mm` sets it per exam).
     pub length_mm: f64,
     /// Distance between sections, mm.
     pub step_mm: f64,
+    /// Length of the infrarenal aorta, from the lowest renal artery to the bifurcation, mm: the
+    /// cranial end of the sweep lies this far above the caudal end. ≈ 100 mm from the textbook
+    /// levels (e.g. Gray's Anatomy): the renal arteries arise at L1–L2, the aorta bifurcates at
+    /// L4 (the navel's level), two and a half lumbar levels of ≈ 35–40 mm each (a vertebral body
+    /// ≈ 25–30 mm high plus its disc ≈ 10 mm). The default, 110 mm, adds the bifurcation's
+    /// uncertainty (± half a step) and errs towards covering the whole infrarenal aorta, which
+    /// aneurysms lengthen; a few suprarenal sections cost a few seconds, a missed neck aneurysm
+    /// a patient.
+    pub infrarenal_length_mm: f64,
+    /// This many undetected sections in a row end a direction ("detection lost").
+    pub lost_sections: usize,
+    /// A caudal section narrower than this fraction of the narrowest aortic section so far ...
+    pub bifurcation_ratio: f64,
+    /// ... whose centre lies at least this far to the side of the previous section's, mm, is an
+    /// iliac branch: the bifurcation lies above it. Both are needed: the aorta below an
+    /// aneurysm narrows too, but in place; tortuosity moves it sideways without narrowing.
+    pub bifurcation_shift_mm: f64,
 }
 
 impl Default for SweepSettings {
     fn default() -> Self {
-        Self { enabled: false, cranial_mm: 20.0, length_mm: 100.0, step_mm: 10.0 }
+        Self {
+            enabled: false,
+            length_mm: 120.0,
+            step_mm: 10.0,
+            infrarenal_length_mm: 110.0,
+            lost_sections: 2,
+            bifurcation_ratio: 0.7,
+            bifurcation_shift_mm: 5.0,
+        }
+    }
+}
+
+/// How the diameter at the measuring pose is measured: only frames consistent with the
+/// window's median count, and at least `min_frames` of them, spread over the window (≥ one
+/// pulse cycle: `ExamSettings::measure_s`); with fewer, the window is extended (up to
+/// `max_window_s`) and then the exam says "measurement not consistent" instead of a number.
+///
+/// Each detected frame is compared with the medians of the window's detected, confident frames
+/// (the window's median rather than a running one, so that an outlier among the first frames
+/// cannot become the reference); the first rule it breaks is the reason it is counted under.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MeasureSettings {
+    /// K: the fewest consistent frames a reported diameter comes from.
+    pub min_frames: usize,
+    /// The measuring window is extended by `measure_s` at a time up to this long, s.
+    pub max_window_s: f64,
+    /// Frames whose perception confidence (mean aorta probability of the component) is lower
+    /// are rejected, [0, 1].
+    pub min_confidence: f64,
+    /// Frames whose obliquity-corrected diameter differs from the median by more than this
+    /// fraction of it are rejected ("size jump"). 0.15: the aorta's diameter changes by ≈ 5–15 %
+    /// between diastole and systole (less with age and in aneurysms), so a pulse cycle stays
+    /// inside it.
+    pub max_size_jump: f64,
+    /// Frames whose axis ratio (ellipse minor / major) differs from the median ratio by more
+    /// than this are rejected ("shape jump": a wrong or merged component).
+    pub max_axis_ratio_jump: f64,
+    /// Frames whose centre lies further than this from the median centre are rejected, mm
+    /// ("position jump": another vessel; breathing moves the aorta by a few mm only).
+    pub max_position_jump_mm: f64,
+}
+
+impl Default for MeasureSettings {
+    fn default() -> Self {
+        Self {
+            min_frames: 8,
+            max_window_s: 3.6,
+            min_confidence: 0.6,
+            max_size_jump: 0.15,
+            max_axis_ratio_jump: 0.15,
+            max_position_jump_mm: 8.0,
+        }
     }
 }
 
@@ -180,6 +252,8 @@ pub struct ExamSettings {
     pub observe: ObservationSettings,
     /// Frames are averaged over this long at the final pose (one pulse cycle or more), s.
     pub measure_s: f64,
+    /// Which of the measuring frames count ([`MeasureSettings`]).
+    pub measure: MeasureSettings,
     /// The sweep.
     pub sweep: SweepSettings,
     /// Force cap requested with every impedance target, N (the robot applies the lower of this
@@ -211,6 +285,7 @@ impl Default for ExamSettings {
             refine: RefineSettings::default(),
             observe: ObservationSettings::default(),
             measure_s: 1.2,
+            measure: MeasureSettings::default(),
             sweep: SweepSettings::default(),
             force_cap_n: 20.0,
             max_exam_s: 240.0,
@@ -237,6 +312,14 @@ fn at_least(field: &str, v: f64, min: f64) -> Result<(), PlannerError> {
         Ok(())
     } else {
         Err(PlannerError::Settings(format!("{field} must be a number ≥ {min}, got {v}")))
+    }
+}
+
+fn fraction(field: &str, v: f64) -> Result<(), PlannerError> {
+    if (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(PlannerError::Settings(format!("{field} must be within [0, 1], got {v}")))
     }
 }
 
@@ -298,18 +381,32 @@ impl ExamSettings {
             )));
         }
         positive("measure_s", self.measure_s)?;
+        let m = &self.measure;
+        count("measure.min_frames", m.min_frames, 1000)?;
+        if !(m.max_window_s.is_finite() && m.max_window_s >= self.measure_s && m.max_window_s <= 60.0) {
+            return Err(PlannerError::Settings(format!(
+                "measure.max_window_s must be within [measure_s ({}), 60] s, got {}",
+                self.measure_s, m.max_window_s
+            )));
+        }
+        fraction("measure.min_confidence", m.min_confidence)?;
+        positive("measure.max_size_jump", m.max_size_jump)?;
+        positive("measure.max_axis_ratio_jump", m.max_axis_ratio_jump)?;
+        positive("measure.max_position_jump_mm", m.max_position_jump_mm)?;
         if self.sweep.enabled {
-            positive("sweep.length_mm", self.sweep.length_mm)?;
-            positive("sweep.step_mm", self.sweep.step_mm)?;
-            if !(self.sweep.cranial_mm.is_finite() && self.sweep.cranial_mm.abs() <= 200.0) {
-                return Err(PlannerError::Settings(format!(
-                    "sweep.cranial_mm must be within [-200, 200], got {}",
-                    self.sweep.cranial_mm
-                )));
+            let s = &self.sweep;
+            positive("sweep.length_mm", s.length_mm)?;
+            positive("sweep.step_mm", s.step_mm)?;
+            if s.length_mm > 300.0 {
+                return Err(PlannerError::Settings(format!("sweep.length_mm must be ≤ 300, got {}", s.length_mm)));
             }
-            if self.sweep.length_mm / self.sweep.step_mm > 100.0 {
-                return Err(PlannerError::Settings("sweep: more than 100 sections".into()));
+            if s.length_mm / s.step_mm > 100.0 {
+                return Err(PlannerError::Settings("sweep: more than 100 sections each way".into()));
             }
+            positive("sweep.infrarenal_length_mm", s.infrarenal_length_mm)?;
+            count("sweep.lost_sections", s.lost_sections, 100)?;
+            fraction("sweep.bifurcation_ratio", s.bifurcation_ratio)?;
+            at_least("sweep.bifurcation_shift_mm", s.bifurcation_shift_mm, 0.0)?;
         }
         if !(self.force_cap_n.is_finite() && self.force_cap_n > 0.0 && self.force_cap_n <= MAX_FORCE_CAP_N) {
             return Err(PlannerError::Settings(format!(
@@ -357,6 +454,23 @@ mod tests {
             (Box::new(|s| s.observe.detect_fraction = 1.5), "observe.detect_fraction"),
             (Box::new(|s| s.force_cap_n = 200.0), "force_cap_n"),
             (Box::new(|s| s.grid.layer_step_mm = 60.0), "deepest layer"),
+            (Box::new(|s| s.measure.min_frames = 0), "measure.min_frames"),
+            (Box::new(|s| s.measure.max_window_s = 0.5), "measure.max_window_s"),
+            (Box::new(|s| s.measure.min_confidence = 1.2), "measure.min_confidence"),
+            (
+                Box::new(|s| {
+                    s.sweep.enabled = true;
+                    s.sweep.bifurcation_ratio = -0.1;
+                }),
+                "sweep.bifurcation_ratio",
+            ),
+            (
+                Box::new(|s| {
+                    s.sweep.enabled = true;
+                    s.sweep.infrarenal_length_mm = 0.0;
+                }),
+                "sweep.infrarenal_length_mm",
+            ),
         ];
         for (edit, field) in cases {
             let mut s = ExamSettings::default();

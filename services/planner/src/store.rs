@@ -83,7 +83,7 @@ pub struct ExamRecord {
     pub id: String,
     /// Patient pseudonym.
     pub pseudonym: String,
-    /// `running`, `done`, `not-found`, `aborted` or `interrupted`.
+    /// `running`, `done`, `not-found`, `not-consistent`, `aborted` or `interrupted`.
     pub state: String,
     /// Start, ns since the epoch.
     pub started_ns: i64,
@@ -121,6 +121,7 @@ fn outcome_state(outcome: Outcome) -> &'static str {
     match outcome {
         Outcome::Measured => "done",
         Outcome::NotFound => "not-found",
+        Outcome::NotConsistent => "not-consistent",
         Outcome::Aborted => "aborted",
     }
 }

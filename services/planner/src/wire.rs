@@ -7,7 +7,7 @@ use aorta_proto::geometry::{norm, pose, to_pose};
 use aorta_proto::v1;
 
 use crate::classify::Classification;
-use crate::exam::{AortaSample, Exam, ExamResult, Outcome, Phase, RobotSample};
+use crate::exam::{AortaSample, Exam, ExamResult, Outcome, Phase, RobotSample, SweepEnd, SweepEndStatus};
 use crate::reference::{PERIOD_S, ReferenceSample};
 use crate::runner::{ImpedanceCommand, RobotInput, RobotMode, StartOptions};
 use crate::store::ExamRecord;
@@ -59,6 +59,8 @@ pub fn aorta_sample(m: &v1::AortaMeasurement) -> AortaSample {
         offset_mm: offset,
         mec_diameter_mm: m.mec_diameter_mm,
         minor_diameter_mm: m.minor_diameter_mm,
+        major_diameter_mm: m.ellipse_major_mm,
+        confidence: m.confidence,
     }
 }
 
@@ -96,11 +98,25 @@ fn classification(c: Option<Classification>) -> v1::AortaClassification {
     }
 }
 
+/// A sweep end on the wire.
+fn sweep_end(e: Option<&SweepEnd>) -> Option<v1::SweepEnd> {
+    e.map(|e| v1::SweepEnd {
+        status: match e.status {
+            SweepEndStatus::Found => v1::SweepEndStatus::Found,
+            SweepEndStatus::LimitReached => v1::SweepEndStatus::LimitReached,
+            SweepEndStatus::DetectionLost => v1::SweepEndStatus::DetectionLost,
+        } as i32,
+        position_mm: e.offset_mm,
+        reason: e.reason.clone(),
+    })
+}
+
 /// The `exam/report` message of a finished exam.
 pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finished_ns: u64) -> v1::ExamReport {
     let outcome = match r.outcome {
         Outcome::Measured => v1::ExamOutcome::Measured,
         Outcome::NotFound => v1::ExamOutcome::NotFound,
+        Outcome::NotConsistent => v1::ExamOutcome::Failed,
         Outcome::Aborted => v1::ExamOutcome::Aborted,
     };
     v1::ExamReport {
@@ -129,6 +145,21 @@ pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finish
             .collect(),
         max_diameter_mm: r.max_diameter_mm.unwrap_or(0.0),
         max_diameter_position_mm: r.max_diameter_offset_mm.unwrap_or(0.0),
+        measurement: r.measurement_quality.map(|q| v1::MeasurementQuality {
+            frames_used: q.frames_used as u32,
+            frames_rejected: q.rejected.total() as u32,
+            rejected_not_detected: q.rejected.not_detected as u32,
+            rejected_low_confidence: q.rejected.low_confidence as u32,
+            rejected_size_jump: q.rejected.size_jump as u32,
+            rejected_shape_jump: q.rejected.shape_jump as u32,
+            rejected_position_jump: q.rejected.position_jump as u32,
+            minor_diameter_iqr_mm: q.minor_diameter_iqr_mm,
+            window_s: q.window_s,
+            consistent: q.consistent,
+        }),
+        sweep_caudal_end: sweep_end(r.sweep_caudal_end.as_ref()),
+        sweep_cranial_end: sweep_end(r.sweep_cranial_end.as_ref()),
+        max_diameter_above_bifurcation_mm: r.max_diameter_above_bifurcation_mm.unwrap_or(0.0),
     }
 }
 

@@ -80,9 +80,31 @@ export interface Report {
   started_ns: number;
   finished_ns: number;
   duration_s: number;
+  /** How the diameter was measured (report schema 3); null when it was not. */
+  measurement: {
+    frames_used: number;
+    frames_rejected: number;
+    rejected: { not_detected: number; low_confidence: number; size_jump: number; shape_jump: number; position_jump: number };
+    minor_diameter_iqr_mm: number;
+    window_s: number;
+    consistent: boolean;
+  } | null;
   max_diameter_mm: number;
+  /** From the measured section, + towards the feet. */
+  max_diameter_position_mm: number;
+  /** Null unless the sweep found the bifurcation. */
+  max_diameter_above_bifurcation_mm: number | null;
+  sweep_caudal_end: SweepEnd | null;
+  sweep_cranial_end: SweepEnd | null;
   sweep: { position_mm: number; minor_diameter_mm: number }[];
   best_frame?: boolean;
+}
+
+/** One end of the sweep: found, or why not ("limit_reached", "detection_lost"). */
+export interface SweepEnd {
+  status: string;
+  position_mm: number;
+  reason: string;
 }
 export const exams = () => call<{ exams: Report[] }>("GET", "/api/exams");
 export const exam = (id: string) => call<Report>("GET", `/api/exams/${encodeURIComponent(id)}`);
