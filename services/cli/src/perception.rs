@@ -116,6 +116,10 @@ pub struct DatasetArgs {
     /// Frame side, px.
     #[arg(long, default_value_t = 256)]
     size: usize,
+    /// JSON file of the scanner ranges each frame is drawn from (domain randomisation; keys and
+    /// defaults: `aorta_perception::randomise::ScannerDomain`); absent: the defaults.
+    #[arg(long)]
+    randomisation: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -157,10 +161,18 @@ fn dataset(args: DatasetArgs) -> anyhow::Result<ExitCode> {
     if args.out.exists() && std::fs::read_dir(&args.out).map(|mut d| d.next().is_some()).unwrap_or(true) {
         anyhow::bail!("--out {} exists and is not empty: refusing to mix datasets", args.out.display());
     }
+    let scanner = match &args.randomisation {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("--randomisation {}", path.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("--randomisation {}", path.display()))?
+        }
+        None => aorta_perception::randomise::ScannerDomain::default(),
+    };
     let settings = DatasetSettings {
         frames_per_patient: args.frames_per_patient,
         size_px: args.size,
         seed: args.seed,
+        scanner,
         ..Default::default()
     };
     let start = std::time::Instant::now();
@@ -294,6 +306,8 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
+    use aorta_perception::dataset::Split;
+    use aorta_perception::eval::{Difficulty, evaluate};
     use aorta_perception::segment::{PostSettings, Segmenter};
     let split = split_by_name(&args.split)?;
     let post = PostSettings {
@@ -305,8 +319,23 @@ fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
     post.validate().map_err(anyhow::Error::msg)?;
     let mut seg = Segmenter::load(&args.model, post)?.with_engine(engine_by_name(&args.engine)?)?;
     let samples = aorta_perception::dataset::load_split(&args.data, split).context("--data")?;
+    // The hardest tenth is ranked by what the model found hard on the validation split, when the
+    // dataset has one and it is not the split being evaluated.
+    let difficulty = match split {
+        Split::Val => None,
+        _ => match aorta_perception::dataset::load_split(&args.data, Split::Val) {
+            Ok(val) => {
+                eprintln!("eval: {} val frames to rank the hardest tenth", val.len());
+                Some(Difficulty::learn(&evaluate(&mut seg, &val, None)?))
+            }
+            Err(e) => {
+                eprintln!("eval: no hardest tenth ({e})");
+                None
+            }
+        },
+    };
     eprintln!("eval: {} {} frames", samples.len(), args.split);
-    let report = aorta_perception::eval::evaluate(&mut seg, &samples)?;
+    let report = evaluate(&mut seg, &samples, difficulty.as_ref())?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(ExitCode::SUCCESS)
 }

@@ -2,11 +2,18 @@
 //! 80–120 % and rotation ±20°, about the image centre. The image is resampled bilinearly; the
 //! mask bilinearly and then thresholded at 0.5, so it stays binary. Pixels mapped from outside
 //! the frame are black (what the scanner shows outside its sector) and not aorta.
+//!
+//! Beyond the thesis, image-level domain randomisation of what differs between scanners after
+//! the simulator's own randomisation ([`crate::randomise`]): the log-compression curve (a gamma
+//! on the displayed intensity), extra blur (another scanner's point spread function or scan
+//! conversion), a depth-dependent gain ramp (a mis-set TGC), multiplicative speckle-like noise
+//! and additive electronic noise. The mask is unchanged by these.
 
 use aorta_sim::rng::SplitMix64;
 
 /// Ranges the augmentation draws from.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct AugmentSettings {
     /// Added brightness, ± this (intensity in [0, 1]).
     pub brightness: f64,
@@ -18,11 +25,32 @@ pub struct AugmentSettings {
     pub scale: [f64; 2],
     /// Rotation, ± this many degrees.
     pub rotation_deg: f64,
+    /// Gamma on the intensity, drawn log-uniformly in `[1/g, g]` (1: none).
+    pub gamma: f64,
+    /// Largest extra Gaussian blur, px (σ drawn in `[0, this]`).
+    pub blur_sigma_px: f64,
+    /// Depth gain ramp: the bottom row's gain relative to the top row's, ± this many dB.
+    pub tgc_ramp_db: f64,
+    /// Largest standard deviation of the multiplicative log-normal noise (σ of ln).
+    pub speckle_sigma: f64,
+    /// Largest standard deviation of the additive noise (intensity in [0, 1]).
+    pub noise_sigma: f64,
 }
 
 impl Default for AugmentSettings {
     fn default() -> Self {
-        Self { brightness: 0.1, contrast: 0.2, flip_probability: 0.5, scale: [0.8, 1.2], rotation_deg: 20.0 }
+        Self {
+            brightness: 0.1,
+            contrast: 0.2,
+            flip_probability: 0.5,
+            scale: [0.8, 1.2],
+            rotation_deg: 20.0,
+            gamma: 1.6,
+            blur_sigma_px: 1.2,
+            tgc_ramp_db: 6.0,
+            speckle_sigma: 0.25,
+            noise_sigma: 0.03,
+        }
     }
 }
 
@@ -36,7 +64,12 @@ impl AugmentSettings {
             && self.scale[0] > 0.2
             && self.scale[0] <= self.scale[1]
             && self.scale[1] < 5.0
-            && (0.0..=180.0).contains(&self.rotation_deg);
+            && (0.0..=180.0).contains(&self.rotation_deg)
+            && (1.0..=4.0).contains(&self.gamma)
+            && (0.0..=5.0).contains(&self.blur_sigma_px)
+            && (0.0..=30.0).contains(&self.tgc_ramp_db)
+            && (0.0..=1.0).contains(&self.speckle_sigma)
+            && (0.0..=0.3).contains(&self.noise_sigma);
         if ok { Ok(()) } else { Err(format!("augmentation ranges out of bounds: {self:?}")) }
     }
 }
@@ -54,12 +87,35 @@ pub struct Augmentation {
     pub scale: f64,
     /// Rotation, rad (counter-clockwise on screen).
     pub rotation_rad: f64,
+    /// Gamma on the intensity.
+    pub gamma: f64,
+    /// Extra Gaussian blur, px (0: none).
+    pub blur_sigma_px: f64,
+    /// Gain of the bottom row relative to the top row, dB (linear in depth between).
+    pub tgc_ramp_db: f64,
+    /// Standard deviation of ln of the multiplicative noise.
+    pub speckle_sigma: f64,
+    /// Standard deviation of the additive noise.
+    pub noise_sigma: f64,
+    /// Seed of the noise fields.
+    pub noise_seed: u64,
 }
 
 impl Augmentation {
     /// The identity transform.
-    pub const IDENTITY: Augmentation =
-        Augmentation { brightness: 0.0, contrast: 1.0, flip: false, scale: 1.0, rotation_rad: 0.0 };
+    pub const IDENTITY: Augmentation = Augmentation {
+        brightness: 0.0,
+        contrast: 1.0,
+        flip: false,
+        scale: 1.0,
+        rotation_rad: 0.0,
+        gamma: 1.0,
+        blur_sigma_px: 0.0,
+        tgc_ramp_db: 0.0,
+        speckle_sigma: 0.0,
+        noise_sigma: 0.0,
+        noise_seed: 0,
+    };
 
     /// Draws a transform from `settings`.
     pub fn draw(settings: &AugmentSettings, rng: &mut SplitMix64) -> Augmentation {
@@ -69,6 +125,12 @@ impl Augmentation {
             flip: rng.uniform() < settings.flip_probability,
             scale: rng.range(settings.scale[0], settings.scale[1]),
             rotation_rad: rng.range(-settings.rotation_deg, settings.rotation_deg).to_radians(),
+            gamma: settings.gamma.powf(rng.range(-1.0, 1.0)),
+            blur_sigma_px: rng.range(0.0, settings.blur_sigma_px),
+            tgc_ramp_db: rng.range(-settings.tgc_ramp_db, settings.tgc_ramp_db),
+            speckle_sigma: rng.range(0.0, settings.speckle_sigma),
+            noise_sigma: rng.range(0.0, settings.noise_sigma),
+            noise_seed: rng.next_u64(),
         }
     }
 
@@ -100,6 +162,52 @@ impl Augmentation {
                 image_out[i] = (((v - 0.5) * self.contrast + 0.5 + self.brightness).clamp(0.0, 1.0)) as f32;
                 mask_out[i] = if sample(mask, sx, sy) >= 127.5 { 1.0 } else { 0.0 };
             }
+        }
+        self.scanner_look(size, image_out);
+    }
+
+    /// The image-level domain randomisation (module docs), in place on intensities in [0, 1].
+    fn scanner_look(&self, size: usize, image: &mut [f32]) {
+        if self.blur_sigma_px > 0.05 {
+            blur(size, image, self.blur_sigma_px);
+        }
+        let mut rng = SplitMix64::new(self.noise_seed);
+        let ramp_per_row = self.tgc_ramp_db / 20.0 / (size.max(2) - 1) as f64;
+        let gamma = self.gamma as f32;
+        for (i, v) in image.iter_mut().enumerate() {
+            // Black stays black: outside the sector there is no echo to amplify or disturb.
+            if *v <= 0.0 {
+                continue;
+            }
+            let gain = 10f64.powf(ramp_per_row * (i / size) as f64);
+            let speckle = (self.speckle_sigma * rng.normal()).exp();
+            let x = f64::from(v.powf(gamma)) * gain * speckle + self.noise_sigma * rng.normal();
+            *v = x.clamp(0.0, 1.0) as f32;
+        }
+    }
+}
+
+/// Separable Gaussian blur of a `size`×`size` image, edges clamped.
+fn blur(size: usize, image: &mut [f32], sigma_px: f64) {
+    let half = (3.0 * sigma_px).ceil() as isize;
+    let kernel: Vec<f32> =
+        (-half..=half).map(|k| (-((k * k) as f64) / (2.0 * sigma_px * sigma_px)).exp() as f32).collect();
+    let total: f32 = kernel.iter().sum();
+    let mut tmp = vec![0.0f32; image.len()];
+    let n = size as isize;
+    let at = |k: isize| k.clamp(0, n - 1) as usize;
+    for r in 0..size {
+        for c in 0..size {
+            let acc: f32 =
+                kernel.iter().enumerate().map(|(t, w)| w * image[r * size + at(c as isize + t as isize - half)]).sum();
+            tmp[r * size + c] = acc / total;
+        }
+    }
+    for r in 0..size {
+        for c in 0..size {
+            let acc: f32 =
+                kernel.iter().enumerate().map(|(t, w)| w * tmp[at(r as isize + t as isize - half) * size + c]).sum();
+            image[r * size + c] = acc / total;
         }
     }
 }
@@ -149,6 +257,36 @@ mod tests {
         assert!((area(&msk) / base - 1.0).abs() < 0.05);
         assert_eq!(msk[31 * size + 20], 0.0);
         assert!(msk[20 * size + 31] == 1.0 || msk[43 * size + 31] == 1.0);
+    }
+
+    #[test]
+    fn scanner_look_blurs_ramps_and_adds_noise_but_keeps_black_and_the_mask() {
+        let size = 64;
+        let m = disc(size, 31.5, 31.5, 10.0);
+        let grey = vec![128u8; size * size];
+        let (mut base, mut msk) = (vec![0.0; size * size], vec![0.0; size * size]);
+        Augmentation::IDENTITY.apply(size, &grey, &m, &mut base, &mut msk);
+        let ramp = Augmentation { tgc_ramp_db: 6.0, ..Augmentation::IDENTITY };
+        let (mut out, mut msk2) = (vec![0.0; size * size], vec![0.0; size * size]);
+        ramp.apply(size, &grey, &m, &mut out, &mut msk2);
+        assert_eq!(msk, msk2, "the mask does not change");
+        let ratio = out[(size - 1) * size] / out[0];
+        assert!((ratio - 10f32.powf(6.0 / 20.0)).abs() < 0.02, "bottom/top gain {ratio} for +6 dB");
+        let noisy = Augmentation { speckle_sigma: 0.3, noise_seed: 9, ..Augmentation::IDENTITY };
+        noisy.apply(size, &grey, &m, &mut out, &mut msk2);
+        let mean = out.iter().sum::<f32>() / out.len() as f32;
+        let sd = (out.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / out.len() as f32).sqrt();
+        assert!(sd > 0.1 * mean, "multiplicative noise spreads a flat grey: sd {sd}, mean {mean}");
+        let mut edge = vec![0u8; size * size];
+        edge.iter_mut().enumerate().for_each(|(i, v)| *v = if i % size >= size / 2 { 200 } else { 100 });
+        let blurred = Augmentation { blur_sigma_px: 2.0, ..Augmentation::IDENTITY };
+        blurred.apply(size, &edge, &m, &mut out, &mut msk2);
+        let step = out[10 * size + size / 2] - out[10 * size + size / 2 - 1];
+        assert!(step < 0.5 * (100.0 / 255.0), "blur softens a step edge: {step}");
+        let dark = vec![0u8; size * size];
+        let all = Augmentation { tgc_ramp_db: 6.0, speckle_sigma: 0.3, noise_sigma: 0.05, ..Augmentation::IDENTITY };
+        all.apply(size, &dark, &m, &mut out, &mut msk2);
+        assert!(out.iter().all(|&v| v == 0.0), "outside the sector stays black");
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Training data from the simulator: frames and aorta masks over varied probe poses (on and off
-//! the aorta, oblique, light and hard press, lifted off the skin), scanner settings (frequency,
-//! depth, gain, dynamic range) and breathing/pulse phases, split **by patient** into
-//! train / val / test so no patient's anatomy leaks across splits.
+//! the aorta, oblique, light and hard press, lifted off the skin), a scanner drawn per frame from
+//! a [`ScannerDomain`] (domain randomisation: frequency, depth, gain, dynamic range, attenuation,
+//! sector geometry, line density, aperture, pulse length, TGC) and breathing/pulse phases, split
+//! **by patient** into train / val / test so no patient's anatomy leaks across splits.
 //!
 //! [`plan`] is pure (specs from a seed); [`write_dataset`] renders and writes the files;
 //! [`load_split`] reads one split back (frames, masks and their [`ManifestRow`]s).
@@ -11,6 +12,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use aorta_sim::{Patient, ProbePose, ScannerSettings, Simulator};
+
+use crate::randomise::ScannerDomain;
 
 /// Dataset split.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -47,11 +50,20 @@ pub struct DatasetSettings {
     pub val_fraction: f64,
     /// Fraction of patients for the test split.
     pub test_fraction: f64,
+    /// Ranges each frame's scanner is drawn from.
+    pub scanner: ScannerDomain,
 }
 
 impl Default for DatasetSettings {
     fn default() -> Self {
-        Self { frames_per_patient: 40, size_px: 256, seed: 1, val_fraction: 0.15, test_fraction: 0.15 }
+        Self {
+            frames_per_patient: 40,
+            size_px: 256,
+            seed: 1,
+            val_fraction: 0.15,
+            test_fraction: 0.15,
+            scanner: ScannerDomain::default(),
+        }
     }
 }
 
@@ -98,7 +110,7 @@ impl DatasetSettings {
         if !(v >= 0.0 && t >= 0.0 && v + t < 1.0) {
             return Err(DatasetError::Settings("val + test fractions must be in [0, 1)".into()));
         }
-        Ok(())
+        self.scanner.validate().map_err(DatasetError::Settings)
     }
 }
 
@@ -169,12 +181,6 @@ pub struct SampleSpec {
 /// A probe face this far above the resting skin is not coupled (the simulator's rule), mm.
 const LIFT_THRESHOLD_MM: f64 = 1.0;
 
-/// Frequencies, depths, gains and dynamic ranges drawn from (a small set, so simulators are reused).
-const FREQUENCIES_MHZ: [f64; 3] = [2.5, 3.5, 5.0];
-const DEPTHS_MM: [f64; 3] = [120.0, 160.0, 200.0];
-const GAINS_DB: [f64; 3] = [-6.0, 0.0, 6.0];
-const DYNAMIC_RANGES_DB: [f64; 3] = [50.0, 60.0, 70.0];
-
 /// The frames of patient `index` (pure: the same patient, index and settings give the same specs).
 pub fn plan(patient: &Patient, index: usize, settings: &DatasetSettings) -> Vec<SampleSpec> {
     let mut rng = aorta_sim::rng::SplitMix64::new(settings.seed.wrapping_mul(0x9E37_79B9).wrapping_add(index as u64));
@@ -221,16 +227,7 @@ pub fn plan(patient: &Patient, index: usize, settings: &DatasetSettings) -> Vec<
                 ),
             };
             let force_n = if view == View::Lifted { 0.0 } else { rng.range(2.0, 20.0) };
-            let pick = |rng: &mut aorta_sim::rng::SplitMix64, v: &[f64; 3]| v[(rng.next_u64() % 3) as usize];
-            let scanner = ScannerSettings {
-                frequency_mhz: pick(&mut rng, &FREQUENCIES_MHZ),
-                depth_mm: pick(&mut rng, &DEPTHS_MM),
-                gain_db: pick(&mut rng, &GAINS_DB),
-                dynamic_range_db: pick(&mut rng, &DYNAMIC_RANGES_DB),
-                width_px: settings.size_px,
-                height_px: settings.size_px,
-                ..ScannerSettings::default()
-            };
+            let scanner = settings.scanner.draw(&mut rng, settings.size_px);
             SampleSpec { probe: [x, y, z, rx, ry, rz], force_n, t_s: rng.range(0.0, 10.0), scanner, view }
         })
         .collect()
@@ -291,23 +288,18 @@ pub fn write_dataset(
     let mut manifest = std::io::BufWriter::new(std::fs::File::create(&manifest_path).map_err(io(&manifest_path))?);
     writeln!(
         manifest,
-        "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,gain_db,dynamic_range_db,t_s,mm_per_px"
+        "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,gain_db,dynamic_range_db,t_s,mm_per_px,attenuation_db_cm_mhz,sector_deg,radius_mm,lines,aperture_mm,pulse_cycles,tgc"
     )
     .map_err(io(&manifest_path))?;
     let total = patients.len() * settings.frames_per_patient;
-    let mut simulators: HashMap<[u64; 4], Simulator> = HashMap::new();
     let mut summary = DatasetSummary::default();
     let mut done = 0;
     for (i, (patient, split)) in patients.iter().zip(&splits).enumerate() {
         *summary.patients.entry(split.name()).or_default() += 1;
         for (k, spec) in plan(patient, i, settings).iter().enumerate() {
             let s = &spec.scanner;
-            let key =
-                [s.frequency_mhz.to_bits(), s.depth_mm.to_bits(), s.gain_db.to_bits(), s.dynamic_range_db.to_bits()];
-            let sim = match simulators.entry(key) {
-                std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-                std::collections::hash_map::Entry::Vacant(e) => e.insert(Simulator::new(s.clone())?),
-            };
+            // Every frame has its own scanner; building one costs a few per cent of a render.
+            let mut sim = Simulator::new(s.clone())?;
             let pose = ProbePose::from_xyz_rxyz_deg(spec.probe)?;
             let frame = sim.render_patient(patient, &pose, spec.force_n, spec.t_s);
             let section = sim.section(patient, &pose, spec.force_n, spec.t_s);
@@ -327,7 +319,7 @@ pub fn write_dataset(
             aorta_sim::image::save_png_gray(&msk, frame.width, frame.height, &mask)?;
             writeln!(
                 manifest,
-                "{},{},{}/{name}.png,{}/{name}.mask.png,{},{},{:.3},{:.3},{:.1},{},{:.2},{},{},{},{},{:.3},{:.6}",
+                "{},{},{}/{name}.png,{}/{name}.mask.png,{},{},{:.3},{:.3},{:.1},{},{:.2},{:.3},{:.1},{:.2},{:.1},{:.3},{:.6},{:.3},{:.1},{:.1},{},{:.1},{:.2},{}",
                 split.name(),
                 patient.id,
                 split.name(),
@@ -345,6 +337,13 @@ pub fn write_dataset(
                 s.dynamic_range_db,
                 spec.t_s,
                 frame.mm_per_px,
+                s.attenuation_db_cm_mhz,
+                s.sector_deg,
+                s.radius_mm,
+                s.lines,
+                s.aperture_mm,
+                s.pulse_cycles,
+                u8::from(s.tgc),
             )
             .map_err(io(&manifest_path))?;
             *summary.frames.entry(split.name()).or_default() += 1;

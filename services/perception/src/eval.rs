@@ -3,9 +3,11 @@
 //! and on the hardest tenth; false detections on frames without an aorta; diameter errors.
 //!
 //! Dice and IoU are means over frames whose truth shows an aorta (a missed aorta scores 0).
-//! The **hardest tenth** is the tenth of those frames with the highest difficulty
-//! `(BMI − 18)/12 + [gas under the probe] + [oblique view] + (major/minor − 1)`, fixed from
-//! the manifest before anything is predicted (not the frames the model did worst on).
+//! The **hardest tenth** is ranked by what the model finds hard on *another* set, the validation
+//! split ([`Difficulty::learn`]): each frame's difficulty is the mean Dice shortfall `1 − Dice`
+//! that the validation frames sharing its conditions (view, BMI, gas, frequency, depth,
+//! elongation, dynamic range) had. It is fixed before the evaluated frames are predicted, so it
+//! is not "the frames the model did worst on"; with no validation set there is no such figure.
 
 use std::collections::BTreeMap;
 
@@ -53,27 +55,60 @@ pub struct EvalReport {
     pub false_detection_rate: f64,
     /// Frames without an aorta.
     pub n_without_aorta: usize,
-    /// The hardest tenth of frames with an aorta (see the module docs).
-    pub hardest_tenth: GroupMetrics,
+    /// The hardest tenth of frames with an aorta, ranked by the validation set's difficulty
+    /// (see the module docs); absent without one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hardest_tenth: Option<GroupMetrics>,
     /// Ellipse minor axis vs the true diameter, detected frames.
     pub diameter_minor_error: DiameterError,
     /// Minimum-enclosing-circle diameter vs the true diameter, detected `on` views.
     pub diameter_mec_error_on_views: DiameterError,
-    /// Per condition: `view=…`, `gas`, `bmi<25`, `bmi 25–30`, `bmi≥30`, `frequency=…`, `depth=…`.
+    /// Per condition: `view=…`, `gas`, `bmi<25`, `bmi 25-30`, `bmi>=30`, frequency, depth and
+    /// elongation bands.
     pub by_condition: BTreeMap<String, GroupMetrics>,
 }
 
-/// The difficulty score of a frame (module docs).
-fn difficulty(row: &ManifestRow) -> f64 {
-    let elongation = if row.diameter_mm > 0.0 { row.ellipse_major_mm / row.diameter_mm - 1.0 } else { 0.0 };
-    (row.bmi - 18.0) / 12.0 + f64::from(u8::from(row.gas)) + f64::from(u8::from(row.view == "oblique")) + elongation
+/// What the model found hard on a validation set: the mean Dice shortfall per condition.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Difficulty {
+    shortfall: BTreeMap<String, f64>,
+}
+
+impl Difficulty {
+    /// Learns the difficulty of each condition from an evaluation of the validation split.
+    pub fn learn(validation: &EvalReport) -> Difficulty {
+        Difficulty { shortfall: validation.by_condition.iter().map(|(k, g)| (k.clone(), 1.0 - g.dice)).collect() }
+    }
+
+    /// A frame's difficulty: the mean shortfall of its conditions the validation set had (a
+    /// condition it never saw counts as the mean over all conditions).
+    fn of(&self, row: &ManifestRow) -> f64 {
+        let mean_all = if self.shortfall.is_empty() {
+            0.0
+        } else {
+            self.shortfall.values().sum::<f64>() / self.shortfall.len() as f64
+        };
+        let c = conditions(row);
+        c.iter().map(|k| self.shortfall.get(k).copied().unwrap_or(mean_all)).sum::<f64>() / c.len() as f64
+    }
+}
+
+/// The band of `v` among ascending `edges` (`name<e0`, `name e0-e1`, …, `name>=eN`).
+fn band(name: &str, v: f64, edges: &[f64]) -> String {
+    match edges.iter().position(|&e| v < e) {
+        Some(0) => format!("{name}<{}", edges[0]),
+        Some(i) => format!("{name} {}-{}", edges[i - 1], edges[i]),
+        None => format!("{name}>={}", edges[edges.len() - 1]),
+    }
 }
 
 fn conditions(row: &ManifestRow) -> Vec<String> {
+    let elongation = if row.diameter_mm > 0.0 { row.ellipse_major_mm / row.diameter_mm } else { 1.0 };
     let mut c = vec![
         format!("view={}", row.view),
-        format!("frequency={}", row.frequency_mhz),
-        format!("depth={}", row.depth_mm),
+        band("frequency", row.frequency_mhz, &[3.0, 4.5]),
+        band("depth", row.depth_mm, &[130.0, 180.0]),
+        band("elongation", elongation, &[1.1, 1.3]),
     ];
     c.push(
         if row.bmi < 25.0 {
@@ -109,8 +144,13 @@ fn diameter_error(mut errors: Vec<f64>) -> DiameterError {
     DiameterError { median_abs_mm: at(0.5), p95_abs_mm: at(0.95), bias_mm: bias, n }
 }
 
-/// Evaluates `segmenter` on `samples` (their side must be the model's input size).
-pub fn evaluate(segmenter: &mut Segmenter, samples: &[Sample]) -> Result<EvalReport, PerceptionError> {
+/// Evaluates `segmenter` on `samples` (their side must be the model's input size); the hardest
+/// tenth is ranked by `difficulty` when given.
+pub fn evaluate(
+    segmenter: &mut Segmenter,
+    samples: &[Sample],
+    difficulty: Option<&Difficulty>,
+) -> Result<EvalReport, PerceptionError> {
     let n_in = segmenter.info().input_size;
     let mut scores: Vec<(f64, f64, f64)> = Vec::new(); // (difficulty, dice, iou)
     let mut by: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
@@ -140,15 +180,17 @@ pub fn evaluate(segmenter: &mut Segmenter, samples: &[Sample]) -> Result<EvalRep
                 mec_err.push(m.mec_diameter_mm - s.row.diameter_mm);
             }
         }
-        scores.push((difficulty(&s.row), dice, iou));
+        scores.push((difficulty.map_or(0.0, |d| d.of(&s.row)), dice, iou));
         for c in conditions(&s.row) {
             by.entry(c).or_default().push((dice, iou));
         }
     }
     let all: Vec<(f64, f64)> = scores.iter().map(|s| (s.1, s.2)).collect();
     let overall = group(&all);
+    // Stable sort: equal difficulties keep the samples' order, so the tenth is reproducible.
     scores.sort_by(|a, b| b.0.total_cmp(&a.0));
     let tenth: Vec<(f64, f64)> = scores.iter().take(scores.len().div_ceil(10)).map(|s| (s.1, s.2)).collect();
+    let hardest_tenth = difficulty.map(|_| group(&tenth));
     let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     Ok(EvalReport {
         dice: overall.dice,
@@ -157,7 +199,7 @@ pub fn evaluate(segmenter: &mut Segmenter, samples: &[Sample]) -> Result<EvalRep
         missed_detection_rate: ratio(missed, overall.n),
         false_detection_rate: ratio(false_detections, without),
         n_without_aorta: without,
-        hardest_tenth: group(&tenth),
+        hardest_tenth,
         diameter_minor_error: diameter_error(minor_err),
         diameter_mec_error_on_views: diameter_error(mec_err),
         by_condition: by.into_iter().map(|(k, v)| (k, group(&v))).collect(),
@@ -188,11 +230,24 @@ mod tests {
     }
 
     #[test]
-    fn difficulty_ranks_obese_gassy_oblique_frames_hardest() {
-        let easy = difficulty(&row("on", 20.0, false, 20.0, 20.0));
-        let hard = difficulty(&row("oblique", 38.0, true, 20.0, 28.0));
-        assert!(hard > easy + 3.0, "{easy} {hard}");
-        assert!(conditions(&row("on", 31.0, true, 20.0, 20.0)).contains(&"bmi>=30".to_string()));
+    fn difficulty_is_what_the_validation_set_found_hard() {
+        let g = |dice: f64| GroupMetrics { dice, iou: dice, n: 10 };
+        let validation = EvalReport {
+            by_condition: [("view=oblique", g(0.6)), ("view=on", g(0.97)), ("gas", g(0.7)), ("bmi<25", g(0.95))]
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), v))
+                .collect(),
+            ..Default::default()
+        };
+        let d = Difficulty::learn(&validation);
+        let easy = d.of(&row("on", 20.0, false, 20.0, 20.0));
+        let hard = d.of(&row("oblique", 20.0, true, 20.0, 28.0));
+        assert!(hard > easy, "{easy} {hard}");
+        let c = conditions(&row("on", 31.0, true, 20.0, 20.0));
+        for k in ["bmi>=30", "gas", "frequency 3-4.5", "depth<130", "elongation<1.1"] {
+            assert!(c.contains(&k.to_string()), "{k} in {c:?}");
+        }
+        assert_eq!(band("depth", 200.0, &[130.0, 180.0]), "depth>=180");
     }
 
     #[test]

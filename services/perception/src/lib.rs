@@ -24,6 +24,7 @@ pub mod geometry;
 pub mod model;
 pub mod overlay;
 pub mod pipeline;
+pub mod randomise;
 pub mod segment;
 pub mod service;
 pub mod train;

@@ -237,7 +237,7 @@ pub fn train(
         let report = {
             let mut seg =
                 Segmenter::new(valid.clone(), info(epoch, &EvalReport::default()), Device::flex(), settings.post)?;
-            evaluate(&mut seg, val)?
+            evaluate(&mut seg, val, None)?
         };
         let path = checkpoints.join(format!("epoch_{epoch:03}.bpk"));
         valid.clone().save_file(&path).map_err(|e| write_err(&path)(e.to_string()))?;
