@@ -176,6 +176,24 @@ fn train_eval_and_infer_commands() {
         assert!(!e[k].is_null(), "{k} missing in {e}");
     }
 
+    // A set marked evaluation-only (as the independent PyMUST phantoms are) is refused by
+    // training, naming the mark; evaluation still reads it.
+    let manifest = dir.path().join("small/manifest.csv");
+    let marked: String = std::fs::read_to_string(&manifest)
+        .unwrap()
+        .lines()
+        .enumerate()
+        .map(|(i, l)| format!("{l},{}\n", if i == 0 { "purpose" } else { "evaluation-only" }))
+        .collect();
+    std::fs::write(&manifest, marked).unwrap();
+    let (ok, _, err) = run(&["perception", "train", "--data", &p("small"), "--out", &p("m3"), "--epochs", "1"]);
+    assert!(!ok && err.contains("evaluation-only") && err.contains("training"), "{err}");
+    assert!(!dir.path().join("m3/weights.bpk").exists());
+    let (ok, out, err) = run(&["perception", "eval", "--data", &p("small"), "--model", &p("model"), "--split", "val"]);
+    assert!(ok, "{err}");
+    let e: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(e["detection_rate"].is_number() && e["look_alikes"].is_object(), "{e}");
+
     // The shipped model on 256×256 frames of patients it never saw.
     let (ok, _, err) = run(&[
         "perception",

@@ -212,7 +212,7 @@ fn split_by_name(name: &str) -> anyhow::Result<aorta_perception::dataset::Split>
 }
 
 fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
-    use aorta_perception::dataset::{Split, load_split};
+    use aorta_perception::dataset::{Split, load_training_split};
     use aorta_perception::model::UNetConfig;
     use aorta_perception::train::{TrainEvent, TrainSettings, train};
     use std::io::Write;
@@ -232,8 +232,8 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         ..TrainSettings::default()
     };
     settings.validate()?;
-    let train_set = load_split(&args.data, Split::Train).context("--data")?;
-    let val_set = load_split(&args.data, Split::Val).context("--data")?;
+    let train_set = load_training_split(&args.data, Split::Train).context("--data")?;
+    let val_set = load_training_split(&args.data, Split::Val).context("--data")?;
     eprintln!(
         "train: {} training / {} validation frames, {:?} ({:.0} MMAC per frame), {} epochs",
         train_set.len(),

@@ -4,7 +4,10 @@
 //! train / val / test so no patient's anatomy leaks across splits.
 //!
 //! [`plan`] is pure (specs from a seed); [`write_dataset`] renders and writes the files;
-//! [`load_split`] reads one split back (frames, masks and their [`ManifestRow`]s).
+//! [`load_split`] reads one split back (frames, masks and their [`ManifestRow`]s);
+//! [`load_training_split`] does the same for training and model selection and refuses a set
+//! marked [`EVALUATION_ONLY`] (such as the independent PyMUST phantoms of
+//! `services/perception/scripts/`).
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -74,6 +77,15 @@ pub enum DatasetError {
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
+    },
+    /// A dataset reserved for evaluation was given to training or model selection.
+    #[error(
+        "{path}: the dataset is marked purpose = {EVALUATION_ONLY} (an independent test set); \
+         it must not be used for training or model selection — evaluate it with `aorta perception eval`"
+    )]
+    EvaluationOnly {
+        /// The manifest.
+        path: PathBuf,
     },
     /// A dataset being read is malformed.
     #[error("{path}: {reason}")]
@@ -387,6 +399,27 @@ pub struct ManifestRow {
     pub depth_mm: f64,
     /// Pixel spacing, mm.
     pub mm_per_px: f64,
+    /// Optional `purpose` column: [`EVALUATION_ONLY`] marks a set that training refuses;
+    /// empty when the column is absent (the simulator's own datasets).
+    pub purpose: String,
+    /// Optional look-alike vessel masks: each `<name>_mask` column other than `mask`
+    /// (e.g. `sma_mask`, `ivc_mask`) gives `(name, PNG path relative to the dataset)`; a frame
+    /// where that vessel is out of view leaves the cell empty and is not listed.
+    pub look_alike_masks: Vec<(String, String)>,
+}
+
+/// The `purpose` of a dataset that may only be evaluated, never trained on or used for model
+/// selection (issue 20: the independent simulator's frames).
+pub const EVALUATION_ONLY: &str = "evaluation-only";
+
+/// A vessel that can be mistaken for the aorta (superior mesenteric artery, inferior vena
+/// cava), with its truth mask.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LookAlike {
+    /// Name from the manifest column (`sma`, `ivc`).
+    pub name: String,
+    /// Mask pixels (≥ 128 = the vessel), the frame's size.
+    pub mask: Vec<u8>,
 }
 
 /// A frame, its mask and its manifest row.
@@ -400,6 +433,8 @@ pub struct Sample {
     pub size: usize,
     /// Manifest row.
     pub row: ManifestRow,
+    /// Look-alike vessels in view (empty unless the manifest has `<name>_mask` columns).
+    pub look_alikes: Vec<LookAlike>,
 }
 
 /// Parses `manifest.csv` (header names, any column order).
@@ -427,6 +462,12 @@ fn read_manifest(data: &Path) -> Result<Vec<ManifestRow>, DatasetError> {
         "mm_per_px",
     ];
     let idx = names.iter().map(|n| col(n)).collect::<Result<Vec<_>, _>>()?;
+    let purpose_col = header.iter().position(|h| *h == "purpose");
+    let look_alike_cols: Vec<(String, usize)> = header
+        .iter()
+        .enumerate()
+        .filter_map(|(i, h)| h.strip_suffix("_mask").filter(|n| !n.is_empty()).map(|n| (n.to_owned(), i)))
+        .collect();
     let mut rows = Vec::new();
     for (k, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
         let f: Vec<&str> = line.split(',').collect();
@@ -456,6 +497,13 @@ fn read_manifest(data: &Path) -> Result<Vec<ManifestRow>, DatasetError> {
             frequency_mhz: num(11)?,
             depth_mm: num(12)?,
             mm_per_px: num(13)?,
+            purpose: purpose_col.and_then(|c| f.get(c)).map(|s| s.trim().to_owned()).unwrap_or_default(),
+            look_alike_masks: look_alike_cols
+                .iter()
+                .filter_map(|(name, c)| {
+                    f.get(*c).map(|s| s.trim()).filter(|s| !s.is_empty()).map(|s| (name.clone(), s.to_owned()))
+                })
+                .collect(),
         });
     }
     Ok(rows)
@@ -477,7 +525,18 @@ pub fn load_split(data: &Path, split: Split) -> Result<Vec<Sample>, DatasetError
                 reason: format!("frame {w}×{h} and mask {mw}×{mh} must be the same square size"),
             });
         }
-        out.push(Sample { image, mask, size: w, row });
+        let mut look_alikes = Vec::with_capacity(row.look_alike_masks.len());
+        for (name, rel) in &row.look_alike_masks {
+            let (lw, lh, mask) = load(rel)?;
+            if (lw, lh) != (w, h) {
+                return Err(DatasetError::Data {
+                    path: data.join(rel),
+                    reason: format!("{name} mask {lw}×{lh} must be the frame's size {w}×{h}"),
+                });
+            }
+            look_alikes.push(LookAlike { name: name.clone(), mask });
+        }
+        out.push(Sample { image, mask, size: w, row, look_alikes });
     }
     if out.is_empty() {
         return Err(DatasetError::Data {
@@ -486,6 +545,16 @@ pub fn load_split(data: &Path, split: Split) -> Result<Vec<Sample>, DatasetError
         });
     }
     Ok(out)
+}
+
+/// Loads one split for training or model selection: as [`load_split`], but a dataset any of
+/// whose rows is marked [`EVALUATION_ONLY`] is refused, so no frame of an independent test set
+/// can reach the weights or the choice of a checkpoint.
+pub fn load_training_split(data: &Path, split: Split) -> Result<Vec<Sample>, DatasetError> {
+    if read_manifest(data)?.iter().any(|r| r.purpose == EVALUATION_ONLY) {
+        return Err(DatasetError::EvaluationOnly { path: data.join("manifest.csv") });
+    }
+    load_split(data, split)
 }
 
 #[cfg(test)]
@@ -540,5 +609,40 @@ mod tests {
         .unwrap();
         assert!(load_split(dir.path(), Split::Train).unwrap_err().to_string().contains("a.png"));
         assert!(load_split(dir.path(), Split::Val).is_err());
+    }
+
+    /// Writes a one-frame dataset (16×16 frame, mask and SMA mask) with the given `purpose`.
+    fn tiny_dataset(dir: &Path, purpose: &str) {
+        let header = "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,mm_per_px,purpose,sma_mask,ivc_mask";
+        let row = format!("train,P1,a.png,a.mask.png,on,1,20,20,25,0,5,3.5,160,0.6,{purpose},a.sma.png,");
+        std::fs::write(dir.join("manifest.csv"), format!("{header}\n{row}\n{}\n", row.replace("train", "val")))
+            .unwrap();
+        let mut sma = vec![0u8; 256];
+        sma[17] = 255;
+        for (name, px) in [("a.png", vec![90u8; 256]), ("a.mask.png", vec![0u8; 256]), ("a.sma.png", sma)] {
+            aorta_sim::image::save_png_gray(&dir.join(name), 16, 16, &px).unwrap();
+        }
+    }
+
+    #[test]
+    fn evaluation_only_sets_are_refused_for_training_and_model_selection() {
+        let dir = tempfile::tempdir().unwrap();
+        tiny_dataset(dir.path(), EVALUATION_ONLY);
+        for split in [Split::Train, Split::Val] {
+            let err = load_training_split(dir.path(), split).unwrap_err();
+            assert!(matches!(err, DatasetError::EvaluationOnly { .. }), "{err}");
+            assert!(err.to_string().contains("evaluation-only"), "{err}");
+        }
+        // Evaluation still reads it, with its look-alike vessel masks.
+        let samples = load_split(dir.path(), Split::Train).unwrap();
+        assert_eq!(samples[0].row.purpose, EVALUATION_ONLY);
+        assert_eq!(samples[0].look_alikes.len(), 1);
+        assert_eq!(samples[0].look_alikes[0].name, "sma");
+        assert_eq!(samples[0].look_alikes[0].mask[17], 255);
+        // An ordinary set (no or another purpose) trains.
+        let plain = tempfile::tempdir().unwrap();
+        tiny_dataset(plain.path(), "");
+        assert_eq!(load_training_split(plain.path(), Split::Val).unwrap().len(), 1);
+        assert!(load_training_split(plain.path(), Split::Train).unwrap()[0].row.purpose.is_empty());
     }
 }

@@ -6,10 +6,16 @@
 //! The **hardest tenth** is the tenth of those frames with the highest difficulty
 //! `(BMI − 18)/12 + [gas under the probe] + [oblique view] + (major/minor − 1)`, fixed from
 //! the manifest before anything is predicted (not the frames the model did worst on).
+//!
+//! **Look-alikes.** Where the dataset names other vessels (`sma_mask`, `ivc_mask` columns, as
+//! the independent PyMUST phantoms do), a detection is counted as *that vessel measured as the
+//! aorta* when the detected centre lies inside its mask, or nearer its centroid than the true
+//! aorta's centroid (see [`measured_as_look_alike`]): the superior mesenteric artery and the
+//! inferior vena cava are the classic confusions of a transverse abdominal view.
 
 use std::collections::BTreeMap;
 
-use crate::dataset::{ManifestRow, Sample};
+use crate::dataset::{LookAlike, ManifestRow, Sample};
 use crate::error::PerceptionError;
 use crate::model::dice_iou;
 use crate::segment::Segmenter;
@@ -61,6 +67,55 @@ pub struct EvalReport {
     pub diameter_mec_error_on_views: DiameterError,
     /// Per condition: `view=…`, `gas`, `bmi<25`, `bmi 25–30`, `bmi≥30`, `frequency=…`, `depth=…`.
     pub by_condition: BTreeMap<String, GroupMetrics>,
+    /// Fraction of frames with an aorta where one was detected (1 − missed detection rate).
+    pub detection_rate: f64,
+    /// Per look-alike vessel named by the dataset (`sma`, `ivc`): how often it was in view and
+    /// how often it was measured as the aorta (module docs); empty for datasets without them.
+    pub look_alikes: BTreeMap<String, LookAlikeReport>,
+}
+
+/// How often one look-alike vessel was measured as the aorta.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LookAlikeReport {
+    /// Frames with the vessel in view.
+    pub frames: usize,
+    /// Frames whose detection was this vessel (module docs).
+    pub measured_as_aorta: usize,
+    /// Those frames' files (relative to the dataset), for a look.
+    pub files: Vec<String>,
+}
+
+/// Centroid (x, y) in px of the mask pixels ≥ 128 of a `size`-wide frame; `None` when empty.
+fn centroid(mask: &[u8], size: usize) -> Option<[f64; 2]> {
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for (i, _) in mask.iter().enumerate().filter(|(_, v)| **v >= 128) {
+        sx += (i % size) as f64;
+        sy += (i / size) as f64;
+        n += 1;
+    }
+    (n > 0).then(|| [sx / n as f64, sy / n as f64])
+}
+
+/// Whether a detection centred at `centre_px` (frame px, x right, y down) is the look-alike
+/// vessel rather than the aorta: the centre's pixel lies inside the vessel's mask, or it lies
+/// outside the true aorta's mask (`aorta_mask`, ≥ 128; all zero when no aorta is in view) and
+/// nearer the vessel's centroid than the aorta's.
+pub fn measured_as_look_alike(centre_px: [f64; 2], aorta_mask: &[u8], vessel: &LookAlike, size: usize) -> bool {
+    let (cx, cy) = (centre_px[0].round(), centre_px[1].round());
+    let pixel = (cx >= 0.0 && cy >= 0.0 && (cx as usize) < size && (cy as usize) < size)
+        .then(|| cy as usize * size + cx as usize);
+    let on = |mask: &[u8]| pixel.and_then(|i| mask.get(i)).is_some_and(|&v| v >= 128);
+    if on(&vessel.mask) {
+        return true;
+    }
+    if on(aorta_mask) {
+        return false;
+    }
+    let dist = |c: [f64; 2]| (c[0] - centre_px[0]).hypot(c[1] - centre_px[1]);
+    match (centroid(&vessel.mask, size), centroid(aorta_mask, size)) {
+        (Some(v), Some(a)) => dist(v) < dist(a),
+        _ => false,
+    }
 }
 
 /// The difficulty score of a frame (module docs).
@@ -117,11 +172,20 @@ pub fn evaluate(segmenter: &mut Segmenter, samples: &[Sample]) -> Result<EvalRep
     let (mut missed, mut false_detections, mut without) = (0usize, 0usize, 0usize);
     let (mut minor_err, mut mec_err) = (Vec::new(), Vec::new());
     let mut predicted = vec![false; n_in * n_in];
+    let mut look_alikes: BTreeMap<String, LookAlikeReport> = BTreeMap::new();
     for s in samples {
         if s.size != n_in {
             return Err(PerceptionError::Frame(format!("{}: side {} but the model takes {n_in}", s.row.file, s.size)));
         }
         let m = segmenter.measure(&s.image, s.size, s.size, s.row.mm_per_px)?;
+        for v in &s.look_alikes {
+            let report = look_alikes.entry(v.name.clone()).or_default();
+            report.frames += 1;
+            if m.detected && measured_as_look_alike(m.center_px, &s.mask, v, s.size) {
+                report.measured_as_aorta += 1;
+                report.files.push(s.row.file.clone());
+            }
+        }
         if !s.row.aorta_visible {
             without += 1;
             false_detections += usize::from(m.detected);
@@ -161,6 +225,8 @@ pub fn evaluate(segmenter: &mut Segmenter, samples: &[Sample]) -> Result<EvalRep
         diameter_minor_error: diameter_error(minor_err),
         diameter_mec_error_on_views: diameter_error(mec_err),
         by_condition: by.into_iter().map(|(k, v)| (k, group(&v))).collect(),
+        detection_rate: if overall.n == 0 { 0.0 } else { 1.0 - ratio(missed, overall.n) },
+        look_alikes,
     })
 }
 
@@ -184,6 +250,8 @@ mod tests {
             frequency_mhz: 3.5,
             depth_mm: 160.0,
             mm_per_px: 0.6,
+            purpose: String::new(),
+            look_alike_masks: Vec::new(),
         }
     }
 
@@ -201,5 +269,38 @@ mod tests {
         assert_eq!((e.median_abs_mm, e.p95_abs_mm, e.n), (1.0, 10.0, 5));
         assert!((e.bias_mm - 2.0).abs() < 1e-12);
         assert_eq!(diameter_error(vec![]), DiameterError::default());
+    }
+
+    /// A `size`² mask with the disc of radius `r` px at (cx, cy).
+    fn disc(size: usize, cx: f64, cy: f64, r: f64) -> Vec<u8> {
+        (0..size * size)
+            .map(|i| if ((i % size) as f64 - cx).hypot((i / size) as f64 - cy) <= r { 255 } else { 0 })
+            .collect()
+    }
+
+    #[test]
+    fn a_detection_on_the_sma_or_nearer_it_counts_as_the_look_alike() {
+        let size = 64;
+        let aorta = disc(size, 32.0, 42.0, 14.0);
+        let sma = LookAlike { name: "sma".into(), mask: disc(size, 32.0, 20.0, 3.0) };
+        let a = centroid(&aorta, size);
+        assert!(a.is_some_and(|c| (c[0] - 32.0).abs() < 1e-9 && (c[1] - 42.0).abs() < 1e-9));
+        // On the aorta: not the SMA, even at its anterior rim, nearer the SMA's centroid.
+        assert!(!measured_as_look_alike([32.0, 42.0], &aorta, &sma, size));
+        assert!(!measured_as_look_alike([32.0, 29.0], &aorta, &sma, size));
+        // Inside the SMA's mask.
+        assert!(measured_as_look_alike([33.0, 21.0], &aorta, &sma, size));
+        // Outside both but nearer the SMA (a blob over it and the fat around it).
+        assert!(measured_as_look_alike([32.0, 25.0], &aorta, &sma, size));
+        // Outside both, nearer the aorta (beside it).
+        assert!(!measured_as_look_alike([52.0, 44.0], &aorta, &sma, size));
+        // No aorta in view: only the inside test; a centre off the frame is never inside.
+        let none = vec![0; size * size];
+        assert!(measured_as_look_alike([32.0, 20.0], &none, &sma, size));
+        assert!(!measured_as_look_alike([32.0, 25.0], &none, &sma, size));
+        assert!(!measured_as_look_alike([-5.0, 400.0], &aorta, &sma, size));
+        // A vessel out of view (empty mask) never counts.
+        let gone = LookAlike { name: "ivc".into(), mask: vec![0; size * size] };
+        assert!(!measured_as_look_alike([32.0, 20.0], &aorta, &gone, size));
     }
 }
