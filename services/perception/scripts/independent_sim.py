@@ -50,7 +50,7 @@ from PIL import Image
 from scipy import ndimage
 
 #: Bumped whenever the rendering changes, so cached envelopes are not reused.
-RENDER_VERSION = 2
+RENDER_VERSION = 3
 #: Output frame side, px (the shipped model's input).
 SIZE_PX = 256
 #: Displayed sector, degrees (the project's frames use 60°; the C5-2v spans ≈ 75°).
@@ -96,7 +96,7 @@ class Phantom:
     tgc_fraction: float
     bmi: float
     seed: int = 0
-    density_per_mm2: float = 0.8
+    density_per_mm2: float = 0.55
 
 
 def draw_phantom(seed: int, index: int, n: int, order: np.ndarray, density: float) -> Phantom:
@@ -112,7 +112,7 @@ def draw_phantom(seed: int, index: int, n: int, order: np.ndarray, density: floa
     top = fat + muscle + 14.0 + major / 2
     centre_d = rng.uniform(max(50.0, top), max(top, 120.0))
     # Imaging depth as a sonographer sets it: the vertebra's surface in view, 10 mm steps.
-    depth = float(np.clip(10.0 * math.ceil((centre_d + major / 2 + 25.0) / 10.0), 90.0, 160.0))
+    depth = float(np.clip(10.0 * math.ceil((centre_d + major / 2 + 25.0) / 10.0), 90.0, 150.0))
     # Keep the whole aorta inside the sector (its rim 6° inside the edge).
     r_c = centre_d + 50.0
     max_x = r_c * math.tan(math.radians(SECTOR_DEG / 2 - 6.0)) - major / 2
@@ -308,10 +308,15 @@ def output_geometry(depth_mm: float, radius_mm: float):
     return mm_per_px, x, d, theta, r, in_fan
 
 
+def cache_path(p: Phantom, cache: Path) -> Path:
+    """The cached envelope of phantom `p` (keyed by its parameters and the render version)."""
+    key = hashlib.sha256(json.dumps([RENDER_VERSION, asdict(p)], sort_keys=True).encode()).hexdigest()[:16]
+    return cache / f"env_{p.index:03d}_{key}.npz"
+
+
 def envelope(p: Phantom, cache: Path):
     """The beamformed envelope on the polar grid (cached by phantom and render version)."""
-    key = hashlib.sha256(json.dumps([RENDER_VERSION, asdict(p)], sort_keys=True).encode()).hexdigest()[:16]
-    path = cache / f"env_{p.index:03d}_{key}.npz"
+    path = cache_path(p, cache)
     if path.exists():
         z = np.load(path)
         return z["env"], z["theta"], z["r"], float(z["seconds"])
@@ -450,7 +455,6 @@ def render(p: Phantom, out: Path, cache: Path):
 
 def _work(job):
     p, out, cache = job
-    os.nice(0)
     row = render(p, Path(out), Path(cache))
     print(f"frame {p.index}: outer {p.aorta_minor_mm:.1f} mm at {p.aorta_d_mm:.0f} mm, {row['render_s']} s", flush=True)
     return row
@@ -462,9 +466,14 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=40, help="phantoms (≥ 1)")
     ap.add_argument("--seed", type=int, default=20, help="seed of the phantoms and scatterers")
     ap.add_argument("--jobs", type=int, default=1, help="frames rendered in parallel")
-    ap.add_argument("--density", type=float, default=0.8, help="scatterers per mm² of the image plane")
+    ap.add_argument("--density", type=float, default=0.55, help="scatterers per mm² of the image plane")
     ap.add_argument("--only", type=int, default=None, help="render only this phantom (a preview)")
     ap.add_argument("--cache", type=Path, default=None, help="envelope cache (default OUT/.cache)")
+    ap.add_argument(
+        "--cached-only",
+        action="store_true",
+        help="write only the frames whose envelopes are cached (a look at a render under way); simulate nothing",
+    )
     args = ap.parse_args(argv)
     if args.n < 1:
         print("--n must be at least 1", file=sys.stderr)
@@ -475,20 +484,36 @@ def main(argv=None) -> int:
     phantoms = [draw_phantom(args.seed, k, args.n, order, args.density) for k in range(args.n)]
     if args.only is not None:
         phantoms = [phantoms[args.only]]
+    if args.cached_only:
+        phantoms = [p for p in phantoms if cache_path(p, cache).exists()]
+        if not phantoms:
+            print(f"--cached-only: no cached envelopes in {cache}", file=sys.stderr)
+            return 2
     jobs = [(p, str(args.out), str(cache)) for p in phantoms]
     start = time.time()
+    rows = []
+
+    def write_manifest():
+        # Rewritten after every frame, in phantom order, so an interrupted render leaves a
+        # readable set of the frames done (and a rerun resumes from the cache).
+        done = sorted(rows, key=lambda r: r["patient"])
+        cols = list(done[0].keys())
+        with open(args.out / "manifest.csv", "w") as f:
+            f.write(",".join(cols) + "\n")
+            for row in done:
+                f.write(",".join(str(row[c]) for c in cols) + "\n")
+
     if args.jobs > 1:
         import multiprocessing
 
         with multiprocessing.Pool(args.jobs) as pool:
-            rows = pool.map(_work, jobs, chunksize=1)
+            for row in pool.imap_unordered(_work, jobs, chunksize=1):
+                rows.append(row)
+                write_manifest()
     else:
-        rows = [_work(j) for j in jobs]
-    cols = list(rows[0].keys())
-    with open(args.out / "manifest.csv", "w") as f:
-        f.write(",".join(cols) + "\n")
-        for row in rows:
-            f.write(",".join(str(row[c]) for c in cols) + "\n")
+        for job in jobs:
+            rows.append(_work(job))
+            write_manifest()
     with open(args.out / "phantoms.json", "w") as f:
         meta = {
             "purpose": "evaluation-only",
