@@ -229,3 +229,86 @@ fn train_eval_and_infer_commands() {
     let (ok, _, err) = run(&["perception", "infer", "--image", &p("cohort"), "--model", &shipped]);
     assert!(!ok && err.contains("--image"), "{err}");
 }
+
+/// Reads a little-endian float32 .npy file (the format `aorta perception forward` writes).
+fn read_npy_f32(path: &std::path::Path) -> (String, Vec<f32>) {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00", "magic and version 1.0");
+    let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    assert_eq!((10 + len) % 64, 0, "header padded to 64 bytes");
+    let header = String::from_utf8(bytes[10..10 + len].to_vec()).unwrap();
+    let data = bytes[10 + len..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    (header, data)
+}
+
+/// `aorta perception export --onnx` writes the shipped model as ONNX and says what it holds;
+/// `forward` writes the network's input and logits as .npy and times it; bad paths are named.
+#[test]
+fn export_onnx_and_forward_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).display().to_string();
+    let (ok, out, err) = run(&["perception", "export", "--onnx", &p("unet.onnx")]);
+    assert!(ok, "{err}");
+    let e: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(e["inputs"][0]["name"], "frame");
+    assert_eq!(e["inputs"][0]["shape"], serde_json::json!([1, 1, 256, 256]));
+    assert_eq!(e["outputs"][0]["name"], "logits");
+    assert_eq!(e["opset"], 13);
+    let size = std::fs::metadata(dir.path().join("unet.onnx")).unwrap().len();
+    assert_eq!(e["bytes"].as_u64(), Some(size));
+    // ≈ 488 k float32 parameters, so ≈ 2 MB.
+    assert!(e["parameters"].as_u64().unwrap() > 400_000 && size > 4 * 400_000, "{e}");
+    assert!(e["nodes"].as_u64().unwrap() > 30, "{e}");
+    // The same model from its directory gives the same file.
+    let shipped = common::repo().join("services/perception/models/aorta-unet").display().to_string();
+    let (ok, _, err) = run(&["perception", "export", "--onnx", &p("dir.onnx"), "--model", &shipped]);
+    assert!(ok, "{err}");
+    assert_eq!(std::fs::read(p("unet.onnx")).unwrap(), std::fs::read(p("dir.onnx")).unwrap());
+
+    // Errors: a directory that does not exist, a directory as the file, a model directory
+    // without a model.
+    let missing = dir.path().join("no/such/dir/unet.onnx").display().to_string();
+    let (ok, _, err) = run(&["perception", "export", "--onnx", &missing]);
+    assert!(!ok && err.contains("--onnx") && err.contains("no/such/dir"), "{err}");
+    let (ok, _, err) = run(&["perception", "export", "--onnx", &p("")]);
+    assert!(!ok && err.contains("is a directory"), "{err}");
+    let (ok, _, err) = run(&["perception", "export", "--onnx", &p("x.onnx"), "--model", &p("no-model")]);
+    assert!(!ok && err.contains("--model") && err.contains("model.json"), "{err}");
+    assert!(!dir.path().join("x.onnx").exists(), "nothing written on error");
+
+    // forward: the input is the frame in [0, 1], the logits are a map with both signs.
+    let frame = dir.path().join("f.png");
+    let status = Command::new(AORTA)
+        .args(["sim", "frame", "--patient", &example_patient(), "--probe", "0,0,0,0,0,0", "--force", "8", "--out"])
+        .arg(&frame)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let (ok, out, err) = run(&[
+        "perception",
+        "forward",
+        "--image",
+        &frame.display().to_string(),
+        "--input-npy",
+        &p("x.npy"),
+        "--logits-npy",
+        &p("z.npy"),
+        "--iterations",
+        "3",
+        "--warmup",
+        "1",
+    ]);
+    assert!(ok, "{err}");
+    let f: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(f["iterations"], 3);
+    assert!(f["median_ms"].as_f64().unwrap() > 0.0, "{f}");
+    let (header, x) = read_npy_f32(&dir.path().join("x.npy"));
+    assert!(header.contains("'descr': '<f4'") && header.contains("'shape': (1, 1, 256, 256,)"), "{header}");
+    assert_eq!(x.len(), 256 * 256);
+    assert!(x.iter().all(|v| (0.0..=1.0).contains(v)) && x.iter().any(|&v| v > 0.1));
+    let (_, z) = read_npy_f32(&dir.path().join("z.npy"));
+    assert_eq!(z.len(), 256 * 256);
+    assert!(z.iter().any(|&v| v > 0.0) && z.iter().any(|&v| v < 0.0), "the aorta and its surroundings");
+    let (ok, _, err) = run(&["perception", "forward", "--image", &p("none.png")]);
+    assert!(!ok && err.contains("--image"), "{err}");
+}

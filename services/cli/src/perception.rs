@@ -1,5 +1,6 @@
-//! `aorta perception geometry|dataset|train|eval|infer`: the aorta geometry of a mask image,
-//! training data from the simulator, training, evaluation and single-frame inference.
+//! `aorta perception geometry|dataset|train|eval|infer|export|forward`: the aorta geometry of a
+//! mask image, training data from the simulator, training, evaluation, single-frame inference,
+//! the network as an ONNX file, and the bare network on one frame (its tensors and timing).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -22,6 +23,47 @@ pub enum PerceptionTool {
     Eval(EvalArgs),
     /// Segment one frame: prints an AortaMeasurement as JSON and writes the mask.
     Infer(InferArgs),
+    /// Write the network as an ONNX file (opset 13, input `frame` [1,1,N,N] in [0,1], output
+    /// `logits` [1,1,N,N]) for other runtimes; prints its inputs, outputs, node count and size.
+    Export(ExportArgs),
+    /// Run the bare network on one frame: writes its input and logits as .npy (float32,
+    /// [1,1,N,N]) and times forward passes on one thread (tract).
+    Forward(ForwardArgs),
+}
+
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// ONNX file to write (its directory must exist; an existing file is replaced).
+    #[arg(long)]
+    onnx: PathBuf,
+    /// Model directory (default: the built-in model, `services/perception/models/aorta-unet`).
+    #[arg(long)]
+    model: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+pub struct ForwardArgs {
+    /// Frame PNG (grey, square); resampled bilinearly to the network's input, as the service does.
+    #[arg(long)]
+    image: PathBuf,
+    /// Model directory (default: the built-in model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Inference engine: tract (one thread) or burn (multi-threaded).
+    #[arg(long, default_value = "tract")]
+    engine: String,
+    /// .npy file to write the network input to (float32 [1,1,N,N], intensities in [0, 1]).
+    #[arg(long)]
+    input_npy: Option<PathBuf>,
+    /// .npy file to write the logits to (float32 [1,1,N,N]).
+    #[arg(long)]
+    logits_npy: Option<PathBuf>,
+    /// Timed forward passes (0: none), after `--warmup` untimed ones.
+    #[arg(long, default_value_t = 0)]
+    iterations: usize,
+    /// Untimed forward passes before the timed ones.
+    #[arg(long, default_value_t = 10)]
+    warmup: usize,
 }
 
 #[derive(clap::Args)]
@@ -135,6 +177,8 @@ pub fn run(tool: PerceptionTool) -> anyhow::Result<ExitCode> {
         PerceptionTool::Train(a) => return train(a),
         PerceptionTool::Eval(a) => return eval(a),
         PerceptionTool::Infer(a) => return infer(a),
+        PerceptionTool::Export(a) => return export(a),
+        PerceptionTool::Forward(a) => return forward(a),
     };
     let (w, h, px) = aorta_sim::image::load_png_gray(&args.mask).context("--mask")?;
     let g = geometry::measure(&px, w, h, args.threshold.max(1))?;
@@ -345,6 +389,107 @@ fn infer(args: InferArgs) -> anyhow::Result<ExitCode> {
         "confidence": m.confidence,
         "area_px": m.area_px,
         "latency_ms": latency_ms,
+    });
+    println!("{out}");
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The segmenter of `--model DIR`, or the built-in model.
+fn load_model(model: &Option<PathBuf>) -> anyhow::Result<aorta_perception::segment::Segmenter> {
+    use aorta_perception::segment::{PostSettings, Segmenter};
+    Ok(match model {
+        Some(dir) => {
+            Segmenter::load(dir, PostSettings::default()).with_context(|| format!("--model {}", dir.display()))?
+        }
+        None => Segmenter::builtin(PostSettings::default())?,
+    })
+}
+
+fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
+    let seg = load_model(&args.model)?;
+    let info = seg.info();
+    let (bytes, summary) = aorta_perception::onnx::onnx_bytes(seg.net(), &info.unet, info.input_size)?;
+    if args.onnx.is_dir() {
+        anyhow::bail!("--onnx {} is a directory; expected a file name such as aorta-unet.onnx", args.onnx.display());
+    }
+    std::fs::write(&args.onnx, &bytes).with_context(|| format!("--onnx {}: cannot write", args.onnx.display()))?;
+    let out = serde_json::json!({
+        "onnx": args.onnx,
+        "model": args.model.as_ref().map_or("built-in (services/perception/models/aorta-unet)".into(), |m| m.display().to_string()),
+        "arch": info.arch,
+        "opset": summary.opset,
+        "inputs": summary.inputs.iter().map(|(n, s)| serde_json::json!({ "name": n, "shape": s, "type": "float32" })).collect::<Vec<_>>(),
+        "outputs": summary.outputs.iter().map(|(n, s)| serde_json::json!({ "name": n, "shape": s, "type": "float32" })).collect::<Vec<_>>(),
+        "nodes": summary.nodes,
+        "initializers": summary.initializers,
+        "parameters": summary.parameters,
+        "bytes": bytes.len(),
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Writes `data` as a little-endian float32 .npy array of `shape` (NumPy format 1.0).
+fn write_npy_f32(path: &std::path::Path, shape: &[usize], data: &[f32]) -> anyhow::Result<()> {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({},), }}", dims.join(", "));
+    // Magic (6) + version (2) + length (2) + header + '\n' is padded to a multiple of 64.
+    let pad = (64 - (10 + header.len() + 1) % 64) % 64;
+    header.push_str(&" ".repeat(pad));
+    header.push('\n');
+    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+    bytes.extend_from_slice(&u16::try_from(header.len())?.to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    bytes.extend(data.iter().flat_map(|v| v.to_le_bytes()));
+    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn forward(args: ForwardArgs) -> anyhow::Result<ExitCode> {
+    use aorta_perception::engine::Engine;
+    use aorta_perception::segment::resample_into;
+    let seg = load_model(&args.model)?;
+    let kind = engine_by_name(&args.engine)?;
+    let n = seg.info().input_size;
+    let (w, h, px) = aorta_sim::image::load_png_gray(&args.image).context("--image")?;
+    if w != h || w == 0 {
+        anyhow::bail!("--image {}: {w}×{h} px, expected a square frame", args.image.display());
+    }
+    let mut input = vec![0f32; n * n];
+    resample_into(&px, w, h, n, &mut input);
+    let engine = Engine::new(kind, seg.net(), n)?;
+    let logits = engine.logits(&input, n)?;
+    if let Some(path) = &args.input_npy {
+        write_npy_f32(path, &[1, 1, n, n], &input).context("--input-npy")?;
+    }
+    if let Some(path) = &args.logits_npy {
+        write_npy_f32(path, &[1, 1, n, n], &logits).context("--logits-npy")?;
+    }
+    for _ in 0..args.warmup {
+        engine.logits(&input, n)?;
+    }
+    let mut ms = Vec::with_capacity(args.iterations);
+    for _ in 0..args.iterations {
+        let t = std::time::Instant::now();
+        engine.logits(&input, n)?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| aorta_runtime::percentile(&ms, q);
+    let out = serde_json::json!({
+        "engine": args.engine,
+        "threads": match kind {
+            aorta_perception::engine::EngineKind::Tract => serde_json::json!(1),
+            aorta_perception::engine::EngineKind::Burn => serde_json::json!("rayon pool"),
+        },
+        "input": [1, 1, n, n],
+        "warmup": args.warmup,
+        "iterations": args.iterations,
+        "median_ms": at(0.5),
+        "p10_ms": at(0.1),
+        "p90_ms": at(0.9),
+        "frames_per_s": at(0.5).map(|m| 1e3 / m),
+        "logits_min": logits.iter().copied().fold(f32::INFINITY, f32::min),
+        "logits_max": logits.iter().copied().fold(f32::NEG_INFINITY, f32::max),
     });
     println!("{out}");
     Ok(ExitCode::SUCCESS)

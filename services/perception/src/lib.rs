@@ -6,6 +6,7 @@
 //! * [`model`] — the compact U-Net, BCE + Dice loss, Dice/IoU (burn, `flex` CPU backend).
 //! * [`train`] — the training loop, checkpoints, history and training curve.
 //! * [`engine`] — the same weights on burn or tract (chosen by `aorta bench perception`).
+//! * [`onnx`] — the same network as an ONNX file (`aorta perception export --onnx`).
 //! * [`segment`] — inference from a model directory and the measurement of a frame.
 //! * [`error`] — what loading a model or measuring a frame can fail with.
 //! * [`eval`] — Dice / IoU / false detections on held-out patients.
@@ -22,6 +23,7 @@ pub mod error;
 pub mod eval;
 pub mod geometry;
 pub mod model;
+pub mod onnx;
 pub mod overlay;
 pub mod pipeline;
 pub mod segment;
