@@ -36,6 +36,7 @@ fn cohort_writes_valid_patients_and_a_summary() {
         .expect("dir")
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .filter(|p| p.file_name().is_some_and(|n| n != "cohort_stats.json"))
         .collect();
     assert_eq!(files.len(), 12);
     for f in &files {
@@ -44,6 +45,11 @@ fn cohort_writes_valid_patients_and_a_summary() {
     let csv = std::fs::read_to_string(out.join("cohort.csv")).expect("cohort.csv");
     assert_eq!(csv.lines().count(), 13);
     assert!(csv.starts_with("id,seed,bmi,"));
+    assert!(csv.lines().next().is_some_and(|h| h.contains("gas_class") && h.contains("start_rz_deg")), "{csv}");
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("cohort_stats.json")).expect("stats")).expect("json");
+    assert_eq!(stats["n"], 12);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("BMI ≥ 35"), "the statistics are printed");
     let again = dir.path().join("again");
     assert!(
         run(&["sim", "cohort", "--seed", "3", "--n", "12", "--out", again.to_str().expect("utf-8")]).status.success()
@@ -162,4 +168,38 @@ fn bench_sim_prints_json() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
     assert_eq!(v["width"], 512);
     assert!(v["frames_per_s"].as_f64().expect("fps") > 0.0);
+}
+
+/// `aorta sim upgrade`: the v1 example becomes a v2 file with the documented defaults, which
+/// loads to the same patient; a v2 file is rewritten unchanged; a broken file is refused by name.
+#[test]
+fn upgrade_writes_v2_from_a_v1_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let v1 = dir.path().join("P017.json");
+    std::fs::write(&v1, EXAMPLE).expect("write");
+    assert!(EXAMPLE.contains("aorta.patient.v1"), "the example stays the v1 reference");
+    let v2 = dir.path().join("P017.v2.json");
+    let o = run(&["sim", "upgrade", v1.to_str().expect("utf-8"), "-o", v2.to_str().expect("utf-8")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&v2).expect("v2 written");
+    let json: serde_json::Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(json["schema"], "aorta.patient.v2");
+    assert_eq!(json["aorta"]["bifurcation_y_mm"], -20.0, "the documented v1 default");
+    assert_eq!(json["branches"]["renal"]["above_bifurcation_mm"], 100.0);
+    assert!(json.get("gas").is_none() && json["bowel"].is_array(), "gas pockets became bowel loops");
+    let from_v1 = aorta_sim::Patient::load(&v1).expect("v1 loads");
+    let from_v2 = aorta_sim::Patient::load(&v2).expect("v2 loads");
+    assert_eq!(from_v1, from_v2, "upgrading changes nothing the simulator sees");
+    // v2 in, the same v2 out (to stdout).
+    let again = run(&["sim", "upgrade", v2.to_str().expect("utf-8")]);
+    assert!(again.status.success());
+    assert_eq!(String::from_utf8_lossy(&again.stdout), text);
+    // A broken v1 file: refused, the field named, nothing written.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, EXAMPLE.replacen("\"wall_mm\"", "\"wall_mmm\"", 1)).expect("write");
+    let out = dir.path().join("bad.v2.json");
+    let o = run(&["sim", "upgrade", bad.to_str().expect("utf-8"), "-o", out.to_str().expect("utf-8")]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("wall_mmm"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.exists());
 }

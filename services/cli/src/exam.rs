@@ -4,7 +4,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use aorta_harness::simulate::{SimProgress, SimReport, SimulatedExam, SimulationSettings, simulate_exam};
+use aorta_harness::simulate::{
+    SimProgress, SimReport, SimulatedExam, SimulationSettings, StartPlacement, simulate_exam,
+};
 use aorta_perception::engine::EngineKind;
 use aorta_perception::segment::{PostSettings, Segmenter};
 use aorta_planner::settings::ExamSettings;
@@ -57,8 +59,39 @@ pub struct SimulateCohortArgs {
     /// Also write every exam's report.json into this folder.
     #[arg(long)]
     reports: Option<PathBuf>,
+    /// Start every exam at the nominal placement (±5 mm) even where the folder's cohort.csv
+    /// gives the operator's drawn start (`start_x_mm` … `start_rz_deg`).
+    #[arg(long)]
+    nominal_start: bool,
     #[command(flatten)]
     options: ExamOptions,
+}
+
+/// The operator's start per patient id from `aorta sim cohort`'s `cohort.csv` (its
+/// `start_x_mm, start_y_mm, start_rx_deg, start_ry_deg, start_rz_deg` columns).
+fn cohort_starts(csv: &str) -> anyhow::Result<std::collections::BTreeMap<String, StartPlacement>> {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let col = |name: &str| {
+        header.iter().position(|h| *h == name).ok_or_else(|| anyhow::anyhow!("cohort.csv: no column {name:?}"))
+    };
+    let id = col("id")?;
+    let cols = ["start_x_mm", "start_y_mm", "start_rx_deg", "start_ry_deg", "start_rz_deg"].map(col);
+    let cols: Vec<usize> = cols.into_iter().collect::<anyhow::Result<_>>()?;
+    let mut starts = std::collections::BTreeMap::new();
+    for (n, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let fields: Vec<&str> = line.split(',').collect();
+        let value = |k: usize| -> anyhow::Result<f64> {
+            let f = fields.get(k).ok_or_else(|| anyhow::anyhow!("cohort.csv line {}: too few columns", n + 2))?;
+            let v: f64 = f.parse().map_err(|_| anyhow::anyhow!("cohort.csv line {}: {:?} is not a number", n + 2, f))?;
+            anyhow::ensure!(v.is_finite(), "cohort.csv line {}: {f:?} is not finite", n + 2);
+            Ok(v)
+        };
+        let v: Vec<f64> = cols.iter().map(|&k| value(k)).collect::<anyhow::Result<_>>()?;
+        let name = fields.get(id).ok_or_else(|| anyhow::anyhow!("cohort.csv line {}: no id", n + 2))?;
+        starts.insert((*name).to_owned(), StartPlacement { position_mm: [v[0], v[1]], rotation_deg: [v[2], v[3], v[4]] });
+    }
+    Ok(starts)
 }
 
 fn setup(o: &ExamOptions) -> anyhow::Result<(SimulationSettings, Segmenter)> {
@@ -181,6 +214,32 @@ struct CohortSummary {
     sweep_max_within_10pct: usize,
     /// Swept exams.
     swept: usize,
+    /// Thesis Table 4 analogue: level-1 grid points visited, `[min, median, max]` over exams.
+    level1_iterations: [f64; 3],
+    /// Level-2 centring iterations, `[min, median, max]` over exams that reached level 2.
+    level2_iterations: [f64; 3],
+    /// Share of exams that needed more than one level-1 grid point, %.
+    level1_more_than_one_pct: f64,
+    /// Share of exams that needed a deeper layer (more force) than the first, %.
+    deeper_layer_pct: f64,
+    /// Distance of the aorta's centre from the image centre at the end, `[min, median, max]` mm
+    /// over the measured exams (thesis Table 4: 9.4–23.1 mm, requirement < 25 mm).
+    final_offset_mm: [f64; 3],
+    /// Measured exams ending more than 25 mm from the image centre.
+    final_offset_over_25mm: usize,
+    /// Patients with BMI ≥ 35, and of those measured.
+    bmi_ge_35: [usize; 2],
+}
+
+fn pct(count: usize, of: usize) -> f64 {
+    100.0 * count as f64 / of.max(1) as f64
+}
+
+/// `[min, median, max]` of `values` (NaNs for none).
+fn spread3(values: impl Iterator<Item = f64>) -> [f64; 3] {
+    let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    [v.first().copied().unwrap_or(f64::NAN), percentile(&v, 0.5), v.last().copied().unwrap_or(f64::NAN)]
 }
 
 /// The median of `values` (NaN for none).
@@ -190,7 +249,7 @@ fn median_of(values: impl Iterator<Item = f64>) -> f64 {
     percentile(&v, 0.5)
 }
 
-fn summarise(reports: &[SimReport]) -> CohortSummary {
+fn summarise(reports: &[SimReport], bmi: &std::collections::BTreeMap<String, f64>) -> CohortSummary {
     let measured: Vec<&SimReport> = reports.iter().filter(|r| r.detected).collect();
     let errors: Vec<f64> =
         measured.iter().filter_map(|r| r.minor_diameter_mm.map(|d| d - r.truth.diameter_mm)).collect();
@@ -239,6 +298,16 @@ fn summarise(reports: &[SimReport]) -> CohortSummary {
             .filter(|r| r.max_diameter_mm.is_some_and(|d| (d - r.truth.max_diameter_mm).abs() <= 0.1 * r.truth.max_diameter_mm))
             .count(),
         swept: reports.iter().filter(|r| r.max_diameter_mm.is_some()).count(),
+        level1_iterations: spread3(reports.iter().map(|r| r.level1_iterations as f64)),
+        level2_iterations: spread3(reports.iter().filter(|r| r.level2_iterations > 0).map(|r| r.level2_iterations as f64)),
+        level1_more_than_one_pct: pct(reports.iter().filter(|r| r.level1_iterations > 1).count(), reports.len()),
+        deeper_layer_pct: pct(reports.iter().filter(|r| r.layers_used > 1).count(), reports.len()),
+        final_offset_mm: spread3(measured.iter().filter_map(|r| r.final_offset_mm)),
+        final_offset_over_25mm: measured.iter().filter(|r| r.final_offset_mm.is_some_and(|o| o > 25.0)).count(),
+        bmi_ge_35: {
+            let obese = |r: &SimReport| bmi.get(&r.patient_id).is_some_and(|b| *b >= 35.0);
+            [reports.iter().filter(|r| obese(r)).count(), measured.iter().filter(|r| obese(r)).count()]
+        },
     }
 }
 
@@ -308,19 +377,32 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
         .with_context(|| format!("--dir {}", args.dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        // `aorta sim cohort` writes its statistics beside the patients.
+        .filter(|p| p.file_name().is_none_or(|n| n != "cohort_stats.json"))
         .collect();
     files.sort();
     let patients: Vec<Patient> = files.iter().map(|f| Patient::load(f)).collect::<Result<_, _>>()?;
+    let bmi: std::collections::BTreeMap<String, f64> = patients.iter().map(|p| (p.id.clone(), p.bmi)).collect();
     if patients.is_empty() {
         anyhow::bail!("--dir {}: no patient files (*.json)", args.dir.display());
     }
     if let Some(dir) = &args.reports {
         std::fs::create_dir_all(dir).with_context(|| format!("--reports {}", dir.display()))?;
     }
+    let cohort_csv = args.dir.join("cohort.csv");
+    let starts = if args.nominal_start || !cohort_csv.exists() {
+        std::collections::BTreeMap::new()
+    } else {
+        let text = std::fs::read_to_string(&cohort_csv).with_context(|| cohort_csv.display().to_string())?;
+        let starts = cohort_starts(&text).with_context(|| cohort_csv.display().to_string())?;
+        eprintln!("operator's start placements from {} ({} patients)", cohort_csv.display(), starts.len());
+        starts
+    };
     let mut csv = String::from(CSV_HEADER);
     let mut reports = Vec::with_capacity(patients.len());
     let n = patients.len();
     for (i, p) in patients.iter().enumerate() {
+        let settings = SimulationSettings { placement: starts.get(&p.id).copied(), ..settings.clone() };
         let exam = run_one(p, &settings, &mut seg, &format!("[{}/{n}] {}", i + 1, p.id))?;
         eprintln!("[{}/{n}] {}", i + 1, summary_line(&exam.report));
         if let Some(dir) = &args.reports {
@@ -332,7 +414,7 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
         reports.push(exam.report);
     }
     std::fs::write(&args.out, csv).with_context(|| format!("--out {}", args.out.display()))?;
-    let summary = summarise(&reports);
+    let summary = summarise(&reports, &bmi);
     let pairs: Vec<(f64, f64)> = reports
         .iter()
         .filter_map(|r| r.minor_diameter_mm.map(|d| ((d + r.truth.diameter_mm) / 2.0, d - r.truth.diameter_mm)))
@@ -354,4 +436,28 @@ pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::Exit
     std::fs::write(args.out.with_extension("summary.json"), json.clone() + "\n")?;
     println!("{json}");
     Ok(std::process::ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_operators_starts_are_read_back_from_cohort_csv() {
+        let members = aorta_sim::cohort::generate(3, 6);
+        let starts = cohort_starts(&aorta_sim::cohort::summary_csv(&members)).expect("parses");
+        assert_eq!(starts.len(), 6);
+        for m in &members {
+            let s = starts[&m.patient.id];
+            assert_eq!(s.position_mm, m.draws.start.position_mm);
+            assert_eq!(s.rotation_deg, m.draws.start.rotation_deg);
+        }
+        let e = cohort_starts("id,start_x_mm\nP1,3\n").unwrap_err();
+        assert!(e.to_string().contains("start_y_mm"), "{e}");
+        let e = cohort_starts(
+            "id,start_x_mm,start_y_mm,start_rx_deg,start_ry_deg,start_rz_deg\nP1,3,NaN,0,0,0\n",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("line 2"), "{e}");
+    }
 }

@@ -36,6 +36,9 @@ pub struct SimulationSettings {
     pub seed: u64,
     /// Nominal start: this far cranial of the navel, mm ("a few cm above the belly button").
     pub start_cranial_mm: f64,
+    /// Where the operator placed the probe (`aorta sim cohort`'s drawn start, with its position
+    /// and orientation error); `None`: the nominal start with the seed's ±5 mm jitter.
+    pub placement: Option<StartPlacement>,
     /// Where the navel lies in the robot base frame, m.
     pub navel_m: [f64; 3],
     /// Frame rate of the scanner, Hz.
@@ -58,6 +61,7 @@ impl Default for SimulationSettings {
             exam: ExamSettings::default(),
             seed: 1,
             start_cranial_mm: 30.0,
+            placement: None,
             navel_m: [0.55, 0.0, 0.25],
             frame_rate_hz: 30.0,
             scanner: ScannerSettings::default(),
@@ -66,6 +70,16 @@ impl Default for SimulationSettings {
             with_mpc: false,
         }
     }
+}
+
+/// The operator's placement of the probe at the start of an exam, in the patient frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StartPlacement {
+    /// Probe face centre on the resting skin `[x, y]`, mm.
+    pub position_mm: [f64; 2],
+    /// Extrinsic rotations about the patient's x, y and z axes from the transverse reference,
+    /// degrees ([`aorta_sim::PatientWorld::probe_pose_rotated`]).
+    pub rotation_deg: [f64; 3],
 }
 
 /// A pose in the patient frame of `aorta.patient.v2`.
@@ -237,6 +251,15 @@ fn true_maximum(patient: &Patient) -> (f64, f64) {
 fn validate(settings: &SimulationSettings) -> Result<(), HarnessError> {
     settings.exam.validate().map_err(|e| HarnessError::Settings(e.to_string()))?;
     settings.imaging.validate().map_err(|e| HarnessError::Settings(e.to_string()))?;
+    if let Some(p) = &settings.placement {
+        let ok = p.position_mm.iter().all(|v| v.is_finite() && v.abs() <= 200.0)
+            && p.rotation_deg.iter().all(|v| v.is_finite() && v.abs() <= 45.0);
+        if !ok {
+            return Err(HarnessError::Settings(format!(
+                "placement must lie within ±200 mm and ±45° of the nominal transverse start, got {p:?}"
+            )));
+        }
+    }
     if !(settings.frame_rate_hz.is_finite() && (1.0..=200.0).contains(&settings.frame_rate_hz)) {
         return Err(HarnessError::Settings(format!(
             "frame_rate_hz must be within [1, 200], got {}",
@@ -398,7 +421,10 @@ pub fn simulate_exam(
     let jitter = [uniform(&mut rng) * 10.0 - 5.0, uniform(&mut rng) * 10.0 - 5.0];
     // The breathing and heart phase at the start: up to one breath into the cycle.
     let t0 = uniform(&mut rng) * patient.breathing.period_s;
-    let start = world.probe_pose_above(jitter[0], settings.start_cranial_mm + jitter[1], 0.0);
+    let start = match &settings.placement {
+        Some(p) => world.probe_pose_rotated(p.position_mm[0], p.position_mm[1], 0.0, p.rotation_deg),
+        None => world.probe_pose_above(jitter[0], settings.start_cranial_mm + jitter[1], 0.0),
+    };
     let chain =
         Chain::from_urdf_str(aorta_robot::KUKA_URDF, "probe_tcp").map_err(|e| HarnessError::Sim(e.to_string()))?;
     let limits = SafetyLimits { force_cap_n: settings.exam.force_cap_n.min(20.0), ..SafetyLimits::default() };

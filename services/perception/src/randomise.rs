@@ -11,7 +11,10 @@
 //! Speckle statistics change with frequency, pulse length and aperture (the resolution cell)
 //! against the simulator's fixed scatterer field; tissue attenuation varies between patients
 //! (0.35–0.8 dB/cm/MHz for abdominal soft tissue, Szabo, *Diagnostic Ultrasound Imaging*, 2nd
-//! ed., table 4.x); time-gain compensation is sometimes off.
+//! ed., table 4.x); time-gain compensation is sometimes off, sometimes mis-set. The artefacts
+//! of `aorta_sim::ScannerSettings` (reverberation from the probe face, side-lobe clutter,
+//! electronic noise) are drawn too, and the transmit focus anywhere from a third of the image
+//! to its bottom, so no one scanner's look becomes what an aorta looks like.
 
 use aorta_sim::ScannerSettings;
 use aorta_sim::rng::SplitMix64;
@@ -41,6 +44,16 @@ pub struct ScannerDomain {
     pub aperture_mm: [f64; 2],
     /// Pulse length, cycles.
     pub pulse_cycles: [f64; 2],
+    /// Transmit focal depth as a fraction of the imaging depth.
+    pub focal_depth_fraction: [f64; 2],
+    /// Probe-face reflection coefficient (reverberation).
+    pub face_reflection: [f64; 2],
+    /// Integrated side-lobe level, dB.
+    pub side_lobe_db: [f64; 2],
+    /// Electronic noise at the receiver input, dB.
+    pub noise_db: [f64; 2],
+    /// Mis-set TGC slope, dB/cm.
+    pub tgc_slope_error_db_cm: [f64; 2],
     /// Probability that time-gain compensation is off.
     pub tgc_off_probability: f64,
 }
@@ -58,6 +71,11 @@ impl Default for ScannerDomain {
             lines: [96, 256],
             aperture_mm: [12.0, 30.0],
             pulse_cycles: [1.2, 3.5],
+            focal_depth_fraction: [0.3, 0.9],
+            face_reflection: [0.0, 0.6],
+            side_lobe_db: [-45.0, -25.0],
+            noise_db: [-110.0, -70.0],
+            tgc_slope_error_db_cm: [-1.0, 1.0],
             tgc_off_probability: 0.1,
         }
     }
@@ -83,6 +101,17 @@ impl ScannerDomain {
         ordered("lines", [self.lines[0] as f64, self.lines[1] as f64])?;
         ordered("aperture_mm", self.aperture_mm)?;
         ordered("pulse_cycles", self.pulse_cycles)?;
+        ordered("focal_depth_fraction", self.focal_depth_fraction)?;
+        ordered("face_reflection", self.face_reflection)?;
+        ordered("side_lobe_db", self.side_lobe_db)?;
+        ordered("noise_db", self.noise_db)?;
+        ordered("tgc_slope_error_db_cm", self.tgc_slope_error_db_cm)?;
+        if !(0.0 < self.focal_depth_fraction[0] && self.focal_depth_fraction[1] <= 1.0) {
+            return Err(format!(
+                "randomisation.focal_depth_fraction = {:?}: must lie in (0, 1]",
+                self.focal_depth_fraction
+            ));
+        }
         if !(0.0..=1.0).contains(&self.tgc_off_probability) {
             return Err(format!("randomisation.tgc_off_probability = {}: must be in [0, 1]", self.tgc_off_probability));
         }
@@ -107,6 +136,11 @@ impl ScannerDomain {
             lines: self.lines[end],
             aperture_mm: self.aperture_mm[end],
             pulse_cycles: self.pulse_cycles[end],
+            focal_depth_mm: self.focal_depth_fraction[end] * self.depth_mm[end],
+            face_reflection: self.face_reflection[end],
+            side_lobe_db: self.side_lobe_db[end],
+            noise_db: self.noise_db[end],
+            tgc_slope_error_db_cm: self.tgc_slope_error_db_cm[end],
             width_px: size_px,
             height_px: size_px,
             ..ScannerSettings::default()
@@ -126,6 +160,11 @@ impl ScannerDomain {
         let lines = u([self.lines[0] as f64, self.lines[1] as f64 + 0.999]).floor() as usize;
         let aperture_mm = u(self.aperture_mm);
         let pulse_cycles = u(self.pulse_cycles);
+        let focal_depth_mm = u(self.focal_depth_fraction) * depth_mm;
+        let face_reflection = u(self.face_reflection);
+        let side_lobe_db = u(self.side_lobe_db);
+        let noise_db = u(self.noise_db);
+        let tgc_slope_error_db_cm = u(self.tgc_slope_error_db_cm);
         let tgc = rng.uniform() >= self.tgc_off_probability;
         ScannerSettings {
             frequency_mhz,
@@ -141,6 +180,11 @@ impl ScannerDomain {
             height_px: size_px,
             aperture_mm,
             pulse_cycles,
+            focal_depth_mm,
+            face_reflection,
+            side_lobe_db,
+            noise_db,
+            tgc_slope_error_db_cm,
             ..ScannerSettings::default()
         }
     }
@@ -175,5 +219,9 @@ mod tests {
         assert!(e.contains("frequency_mhz"), "{e}");
         let e = ScannerDomain { tgc_off_probability: 1.5, ..Default::default() }.validate().unwrap_err();
         assert!(e.contains("tgc_off_probability"), "{e}");
+        let e = ScannerDomain { focal_depth_fraction: [0.0, 0.9], ..Default::default() }.validate().unwrap_err();
+        assert!(e.contains("focal_depth_fraction"), "{e}");
+        let e = ScannerDomain { noise_db: [-200.0, -70.0], ..Default::default() }.validate().unwrap_err();
+        assert!(e.contains("noise_db"), "{e}");
     }
 }

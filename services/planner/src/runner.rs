@@ -624,13 +624,15 @@ mod tests {
                 offset_mm: [1.0, -40.0],
                 mec_diameter_mm: 20.0,
                 minor_diameter_mm: 19.0,
+                major_diameter_mm: 19.5,
+                confidence: 0.9,
             },
             settings_seq: seq,
             aorta_depth_mm: 65.0,
         };
-        for k in 1..=20 {
+        for k in 1..=20u32 {
             let tk = t + f64::from(k) * 0.033;
-            r.sense(tk, Some(&robot(10_000 + k as u64, tk, 5.0, eq)), false, &alive());
+            r.sense(tk, Some(&robot(10_000 + u64::from(k), tk, 5.0, eq)), false, &alive());
             let step = r.tick(tk, &[frame(0, tk)], &alive(), Due::default());
             assert!(step.scanner.is_none());
         }

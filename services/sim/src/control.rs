@@ -221,7 +221,7 @@ mod tests {
     fn frame(c: &mut ScannerControl, seq: u64) -> v1::UltrasoundFrame {
         let patient = Patient::from_json(EXAMPLE_PATIENT).unwrap();
         let pose = ProbePose::parse("0,20,5,0,0,0").unwrap();
-        let f = c.simulator_mut().render_patient(&patient, &pose, 5.0, 0.0);
+        let f = c.simulator_mut().render_patient(&patient, &pose, 5.0, 0.0, &crate::TissueState::default());
         let header = v1::Header { stamp_ns: 1, seq, frame_id: "probe".into() };
         c.frame_message(f, header, aorta_proto::samples::pose(0.5, 0.0, 0.3))
     }

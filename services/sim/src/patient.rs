@@ -447,7 +447,9 @@ mod v1 {
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
     pub(super) struct Patient {
-        pub schema: String,
+        /// Checked before this is parsed; declared so `deny_unknown_fields` accepts it.
+        #[serde(rename = "schema")]
+        pub _schema: serde::de::IgnoredAny,
         pub id: String,
         pub seed: u64,
         pub bmi: f64,

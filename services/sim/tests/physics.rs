@@ -548,7 +548,7 @@ fn refraction_casts_edge_shadows_below_the_sides_of_the_aorta() {
     let base = ScannerSettings { tgc: false, ..Default::default() };
     let power = |ratio: f64| {
         let mut sim = Simulator::new(ScannerSettings { vessel_speed_ratio: ratio, ..base.clone() }).unwrap();
-        sim.render_patient(&p, &probe, 10.0, 0.0);
+        sim.render_patient(&p, &probe, 10.0, 0.0, &aorta_sim::TissueState::default());
         let section = sim.section(&p, &probe, 10.0, 0.0);
         let d = sim.line_data();
         let v: Vec<(f64, f64, f64)> = (0..d.lines)
