@@ -373,14 +373,8 @@ fn csv_row(r: &SimReport) -> String {
 /// `aorta simulate-cohort`.
 pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::ExitCode> {
     let (settings, mut seg) = setup(&args.options)?;
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&args.dir)
-        .with_context(|| format!("--dir {}", args.dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        // `aorta sim cohort` writes its statistics beside the patients.
-        .filter(|p| p.file_name().is_none_or(|n| n != "cohort_stats.json"))
-        .collect();
-    files.sort();
+    let files =
+        aorta_sim::cohort::patient_files(&args.dir).with_context(|| format!("--dir {}", args.dir.display()))?;
     let patients: Vec<Patient> = files.iter().map(|f| Patient::load(f)).collect::<Result<_, _>>()?;
     let bmi: std::collections::BTreeMap<String, f64> = patients.iter().map(|p| (p.id.clone(), p.bmi)).collect();
     if patients.is_empty() {

@@ -97,7 +97,7 @@ fn cohort_cmd(seed: u64, n: usize, out: &Path) -> anyhow::Result<ExitCode> {
     let csv = out.join("cohort.csv");
     std::fs::write(&csv, cohort::summary_csv(&members)).with_context(|| format!("cannot write {}", csv.display()))?;
     let stats = cohort::CohortStats::of(seed, &members);
-    let stats_path = out.join("cohort_stats.json");
+    let stats_path = out.join(cohort::STATS_FILE);
     std::fs::write(&stats_path, serde_json::to_string_pretty(&stats)? + "\n")
         .with_context(|| format!("cannot write {}", stats_path.display()))?;
     print!("{}", stats.table());

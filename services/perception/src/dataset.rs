@@ -270,12 +270,7 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
 
 /// The patient files of a cohort directory, sorted by name.
 fn cohort_files(cohort: &Path) -> Result<Vec<PathBuf>, DatasetError> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(cohort)
-        .map_err(io(cohort))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    files.sort();
+    let files = aorta_sim::cohort::patient_files(cohort).map_err(io(cohort))?;
     if files.is_empty() {
         return Err(DatasetError::EmptyCohort(cohort.to_owned()));
     }

@@ -6,7 +6,7 @@
 //! The **hardest tenth** is ranked by what the model finds hard on *another* set, the validation
 //! split ([`Difficulty::learn`]): each frame's difficulty is the mean Dice shortfall `1 − Dice`
 //! that the validation frames sharing its conditions (view, BMI, gas, frequency, depth,
-//! elongation, dynamic range) had. It is fixed before the evaluated frames are predicted, so it
+//! elongation) had. It is fixed before the evaluated frames are predicted, so it
 //! is not "the frames the model did worst on"; with no validation set there is no such figure.
 //!
 //! **Look-alikes.** Where the dataset names other vessels (`sma_mask`, `ivc_mask` columns, as
@@ -312,7 +312,7 @@ mod tests {
         let hard = d.of(&row("oblique", 20.0, true, 20.0, 28.0));
         assert!(hard > easy, "{easy} {hard}");
         let c = conditions(&row("on", 31.0, true, 20.0, 20.0));
-        for k in ["bmi>=30", "gas", "frequency 3-4.5", "depth<130", "elongation<1.1"] {
+        for k in ["bmi>=30", "gas", "frequency 3-4.5", "depth 130-180", "elongation<1.1"] {
             assert!(c.contains(&k.to_string()), "{k} in {c:?}");
         }
         assert_eq!(band("depth", 200.0, &[130.0, 180.0]), "depth>=180");

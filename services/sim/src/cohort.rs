@@ -68,6 +68,22 @@ use crate::patient::{
 };
 use crate::rng::SplitMix64;
 
+/// The statistics file `aorta sim cohort` writes beside the patients (not a patient file).
+pub const STATS_FILE: &str = "cohort_stats.json";
+
+/// The patient files (`*.json` but [`STATS_FILE`]) of a cohort directory, sorted by name.
+pub fn patient_files(dir: &std::path::Path) -> std::io::Result<Vec<std::path::PathBuf>> {
+    let mut files = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if path.extension().is_some_and(|x| x == "json") && path.file_name().is_some_and(|n| n != STATS_FILE) {
+            files.push(path);
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
 /// Every this many patients, one (patient index ≡ 9 modulo this) comes from the BMI ≥ 35 tail.
 pub const OBESE_STRATUM_EVERY: usize = 10;
 
@@ -355,10 +371,25 @@ fn member(seed: u64, i: usize) -> CohortMember {
     // renal arteries (past the SMA and coeliac trunk).
     let ys: Vec<f64> = {
         let (y0, y1) = ((y_bif - 40.0).round(), (y_renal + 50.0).round());
-        (0..).map(|k| y0 + 5.0 * f64::from(k)).take_while(|y| *y <= y1).collect()
+        let mut ys: Vec<f64> = (0..).map(|k| y0 + 5.0 * f64::from(k)).take_while(|y| *y <= y1).collect();
+        // A sample at the sac's centre, so a short bulge keeps its peak diameter.
+        if profile.peak_mm > 0.0 {
+            let c = round1(profile.center_y);
+            match ys.iter_mut().find(|y| (**y - c).abs() < 1.0) {
+                Some(near) => *near = c,
+                None => {
+                    ys.push(c);
+                    ys.sort_by(f64::total_cmp);
+                }
+            }
+        }
+        ys
     };
     let infra: Vec<f64> = ys.iter().copied().filter(|y| (y_bif..=y_renal).contains(y)).collect();
     let (dmin, dmax) = infra.iter().map(|y| dev_x(*y)).fold((f64::MAX, f64::MIN), |(a, b), d| (a.min(d), b.max(d)));
+    // A meander and bend wider than the 30 mm band is narrowed to fit it (with 1 mm to spare).
+    let lateral_scale = (29.0 / (dmax - dmin).max(1e-9)).min(1.0);
+    let (dmin, dmax) = (lateral_scale * dmin, lateral_scale * dmax);
     // The lateral baseline keeps every infrarenal point within −5..25 mm of the midline.
     let x0 = truncated_normal(&mut rng, 8.0, 7.0, -5.0 - dmin, 25.0 - dmax);
     let apex_shift = 0.5 * (lordosis_deg - 42.0);
@@ -367,7 +398,7 @@ fn member(seed: u64, i: usize) -> CohortMember {
     let mut diameters = Vec::with_capacity(ys.len());
     for &y in &ys {
         let d = profile.diameter(y);
-        let x = (x0 + dev_x(y)).clamp(-5.0, 25.0);
+        let x = (x0 + lateral_scale * dev_x(y)).clamp(-5.0, 25.0);
         let z = z_apex_top + dev_z(y) - d / 2.0;
         centerline.push([round1(x), y, round1(z)]);
         diameters.push(round1(d));
@@ -509,7 +540,7 @@ fn draw_gas(rng: &mut SplitMix64, class: GasBurden, p: &Patient, y_bif: f64, y_r
             let aorta_top = c[2] + p.aorta_diameter(y) / 2.0;
             // The pocket fits between the wall and the aorta with 2 mm to spare on either side.
             let room = (-wall - aorta_top - 4.0).max(2.0);
-            let radius = rng.range(r_lo, r_hi).min(room / 2.0).max(2.0);
+            let radius = round1(rng.range(r_lo, r_hi).min(room / 2.0).max(2.0));
             let top = -(wall + radius + 2.0);
             let bottom = (aorta_top + radius + 2.0).min(top);
             BowelLoop {
@@ -517,7 +548,7 @@ fn draw_gas(rng: &mut SplitMix64, class: GasBurden, p: &Patient, y_bif: f64, y_r
                 radius_mm: round1(radius),
                 length_mm: round1(rng.range(0.0, 30.0)),
                 direction_deg: round1(rng.range(-180.0, 180.0)),
-                wall_mm: round1(rng.range(1.0, 2.5).min(0.5 * radius)),
+                wall_mm: floor1(rng.range(1.0, 2.5).min(0.5 * radius)),
                 content: BowelContent::Gas,
             }
         })
@@ -535,7 +566,7 @@ fn draw_fluid_loops(rng: &mut SplitMix64, p: &Patient, y_bif: f64, y_renal: f64)
             let y = rng.range(y_bif, y_renal);
             let c = p.aorta_center(y);
             let side = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
-            let radius: f64 = rng.range(8.0, 14.0);
+            let radius = round1(rng.range(8.0, 14.0));
             let top = -(wall + radius + 2.0);
             BowelLoop {
                 center_mm: [round1(c[0] + side * rng.range(30.0, 70.0)), round1(y), round1(top.min(c[2] + 10.0))],
@@ -589,6 +620,11 @@ fn tortuosity_index(p: &Patient, y0: f64, y1: f64) -> f64 {
     let dist = |a: &[f64; 3], b: &[f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
     let length: f64 = pts.windows(2).map(|w| dist(&w[0], &w[1])).sum();
     (length / dist(&pts[0], &pts[n as usize]) * 1000.0).round() / 1000.0
+}
+
+/// Rounded down to 0.1 (a bound that must still hold after rounding).
+fn floor1(v: f64) -> f64 {
+    (v * 10.0).floor() / 10.0
 }
 
 fn round1(v: f64) -> f64 {

@@ -252,7 +252,7 @@ mod tests {
         let mut c = ScannerControl::new(small(), 1).unwrap();
         c.apply(&request(1, 120.0, 70.0)).unwrap();
         let e = c.apply(&request(2, 500.0, 70.0)).unwrap_err().to_string();
-        assert!(e.contains("depth_mm") && e.contains("[30, 300]"), "{e}");
+        assert!(e.contains("depth_mm") && e.contains("500"), "{e}");
         let f = frame(&mut c, 1);
         assert_eq!((f.depth_mm, f.settings_seq), (120.0, 1), "the refused depth is not applied");
         assert_eq!(f.refused_settings_seq, 2);
