@@ -233,11 +233,22 @@ fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
     assert_eq!(pids.len(), 8, "router + 7 services in the table:\n{table}");
     assert!(table.contains(&format!("dashboard: http://127.0.0.1:{http_port}/")), "{table}");
     assert!(table.contains("first dashboard operator") && table.contains("password: "), "{table}");
-    // The gateway answers HTTP on its port, with every service's liveliness.
-    let mut http = std::net::TcpStream::connect(("127.0.0.1", http_port)).expect("gateway HTTP");
-    std::io::Write::write_all(&mut http, b"GET /api/health HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n").unwrap();
-    let mut reply = String::new();
-    std::io::Read::read_to_string(&mut http, &mut reply).unwrap();
+    // The gateway answers HTTP on its port, with every service's liveliness (the planner's
+    // token may take a moment to reach it on a loaded machine: asked again for up to 10 s).
+    let health = || {
+        let mut http = std::net::TcpStream::connect(("127.0.0.1", http_port)).expect("gateway HTTP");
+        std::io::Write::write_all(&mut http, b"GET /api/health HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n")
+            .unwrap();
+        let mut reply = String::new();
+        std::io::Read::read_to_string(&mut http, &mut reply).unwrap();
+        reply
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let mut reply = health();
+    while !reply.contains("\"planner\":true") && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        reply = health();
+    }
     assert!(reply.starts_with("HTTP/1.1 200") && reply.contains("\"planner\":true"), "{reply}");
 
     let out = Command::new(AORTA)

@@ -172,9 +172,14 @@ fn train_eval_and_infer_commands() {
     let (ok, out, err) = run(&["perception", "eval", "--data", &p("small"), "--model", &p("model"), "--split", "val"]);
     assert!(ok, "{err}");
     let e: serde_json::Value = serde_json::from_str(&out).unwrap();
-    for k in ["dice", "iou", "n", "false_detection_rate", "hardest_tenth", "by_condition"] {
+    for k in ["dice", "iou", "n", "false_detection_rate", "by_condition"] {
         assert!(!e[k].is_null(), "{k} missing in {e}");
     }
+    assert!(e["hardest_tenth"].is_null(), "the validation split cannot rank itself: {e}");
+    let (ok, out, err) = run(&["perception", "eval", "--data", &p("small"), "--model", &p("model"), "--split", "test"]);
+    assert!(ok && err.contains("val frames to rank the hardest tenth"), "{err}");
+    let e: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(!e["dice"].is_null(), "{e}");
 
     // A set marked evaluation-only (as the independent PyMUST phantoms are) is refused by
     // training, naming the mark; evaluation still reads it.

@@ -39,7 +39,7 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
     }
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same inputs, same report");
     let r = report(&a);
-    assert_eq!(r["schema_version"], 2, "{r}");
+    assert_eq!(r["schema_version"], 3, "{r}");
     for key in [
         "patient_id",
         "detected",
@@ -110,14 +110,15 @@ fn with_the_mpc_between_planner_and_robot_the_exam_still_measures() {
 fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let dir = tempfile::tempdir().unwrap();
     let mut p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p017()).unwrap()).unwrap();
-    // A 38 mm saccular bulge 40 mm caudal of the navel; the section the exam starts on is normal.
+    // A 38 mm saccular bulge 10 mm caudal of the navel, just above the bifurcation (20 mm below
+    // the navel: the v1 upgrade's default); the section the exam starts on is normal.
     p["id"] = "P017-bulge".into();
     p["aorta"]["centerline_mm"] = serde_json::json!([
         [2, -80, -72],
-        [1.5, -55, -71.6],
-        [1, -40, -71.2],
-        [0.6, -25, -70.8],
-        [0, 0, -70],
+        [1.2, -22, -71.2],
+        [1, -10, -71.0],
+        [0.6, 2, -70.8],
+        [0, 10, -70],
         [-3, 120, -66]
     ]);
     p["aorta"]["diameter_mm"] = serde_json::json!([18.0, 19.0, 38.0, 20.0, 21.0, 19.5]);
@@ -145,10 +146,13 @@ fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let max = r["max_diameter_mm"].as_f64().unwrap();
     let at = r["max_diameter_y_mm"].as_f64().unwrap();
     assert!(max > 30.0, "the sweep measured the bulge: {max} mm");
-    assert!((at + 40.0).abs() <= 10.0, "where it is: y = {at} mm");
+    assert!((at + 10.0).abs() <= 10.0, "where it is: y = {at} mm");
     assert_eq!(r["classification"], "aneurysm-small", "classified by the largest section: {r}");
     let sweep = r["sweep"].as_array().unwrap();
-    assert_eq!(sweep.len(), 11);
+    // The sweep runs from the measured section down to the bifurcation and up the infrarenal
+    // aorta: sections every step, both ends reported.
+    assert!(sweep.len() >= 8, "{} sections: {r}", sweep.len());
+    assert!(r["sweep_caudal_end"]["status"].is_string() && r["sweep_cranial_end"]["status"].is_string(), "{r}");
     assert!(sweep.iter().all(|s| s.get("y_mm").is_some() && s.get("minor_diameter_mm").is_some()));
 }
 

@@ -602,7 +602,9 @@ impl Validate for v1::ExamReport {
                 });
             }
         }
-        for (name, end) in [("sweep_caudal_end", &self.sweep_caudal_end), ("sweep_cranial_end", &self.sweep_cranial_end)] {
+        for (name, end) in
+            [("sweep_caudal_end", &self.sweep_caudal_end), ("sweep_cranial_end", &self.sweep_cranial_end)]
+        {
             if let Some(e) = end {
                 let pe = p.field(name);
                 enum_value::<v1::SweepEndStatus>(pe.field("status"), e.status, true)?;

@@ -83,13 +83,15 @@ fn cohort_starts(csv: &str) -> anyhow::Result<std::collections::BTreeMap<String,
         let fields: Vec<&str> = line.split(',').collect();
         let value = |k: usize| -> anyhow::Result<f64> {
             let f = fields.get(k).ok_or_else(|| anyhow::anyhow!("cohort.csv line {}: too few columns", n + 2))?;
-            let v: f64 = f.parse().map_err(|_| anyhow::anyhow!("cohort.csv line {}: {:?} is not a number", n + 2, f))?;
+            let v: f64 =
+                f.parse().map_err(|_| anyhow::anyhow!("cohort.csv line {}: {:?} is not a number", n + 2, f))?;
             anyhow::ensure!(v.is_finite(), "cohort.csv line {}: {f:?} is not finite", n + 2);
             Ok(v)
         };
         let v: Vec<f64> = cols.iter().map(|&k| value(k)).collect::<anyhow::Result<_>>()?;
         let name = fields.get(id).ok_or_else(|| anyhow::anyhow!("cohort.csv line {}: no id", n + 2))?;
-        starts.insert((*name).to_owned(), StartPlacement { position_mm: [v[0], v[1]], rotation_deg: [v[2], v[3], v[4]] });
+        starts
+            .insert((*name).to_owned(), StartPlacement { position_mm: [v[0], v[1]], rotation_deg: [v[2], v[3], v[4]] });
     }
     Ok(starts)
 }
@@ -136,7 +138,12 @@ fn save_frame(path: &Path, exam: &SimulatedExam) -> anyhow::Result<()> {
 
 fn summary_line(r: &SimReport) -> String {
     let frames = r.measurement.map_or(String::new(), |q| {
-        format!(", {} frames used, {} rejected, IQR {:.1} mm", q.frames_used, q.rejected.total(), q.minor_diameter_iqr_mm)
+        format!(
+            ", {} frames used, {} rejected, IQR {:.1} mm",
+            q.frames_used,
+            q.rejected.total(),
+            q.minor_diameter_iqr_mm
+        )
     });
     let sweep = match (r.max_diameter_mm, r.max_diameter_y_mm, r.sweep_y_range_mm) {
         (Some(d), Some(y), Some([lo, hi])) => format!(", sweep y {lo:.0}..{hi:.0} mm: max {d:.1} mm at y {y:.0}"),
@@ -295,11 +302,15 @@ fn summarise(reports: &[SimReport], bmi: &std::collections::BTreeMap<String, f64
         sweep_extent_median_mm: median_of(reports.iter().filter_map(|r| r.sweep_y_range_mm.map(|y| y[1] - y[0]))),
         sweep_max_within_10pct: reports
             .iter()
-            .filter(|r| r.max_diameter_mm.is_some_and(|d| (d - r.truth.max_diameter_mm).abs() <= 0.1 * r.truth.max_diameter_mm))
+            .filter(|r| {
+                r.max_diameter_mm.is_some_and(|d| (d - r.truth.max_diameter_mm).abs() <= 0.1 * r.truth.max_diameter_mm)
+            })
             .count(),
         swept: reports.iter().filter(|r| r.max_diameter_mm.is_some()).count(),
         level1_iterations: spread3(reports.iter().map(|r| r.level1_iterations as f64)),
-        level2_iterations: spread3(reports.iter().filter(|r| r.level2_iterations > 0).map(|r| r.level2_iterations as f64)),
+        level2_iterations: spread3(
+            reports.iter().filter(|r| r.level2_iterations > 0).map(|r| r.level2_iterations as f64),
+        ),
         level1_more_than_one_pct: pct(reports.iter().filter(|r| r.level1_iterations > 1).count(), reports.len()),
         deeper_layer_pct: pct(reports.iter().filter(|r| r.layers_used > 1).count(), reports.len()),
         final_offset_mm: spread3(measured.iter().filter_map(|r| r.final_offset_mm)),
@@ -321,7 +332,8 @@ true_max_diameter_y_mm,sweep_max_diameter_y_mm,sweep_from_y_mm,sweep_to_y_mm,swe
 fn csv_row(r: &SimReport) -> String {
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.2}"));
     let q = r.measurement.as_ref();
-    let count = |f: &dyn Fn(&aorta_planner::exam::MeasurementQuality) -> usize| q.map_or(String::new(), |q| f(q).to_string());
+    let count =
+        |f: &dyn Fn(&aorta_planner::exam::MeasurementQuality) -> usize| q.map_or(String::new(), |q| f(q).to_string());
     let end = |e: &Option<aorta_planner::exam::SweepEnd>| {
         e.as_ref().map_or(String::new(), |e| {
             serde_json::to_value(e.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
@@ -373,8 +385,7 @@ fn csv_row(r: &SimReport) -> String {
 /// `aorta simulate-cohort`.
 pub fn run_cohort(args: SimulateCohortArgs) -> anyhow::Result<std::process::ExitCode> {
     let (settings, mut seg) = setup(&args.options)?;
-    let files =
-        aorta_sim::cohort::patient_files(&args.dir).with_context(|| format!("--dir {}", args.dir.display()))?;
+    let files = aorta_sim::cohort::patient_files(&args.dir).with_context(|| format!("--dir {}", args.dir.display()))?;
     let patients: Vec<Patient> = files.iter().map(|f| Patient::load(f)).collect::<Result<_, _>>()?;
     let bmi: std::collections::BTreeMap<String, f64> = patients.iter().map(|p| (p.id.clone(), p.bmi)).collect();
     if patients.is_empty() {
@@ -448,10 +459,8 @@ mod tests {
         }
         let e = cohort_starts("id,start_x_mm\nP1,3\n").unwrap_err();
         assert!(e.to_string().contains("start_y_mm"), "{e}");
-        let e = cohort_starts(
-            "id,start_x_mm,start_y_mm,start_rx_deg,start_ry_deg,start_rz_deg\nP1,3,NaN,0,0,0\n",
-        )
-        .unwrap_err();
+        let e = cohort_starts("id,start_x_mm,start_y_mm,start_rx_deg,start_ry_deg,start_rz_deg\nP1,3,NaN,0,0,0\n")
+            .unwrap_err();
         assert!(e.to_string().contains("line 2"), "{e}");
     }
 }

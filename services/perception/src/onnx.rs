@@ -145,7 +145,9 @@ impl Graph {
         let [o, i, kh, kw] = w.dims();
         let weights = w.into_data().try_to_vec::<f32>().map_err(|e| export_err(format!("{name} weights: {e:?}")))?;
         let bias = match &conv.bias {
-            Some(b) => b.val().into_data().try_to_vec::<f32>().map_err(|e| export_err(format!("{name} bias: {e:?}")))?,
+            Some(b) => {
+                b.val().into_data().try_to_vec::<f32>().map_err(|e| export_err(format!("{name} bias: {e:?}")))?
+            }
             None => vec![0.0; o],
         };
         self.parameters += weights.len() + bias.len();
@@ -339,9 +341,10 @@ mod tests {
     fn small_networks_round_trip_and_bad_sides_are_refused() {
         let device = Device::flex();
         device.seed(5);
-        for config in
-            [UNetConfig { base_channels: 4, depth: 2, stem_factor: 4 }, UNetConfig { base_channels: 3, depth: 1, stem_factor: 1 }]
-        {
+        for config in [
+            UNetConfig { base_channels: 4, depth: 2, stem_factor: 4 },
+            UNetConfig { base_channels: 3, depth: 1, stem_factor: 1 },
+        ] {
             let net = UNet::new(config, &device);
             let n = 32;
             let input: Vec<f32> = (0..n * n).map(|i| ((i * 37 % 101) as f32) / 100.0).collect();

@@ -192,7 +192,15 @@ mod tests {
             // 30 frames/s, processed 5 ms after acquisition.
             let stamp = 1_000_000_000 + k * 33_333_333;
             now = now.max(stamp + 5_000_000);
-            let f = FrameIn { stamp_ns: stamp, seq: k, width: 256, height: 256, mm_per_px: 0.6, settings_seq: 3, pixels: &pixels };
+            let f = FrameIn {
+                stamp_ns: stamp,
+                seq: k,
+                width: 256,
+                height: 256,
+                mm_per_px: 0.6,
+                settings_seq: 3,
+                pixels: &pixels,
+            };
             let out = p.process(&f, &mut || now).unwrap();
             out.measurement.validate().unwrap();
             assert_eq!(out.measurement.frame_seq, k);
@@ -205,7 +213,15 @@ mod tests {
         }
         // One second of frames at a 100 ms interval: 10 previews.
         assert_eq!(previews, 10);
-        let bad = FrameIn { stamp_ns: now, seq: 99, width: 256, height: 255, mm_per_px: 0.6, settings_seq: 0, pixels: &pixels };
+        let bad = FrameIn {
+            stamp_ns: now,
+            seq: 99,
+            width: 256,
+            height: 255,
+            mm_per_px: 0.6,
+            settings_seq: 0,
+            pixels: &pixels,
+        };
         assert!(p.process(&bad, &mut || now).is_err());
         let c = p.counters();
         assert_eq!((c.processed, c.rejected, c.previews), (30, 1, 10));

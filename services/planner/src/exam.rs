@@ -846,7 +846,14 @@ impl Exam {
         let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut detected.iter().map(|s| f(s)).collect::<Vec<_>>());
         let offset_mm = [col(&|s| s.offset_mm[0]), col(&|s| s.offset_mm[1])];
         let (mec_mm, minor_mm) = (col(&|s| s.mec_diameter_mm), col(&|s| s.minor_diameter_mm));
-        Observation { detected: true, offset_mm, mec_mm, minor_mm, cost: self.cost_of(offset_mm, minor_mm), quality: None }
+        Observation {
+            detected: true,
+            offset_mm,
+            mec_mm,
+            minor_mm,
+            cost: self.cost_of(offset_mm, minor_mm),
+            quality: None,
+        }
     }
 
     /// The measuring window: the means of its consistent frames over the pulse cycle, their
@@ -1291,7 +1298,10 @@ impl Exam {
                 ),
             )
         } else {
-            (-s.length_mm, format!("the sweep's reach (sweep.length_mm = {} mm) above the measured section", s.length_mm))
+            (
+                -s.length_mm,
+                format!("the sweep's reach (sweep.length_mm = {} mm) above the measured section", s.length_mm),
+            )
         };
         let message = format!("caudal end at {:+.0} mm ({}): sweeping towards the head", end.offset_mm, end.reason);
         self.result.sweep_caudal_end = Some(end);

@@ -430,7 +430,12 @@ async fn publish(
         out.reference.put(&wire::reference(&straight_line(&r.from, &r.to), now_ns, seq)).await?;
     }
     if let Some(r) = &step.scanner {
-        tracing::info!(seq = r.seq, depth_mm = r.depth_mm, focal_depth_mm = r.focal_depth_mm, "scanner settings requested");
+        tracing::info!(
+            seq = r.seq,
+            depth_mm = r.depth_mm,
+            focal_depth_mm = r.focal_depth_mm,
+            "scanner settings requested"
+        );
         out.scanner.put(&wire::scanner_settings(r, now_ns)).await?;
     }
     let last = step.events.last().map(|e| e.message.clone());

@@ -64,7 +64,7 @@ use serde::Serialize;
 
 use crate::patient::{
     Aorta, BowelContent, BowelLoop, BowelMotion, Branches, Breathing, Coeliac, Ivc, Layers, Organs, Patient, Plaque,
-    Pulse, RenalArteries, Sma, Thrombus, SCHEMA,
+    Pulse, RenalArteries, SCHEMA, Sma, Thrombus,
 };
 use crate::rng::SplitMix64;
 
@@ -339,8 +339,7 @@ fn member(seed: u64, i: usize) -> CohortMember {
     // Centreline shape: lordotic arc (z), tortuous meander (x), neck bend (x and z).
     let arc_radius = 180.0 / lordosis_deg.to_radians();
     let y_apex = y_bif + 15.0;
-    let tort_amp =
-        (3.0 * rng.normal().abs() + if profile.peak_mm > 0.0 { 3.0 } else { 0.0 }).min(9.0);
+    let tort_amp = (3.0 * rng.normal().abs() + if profile.peak_mm > 0.0 { 3.0 } else { 0.0 }).min(9.0);
     let tort_wavelength = rng.range(90.0, 160.0);
     let tort_phase = rng.range(0.0, std::f64::consts::TAU);
     let neck_angle_deg = if aneurysm == AneurysmKind::Fusiform {
@@ -356,15 +355,10 @@ fn member(seed: u64, i: usize) -> CohortMember {
     let bend_len = (y_neck - y_bif).max(20.0);
     let bend_amp = (neck_angle_deg.to_radians().tan() * bend_len / std::f64::consts::PI).min(30.0);
     let bend = |y: f64| -> f64 {
-        if y <= y_bif || y >= y_neck {
-            0.0
-        } else {
-            bend_amp * (std::f64::consts::PI * (y_neck - y) / bend_len).sin()
-        }
+        if y <= y_bif || y >= y_neck { 0.0 } else { bend_amp * (std::f64::consts::PI * (y_neck - y) / bend_len).sin() }
     };
-    let dev_x = |y: f64| {
-        tort_amp * (std::f64::consts::TAU * y / tort_wavelength + tort_phase).sin() + bend(y) * bend_dir.cos()
-    };
+    let dev_x =
+        |y: f64| tort_amp * (std::f64::consts::TAU * y / tort_wavelength + tort_phase).sin() + bend(y) * bend_dir.cos();
     let dev_z = |y: f64| bend(y) * bend_dir.sin() - (y - y_apex).powi(2) / (2.0 * arc_radius);
 
     // Sample at 5 mm from 40 mm below the bifurcation (the iliac level) to 50 mm above the
@@ -617,7 +611,8 @@ fn peak(p: &Patient) -> (f64, f64) {
 fn tortuosity_index(p: &Patient, y0: f64, y1: f64) -> f64 {
     let n = 200;
     let pts: Vec<[f64; 3]> = (0..=n).map(|k| p.aorta_center(y0 + (y1 - y0) * f64::from(k) / f64::from(n))).collect();
-    let dist = |a: &[f64; 3], b: &[f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let dist =
+        |a: &[f64; 3], b: &[f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
     let length: f64 = pts.windows(2).map(|w| dist(&w[0], &w[1])).sum();
     (length / dist(&pts[0], &pts[n as usize]) * 1000.0).round() / 1000.0
 }

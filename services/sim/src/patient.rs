@@ -360,7 +360,12 @@ pub struct BowelMotion {
 
 impl Default for BowelMotion {
     fn default() -> Self {
-        BowelMotion { peristalsis_mm: 2.0, peristalsis_period_s: 12.0, push_per_indentation: 0.8, compression_tau_s: 3.0 }
+        BowelMotion {
+            peristalsis_mm: 2.0,
+            peristalsis_period_s: 12.0,
+            push_per_indentation: 0.8,
+            compression_tau_s: 3.0,
+        }
     }
 }
 

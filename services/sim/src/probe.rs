@@ -206,9 +206,10 @@ pub struct ScannerSettings {
     pub focal_depth_mm: f64,
     /// Pressure reflection coefficient of the probe face for echoes coming back from the body
     /// (0–0.9; 0 = no reverberation). Echoes bounce between the face and strong interfaces and
-    /// return again at 2×, 3×… the interface depth (reverberation). A matched lens still
-    /// reflects a good part of the echo, since the piezo-ceramic behind it is 20× stiffer than
-    /// tissue; 0.4 gives the faint repeat bands of the abdominal wall seen clinically.
+    /// return again at 2×, 3×… the interface depth (reverberation). 0.05 (the default) gives
+    /// faint repeat bands of the abdominal wall in the near field and leaves bone shadows clean
+    /// (the spine's ≥ 15 dB, `tests/physics.rs`); at 0.4 the wall's repeats fill the spine's
+    /// shadow to within 2 dB of the tissue beside it, which clinical images do not show.
     pub face_reflection: f64,
     /// Integrated side-lobe level of the lateral point spread function, dB relative to its main
     /// lobe (−80 to −20): the energy an apodised array receives from directions within
@@ -260,7 +261,7 @@ impl Default for ScannerSettings {
             aperture_mm: 20.0,
             pulse_cycles: 2.0,
             focal_depth_mm: 80.0,
-            face_reflection: 0.4,
+            face_reflection: 0.05,
             side_lobe_db: -35.0,
             vessel_speed_ratio: 1.09,
             speckle_decorrelation_mm: 2.0,

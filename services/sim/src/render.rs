@@ -367,7 +367,6 @@ const VESSEL_DENSITY_RATIO: f64 = 1060.0 / 950.0;
 /// one tube (wall and lumen).
 const REFRACTING_VESSELS: [&[Label]; 2] = [&[Label::AortaWall, Label::AortaLumen], &[Label::Ivc]];
 
-
 /// The simulator: settings plus every buffer, allocated once and reused frame after frame.
 pub struct Simulator {
     settings: ScannerSettings,
@@ -812,9 +811,8 @@ impl Simulator {
         let frame_period = s.line_period_s() * g.lines as f64;
         let (linear, angular) = self.velocity;
         let now = self.pose;
-        let earlier: Vec<ProbePose> = (1..s.persistence_frames)
-            .map(|k| now.advanced(linear, angular, -(k as f64) * frame_period))
-            .collect();
+        let earlier: Vec<ProbePose> =
+            (1..s.persistence_frames).map(|k| now.advanced(linear, angular, -(k as f64) * frame_period)).collect();
         let n = s.persistence_frames as f32;
         let samples = g.samples;
         let env = &self.envelope;
@@ -822,7 +820,8 @@ impl Simulator {
             let (l0, s0) = ((lf.floor() as usize).min(g.lines - 2), (sf.floor() as usize).min(samples - 2));
             let (tl, ts) = ((lf - l0 as f64) as f32, (sf - s0 as f64) as f32);
             let p = |l: usize, s: usize| env[l * samples + s] * env[l * samples + s];
-            (p(l0, s0) * (1.0 - ts) + p(l0, s0 + 1) * ts) * (1.0 - tl) + (p(l0 + 1, s0) * (1.0 - ts) + p(l0 + 1, s0 + 1) * ts) * tl
+            (p(l0, s0) * (1.0 - ts) + p(l0, s0 + 1) * ts) * (1.0 - tl)
+                + (p(l0 + 1, s0) * (1.0 - ts) + p(l0 + 1, s0 + 1) * ts) * tl
         };
         let dr = s.dynamic_range_db as f32;
         let gain = s.gain_db as f32;

@@ -130,7 +130,8 @@ mod tests {
         let now = 1_800_000_000_000_000_000;
         // 10 mm into the abdomen over the navel: the aorta is in the image.
         let pressed = world.probe_pose_above(0.0, 20.0, 10.0);
-        let f = image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now), now, 0.1, 7).expect("a frame");
+        let f = image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now), now, 0.1, 7)
+            .expect("a frame");
         assert_eq!((f.width, f.height), (512, 512));
         assert_eq!(f.pixels.len(), 512 * 512);
         assert_eq!(f.header.as_ref().map(|h| h.seq), Some(7));
@@ -140,10 +141,14 @@ mod tests {
             |f: &v1::UltrasoundFrame| f.pixels.iter().map(|p| f64::from(*p)).sum::<f64>() / f.pixels.len() as f64;
         // In the air above the skin the probe sees nothing.
         let lifted = world.probe_pose_above(0.0, 20.0, -30.0);
-        let air = image(&mut sim, &world, &mut TissueState::default(), &state_at(&lifted, now), now, 0.1, 8).expect("a frame");
+        let air = image(&mut sim, &world, &mut TissueState::default(), &state_at(&lifted, now), now, 0.1, 8)
+            .expect("a frame");
         assert!(mean(&f) > 5.0 * mean(&air).max(0.2), "tissue {} vs air {}", mean(&f), mean(&air));
         // A state older than max_state_age_s: no frame.
-        assert!(image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now - 200_000_000), now, 0.1, 9).is_none());
+        assert!(
+            image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now - 200_000_000), now, 0.1, 9)
+                .is_none()
+        );
         // A shallower image requested: the next frame is acquired with it and says so.
         let request = v1::ScannerSettings {
             header: Some(v1::Header::default()),
@@ -155,7 +160,8 @@ mod tests {
             source: "test".into(),
         };
         sim.apply(&request).expect("in range");
-        let f = image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now), now, 0.1, 10).expect("a frame");
+        let f = image(&mut sim, &world, &mut TissueState::default(), &state_at(&pressed, now), now, 0.1, 10)
+            .expect("a frame");
         assert_eq!((f.depth_mm, f.focal_depth_mm, f.settings_seq), (110.0, 70.0, 3));
     }
 

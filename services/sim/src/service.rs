@@ -61,7 +61,15 @@ pub async fn run(config: ServiceConfig<ScannerServiceSettings>, shutdown: Shutdo
             }
             let state = latest.lock().ok().and_then(|g| g.clone());
             if let Some(frame) = state.and_then(|st| {
-                scanner::image(&mut control, &world, &mut tissue, &st, aorta_runtime::now_ns(), s.max_state_age_s, seq + 1)
+                scanner::image(
+                    &mut control,
+                    &world,
+                    &mut tissue,
+                    &st,
+                    aorta_runtime::now_ns(),
+                    s.max_state_age_s,
+                    seq + 1,
+                )
             }) {
                 seq += 1;
                 if tx.try_send(frame).is_err() && tx.is_closed() {

@@ -463,7 +463,8 @@ impl<'p> Scene<'p> {
                 } else {
                     [f64::NAN, f64::NAN]
                 };
-                let psoas = if y < psoas_top { (0.25 + 0.75 * (psoas_top - y) / (psoas_top - bif)).min(1.2) } else { 0.0 };
+                let psoas =
+                    if y < psoas_top { (0.25 + 0.75 * (psoas_top - y) / (psoas_top - bif)).min(1.2) } else { 0.0 };
                 AortaSlice {
                     center,
                     radius,
@@ -703,12 +704,17 @@ impl Scene<'_> {
     /// dirty shadow) or fluid (anechoic, barely attenuating: enhancement behind it).
     fn bowel_at(&self, pw: V3, beam: V3) -> Option<TissueSample> {
         for g in &self.bowel {
-            if pw[0] < g.lo[0] || pw[0] > g.hi[0] || pw[1] < g.lo[1] || pw[1] > g.hi[1] || pw[2] < g.lo[2] || pw[2] > g.hi[2]
+            if pw[0] < g.lo[0]
+                || pw[0] > g.hi[0]
+                || pw[1] < g.lo[1]
+                || pw[1] > g.hi[1]
+                || pw[2] < g.lo[2]
+                || pw[2] > g.hi[2]
             {
                 continue;
             }
-            let (r, n) = Tube { a: g.a, axis: g.axis, length: g.length, radius: g.radius, label: Label::BowelWall }
-                .distance(pw);
+            let (r, n) =
+                Tube { a: g.a, axis: g.axis, length: g.length, radius: g.radius, label: Label::BowelWall }.distance(pw);
             if r >= g.radius {
                 continue;
             }
@@ -853,11 +859,7 @@ impl Scene<'_> {
 
     /// A tube-shaped vessel sample: wall (outer 20 % of the radius) or blood.
     fn tube_sample(&self, d: f64, radius: f64, n: V3, beam: V3, label: Label) -> TissueSample {
-        if d > 0.75 * radius {
-            self.vessel_wall(0.8, n, beam, label)
-        } else {
-            Self::blood(label)
-        }
+        if d > 0.75 * radius { self.vessel_wall(0.8, n, beam, label) } else { Self::blood(label) }
     }
 
     /// Renal arteries, left renal vein, coeliac trunk.
@@ -989,7 +991,12 @@ impl Scene<'_> {
     fn wall_at(&self, depth: f64, q: V3, beam: V3) -> Option<TissueSample> {
         let soft = self.soft_attenuation;
         if depth < self.skin {
-            return Some(TissueSample { diffuse: 1.0, attenuation: soft * 1.6, label: Label::Skin, ..TissueSample::default() });
+            return Some(TissueSample {
+                diffuse: 1.0,
+                attenuation: soft * 1.6,
+                label: Label::Skin,
+                ..TissueSample::default()
+            });
         }
         if depth < self.fat_bottom {
             return Some(self.fat_at(depth, q, beam));

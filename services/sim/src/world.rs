@@ -171,7 +171,8 @@ mod tests {
         let tcp = w.probe_pose_rotated(-12.0, 41.0, 0.0, rotation_deg);
         let pose = w.sim_probe_pose(&tcp, 0.0);
         let expected =
-            ProbePose::from_xyz_rxyz_deg([-12.0, 41.0, 0.0, rotation_deg[0], rotation_deg[1], rotation_deg[2]]).unwrap();
+            ProbePose::from_xyz_rxyz_deg([-12.0, 41.0, 0.0, rotation_deg[0], rotation_deg[1], rotation_deg[2]])
+                .unwrap();
         for (r, row) in expected.rotation.iter().enumerate() {
             for (c, v) in row.iter().enumerate() {
                 assert!((pose.rotation[r][c] - v).abs() < 1e-12, "{:?} vs {:?}", pose.rotation, expected.rotation);
