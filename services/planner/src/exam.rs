@@ -877,7 +877,7 @@ impl Exam {
             return Observation { detected: true, quality: Some(quality), ..Observation::default() };
         }
         let n = used.len() as f64;
-        let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut used.iter().map(|s| f(s)).collect::<Vec<_>>());
+        let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut used.iter().map(f).collect::<Vec<_>>());
         let offset_mm = [col(&|s| s.offset_mm[0]), col(&|s| s.offset_mm[1])];
         let mec_mm = used.iter().map(|s| s.mec_diameter_mm).sum::<f64>() / n;
         let minor_mm = used.iter().map(|s| s.minor_diameter_mm).sum::<f64>() / n;

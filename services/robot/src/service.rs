@@ -236,9 +236,9 @@ struct ScanRequest {
 
 /// What the control thread sends to the async side.
 enum Outbound {
-    /// Boxed: the state is twice the size of the diagnostics.
+    /// Both boxed: a channel slot stays one pointer wide whichever is sent.
     State(Box<v1::RobotState>),
-    Diagnostics(v1::RobotDiagnostics),
+    Diagnostics(Box<v1::RobotDiagnostics>),
 }
 
 /// Runs the service until `shutdown`.
@@ -547,7 +547,7 @@ fn control_loop(
                 d.link_datagrams_rejected = l.datagrams_rejected;
                 d.link_losses = l.link_losses;
             }
-            let _ = out_tx.try_send(Outbound::Diagnostics(d));
+            let _ = out_tx.try_send(Outbound::Diagnostics(Box::new(d)));
         }
     }
 }

@@ -744,7 +744,6 @@ impl Scene<'_> {
                 attenuation: if shell { 12.0 } else { 80.0 },
                 reverb: if shell { 0.5 } else { 0.0 },
                 label: Label::Gas,
-                ..TissueSample::default()
             });
         }
         None
