@@ -399,6 +399,16 @@ pub struct Exam {
 /// when the exam ends, mm; an exam that never touched the skin returns to where it began.
 pub const RETRACT_MM: f64 = 30.0;
 
+/// The median of one quantity over frames.
+fn median_of(frames: &[AortaSample], f: impl Fn(&AortaSample) -> f64) -> f64 {
+    median(&mut frames.iter().map(f).collect::<Vec<_>>())
+}
+
+/// The median offset from the image centre over frames (per axis), mm.
+fn median_offset(frames: &[AortaSample]) -> [f64; 2] {
+    [median_of(frames, |s| s.offset_mm[0]), median_of(frames, |s| s.offset_mm[1])]
+}
+
 fn median(values: &mut [f64]) -> f64 {
     values.sort_by(f64::total_cmp);
     let n = values.len();
@@ -842,10 +852,10 @@ impl Exam {
         if matches!(p.purpose, Purpose::Measure) {
             return self.aggregate_measurement(p);
         }
-        let detected: Vec<&AortaSample> = p.frames.iter().filter(|f| f.detected).collect();
-        let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut detected.iter().map(|s| f(s)).collect::<Vec<_>>());
-        let offset_mm = [col(&|s| s.offset_mm[0]), col(&|s| s.offset_mm[1])];
-        let (mec_mm, minor_mm) = (col(&|s| s.mec_diameter_mm), col(&|s| s.minor_diameter_mm));
+        let detected: Vec<AortaSample> = p.frames.iter().filter(|f| f.detected).copied().collect();
+        let offset_mm = median_offset(&detected);
+        let mec_mm = median_of(&detected, |s| s.mec_diameter_mm);
+        let minor_mm = median_of(&detected, |s| s.minor_diameter_mm);
         Observation {
             detected: true,
             offset_mm,
@@ -877,8 +887,7 @@ impl Exam {
             return Observation { detected: true, quality: Some(quality), ..Observation::default() };
         }
         let n = used.len() as f64;
-        let col = |f: &dyn Fn(&AortaSample) -> f64| median(&mut used.iter().map(f).collect::<Vec<_>>());
-        let offset_mm = [col(&|s| s.offset_mm[0]), col(&|s| s.offset_mm[1])];
+        let offset_mm = median_offset(&used);
         let mec_mm = used.iter().map(|s| s.mec_diameter_mm).sum::<f64>() / n;
         let minor_mm = used.iter().map(|s| s.minor_diameter_mm).sum::<f64>() / n;
         Observation {
