@@ -856,14 +856,18 @@ impl Exam {
         let offset_mm = median_offset(&detected);
         let mec_mm = median_of(&detected, |s| s.mec_diameter_mm);
         let minor_mm = median_of(&detected, |s| s.minor_diameter_mm);
-        Observation {
-            detected: true,
-            offset_mm,
-            mec_mm,
-            minor_mm,
-            cost: self.cost_of(offset_mm, minor_mm),
-            quality: None,
-        }
+        self.sighting(offset_mm, mec_mm, minor_mm, None)
+    }
+
+    /// An observation that saw the aorta, with its cost.
+    fn sighting(
+        &self,
+        offset_mm: [f64; 2],
+        mec_mm: f64,
+        minor_mm: f64,
+        quality: Option<MeasurementQuality>,
+    ) -> Observation {
+        Observation { detected: true, offset_mm, mec_mm, minor_mm, cost: self.cost_of(offset_mm, minor_mm), quality }
     }
 
     /// The measuring window: the means of its consistent frames over the pulse cycle, their
@@ -890,14 +894,7 @@ impl Exam {
         let offset_mm = median_offset(&used);
         let mec_mm = used.iter().map(|s| s.mec_diameter_mm).sum::<f64>() / n;
         let minor_mm = used.iter().map(|s| s.minor_diameter_mm).sum::<f64>() / n;
-        Observation {
-            detected: true,
-            offset_mm,
-            mec_mm,
-            minor_mm,
-            cost: self.cost_of(offset_mm, minor_mm),
-            quality: Some(quality),
-        }
+        self.sighting(offset_mm, mec_mm, minor_mm, Some(quality))
     }
 
     /// Clamps an offset into the region the planner may move in: rotations within the tilt limit,
