@@ -238,6 +238,7 @@ fn dataset(args: DatasetArgs) -> anyhow::Result<ExitCode> {
         "patients": { "train": count(&summary.patients, "train"), "val": count(&summary.patients, "val"), "test": count(&summary.patients, "test") },
         "frames": { "train": count(&summary.frames, "train"), "val": count(&summary.frames, "val"), "test": count(&summary.frames, "test") },
         "frames_without_aorta": summary.frames_without_aorta,
+        "frames_aorta_hidden": summary.frames_aorta_hidden,
         "seconds": start.elapsed().as_secs_f64(),
     });
     println!("{}", serde_json::to_string_pretty(&out)?);

@@ -170,6 +170,11 @@ fn frame_cmd(
         "force_n": force,
         "time_s": time,
         "section": section,
+        "aorta_echo": {
+            "lines_crossing": frame.aorta_echo.lines_crossing,
+            "lines_above_noise": frame.aorta_echo.lines_above_noise,
+            "visible": frame.aorta_echo.visible(),
+        },
     });
     std::fs::write(&json_path, serde_json::to_string_pretty(&json)? + "\n")
         .with_context(|| format!("cannot write {}", json_path.display()))?;

@@ -262,6 +262,9 @@ pub struct DatasetSummary {
     pub frames: HashMap<&'static str, usize>,
     /// Frames with no aorta in the mask.
     pub frames_without_aorta: usize,
+    /// Of those, frames whose labels cross the aorta but whose wall echoes are buried in the
+    /// noise ([`aorta_sim::AortaEcho`]): the mask is left empty, as a sonographer would.
+    pub frames_aorta_hidden: usize,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
@@ -298,7 +301,7 @@ pub fn write_dataset(
     let mut manifest = std::io::BufWriter::new(std::fs::File::create(&manifest_path).map_err(io(&manifest_path))?);
     writeln!(
         manifest,
-        "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,gain_db,dynamic_range_db,t_s,mm_per_px,attenuation_db_cm_mhz,sector_deg,radius_mm,lines,aperture_mm,pulse_cycles,tgc"
+        "split,patient,file,mask,view,aorta_visible,diameter_mm,ellipse_major_mm,bmi,gas,force_n,frequency_mhz,depth_mm,gain_db,dynamic_range_db,t_s,mm_per_px,attenuation_db_cm_mhz,sector_deg,radius_mm,lines,aperture_mm,pulse_cycles,tgc,aorta_echo_fraction"
     )
     .map_err(io(&manifest_path))?;
     let total = patients.len() * settings.frames_per_patient;
@@ -317,11 +320,16 @@ pub fn write_dataset(
             // may the target mask.
             let coupled = spec.probe[2] <= LIFT_THRESHOLD_MM;
             let mut mask = frame.aorta_mask();
-            if !coupled {
+            // Nor may it outline an aorta whose wall echoes are buried in the noise (under gas,
+            // deeper than this frequency reaches): there is nothing in the image to outline.
+            let in_mask = mask.iter().any(|&m| m > 0);
+            let hidden = coupled && in_mask && !frame.aorta_echo.visible();
+            if !coupled || hidden {
                 mask.iter_mut().for_each(|m| *m = 0);
             }
-            let visible = mask.iter().any(|&m| m > 0);
+            let visible = in_mask && coupled && !hidden;
             summary.frames_without_aorta += usize::from(!visible);
+            summary.frames_aorta_hidden += usize::from(hidden);
             let name = format!("{}_{k:04}", patient.id);
             let dir = out.join(split.name());
             let (img, msk) = (dir.join(format!("{name}.png")), dir.join(format!("{name}.mask.png")));
@@ -329,7 +337,7 @@ pub fn write_dataset(
             aorta_sim::image::save_png_gray(&msk, frame.width, frame.height, &mask)?;
             writeln!(
                 manifest,
-                "{},{},{}/{name}.png,{}/{name}.mask.png,{},{},{:.3},{:.3},{:.1},{},{:.2},{:.3},{:.1},{:.2},{:.1},{:.3},{:.6},{:.3},{:.1},{:.1},{},{:.1},{:.2},{}",
+                "{},{},{}/{name}.png,{}/{name}.mask.png,{},{},{:.3},{:.3},{:.1},{},{:.2},{:.3},{:.1},{:.2},{:.1},{:.3},{:.6},{:.3},{:.1},{:.1},{},{:.1},{:.2},{},{:.3}",
                 split.name(),
                 patient.id,
                 split.name(),
@@ -354,6 +362,7 @@ pub fn write_dataset(
                 s.aperture_mm,
                 s.pulse_cycles,
                 u8::from(s.tgc),
+                frame.aorta_echo.fraction_above_noise(),
             )
             .map_err(io(&manifest_path))?;
             *summary.frames.entry(split.name()).or_default() += 1;

@@ -62,7 +62,7 @@ impl Default for ScannerDomain {
     fn default() -> Self {
         Self {
             frequency_mhz: [2.0, 6.0],
-            depth_mm: [90.0, 220.0],
+            depth_mm: [90.0, 300.0],
             gain_db: [-12.0, 12.0],
             dynamic_range_db: [40.0, 80.0],
             attenuation_db_cm_mhz: [0.35, 0.8],
@@ -202,7 +202,7 @@ mod tests {
         let draws: Vec<ScannerSettings> = (0..500).map(|_| d.draw(&mut rng, 256)).collect();
         for s in &draws {
             s.validate().unwrap();
-            assert!((2.0..=6.0).contains(&s.frequency_mhz) && (90.0..=220.0).contains(&s.depth_mm));
+            assert!((2.0..=6.0).contains(&s.frequency_mhz) && (90.0..=300.0).contains(&s.depth_mm));
             assert!((96..=256).contains(&s.lines) && s.width_px == 256);
         }
         let off = draws.iter().filter(|s| !s.tgc).count();

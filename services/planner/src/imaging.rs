@@ -46,10 +46,12 @@ pub struct ImagingSettings {
     pub start_depth_mm: f64,
     /// Transmit focus at the start, mm.
     pub start_focal_depth_mm: f64,
-    /// Shallowest depth the policy sets, mm: perception is trained on 120–200 mm images, and the
-    /// fan must still show the tissue around the aorta.
+    /// Shallowest depth the policy sets, mm: perception is trained on 90–300 mm images
+    /// (`aorta_perception::randomise::ScannerDomain`), and the fan must still show the tissue
+    /// around the aorta.
     pub min_depth_mm: f64,
-    /// Deepest depth the policy sets, mm.
+    /// Deepest depth the policy sets, mm: a convex abdominal probe's deepest preset (the aorta of
+    /// a BMI-45 patient lies 150–180 mm deep, and the image centre sits at half the depth).
     pub max_depth_mm: f64,
     /// Receive gain, dB.
     pub gain_db: f64,
@@ -73,7 +75,7 @@ impl Default for ImagingSettings {
             start_depth_mm: 160.0,
             start_focal_depth_mm: 80.0,
             min_depth_mm: 90.0,
-            max_depth_mm: 220.0,
+            max_depth_mm: 300.0,
             gain_db: 0.0,
             frequency_mhz: 3.5,
             centre_per_depth: 0.5,

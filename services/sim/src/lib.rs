@@ -42,6 +42,6 @@ pub use control::ScannerControl;
 pub use error::SimError;
 pub use patient::{EXAMPLE_PATIENT, Patient};
 pub use probe::{ProbePose, ScannerSettings};
-pub use render::{Frame, LineData, Section, Simulator};
+pub use render::{AortaEcho, Frame, LineData, Section, Simulator};
 pub use tissue::{Label, TissueState};
 pub use world::PatientWorld;

@@ -78,6 +78,42 @@ pub struct Frame {
     pub pixels: Vec<u8>,
     /// Ground-truth [`Label`] per pixel, row-major.
     pub labels: Vec<u8>,
+    /// Whether the echoes of the aorta's wall rise above the electronic noise.
+    pub aorta_echo: AortaEcho,
+}
+
+/// How much of the aorta's wall a frame shows above the electronic noise: the ground truth for
+/// "could a sonographer see it". The label image marks the aorta wherever it is, also under a
+/// gas shadow or deeper than the probe's penetration at its frequency; a frame whose wall echoes
+/// are buried in the noise shows nothing to outline, whatever its labels say.
+///
+/// Per scan line crossing the wall, the wall's echo-to-noise amplitude ratio is
+/// `√(σ_d² + r_s²)·A(d) / σ_n`: the scattering (`σ_d`) and specular (`r_s`) amplitudes times the
+/// two-way transmission `A(d)` to the wall (attenuation, gas, bone, coupling), over the noise
+/// amplitude `σ_n`. Gain and TGC scale echo and noise alike and do not enter.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AortaEcho {
+    /// Scan lines that cross the aortic wall.
+    pub lines_crossing: u32,
+    /// Of those, lines whose strongest wall echo is at least [`AortaEcho::MIN_SNR_DB`] above the noise.
+    pub lines_above_noise: u32,
+}
+
+impl AortaEcho {
+    /// Echo-to-noise ratio a wall echo needs to count as seen, dB (twice the noise amplitude).
+    pub const MIN_SNR_DB: f64 = 6.0;
+    /// Fraction of the crossing lines that must show the wall for the aorta to be visible.
+    pub const MIN_FRACTION: f64 = 0.5;
+
+    /// Fraction of the wall-crossing lines whose wall echo rises above the noise (0 with none).
+    pub fn fraction_above_noise(&self) -> f64 {
+        if self.lines_crossing == 0 { 0.0 } else { f64::from(self.lines_above_noise) / f64::from(self.lines_crossing) }
+    }
+
+    /// The aorta is in the frame and enough of its wall rises above the noise to outline it.
+    pub fn visible(&self) -> bool {
+        self.lines_crossing > 0 && self.fraction_above_noise() >= Self::MIN_FRACTION
+    }
 }
 
 impl Frame {
@@ -377,6 +413,8 @@ pub struct Simulator {
     polar: Vec<u8>,
     envelope: Vec<f32>,
     labels: Vec<u8>,
+    /// Per scan line, the strongest aortic-wall echo-to-noise amplitude ratio (−1: no wall).
+    wall_snr: Vec<f32>,
     /// Prefix sums across lines of the axially filtered line data (for the side-lobe box).
     iq_cum: Vec<[f32; 2]>,
     threads: usize,
@@ -440,7 +478,8 @@ impl Simulator {
                 [(rng.normal() * s) as f32, (rng.normal() * s) as f32]
             })
             .collect();
-        let n = geometry.lines * geometry.samples;
+        let lines = geometry.lines;
+        let n = lines * geometry.samples;
         let cum = n + geometry.samples;
         let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(8);
         Ok(Simulator {
@@ -452,6 +491,7 @@ impl Simulator {
             polar: vec![0; n],
             envelope: vec![0.0; n],
             labels: vec![0; n],
+            wall_snr: vec![-1.0; lines],
             iq_cum: vec![[0.0; 2]; cum],
             threads,
             velocity: ([0.0; 3], [0.0; 3]),
@@ -594,12 +634,21 @@ impl Simulator {
         let parts = self.threads;
         let iq_parts = split_rows(&mut self.iq, samples, parts);
         let mut label_parts = split_rows(&mut self.labels, samples, parts);
+        let mut snr_parts = split_rows(&mut self.wall_snr, 1, parts);
+        let inv_noise = if noise_amplitude > 0.0 { 1.0 / noise_amplitude } else { f32::INFINITY };
+        let wall = Label::AortaWall as u8;
         std::thread::scope(|scope| {
-            for ((first, iq), (_, labels)) in iq_parts.into_iter().zip(label_parts.iter_mut()) {
+            for (((first, iq), (_, labels)), (_, snrs)) in
+                iq_parts.into_iter().zip(label_parts.iter_mut()).zip(snr_parts.iter_mut())
+            {
                 let labels: &mut [u8] = labels;
+                let snrs: &mut [f32] = snrs;
                 scope.spawn(move || {
                     let (mut specular, mut cur, mut next) = (vec![0.0f32; samples], Vec::new(), Vec::new());
-                    for (k, (line, lab)) in iq.chunks_mut(samples).zip(labels.chunks_mut(samples)).enumerate() {
+                    for (k, ((line, lab), snr)) in
+                        iq.chunks_mut(samples).zip(labels.chunks_mut(samples)).zip(snrs.iter_mut()).enumerate()
+                    {
+                        *snr = -1.0;
                         let l = first + k;
                         let theta = g.line_angle(l);
                         let (st, ct) = theta.sin_cos();
@@ -620,6 +669,10 @@ impl Simulator {
                             let q = medium.rest(p);
                             let ts = medium.eval(p, q, beam);
                             *lb = ts.label as u8;
+                            if *lb == wall {
+                                let echo = (ts.diffuse * ts.diffuse + ts.specular * ts.specular).sqrt();
+                                *snr = snr.max(echo * amp * inv_noise);
+                            }
                             let speckle = if ts.diffuse > 0.0 {
                                 let u = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
                                 let tau = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt() * inv_decorrelation;
@@ -884,7 +937,13 @@ impl Simulator {
                 });
             }
         });
-        Frame { width: w, height: h, mm_per_px: g.mm_per_px, origin_px: g.origin_px, pixels, labels }
+        let min_snr = 10f32.powf(AortaEcho::MIN_SNR_DB as f32 / 20.0);
+        let crossing = self.wall_snr.iter().filter(|&&r| r >= 0.0);
+        let aorta_echo = AortaEcho {
+            lines_crossing: crossing.clone().count() as u32,
+            lines_above_noise: crossing.filter(|&&r| r >= min_snr).count() as u32,
+        };
+        Frame { width: w, height: h, mm_per_px: g.mm_per_px, origin_px: g.origin_px, pixels, labels, aorta_echo }
     }
 
     /// The true aorta section cut by the image plane of the probe at `pose` pressed with
