@@ -42,7 +42,9 @@ use crate::PlannerError;
 pub struct ImagingSettings {
     /// Command the scanner at all (false: its own settings, every frame used as it comes).
     pub enabled: bool,
-    /// Imaging depth at the start of each exam, while searching, mm.
+    /// Imaging depth at the start of each exam, while searching, mm: deep enough that the image
+    /// centre (half the depth) lies near the deepest aortas of the population and the fan shows
+    /// the whole section down to the spine.
     pub start_depth_mm: f64,
     /// Transmit focus at the start, mm.
     pub start_focal_depth_mm: f64,
@@ -72,8 +74,8 @@ impl Default for ImagingSettings {
     fn default() -> Self {
         Self {
             enabled: true,
-            start_depth_mm: 160.0,
-            start_focal_depth_mm: 80.0,
+            start_depth_mm: 200.0,
+            start_focal_depth_mm: 100.0,
             min_depth_mm: 90.0,
             max_depth_mm: 300.0,
             gain_db: 0.0,
@@ -343,8 +345,10 @@ mod tests {
         }
     }
 
+    /// A policy started at a 160 mm image focused at 80 mm (the figures below assume it).
     fn started() -> (DepthPolicy, ScannerRequest) {
-        let mut p = DepthPolicy::new(ImagingSettings::default());
+        let settings = ImagingSettings { start_depth_mm: 160.0, start_focal_depth_mm: 80.0, ..Default::default() };
+        let mut p = DepthPolicy::new(settings);
         p.begin();
         let first = p.tick(0.0, &[], true).request.expect("the start settings");
         (p, first)
@@ -417,7 +421,7 @@ mod tests {
     #[test]
     fn settings_are_checked_by_name() {
         ImagingSettings::default().validate().unwrap();
-        let bad = ImagingSettings { min_depth_mm: 250.0, ..ImagingSettings::default() };
+        let bad = ImagingSettings { min_depth_mm: 250.0, max_depth_mm: 240.0, ..ImagingSettings::default() };
         assert!(bad.validate().unwrap_err().to_string().contains("imaging.max_depth_mm"));
         let bad = ImagingSettings { start_focal_depth_mm: 400.0, ..ImagingSettings::default() };
         assert!(bad.validate().unwrap_err().to_string().contains("imaging.start_focal_depth_mm"));
