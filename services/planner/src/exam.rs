@@ -355,6 +355,21 @@ struct SweepState {
     last_aortic_mm: f64,
     /// The narrowest aortic diameter so far (the measured section's at first), mm.
     narrowest_mm: f64,
+    /// Set once both ends are known: the stations bracketing the widest section.
+    bracket: Option<Bracket>,
+}
+
+/// Stations either side of the widest section so far (`SweepSettings::refine_levels`).
+#[derive(Clone, Debug, PartialEq)]
+struct Bracket {
+    /// Offsets still to observe at this level, mm.
+    queue: Vec<f64>,
+    /// Distance of this level's stations from the widest section, mm.
+    half_mm: f64,
+    /// Levels after this one.
+    levels_left: usize,
+    /// The widest section's pose: the stations start laterally where it was measured.
+    anchor: PoseOffset,
 }
 
 /// Level 2's probing around `base`: the gradient components so far and the axis probed now.
@@ -1170,6 +1185,7 @@ impl Exam {
             lost: 0,
             last_aortic_mm: 0.0,
             narrowest_mm: obs.minor_mm,
+            bracket: None,
         };
         // The measured section is the sweep's first, at offset 0.
         self.result.sweep.push(SweepSample {
@@ -1200,7 +1216,8 @@ impl Exam {
             return;
         }
         let s = &self.settings.sweep;
-        let branch = sweep.direction == Direction::Caudal
+        let branch = sweep.bracket.is_none()
+            && sweep.direction == Direction::Caudal
             && obs.minor_mm < s.bifurcation_ratio * sweep.narrowest_mm
             && obs.offset_mm[0].abs() >= s.bifurcation_shift_mm;
         if branch {
@@ -1240,6 +1257,18 @@ impl Exam {
             minor_diameter_mm: if obs.detected { obs.minor_mm } else { 0.0 },
             mec_diameter_mm: if obs.detected { obs.mec_mm } else { 0.0 },
         });
+        if let Some(mut bracket) = sweep.bracket.take() {
+            match bracket.queue.pop() {
+                Some(next) => {
+                    sweep.offset_mm = next;
+                    let anchor = bracket.anchor;
+                    sweep.bracket = Some(bracket);
+                    self.observe_section(sweep, anchor, t_s);
+                }
+                None => self.bracket_widest(sweep, 0.5 * bracket.half_mm, bracket.levels_left, t_s),
+            }
+            return;
+        }
         let s = &self.settings.sweep;
         if obs.detected {
             sweep.lost = 0;
@@ -1283,7 +1312,8 @@ impl Exam {
     fn end_direction(&mut self, sweep: SweepState, end: SweepEnd, t_s: f64) {
         if sweep.direction == Direction::Cranial {
             self.result.sweep_cranial_end = Some(end);
-            self.finish_sweep(t_s);
+            let (half_mm, levels) = (0.5 * self.settings.sweep.step_mm, self.settings.sweep.refine_levels);
+            self.bracket_widest(sweep, half_mm, levels, t_s);
             return;
         }
         let s = &self.settings.sweep;
@@ -1314,7 +1344,8 @@ impl Exam {
         if -s.step_mm < limit_mm - 1e-9 {
             self.result.sweep_cranial_end =
                 Some(SweepEnd { status: SweepEndStatus::LimitReached, offset_mm: 0.0, reason: limit_reason });
-            self.finish_sweep(t_s);
+            let (half_mm, levels) = (0.5 * s.step_mm, s.refine_levels);
+            self.bracket_widest(sweep, half_mm, levels, t_s);
             return;
         }
         let step_mm = s.step_mm;
@@ -1329,6 +1360,7 @@ impl Exam {
             lost: 0,
             last_aortic_mm: 0.0,
             narrowest_mm: sweep.narrowest_mm,
+            bracket: None,
         };
         self.observe_section(cranial, centre, t_s);
     }
@@ -1340,16 +1372,52 @@ impl Exam {
         b
     }
 
-    /// Both ends known: the largest section (where it is, from the measured section and from the
-    /// bifurcation), the class of the largest diameter, done.
-    fn finish_sweep(&mut self, t_s: f64) {
-        let best = self
-            .result
+    /// The widest aortic section of the sweep so far.
+    fn widest_section(&self) -> Option<SweepSample> {
+        self.result
             .sweep
             .iter()
             .filter(|s| s.detected)
             .max_by(|a, b| a.minor_diameter_mm.total_cmp(&b.minor_diameter_mm))
-            .copied();
+            .copied()
+    }
+
+    /// Both ends known: observes the stations `half_mm` either side of the widest section that
+    /// lie within the swept range and were not observed yet, then the next level at half the
+    /// distance; after `levels` levels, the sweep is done.
+    fn bracket_widest(&mut self, sweep: SweepState, half_mm: f64, levels: usize, t_s: f64) {
+        let Some(widest) = self.widest_section().filter(|_| levels > 0) else {
+            self.finish_sweep(t_s);
+            return;
+        };
+        let swept = |f: fn(f64, f64) -> f64| self.result.sweep.iter().map(|s| s.offset_mm).fold(widest.offset_mm, f);
+        let (first, last) = (swept(f64::min), swept(f64::max));
+        let observed = |o: f64| self.result.sweep.iter().any(|s| (s.offset_mm - o).abs() < 0.25 * half_mm);
+        let mut queue: Vec<f64> = [widest.offset_mm + half_mm, widest.offset_mm - half_mm]
+            .into_iter()
+            .filter(|&o| o >= first - 1e-9 && o <= last + 1e-9 && !observed(o))
+            .collect();
+        let Some(next) = queue.pop() else {
+            self.bracket_widest(sweep, 0.5 * half_mm, levels - 1, t_s);
+            return;
+        };
+        self.transition(
+            t_s,
+            Phase::Sweeping,
+            format!(
+                "widest section {:.1} mm at {:+.0} mm: stations {half_mm:.1} mm either side",
+                widest.minor_diameter_mm, widest.offset_mm
+            ),
+        );
+        let bracket = Bracket { queue, half_mm, levels_left: levels - 1, anchor: widest.pose };
+        let sweep = SweepState { offset_mm: next, lost: 0, bracket: Some(bracket), ..sweep };
+        self.observe_section(sweep, widest.pose, t_s);
+    }
+
+    /// Both ends known and the widest section bracketed: the largest section (where it is, from
+    /// the measured section and from the bifurcation), the class of the largest diameter, done.
+    fn finish_sweep(&mut self, t_s: f64) {
+        let best = self.widest_section();
         if let Some(b) = best {
             self.result.max_diameter_mm = Some(b.minor_diameter_mm);
             self.result.max_diameter_offset_mm = Some(b.offset_mm);
@@ -1623,7 +1691,29 @@ mod tests {
         assert!((cranial.offset_mm + 110.0).abs() < 1e-9, "infrarenal length above the start section: {cranial:?}");
         assert_eq!(r.max_diameter_above_bifurcation_mm, None, "no bifurcation, no distance from it");
         let offsets: Vec<f64> = r.sweep.iter().map(|s| s.offset_mm).collect();
-        assert_eq!(offsets.len(), 13 + 11, "0..=120 and −10..=−110 in 10 mm steps: {offsets:?}");
+        assert_eq!(offsets[..24].len(), 13 + 11, "0..=120 and −10..=−110 in 10 mm steps: {offsets:?}");
+        assert_eq!(offsets[24..], [-75.0, -65.0, -72.5, -67.5], "then the widest (−70) bracketed twice");
+    }
+
+    #[test]
+    fn bracketing_finds_the_peak_of_a_short_sac_between_two_stations() {
+        // A 45 mm localised sac, σ = 6 mm, peaking 65 mm cranial: halfway between the −60 and
+        // −70 stations, where it reads 20 + 25·e^(−25/72) = 37.7 mm, 16 % low.
+        let sac = |y: f64| 20.0 + 25.0 * (-(y + 65.0).powi(2) / 72.0).exp();
+        let run = |levels: usize| {
+            let mut settings = sweeping();
+            settings.sweep.refine_levels = levels;
+            let mut exam = Exam::new(settings, Isometry3::identity(), 0.0).unwrap();
+            drive_with(&mut exam, 300.0, &|at, t| section(at, t, sac(at.0[1])));
+            exam.result().unwrap().clone()
+        };
+        let coarse = run(0);
+        assert!((coarse.max_diameter_mm.unwrap() - sac(-60.0)).abs() < 0.5, "{:?}", coarse.max_diameter_mm);
+        let r = run(2);
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        assert!(r.max_diameter_mm.unwrap() > 0.98 * 45.0, "{:?}", r.max_diameter_mm);
+        assert!((r.max_diameter_offset_mm.unwrap() + 65.0).abs() < 1e-9, "{:?}", r.max_diameter_offset_mm);
+        assert_eq!(r.sweep.len(), coarse.sweep.len() + 4, "two stations per level");
     }
 
     #[test]

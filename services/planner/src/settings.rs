@@ -178,6 +178,12 @@ pub struct SweepSettings {
     /// iliac branch: the bifurcation lies above it. Both are needed: the aorta below an
     /// aneurysm narrows too, but in place; tortuosity moves it sideways without narrowing.
     pub bifurcation_shift_mm: f64,
+    /// After both ends, the widest section is bracketed this many times: stations half a step
+    /// to either side of it, then a quarter step around the widest of those, and so on. A
+    /// localised sac is short (σ 6–12 mm in the cohort): sampled only every 10 mm, a σ = 6 mm
+    /// sac whose peak falls between two stations reads up to 29 % of its bulge low; two
+    /// bracketings leave the peak at most 1.25 mm from a station (< 2 % of the bulge). 0: off.
+    pub refine_levels: usize,
 }
 
 impl Default for SweepSettings {
@@ -190,6 +196,7 @@ impl Default for SweepSettings {
             lost_sections: 2,
             bifurcation_ratio: 0.7,
             bifurcation_shift_mm: 5.0,
+            refine_levels: 2,
         }
     }
 }
@@ -407,6 +414,12 @@ impl ExamSettings {
             count("sweep.lost_sections", s.lost_sections, 100)?;
             fraction("sweep.bifurcation_ratio", s.bifurcation_ratio)?;
             at_least("sweep.bifurcation_shift_mm", s.bifurcation_shift_mm, 0.0)?;
+            if s.refine_levels > 5 {
+                return Err(PlannerError::Settings(format!(
+                    "sweep.refine_levels must be within [0, 5], got {}",
+                    s.refine_levels
+                )));
+            }
         }
         if !(self.force_cap_n.is_finite() && self.force_cap_n > 0.0 && self.force_cap_n <= MAX_FORCE_CAP_N) {
             return Err(PlannerError::Settings(format!(
