@@ -842,3 +842,51 @@ fn lateral_speckle_is_finest_at_the_focal_depth() {
         "{show}"
     );
 }
+
+/// `AortaEcho` of the straight test patient (aorta 70 mm below the navel) rendered with
+/// `settings`, with `bowel` over it.
+fn aorta_echo(settings: ScannerSettings, bowel: Vec<aorta_sim::patient::BowelLoop>) -> aorta_sim::AortaEcho {
+    let mut p = straight_patient();
+    p.bowel = bowel;
+    let mut sim = Simulator::new(settings).unwrap();
+    let probe = pose([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    sim.render_patient(&p, &probe, 4.0, 0.0, &aorta_sim::TissueState::default()).aorta_echo
+}
+
+#[test]
+fn the_aortic_wall_sinks_into_the_noise_with_depth_frequency_and_gas() {
+    // Two-way loss to the wall ≈ 2·α·f·d: ≈ 25 dB at 3.5 MHz, 0.5 dB/cm/MHz and 7 cm; the
+    // default noise (−90 dB) leaves the wall's echo tens of dB above it. The noisiest setting
+    // (−40 dB) at 6 MHz (+18 dB loss), or 8 MHz with 0.8 dB/cm/MHz (+65 dB loss), buries it;
+    // gain, which scales echo and noise alike, changes nothing.
+    let base = ScannerSettings::default();
+    let seen = aorta_echo(base.clone(), Vec::new());
+    let noisy = aorta_echo(ScannerSettings { noise_db: -40.0, frequency_mhz: 6.0, ..base.clone() }, Vec::new());
+    let high =
+        aorta_echo(ScannerSettings { frequency_mhz: 8.0, attenuation_db_cm_mhz: 0.8, ..base.clone() }, Vec::new());
+    let gained = aorta_echo(ScannerSettings { gain_db: base.gain_db + 20.0, ..base.clone() }, Vec::new());
+    let gas = aorta_echo(
+        base.clone(),
+        vec![aorta_sim::patient::BowelLoop {
+            center_mm: [0.0, 0.0, -40.0],
+            radius_mm: 14.0,
+            length_mm: 0.0,
+            direction_deg: 0.0,
+            wall_mm: 2.0,
+            content: aorta_sim::patient::BowelContent::Gas,
+        }],
+    );
+    let show = |e: &aorta_sim::AortaEcho| format!("{}/{}", e.lines_above_noise, e.lines_crossing);
+    eprintln!(
+        "wall lines above the noise: default {}, noise −40 dB at 6 MHz {}, 8 MHz {}, gain +20 dB {}, gas over the aorta {}",
+        show(&seen),
+        show(&noisy),
+        show(&high),
+        show(&gained),
+        show(&gas)
+    );
+    assert!(seen.lines_crossing >= 8 && seen.fraction_above_noise() == 1.0 && seen.visible(), "{seen:?}");
+    assert!(!noisy.visible() && !high.visible(), "{noisy:?} {high:?}");
+    assert_eq!(gained, seen, "gain scales echo and noise alike");
+    assert!(gas.lines_crossing >= 8 && !gas.visible(), "a 28 mm gas loop over the aorta hides it: {gas:?}");
+}
