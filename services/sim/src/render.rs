@@ -37,8 +37,9 @@
 use crate::error::SimError;
 use crate::patient::Patient;
 use crate::probe::{ProbePose, ScannerSettings, V3, apply};
-use crate::rng::{SplitMix64, hash3, mix};
+use crate::rng::{SplitMix64, floor, hash3, mix};
 use crate::tissue::{Label, Medium, Scene, TissueState};
+use std::sync::Mutex;
 
 /// Correlation lengths of the scatterer field fixed in tissue (patient x, y, z), mm.
 ///
@@ -574,7 +575,7 @@ impl Simulator {
     fn field(gauss: &[[f32; 2]], seed: u64, q: V3) -> [f32; 2] {
         let (x, y, z) =
             (q[0] / SCATTERER_SPACING_MM[0], q[1] / SCATTERER_SPACING_MM[1], q[2] / SCATTERER_SPACING_MM[2]);
-        let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
+        let (fx, fy, fz) = (floor(x), floor(y), floor(z));
         let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
         let (ix, iy, iz) = (fx as i32, fy as i32, fz as i32);
         let mask = (1u64 << GAUSS_TABLE_BITS) - 1;
@@ -602,7 +603,7 @@ impl Simulator {
     /// at all two lengths apart. At `tau = 0` it is the undeformed field.
     #[inline]
     fn tissue_field(gauss: &[[f32; 2]], seed: u64, q: V3, tau: f64) -> [f32; 2] {
-        let k = tau.floor();
+        let k = floor(tau);
         let t = (tau - k) as f32;
         let seed_k = |k: f64| seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let a = Self::field(gauss, seed_k(k), q);
@@ -631,25 +632,21 @@ impl Simulator {
         let moving = self.moving();
         let line_period = s.line_period_s();
         let samples = g.samples;
-        let parts = self.threads;
-        let iq_parts = split_rows(&mut self.iq, samples, parts);
-        let mut label_parts = split_rows(&mut self.labels, samples, parts);
-        let mut snr_parts = split_rows(&mut self.wall_snr, 1, parts);
+        // Lines cost unequal time (what they cross, how soon they are attenuated to nothing):
+        // the workers take them one at a time from a shared queue rather than in fixed blocks.
+        let queue = Mutex::new(
+            self.iq.chunks_mut(samples).zip(self.labels.chunks_mut(samples)).zip(self.wall_snr.iter_mut()).enumerate(),
+        );
         let inv_noise = if noise_amplitude > 0.0 { 1.0 / noise_amplitude } else { f32::INFINITY };
         let wall = Label::AortaWall as u8;
         std::thread::scope(|scope| {
-            for (((first, iq), (_, labels)), (_, snrs)) in
-                iq_parts.into_iter().zip(label_parts.iter_mut()).zip(snr_parts.iter_mut())
-            {
-                let labels: &mut [u8] = labels;
-                let snrs: &mut [f32] = snrs;
+            for _ in 0..self.threads {
+                let queue = &queue;
                 scope.spawn(move || {
                     let (mut specular, mut cur, mut next) = (vec![0.0f32; samples], Vec::new(), Vec::new());
-                    for (k, ((line, lab), snr)) in
-                        iq.chunks_mut(samples).zip(labels.chunks_mut(samples)).zip(snrs.iter_mut()).enumerate()
-                    {
+                    // A poisoned queue means another worker panicked; the scope re-raises that.
+                    while let Some((l, ((line, lab), snr))) = queue.lock().ok().and_then(|mut q| q.next()) {
                         *snr = -1.0;
-                        let l = first + k;
                         let theta = g.line_angle(l);
                         let (st, ct) = theta.sin_cos();
                         // Lines are fired in turn: this one from where the probe is at its time.
@@ -673,7 +670,9 @@ impl Simulator {
                                 let echo = (ts.diffuse * ts.diffuse + ts.specular * ts.specular).sqrt();
                                 *snr = snr.max(echo * amp * inv_noise);
                             }
-                            let speckle = if ts.diffuse > 0.0 {
+                            // Once gas or bone has attenuated the beam to nothing (`amp` underflows
+                            // to 0), the speckle would be multiplied by zero: skip drawing it.
+                            let speckle = if ts.diffuse > 0.0 && amp > 0.0 {
                                 let u = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
                                 let tau = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt() * inv_decorrelation;
                                 cscale(Self::tissue_field(gauss, seed, q, tau), ts.diffuse)

@@ -48,6 +48,21 @@ pub fn mix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// `x.floor()`, bit for bit, without the call into libm that `f64::floor` becomes on the
+/// baseline x86-64 target (no SSE4.1 `roundsd`): the lattice lookups take several floors per
+/// sample. Exact: truncation is exact below 2⁵², and the sign of a zero result is the sign of
+/// `x` (`floor(−0) = −0`, `floor(0.5) = +0`); larger or non-finite `x` go to `f64::floor`.
+#[inline]
+pub(crate) fn floor(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        let f = if t > x { t - 1.0 } else { t };
+        f.copysign(x)
+    } else {
+        x.floor()
+    }
+}
+
 /// Hash of an integer lattice point and a seed.
 #[inline]
 pub fn hash3(seed: u64, x: i32, y: i32, z: i32) -> u64 {
@@ -69,6 +84,16 @@ mod tests {
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
         assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+    }
+
+    #[test]
+    fn floor_is_bit_identical_to_std() {
+        let mut r = SplitMix64::new(11);
+        let edge = [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 4.5e15, -4.5e15, 1e300, -1e300, f64::INFINITY, f64::NAN];
+        let random = (0..100_000).map(|k| r.normal() * 10f64.powi(k % 12 - 4));
+        for x in edge.into_iter().chain(random) {
+            assert_eq!(floor(x).to_bits(), x.floor().to_bits(), "{x}");
+        }
     }
 
     #[test]
