@@ -37,8 +37,8 @@
 use crate::error::SimError;
 use crate::patient::Patient;
 use crate::probe::{ProbePose, ScannerSettings, V3, apply};
-use crate::rng::{SplitMix64, floor, hash3, mix};
-use crate::tissue::{Label, Medium, Scene, TissueState};
+use crate::rng::{SplitMix64, floor, floor_i32, hash3, mix};
+use crate::tissue::{Label, Medium, Scene, TissueSample, TissueState};
 use std::sync::Mutex;
 
 /// Correlation lengths of the scatterer field fixed in tissue (patient x, y, z), mm.
@@ -575,9 +575,8 @@ impl Simulator {
     fn field(gauss: &[[f32; 2]], seed: u64, q: V3) -> [f32; 2] {
         let (x, y, z) =
             (q[0] / SCATTERER_SPACING_MM[0], q[1] / SCATTERER_SPACING_MM[1], q[2] / SCATTERER_SPACING_MM[2]);
-        let (fx, fy, fz) = (floor(x), floor(y), floor(z));
+        let ((fx, ix), (fy, iy), (fz, iz)) = (floor_i32(x), floor_i32(y), floor_i32(z));
         let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
-        let (ix, iy, iz) = (fx as i32, fy as i32, fz as i32);
         let mask = (1u64 << GAUSS_TABLE_BITS) - 1;
         let mut acc = [0.0f32; 2];
         let mut w2 = 0.0f32;
@@ -644,6 +643,10 @@ impl Simulator {
                 let queue = &queue;
                 scope.spawn(move || {
                     let (mut specular, mut cur, mut next) = (vec![0.0f32; samples], Vec::new(), Vec::new());
+                    // Per sample of the line: (position now, rest position); (tissue, amplitude
+                    // there, reverberation there).
+                    let mut points = vec![([0.0; 3], [0.0; 3]); samples];
+                    let mut met = vec![(TissueSample::default(), 0.0f32, 0.0f32); samples];
                     // A poisoned queue means another worker panicked; the scope re-raises that.
                     while let Some((l, ((line, lab), snr))) = queue.lock().ok().and_then(|mut q| q.next()) {
                         *snr = -1.0;
@@ -656,20 +659,45 @@ impl Simulator {
                             *pose
                         };
                         let beam = apply(&line_pose.rotation, [st, 0.0, ct]);
+                        // Three passes over the line, each of independent samples except for the
+                        // running amplitude, so the processor overlaps consecutive samples' long
+                        // chains (the displacement's exponentials, the scatterer lattice's table
+                        // reads) instead of waiting on each in turn.
+                        // 1. Where each sample is now and where its tissue rests.
+                        for (si, point) in points.iter_mut().enumerate() {
+                            let r = g.radius + (si as f64 + 0.5) * g.step_mm;
+                            let p = line_pose.to_patient([r * st, 0.0, r * ct - g.radius]);
+                            *point = (p, medium.rest(p));
+                        }
+                        // 2. The tissue there, and the two-way amplitude and reverberation
+                        // accumulated down to it.
                         let mut amp = coupling;
                         let mut reverb = 0.0f32;
                         let (mut last_alpha, mut last_factor) = (f32::NAN, 1.0f32);
-                        for (si, (out, lb)) in line.iter_mut().zip(lab.iter_mut()).enumerate() {
-                            let d = (si as f64 + 0.5) * g.step_mm;
-                            let r = g.radius + d;
-                            let p = line_pose.to_patient([r * st, 0.0, r * ct - g.radius]);
-                            let q = medium.rest(p);
+                        for (si, ((&(p, q), met), lb)) in
+                            points.iter().zip(met.iter_mut()).zip(lab.iter_mut()).enumerate()
+                        {
                             let ts = medium.eval(p, q, beam);
                             *lb = ts.label as u8;
                             if *lb == wall {
                                 let echo = (ts.diffuse * ts.diffuse + ts.specular * ts.specular).sqrt();
                                 *snr = snr.max(echo * amp * inv_noise);
                             }
+                            specular[si] = ts.specular * amp;
+                            reverb = reverb * 0.975 + ts.reverb * amp;
+                            *met = (ts, amp, reverb);
+                            // Attenuation changes only at tissue boundaries: reuse the factor.
+                            if ts.attenuation != last_alpha {
+                                last_alpha = ts.attenuation;
+                                last_factor = (-ln10_20 * loss_per_db * ts.attenuation).exp();
+                            }
+                            amp *= last_factor;
+                        }
+                        // 3. The echo: speckle and specular reflection, attenuated, plus noise and
+                        // the reverberation below gas.
+                        for (si, ((&(p, q), &(ts, amp, reverb)), out)) in
+                            points.iter().zip(met.iter()).zip(line.iter_mut()).enumerate()
+                        {
                             // Once gas or bone has attenuated the beam to nothing (`amp` underflows
                             // to 0), the speckle would be multiplied by zero: skip drawing it.
                             let speckle = if ts.diffuse > 0.0 && amp > 0.0 {
@@ -679,9 +707,7 @@ impl Simulator {
                             } else {
                                 [0.0; 2]
                             };
-                            specular[si] = ts.specular * amp;
                             let echo = [speckle[0] + ts.specular, speckle[1]];
-                            reverb = reverb * 0.975 + ts.reverb * amp;
                             let hn = hash3(noise_seed, l as i32, si as i32, 7);
                             let noise = gauss[(hn & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
                             let mut sample = cadd(cscale(echo, amp), cscale(noise, noise_amplitude));
@@ -691,12 +717,6 @@ impl Simulator {
                                 sample = cadd(sample, cscale(rev, 0.05 * reverb));
                             }
                             *out = sample;
-                            // Attenuation changes only at tissue boundaries: reuse the factor.
-                            if ts.attenuation != last_alpha {
-                                last_alpha = ts.attenuation;
-                                last_factor = (-ln10_20 * loss_per_db * ts.attenuation).exp();
-                            }
-                            amp *= last_factor;
                         }
                         add_reverberation(line, &specular, to_reflection, face, &mut cur, &mut next);
                     }
@@ -713,7 +733,7 @@ impl Simulator {
         let parts = self.threads;
         // Axial PSF along each line: iq → iq_tmp.
         let k = &g.axial_kernel;
-        let half = (k.len() / 2) as isize;
+        let half = k.len() / 2;
         {
             let src = &self.iq;
             let dst_parts = split_rows(&mut self.iq_tmp, samples, parts);
@@ -723,12 +743,11 @@ impl Simulator {
                         for (j, out_line) in dst.chunks_mut(samples).enumerate() {
                             let line = &src[(first + j) * samples..(first + j + 1) * samples];
                             for (i, out) in out_line.iter_mut().enumerate() {
+                                // Taps t over the line's samples i + t − half only (in order).
+                                let (t0, t1) = (half.saturating_sub(i), k.len().min(samples + half - i));
                                 let mut acc = [0.0f32; 2];
-                                for (t, w) in k.iter().enumerate() {
-                                    let idx = i as isize + t as isize - half;
-                                    if idx >= 0 && (idx as usize) < samples {
-                                        acc = cadd(acc, cscale(line[idx as usize], *w));
-                                    }
+                                for (w, x) in k[t0..t1].iter().zip(&line[i + t0 - half..]) {
+                                    acc = cadd(acc, cscale(*x, *w));
                                 }
                                 *out = acc;
                             }
@@ -767,13 +786,12 @@ impl Simulator {
                         let l = first + j;
                         for (i, (out, e)) in out_line.iter_mut().zip(env_line.iter_mut()).enumerate() {
                             let kl = &g.lateral_kernels[i];
-                            let h = (kl.len() / 2) as isize;
+                            let h = kl.len() / 2;
+                            // Taps t over the frame's lines l + t − h only (in order).
+                            let (t0, t1) = (h.saturating_sub(l), kl.len().min(lines + h - l));
                             let mut acc = [0.0f32; 2];
-                            for (t, w) in kl.iter().enumerate() {
-                                let li = l as isize + t as isize - h;
-                                if li >= 0 && (li as usize) < lines {
-                                    acc = cadd(acc, cscale(src[li as usize * samples + i], *w));
-                                }
+                            for (t, w) in kl.iter().enumerate().take(t1).skip(t0) {
+                                acc = cadd(acc, cscale(src[(l + t - h) * samples + i], *w));
                             }
                             let (lo, hi) = (l.saturating_sub(side), (l + side + 1).min(lines));
                             let (a, b) = (cum[hi * samples + i], cum[lo * samples + i]);

@@ -63,6 +63,20 @@ pub(crate) fn floor(x: f64) -> f64 {
     }
 }
 
+/// `(x.floor(), x.floor() as i32)`, bit for bit, from one truncation: the lattice cell of a
+/// coordinate and its integer index (see [`floor`]).
+#[inline]
+pub(crate) fn floor_i32(x: f64) -> (f64, i32) {
+    if x.abs() < 2_147_483_647.0 {
+        let t = x as i32;
+        let t = if f64::from(t) > x { t - 1 } else { t };
+        (f64::from(t).copysign(x), t)
+    } else {
+        let f = x.floor();
+        (f, f as i32)
+    }
+}
+
 /// Hash of an integer lattice point and a seed.
 #[inline]
 pub fn hash3(seed: u64, x: i32, y: i32, z: i32) -> u64 {
@@ -93,6 +107,8 @@ mod tests {
         let random = (0..100_000).map(|k| r.normal() * 10f64.powi(k % 12 - 4));
         for x in edge.into_iter().chain(random) {
             assert_eq!(floor(x).to_bits(), x.floor().to_bits(), "{x}");
+            let (f, i) = floor_i32(x);
+            assert_eq!((f.to_bits(), i), (x.floor().to_bits(), x.floor() as i32), "{x}");
         }
     }
 
