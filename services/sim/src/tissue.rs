@@ -11,8 +11,7 @@
 
 use crate::patient::{BowelContent, Patient};
 use crate::probe::{ProbePose, ScannerSettings, V3};
-use crate::rng::{floor, hash3};
-use std::cell::RefCell;
+use crate::rng::{floor, floor_i32, hash3};
 
 /// Ground-truth class of a point (the label image of a frame).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -153,53 +152,19 @@ fn norm(a: V3) -> f64 {
     dot(a, a).sqrt()
 }
 
-/// The eight corner values of one value-noise cell (index `dx + 2·dy + 4·dz`).
-#[derive(Clone, Copy)]
-struct NoiseCell {
-    filled: bool,
-    seed: u64,
-    cell: [i32; 3],
-    corners: [f64; 8],
-}
-
-/// Textures with a cache slot each in [`NOISE_CELLS`] (told apart by their seeds' low bits).
-const NOISE_SLOTS: usize = 4;
-
-thread_local! {
-    /// Per thread, the value-noise cell each texture last read. The textures vary over
-    /// millimetres while a scan line's samples are a fraction of one apart, so consecutive
-    /// samples nearly always fall in the same cell and reuse its eight corner hashes. A cell is
-    /// reused only when its seed and coordinates match, so the values are exactly those of a
-    /// fresh lookup.
-    static NOISE_CELLS: RefCell<[NoiseCell; NOISE_SLOTS]> = const {
-        RefCell::new([NoiseCell { filled: false, seed: 0, cell: [0; 3], corners: [0.0; 8] }; NOISE_SLOTS])
-    };
-}
-
 /// Cheap smooth value noise in [0, 1] at `p / scale` (for tissue texture, not speckle).
 fn value_noise(seed: u64, p: V3, scale: f64) -> f64 {
     let (x, y, z) = (p[0] / scale, p[1] / scale, p[2] / scale);
-    let (ix, iy, iz) = (floor(x), floor(y), floor(z));
+    let ((ix, cx), (iy, cy), (iz, cz)) = (floor_i32(x), floor_i32(y), floor_i32(z));
     let (fx, fy, fz) = (x - ix, y - iy, z - iz);
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
     let (sx, sy, sz) = (s(fx), s(fy), s(fz));
-    let cell = [ix as i32, iy as i32, iz as i32];
-    let h = NOISE_CELLS.with_borrow_mut(|cells| {
-        let cached = &mut cells[seed as usize % NOISE_SLOTS];
-        if !cached.filled || cached.seed != seed || cached.cell != cell {
-            let h = |k: i32| {
-                let (dx, dy, dz) = (k & 1, (k >> 1) & 1, k >> 2);
-                (hash3(seed, cell[0] + dx, cell[1] + dy, cell[2] + dz) >> 40) as f64 / (1u64 << 24) as f64
-            };
-            *cached = NoiseCell { filled: true, seed, cell, corners: std::array::from_fn(|k| h(k as i32)) };
-        }
-        cached.corners
-    });
+    let h = |dx: i32, dy: i32, dz: i32| (hash3(seed, cx + dx, cy + dy, cz + dz) >> 40) as f64 / (1u64 << 24) as f64;
     let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
-    let x00 = lerp(h[0], h[1], sx);
-    let x10 = lerp(h[2], h[3], sx);
-    let x01 = lerp(h[4], h[5], sx);
-    let x11 = lerp(h[6], h[7], sx);
+    let x00 = lerp(h(0, 0, 0), h(1, 0, 0), sx);
+    let x10 = lerp(h(0, 1, 0), h(1, 1, 0), sx);
+    let x01 = lerp(h(0, 0, 1), h(1, 0, 1), sx);
+    let x11 = lerp(h(0, 1, 1), h(1, 1, 1), sx);
     lerp(lerp(x00, x10, sy), lerp(x01, x11, sy), sz)
 }
 
