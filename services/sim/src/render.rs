@@ -466,6 +466,34 @@ fn split_rows<T: Send>(data: &mut [T], row_len: usize, parts: usize) -> Vec<(usi
     data.chunks_mut(per * row_len).enumerate().map(|(i, c)| (i * per, c)).collect()
 }
 
+/// Where a rest position falls in the scatterer lattice, shared by the fields
+/// [`Simulator::tissue_field`] blends: the lower corner of its cell, the eight trilinear weights
+/// of the cell's corners (index `4·dz + 2·dy + dx`) and the factor that normalises the
+/// interpolated field to unit variance.
+struct LatticePoint {
+    cell: [i32; 3],
+    weights: [f32; 8],
+    norm: f32,
+}
+
+impl LatticePoint {
+    #[inline]
+    fn new(q: V3) -> LatticePoint {
+        let (x, y, z) =
+            (q[0] / SCATTERER_SPACING_MM[0], q[1] / SCATTERER_SPACING_MM[1], q[2] / SCATTERER_SPACING_MM[2]);
+        let ((fx, ix), (fy, iy), (fz, iz)) = (floor_i32(x), floor_i32(y), floor_i32(z));
+        let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
+        let mut weights = [0.0f32; 8];
+        let mut w2 = 0.0f32;
+        for (k, w) in weights.iter_mut().enumerate() {
+            let pick = |bit: usize, t: f32| if k & bit == 0 { 1.0 - t } else { t };
+            *w = pick(1, tx) * pick(2, ty) * pick(4, tz);
+            w2 += *w * *w;
+        }
+        LatticePoint { cell: [ix, iy, iz], weights, norm: 1.0 / w2.sqrt() }
+    }
+}
+
 impl Simulator {
     /// A simulator for `settings` (validated), using every available core.
     pub fn new(settings: ScannerSettings) -> Result<Simulator, SimError> {
@@ -570,30 +598,21 @@ impl Simulator {
         self.scan_convert()
     }
 
-    /// Complex scatterer field at rest position `q` (unit variance everywhere).
+    /// Complex scatterer field `seed` at lattice point `at` (unit variance everywhere).
     #[inline]
-    fn field(gauss: &[[f32; 2]], seed: u64, q: V3) -> [f32; 2] {
-        let (x, y, z) =
-            (q[0] / SCATTERER_SPACING_MM[0], q[1] / SCATTERER_SPACING_MM[1], q[2] / SCATTERER_SPACING_MM[2]);
-        let ((fx, ix), (fy, iy), (fz, iz)) = (floor_i32(x), floor_i32(y), floor_i32(z));
-        let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
+    fn field(gauss: &[[f32; 2]], seed: u64, at: &LatticePoint) -> [f32; 2] {
+        let [ix, iy, iz] = at.cell;
         let mask = (1u64 << GAUSS_TABLE_BITS) - 1;
         let mut acc = [0.0f32; 2];
-        let mut w2 = 0.0f32;
         for dz in 0..2 {
-            let wz = if dz == 0 { 1.0 - tz } else { tz };
             for dy in 0..2 {
-                let wy = if dy == 0 { 1.0 - ty } else { ty };
                 for dx in 0..2 {
-                    let wx = if dx == 0 { 1.0 - tx } else { tx };
-                    let w = wx * wy * wz;
                     let g = gauss[(hash3(seed, ix + dx, iy + dy, iz + dz) & mask) as usize];
-                    acc = cadd(acc, cscale(g, w));
-                    w2 += w * w;
+                    acc = cadd(acc, cscale(g, at.weights[(4 * dz + 2 * dy + dx) as usize]));
                 }
             }
         }
-        cscale(acc, 1.0 / w2.sqrt())
+        cscale(acc, at.norm)
     }
 
     /// Scatterer field of tissue at rest position `q` that has deformed by `tau` decorrelation
@@ -605,11 +624,12 @@ impl Simulator {
         let k = floor(tau);
         let t = (tau - k) as f32;
         let seed_k = |k: f64| seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let a = Self::field(gauss, seed_k(k), q);
+        let at = LatticePoint::new(q);
+        let a = Self::field(gauss, seed_k(k), &at);
         if t < 1e-3 {
             return a;
         }
-        let b = Self::field(gauss, seed_k(k + 1.0), q);
+        let b = Self::field(gauss, seed_k(k + 1.0), &at);
         let (wa, wb) = (1.0 - t, t);
         cscale(cadd(cscale(a, wa), cscale(b, wb)), 1.0 / (wa * wa + wb * wb).sqrt())
     }

@@ -1034,8 +1034,8 @@ impl Scene<'_> {
     /// Bowel and mesentery: heterogeneous; bright retroperitoneal fat hugs the great vessels
     /// (`beyond_vessel_mm` outside the aortic or iliac wall).
     fn cavity_at(&self, q: V3, beyond_vessel_mm: f64) -> TissueSample {
-        let texture = 0.3 + 0.7 * value_noise(self.seed ^ 0xB0E1, q, 6.0);
-        let diffuse = if beyond_vessel_mm < 3.0 { 0.45 } else { 0.32 * texture };
+        let diffuse =
+            if beyond_vessel_mm < 3.0 { 0.45 } else { 0.32 * (0.3 + 0.7 * value_noise(self.seed ^ 0xB0E1, q, 6.0)) };
         TissueSample {
             diffuse: diffuse as f32,
             attenuation: self.soft_attenuation,
