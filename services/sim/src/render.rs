@@ -37,8 +37,9 @@
 use crate::error::SimError;
 use crate::patient::Patient;
 use crate::probe::{ProbePose, ScannerSettings, V3, apply};
-use crate::rng::{SplitMix64, hash3, mix};
-use crate::tissue::{Label, Medium, Scene, TissueState};
+use crate::rng::{SplitMix64, floor, floor_i32, hash3, mix};
+use crate::tissue::{Label, Medium, Scene, TissueSample, TissueState};
+use std::sync::Mutex;
 
 /// Correlation lengths of the scatterer field fixed in tissue (patient x, y, z), mm.
 ///
@@ -465,6 +466,34 @@ fn split_rows<T: Send>(data: &mut [T], row_len: usize, parts: usize) -> Vec<(usi
     data.chunks_mut(per * row_len).enumerate().map(|(i, c)| (i * per, c)).collect()
 }
 
+/// Where a rest position falls in the scatterer lattice, shared by the fields
+/// [`Simulator::tissue_field`] blends: the lower corner of its cell, the eight trilinear weights
+/// of the cell's corners (index `4·dz + 2·dy + dx`) and the factor that normalises the
+/// interpolated field to unit variance.
+struct LatticePoint {
+    cell: [i32; 3],
+    weights: [f32; 8],
+    norm: f32,
+}
+
+impl LatticePoint {
+    #[inline]
+    fn new(q: V3) -> LatticePoint {
+        let (x, y, z) =
+            (q[0] / SCATTERER_SPACING_MM[0], q[1] / SCATTERER_SPACING_MM[1], q[2] / SCATTERER_SPACING_MM[2]);
+        let ((fx, ix), (fy, iy), (fz, iz)) = (floor_i32(x), floor_i32(y), floor_i32(z));
+        let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
+        let mut weights = [0.0f32; 8];
+        let mut w2 = 0.0f32;
+        for (k, w) in weights.iter_mut().enumerate() {
+            let pick = |bit: usize, t: f32| if k & bit == 0 { 1.0 - t } else { t };
+            *w = pick(1, tx) * pick(2, ty) * pick(4, tz);
+            w2 += *w * *w;
+        }
+        LatticePoint { cell: [ix, iy, iz], weights, norm: 1.0 / w2.sqrt() }
+    }
+}
+
 impl Simulator {
     /// A simulator for `settings` (validated), using every available core.
     pub fn new(settings: ScannerSettings) -> Result<Simulator, SimError> {
@@ -569,31 +598,21 @@ impl Simulator {
         self.scan_convert()
     }
 
-    /// Complex scatterer field at rest position `q` (unit variance everywhere).
+    /// Complex scatterer field `seed` at lattice point `at` (unit variance everywhere).
     #[inline]
-    fn field(gauss: &[[f32; 2]], seed: u64, q: V3) -> [f32; 2] {
-        let (x, y, z) =
-            (q[0] / SCATTERER_SPACING_MM[0], q[1] / SCATTERER_SPACING_MM[1], q[2] / SCATTERER_SPACING_MM[2]);
-        let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
-        let (tx, ty, tz) = ((x - fx) as f32, (y - fy) as f32, (z - fz) as f32);
-        let (ix, iy, iz) = (fx as i32, fy as i32, fz as i32);
+    fn field(gauss: &[[f32; 2]], seed: u64, at: &LatticePoint) -> [f32; 2] {
+        let [ix, iy, iz] = at.cell;
         let mask = (1u64 << GAUSS_TABLE_BITS) - 1;
         let mut acc = [0.0f32; 2];
-        let mut w2 = 0.0f32;
         for dz in 0..2 {
-            let wz = if dz == 0 { 1.0 - tz } else { tz };
             for dy in 0..2 {
-                let wy = if dy == 0 { 1.0 - ty } else { ty };
                 for dx in 0..2 {
-                    let wx = if dx == 0 { 1.0 - tx } else { tx };
-                    let w = wx * wy * wz;
                     let g = gauss[(hash3(seed, ix + dx, iy + dy, iz + dz) & mask) as usize];
-                    acc = cadd(acc, cscale(g, w));
-                    w2 += w * w;
+                    acc = cadd(acc, cscale(g, at.weights[(4 * dz + 2 * dy + dx) as usize]));
                 }
             }
         }
-        cscale(acc, 1.0 / w2.sqrt())
+        cscale(acc, at.norm)
     }
 
     /// Scatterer field of tissue at rest position `q` that has deformed by `tau` decorrelation
@@ -602,14 +621,15 @@ impl Simulator {
     /// at all two lengths apart. At `tau = 0` it is the undeformed field.
     #[inline]
     fn tissue_field(gauss: &[[f32; 2]], seed: u64, q: V3, tau: f64) -> [f32; 2] {
-        let k = tau.floor();
+        let k = floor(tau);
         let t = (tau - k) as f32;
         let seed_k = |k: f64| seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let a = Self::field(gauss, seed_k(k), q);
+        let at = LatticePoint::new(q);
+        let a = Self::field(gauss, seed_k(k), &at);
         if t < 1e-3 {
             return a;
         }
-        let b = Self::field(gauss, seed_k(k + 1.0), q);
+        let b = Self::field(gauss, seed_k(k + 1.0), &at);
         let (wa, wb) = (1.0 - t, t);
         cscale(cadd(cscale(a, wa), cscale(b, wb)), 1.0 / (wa * wa + wb * wb).sqrt())
     }
@@ -631,25 +651,25 @@ impl Simulator {
         let moving = self.moving();
         let line_period = s.line_period_s();
         let samples = g.samples;
-        let parts = self.threads;
-        let iq_parts = split_rows(&mut self.iq, samples, parts);
-        let mut label_parts = split_rows(&mut self.labels, samples, parts);
-        let mut snr_parts = split_rows(&mut self.wall_snr, 1, parts);
+        // Lines cost unequal time (what they cross, how soon they are attenuated to nothing):
+        // the workers take them one at a time from a shared queue rather than in fixed blocks.
+        let queue = Mutex::new(
+            self.iq.chunks_mut(samples).zip(self.labels.chunks_mut(samples)).zip(self.wall_snr.iter_mut()).enumerate(),
+        );
         let inv_noise = if noise_amplitude > 0.0 { 1.0 / noise_amplitude } else { f32::INFINITY };
         let wall = Label::AortaWall as u8;
         std::thread::scope(|scope| {
-            for (((first, iq), (_, labels)), (_, snrs)) in
-                iq_parts.into_iter().zip(label_parts.iter_mut()).zip(snr_parts.iter_mut())
-            {
-                let labels: &mut [u8] = labels;
-                let snrs: &mut [f32] = snrs;
+            for _ in 0..self.threads {
+                let queue = &queue;
                 scope.spawn(move || {
                     let (mut specular, mut cur, mut next) = (vec![0.0f32; samples], Vec::new(), Vec::new());
-                    for (k, ((line, lab), snr)) in
-                        iq.chunks_mut(samples).zip(labels.chunks_mut(samples)).zip(snrs.iter_mut()).enumerate()
-                    {
+                    // Per sample of the line: (position now, rest position); (tissue, amplitude
+                    // there, reverberation there).
+                    let mut points = vec![([0.0; 3], [0.0; 3]); samples];
+                    let mut met = vec![(TissueSample::default(), 0.0f32, 0.0f32); samples];
+                    // A poisoned queue means another worker panicked; the scope re-raises that.
+                    while let Some((l, ((line, lab), snr))) = queue.lock().ok().and_then(|mut q| q.next()) {
                         *snr = -1.0;
-                        let l = first + k;
                         let theta = g.line_angle(l);
                         let (st, ct) = theta.sin_cos();
                         // Lines are fired in turn: this one from where the probe is at its time.
@@ -659,30 +679,55 @@ impl Simulator {
                             *pose
                         };
                         let beam = apply(&line_pose.rotation, [st, 0.0, ct]);
+                        // Three passes over the line, each of independent samples except for the
+                        // running amplitude, so the processor overlaps consecutive samples' long
+                        // chains (the displacement's exponentials, the scatterer lattice's table
+                        // reads) instead of waiting on each in turn.
+                        // 1. Where each sample is now and where its tissue rests.
+                        for (si, point) in points.iter_mut().enumerate() {
+                            let r = g.radius + (si as f64 + 0.5) * g.step_mm;
+                            let p = line_pose.to_patient([r * st, 0.0, r * ct - g.radius]);
+                            *point = (p, medium.rest(p));
+                        }
+                        // 2. The tissue there, and the two-way amplitude and reverberation
+                        // accumulated down to it.
                         let mut amp = coupling;
                         let mut reverb = 0.0f32;
                         let (mut last_alpha, mut last_factor) = (f32::NAN, 1.0f32);
-                        for (si, (out, lb)) in line.iter_mut().zip(lab.iter_mut()).enumerate() {
-                            let d = (si as f64 + 0.5) * g.step_mm;
-                            let r = g.radius + d;
-                            let p = line_pose.to_patient([r * st, 0.0, r * ct - g.radius]);
-                            let q = medium.rest(p);
+                        for (si, ((&(p, q), met), lb)) in
+                            points.iter().zip(met.iter_mut()).zip(lab.iter_mut()).enumerate()
+                        {
                             let ts = medium.eval(p, q, beam);
                             *lb = ts.label as u8;
                             if *lb == wall {
                                 let echo = (ts.diffuse * ts.diffuse + ts.specular * ts.specular).sqrt();
                                 *snr = snr.max(echo * amp * inv_noise);
                             }
-                            let speckle = if ts.diffuse > 0.0 {
+                            specular[si] = ts.specular * amp;
+                            reverb = reverb * 0.975 + ts.reverb * amp;
+                            *met = (ts, amp, reverb);
+                            // Attenuation changes only at tissue boundaries: reuse the factor.
+                            if ts.attenuation != last_alpha {
+                                last_alpha = ts.attenuation;
+                                last_factor = (-ln10_20 * loss_per_db * ts.attenuation).exp();
+                            }
+                            amp *= last_factor;
+                        }
+                        // 3. The echo: speckle and specular reflection, attenuated, plus noise and
+                        // the reverberation below gas.
+                        for (si, ((&(p, q), &(ts, amp, reverb)), out)) in
+                            points.iter().zip(met.iter()).zip(line.iter_mut()).enumerate()
+                        {
+                            // Once gas or bone has attenuated the beam to nothing (`amp` underflows
+                            // to 0), the speckle would be multiplied by zero: skip drawing it.
+                            let speckle = if ts.diffuse > 0.0 && amp > 0.0 {
                                 let u = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
                                 let tau = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt() * inv_decorrelation;
                                 cscale(Self::tissue_field(gauss, seed, q, tau), ts.diffuse)
                             } else {
                                 [0.0; 2]
                             };
-                            specular[si] = ts.specular * amp;
                             let echo = [speckle[0] + ts.specular, speckle[1]];
-                            reverb = reverb * 0.975 + ts.reverb * amp;
                             let hn = hash3(noise_seed, l as i32, si as i32, 7);
                             let noise = gauss[(hn & ((1 << GAUSS_TABLE_BITS) - 1)) as usize];
                             let mut sample = cadd(cscale(echo, amp), cscale(noise, noise_amplitude));
@@ -692,12 +737,6 @@ impl Simulator {
                                 sample = cadd(sample, cscale(rev, 0.05 * reverb));
                             }
                             *out = sample;
-                            // Attenuation changes only at tissue boundaries: reuse the factor.
-                            if ts.attenuation != last_alpha {
-                                last_alpha = ts.attenuation;
-                                last_factor = (-ln10_20 * loss_per_db * ts.attenuation).exp();
-                            }
-                            amp *= last_factor;
                         }
                         add_reverberation(line, &specular, to_reflection, face, &mut cur, &mut next);
                     }
@@ -714,7 +753,7 @@ impl Simulator {
         let parts = self.threads;
         // Axial PSF along each line: iq → iq_tmp.
         let k = &g.axial_kernel;
-        let half = (k.len() / 2) as isize;
+        let half = k.len() / 2;
         {
             let src = &self.iq;
             let dst_parts = split_rows(&mut self.iq_tmp, samples, parts);
@@ -724,12 +763,11 @@ impl Simulator {
                         for (j, out_line) in dst.chunks_mut(samples).enumerate() {
                             let line = &src[(first + j) * samples..(first + j + 1) * samples];
                             for (i, out) in out_line.iter_mut().enumerate() {
+                                // Taps t over the line's samples i + t − half only (in order).
+                                let (t0, t1) = (half.saturating_sub(i), k.len().min(samples + half - i));
                                 let mut acc = [0.0f32; 2];
-                                for (t, w) in k.iter().enumerate() {
-                                    let idx = i as isize + t as isize - half;
-                                    if idx >= 0 && (idx as usize) < samples {
-                                        acc = cadd(acc, cscale(line[idx as usize], *w));
-                                    }
+                                for (w, x) in k[t0..t1].iter().zip(&line[i + t0 - half..]) {
+                                    acc = cadd(acc, cscale(*x, *w));
                                 }
                                 *out = acc;
                             }
@@ -768,13 +806,12 @@ impl Simulator {
                         let l = first + j;
                         for (i, (out, e)) in out_line.iter_mut().zip(env_line.iter_mut()).enumerate() {
                             let kl = &g.lateral_kernels[i];
-                            let h = (kl.len() / 2) as isize;
+                            let h = kl.len() / 2;
+                            // Taps t over the frame's lines l + t − h only (in order).
+                            let (t0, t1) = (h.saturating_sub(l), kl.len().min(lines + h - l));
                             let mut acc = [0.0f32; 2];
-                            for (t, w) in kl.iter().enumerate() {
-                                let li = l as isize + t as isize - h;
-                                if li >= 0 && (li as usize) < lines {
-                                    acc = cadd(acc, cscale(src[li as usize * samples + i], *w));
-                                }
+                            for (t, w) in kl.iter().enumerate().take(t1).skip(t0) {
+                                acc = cadd(acc, cscale(src[(l + t - h) * samples + i], *w));
                             }
                             let (lo, hi) = (l.saturating_sub(side), (l + side + 1).min(lines));
                             let (a, b) = (cum[hi * samples + i], cum[lo * samples + i]);

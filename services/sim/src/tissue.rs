@@ -11,7 +11,7 @@
 
 use crate::patient::{BowelContent, Patient};
 use crate::probe::{ProbePose, ScannerSettings, V3};
-use crate::rng::hash3;
+use crate::rng::{floor, floor_i32, hash3};
 
 /// Ground-truth class of a point (the label image of a frame).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -155,13 +155,11 @@ fn norm(a: V3) -> f64 {
 /// Cheap smooth value noise in [0, 1] at `p / scale` (for tissue texture, not speckle).
 fn value_noise(seed: u64, p: V3, scale: f64) -> f64 {
     let (x, y, z) = (p[0] / scale, p[1] / scale, p[2] / scale);
-    let (ix, iy, iz) = (x.floor(), y.floor(), z.floor());
+    let ((ix, cx), (iy, cy), (iz, cz)) = (floor_i32(x), floor_i32(y), floor_i32(z));
     let (fx, fy, fz) = (x - ix, y - iy, z - iz);
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
     let (sx, sy, sz) = (s(fx), s(fy), s(fz));
-    let h = |dx: i32, dy: i32, dz: i32| {
-        (hash3(seed, ix as i32 + dx, iy as i32 + dy, iz as i32 + dz) >> 40) as f64 / (1u64 << 24) as f64
-    };
+    let h = |dx: i32, dy: i32, dz: i32| (hash3(seed, cx + dx, cy + dy, cz + dz) >> 40) as f64 / (1u64 << 24) as f64;
     let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
     let x00 = lerp(h(0, 0, 0), h(1, 0, 0), sx);
     let x10 = lerp(h(0, 1, 0), h(1, 1, 0), sx);
@@ -613,7 +611,7 @@ impl<'p> Scene<'p> {
     /// The table entry for height `y` (linear interpolation).
     fn slice(&self, y: f64) -> AortaSlice {
         let f = ((y - self.table_y0) / TABLE_STEP_MM).clamp(0.0, (self.table.len() - 1) as f64);
-        let k = (f.floor() as usize).min(self.table.len().saturating_sub(2));
+        let k = (floor(f) as usize).min(self.table.len().saturating_sub(2));
         let t = f - k as f64;
         let (a, b) = (self.table[k], self.table[(k + 1).min(self.table.len() - 1)]);
         let lerp = |x: f64, y: f64| x + (y - x) * t;
@@ -1018,8 +1016,8 @@ impl Scene<'_> {
     fn fat_at(&self, depth: f64, q: V3, beam: V3) -> TissueSample {
         let seed = self.seed;
         let wave = 2.5 * (q[0] / 13.0 + q[1] / 29.0).sin() + 4.0 * (value_noise(seed ^ 0x5E98, q, 18.0) - 0.5);
-        let cell = ((depth + wave) / 4.0).floor() as i32;
-        let h = hash3(seed ^ 0x5E97, cell, (q[0] / 25.0).floor() as i32, (q[1] / 25.0).floor() as i32);
+        let cell = floor((depth + wave) / 4.0) as i32;
+        let h = hash3(seed ^ 0x5E97, cell, floor(q[0] / 25.0) as i32, floor(q[1] / 25.0) as i32);
         let phase = (h >> 40) as f64 / (1u64 << 24) as f64;
         let within = (depth + wave) / 4.0 - f64::from(cell);
         let septum = (within - phase).abs() < 0.05 && h & 3 != 0;
@@ -1036,8 +1034,8 @@ impl Scene<'_> {
     /// Bowel and mesentery: heterogeneous; bright retroperitoneal fat hugs the great vessels
     /// (`beyond_vessel_mm` outside the aortic or iliac wall).
     fn cavity_at(&self, q: V3, beyond_vessel_mm: f64) -> TissueSample {
-        let texture = 0.3 + 0.7 * value_noise(self.seed ^ 0xB0E1, q, 6.0);
-        let diffuse = if beyond_vessel_mm < 3.0 { 0.45 } else { 0.32 * texture };
+        let diffuse =
+            if beyond_vessel_mm < 3.0 { 0.45 } else { 0.32 * (0.3 + 0.7 * value_noise(self.seed ^ 0xB0E1, q, 6.0)) };
         TissueSample {
             diffuse: diffuse as f32,
             attenuation: self.soft_attenuation,
