@@ -39,7 +39,7 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
     }
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same inputs, same report");
     let r = report(&a);
-    assert_eq!(r["schema_version"], 3, "{r}");
+    assert_eq!(r["schema_version"], 4, "{r}");
     for key in [
         "patient_id",
         "detected",
@@ -146,6 +146,11 @@ fn the_sweep_finds_a_localised_aneurysm_below_the_start_section() {
     let max = r["max_diameter_mm"].as_f64().unwrap();
     let at = r["max_diameter_y_mm"].as_f64().unwrap();
     assert!(max > 30.0, "the sweep measured the bulge: {max} mm");
+    let m = &r["max_diameter_measurement"];
+    assert!(
+        m["consistent"] == true && m["frames_used"].as_u64().unwrap_or(0) >= 8,
+        "the widest station measured again over a pulse cycle: {m}"
+    );
     assert!((at + 10.0).abs() <= 10.0, "where it is: y = {at} mm");
     assert_eq!(r["classification"], "aneurysm-small", "classified by the largest section: {r}");
     let sweep = r["sweep"].as_array().unwrap();

@@ -115,14 +115,17 @@ pub struct Truth {
     pub classification: &'static str,
 }
 
-/// Version of the `report.json` schema. 3 adds `measurement` (frames used, rejected by reason,
+/// Version of the `report.json` schema. 4 adds `max_diameter_measurement`: the sweep's widest
+/// station measured again over a pulse cycle (frames used and rejected, spread, window,
+/// consistent), whose mean is now `max_diameter_mm`; and `measurements_rejected`, measurements
+/// not reported for lying too far from the image centre or being too narrow for an aorta. 3 adds `measurement` (frames used, rejected by reason,
 /// the interquartile range of the used frames' diameters, the window, consistent or not), the
 /// sweep's ends (`sweep_caudal_end`, `sweep_cranial_end`: status `found`, `limit-reached` or
 /// `detection-lost`, `offset_mm` from the measured section + towards the feet, reason), the
 /// patient-y range the sweep covered (`sweep_y_range_mm`) and where its largest section lies
 /// (`max_diameter_offset_mm`, `max_diameter_above_bifurcation_mm`, besides `max_diameter_y_mm`).
 /// 2 named the diameters as everywhere else (`mec_diameter_mm`, `minor_diameter_mm`).
-pub const REPORT_SCHEMA_VERSION: u32 = 3;
+pub const REPORT_SCHEMA_VERSION: u32 = 4;
 
 /// `report.json` of `aorta simulate-exam`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -174,8 +177,10 @@ pub struct SimReport {
     pub sweep_cranial_end: Option<SweepEnd>,
     /// Lowest and highest patient y of the sweep's sections, mm.
     pub sweep_y_range_mm: Option<[f64; 2]>,
-    /// Largest diameter of the sweep, mm.
+    /// Largest diameter of the sweep, mm: its widest station measured over a pulse cycle.
     pub max_diameter_mm: Option<f64>,
+    /// How that was measured (not consistent: the station's sweep median stands).
+    pub max_diameter_measurement: Option<MeasurementQuality>,
     /// Where it was (patient y), mm.
     pub max_diameter_y_mm: Option<f64>,
     /// Where it was, from the measured section along the probe's elevation axis (+ towards the
@@ -187,8 +192,10 @@ pub struct SimReport {
     pub failure: Option<String>,
     /// Level-2 cost per iteration (the first value is at detection).
     pub costs: Vec<f64>,
-    /// Detection lost and level 1 restarted.
+    /// Detection lost (or a measurement rejected) and level 1 restarted.
     pub restarts: usize,
+    /// Measurements not reported: too far from the image centre or too narrow for an aorta.
+    pub measurements_rejected: usize,
     /// Ground truth from the simulator.
     pub truth: Truth,
     /// The seed.
@@ -548,17 +555,19 @@ fn report(
             Some([lo, hi]) => Some([lo.min(y), hi.max(y)]),
         }),
         max_diameter_mm: result.max_diameter_mm,
+        max_diameter_measurement: result.max_diameter_quality,
         max_diameter_offset_mm: result.max_diameter_offset_mm,
         max_diameter_above_bifurcation_mm: result.max_diameter_above_bifurcation_mm,
         max_diameter_y_mm: result
             .sweep
             .iter()
-            .filter(|s| s.detected && Some(s.minor_diameter_mm) == result.max_diameter_mm)
+            .filter(|s| s.detected && Some(s.offset_mm) == result.max_diameter_offset_mm)
             .map(|s| sweep_y(&s.pose))
             .next(),
         failure: result.failure.clone(),
         costs: result.costs.clone(),
         restarts: result.restarts,
+        measurements_rejected: result.measurements_rejected,
         truth: Truth {
             diameter_mm: true_d,
             section_y_mm: section_y,

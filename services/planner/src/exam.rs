@@ -248,8 +248,12 @@ pub struct ExamResult {
     pub level2_iterations: usize,
     /// Grid layers explored.
     pub layers_used: usize,
-    /// Times detection was lost during refinement (level 1 restarted).
+    /// Times detection was lost during refinement or a measurement was implausible (level 1
+    /// restarted).
     pub restarts: usize,
+    /// Measurements not reported: too far from the image centre or too narrow for an aorta
+    /// (`measure.max_centre_offset_mm`, `measure.min_diameter_mm`).
+    pub measurements_rejected: usize,
     /// The cost before refinement and after each APF step (thesis Fig. 26).
     pub costs: Vec<f64>,
     /// The sweep's sections.
@@ -258,8 +262,12 @@ pub struct ExamResult {
     pub sweep_caudal_end: Option<SweepEnd>,
     /// The sweep's cranial end (the renal arteries are not visible: always a limit or a loss).
     pub sweep_cranial_end: Option<SweepEnd>,
-    /// Largest obliquity-corrected diameter of the sweep, mm.
+    /// Largest obliquity-corrected diameter of the sweep, mm: its widest station measured again
+    /// over a pulse cycle (the measured section's diameter when that was the widest).
     pub max_diameter_mm: Option<f64>,
+    /// How the sweep's maximum was measured: frames used and rejected, spread, window; not
+    /// consistent when it is the station's sweep median.
+    pub max_diameter_quality: Option<MeasurementQuality>,
     /// Where it was, along the elevation axis from the measured section (+ towards the feet), mm.
     pub max_diameter_offset_mm: Option<f64>,
     /// Where it was, cranial of the bifurcation, mm (only when the bifurcation was found).
@@ -281,7 +289,8 @@ pub struct ExamResult {
 pub struct ObservationRecord {
     /// When it completed, s.
     pub t_s: f64,
-    /// What it was for: `grid`, `probe-<axis>`, `step`, `measure`, `sweep`, `sweep-recentred`.
+    /// What it was for: `grid`, `probe-<axis>`, `step`, `measure`, `sweep`, `sweep-recentred`,
+    /// `measure-widest`.
     pub purpose: &'static str,
     /// The pose relative to the start.
     pub at: PoseOffset,
@@ -315,6 +324,8 @@ enum Purpose {
     Measure,
     SweepStation,
     SweepRecentred,
+    /// The sweep's widest station, measured over a pulse cycle as the measured section was.
+    MeasureWidest,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -388,6 +399,7 @@ enum Stage {
     Refine { base: PoseOffset, base_obs: Observation, probes: Vec<(usize, f64)>, axis: usize, layer: usize },
     Measure { at: PoseOffset, layer: usize },
     Sweep(SweepState),
+    MeasureWidest { station: SweepSample },
     Finished,
 }
 
@@ -542,12 +554,14 @@ impl Exam {
                 level2_iterations: 0,
                 layers_used: 0,
                 restarts: 0,
+                measurements_rejected: 0,
                 costs: Vec::new(),
                 sweep: Vec::new(),
                 sweep_caudal_end: None,
                 sweep_cranial_end: None,
                 max_diameter_mm: None,
                 max_diameter_offset_mm: None,
+                max_diameter_quality: None,
                 max_diameter_above_bifurcation_mm: None,
                 started_s: t_s,
                 finished_s: t_s,
@@ -588,6 +602,12 @@ impl Exam {
     /// The current phase.
     pub fn phase(&self) -> Phase {
         self.phase
+    }
+
+    /// Whether the exam is measuring its section (the measurement the report and Table 4's
+    /// distance come from; not the sweep's re-measurement of its widest station).
+    pub fn measuring_section(&self) -> bool {
+        matches!(self.stage, Stage::Measure { .. })
     }
 
     /// Whether the probe is still being lowered onto the skin.
@@ -758,7 +778,7 @@ impl Exam {
         }
         let (measure_s, max_window_s) = (self.settings.measure_s, self.settings.measure.max_window_s);
         let wanted = match self.pending.as_ref() {
-            Some(p) if matches!(p.purpose, Purpose::Measure) => 0,
+            Some(p) if matches!(p.purpose, Purpose::Measure | Purpose::MeasureWidest) => 0,
             _ => self.settings.observe.frames,
         };
         let Some(p) = self.pending.as_mut() else { return };
@@ -864,7 +884,7 @@ impl Exam {
         if !detected_enough(&p.frames, self.settings.observe.detect_fraction) {
             return Observation::default();
         }
-        if matches!(p.purpose, Purpose::Measure) {
+        if matches!(p.purpose, Purpose::Measure | Purpose::MeasureWidest) {
             return self.aggregate_measurement(p);
         }
         let detected: Vec<AortaSample> = p.frames.iter().filter(|f| f.detected).copied().collect();
@@ -954,8 +974,10 @@ impl Exam {
     fn lost(&mut self, base: PoseOffset, layer: usize, t_s: f64) {
         self.result.restarts += 1;
         if self.result.restarts > self.settings.max_restarts {
-            let n = self.settings.max_restarts;
-            self.finish_not_found(t_s, format!("detection lost more than {n} times during refinement"));
+            let (n, rejected) = (self.settings.max_restarts, self.result.measurements_rejected);
+            let of_them =
+                if rejected > 0 { format!(" ({rejected} of them implausible measurements)") } else { String::new() };
+            self.finish_not_found(t_s, format!("detection lost more than {n} times during refinement{of_them}"));
         } else {
             self.search(
                 layer,
@@ -984,6 +1006,7 @@ impl Exam {
             (Stage::Measure { at, layer }, Purpose::Measure) => self.measure_observed(at, layer, obs, t_s),
             (Stage::Sweep(sweep), Purpose::SweepStation) => self.station_observed(sweep, &p, obs, t_s),
             (Stage::Sweep(sweep), Purpose::SweepRecentred) => self.section_observed(sweep, &p, obs, t_s),
+            (Stage::MeasureWidest { station }, Purpose::MeasureWidest) => self.widest_measured(station, obs, t_s),
             (stage, _) => {
                 // An observation that no longer belongs to the stage (cannot happen: each stage
                 // only issues its own purposes); keep the stage and observe again.
@@ -1003,6 +1026,7 @@ impl Exam {
             Purpose::Measure => "measure",
             Purpose::SweepStation => "sweep",
             Purpose::SweepRecentred => "sweep-recentred",
+            Purpose::MeasureWidest => "measure-widest",
         };
         self.result.observations.push(ObservationRecord {
             t_s,
@@ -1165,9 +1189,31 @@ impl Exam {
             self.finish(t_s, Phase::NotFound, reason);
             return;
         }
+        let m = &self.settings.measure;
+        let centre_offset_mm = obs.offset_mm[0].hypot(obs.offset_mm[1]);
+        let implausible = if centre_offset_mm > m.max_centre_offset_mm {
+            Some(format!(
+                "measured {:.1} mm at {centre_offset_mm:.0} mm from the image centre (> measure.max_centre_offset_mm \
+                 = {} mm): not the aorta level 2 centred",
+                obs.minor_mm, m.max_centre_offset_mm
+            ))
+        } else if obs.minor_mm < m.min_diameter_mm {
+            Some(format!(
+                "measured {:.1} mm (< measure.min_diameter_mm = {} mm): not an adult aorta",
+                obs.minor_mm, m.min_diameter_mm
+            ))
+        } else {
+            None
+        };
+        if let Some(reason) = implausible {
+            self.result.measurements_rejected += 1;
+            self.transition(t_s, Phase::Measuring, reason);
+            self.lost(at, layer, t_s);
+            return;
+        }
         self.result.mec_diameter_mm = Some(obs.mec_mm);
         self.result.minor_diameter_mm = Some(obs.minor_mm);
-        self.result.final_offset_mm = Some(obs.offset_mm[0].hypot(obs.offset_mm[1]));
+        self.result.final_offset_mm = Some(centre_offset_mm);
         self.result.classification = Classification::of(obs.minor_mm);
         if !self.settings.sweep.enabled {
             self.result.outcome = Outcome::Measured;
@@ -1387,7 +1433,7 @@ impl Exam {
     /// distance; after `levels` levels, the sweep is done.
     fn bracket_widest(&mut self, sweep: SweepState, half_mm: f64, levels: usize, t_s: f64) {
         let Some(widest) = self.widest_section().filter(|_| levels > 0) else {
-            self.finish_sweep(t_s);
+            self.measure_widest(t_s);
             return;
         };
         let swept = |f: fn(f64, f64) -> f64| self.result.sweep.iter().map(|s| s.offset_mm).fold(widest.offset_mm, f);
@@ -1414,12 +1460,61 @@ impl Exam {
         self.observe_section(sweep, widest.pose, t_s);
     }
 
-    /// Both ends known and the widest section bracketed: the largest section (where it is, from
-    /// the measured section and from the bifurcation), the class of the largest diameter, done.
-    fn finish_sweep(&mut self, t_s: f64) {
-        let best = self.widest_section();
-        if let Some(b) = best {
-            self.result.max_diameter_mm = Some(b.minor_diameter_mm);
+    /// Both ends known and the widest section bracketed: the widest station is measured again,
+    /// over a pulse cycle from ≥ K consistent frames, as the measured section was. A station's
+    /// diameter is the median of a few frames, and the largest of some twenty such medians reads
+    /// high (in the 60-patient cohort by a median 1.8 mm, enough to call an ectatic aorta an
+    /// aneurysm); a new measurement of the chosen station does not share the noise it was chosen
+    /// for. The measured section already has that measurement.
+    fn measure_widest(&mut self, t_s: f64) {
+        match self.widest_section() {
+            Some(station) if station.offset_mm != 0.0 => {
+                self.transition(
+                    t_s,
+                    Phase::Measuring,
+                    format!(
+                        "widest section {:.1} mm at {:+.0} mm: measuring it over a pulse cycle",
+                        station.minor_diameter_mm, station.offset_mm
+                    ),
+                );
+                self.stage = Stage::MeasureWidest { station };
+                self.observe(station.pose, Purpose::MeasureWidest, t_s);
+            }
+            widest => {
+                let quality = self.result.measurement_quality;
+                self.finish_sweep(widest.map(|w| (w, w.minor_diameter_mm, quality)), t_s);
+            }
+        }
+    }
+
+    /// The widest station re-measured: its consistent frames' mean is the sweep's maximum; when
+    /// too few frames agreed (or the aorta was lost), the station's own median stands, and the
+    /// quality says it was not consistent.
+    fn widest_measured(&mut self, station: SweepSample, obs: Observation, t_s: f64) {
+        let consistent = obs.quality.is_some_and(|q| q.consistent);
+        let diameter_mm = if obs.detected && consistent {
+            obs.minor_mm
+        } else {
+            self.transition(
+                t_s,
+                Phase::Measuring,
+                format!(
+                    "widest section not re-measured consistently: reporting its sweep median {:.1} mm",
+                    station.minor_diameter_mm
+                ),
+            );
+            station.minor_diameter_mm
+        };
+        self.finish_sweep(Some((station, diameter_mm, obs.quality)), t_s);
+    }
+
+    /// The sweep's maximum (the widest station, its diameter and how that was measured), where
+    /// it is (from the measured section and from the bifurcation), the class of the largest
+    /// diameter, done.
+    fn finish_sweep(&mut self, widest: Option<(SweepSample, f64, Option<MeasurementQuality>)>, t_s: f64) {
+        if let Some((b, diameter_mm, quality)) = widest {
+            self.result.max_diameter_mm = Some(diameter_mm);
+            self.result.max_diameter_quality = quality;
             self.result.max_diameter_offset_mm = Some(b.offset_mm);
             self.result.max_diameter_above_bifurcation_mm = self
                 .result
@@ -1427,7 +1522,7 @@ impl Exam {
                 .as_ref()
                 .filter(|e| e.status == SweepEndStatus::Found)
                 .map(|e| e.offset_mm - b.offset_mm);
-            let largest = b.minor_diameter_mm.max(self.result.minor_diameter_mm.unwrap_or(0.0));
+            let largest = diameter_mm.max(self.result.minor_diameter_mm.unwrap_or(0.0));
             self.result.classification = Classification::of(largest);
         }
         self.result.outcome = Outcome::Measured;
@@ -1714,6 +1809,73 @@ mod tests {
         assert!(r.max_diameter_mm.unwrap() > 0.98 * 45.0, "{:?}", r.max_diameter_mm);
         assert!((r.max_diameter_offset_mm.unwrap() + 65.0).abs() < 1e-9, "{:?}", r.max_diameter_offset_mm);
         assert_eq!(r.sweep.len(), coarse.sweep.len() + 4, "two stations per level");
+    }
+
+    #[test]
+    fn the_widest_station_is_measured_again_so_an_ectatic_aorta_is_not_called_an_aneurysm() {
+        // A straight 29 mm (ectatic) aorta; each frame reads up to ±2 mm off (deterministic in
+        // time). The largest of the stations' three-frame medians reads high.
+        let noise = |t: f64| 2.0 * (2.0 * ((t * 12.9898).sin() * 43758.5453).rem_euclid(1.0) - 1.0);
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let d = 29.0 + noise(t);
+            AortaSample { mec_diameter_mm: d, minor_diameter_mm: d, major_diameter_mm: d, ..section(at, t, d) }
+        });
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        let widest = r.sweep.iter().find(|s| Some(s.offset_mm) == r.max_diameter_offset_mm).unwrap();
+        assert!(widest.offset_mm != 0.0 && widest.minor_diameter_mm >= 30.0, "the luckiest station: {widest:?}");
+        let q = r.max_diameter_quality.unwrap();
+        assert!(q.consistent && q.frames_used >= ExamSettings::default().measure.min_frames, "{q:?}");
+        assert!((r.max_diameter_mm.unwrap() - 29.0).abs() < 0.5, "re-measured: {:?}", r.max_diameter_mm);
+        assert_eq!(r.classification, Some(Classification::Ectatic));
+        let last = r.observations.last().unwrap();
+        assert_eq!((last.purpose, last.at), ("measure-widest", widest.pose));
+    }
+
+    #[test]
+    fn a_vessel_too_narrow_for_an_aorta_is_never_reported() {
+        // Perception centres on a 7 mm vessel (the SMA's calibre) wherever the probe is.
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| AortaSample {
+            mec_diameter_mm: 7.0,
+            minor_diameter_mm: 7.0,
+            major_diameter_mm: 7.0,
+            ..section(at, t, 7.0)
+        });
+        let r = exam.result().unwrap();
+        assert_ne!(r.outcome, Outcome::Measured);
+        assert_eq!((r.minor_diameter_mm, r.classification), (None, None));
+        assert_eq!(r.measurements_rejected, ExamSettings::default().max_restarts + 1);
+        assert!(r.transitions.iter().any(|t| t.message.contains("not an adult aorta")), "{:?}", r.transitions);
+        assert!(r.failure.as_deref().unwrap_or_default().contains("implausible measurements"), "{:?}", r.failure);
+    }
+
+    #[test]
+    fn a_structure_far_from_the_image_centre_is_not_measured_as_the_aorta() {
+        // A 20 mm aorta, centred by level 2; after half a second at one pose (only the
+        // measuring window dwells that long) perception prefers a 25 mm loop 58 mm to the side.
+        let dwell = std::cell::Cell::new((PoseOffset::default(), 0.0));
+        let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let (pose, since) = dwell.get();
+            if pose != *at {
+                dwell.set((*at, t));
+            }
+            if pose == *at && t - since > 0.5 {
+                AortaSample { offset_mm: [58.0, 0.0], ..section(at, t, 25.0) }
+            } else {
+                section(at, t, 20.0)
+            }
+        });
+        let r = exam.result().unwrap();
+        assert!(r.measurements_rejected >= 1, "{:?}", r.transitions);
+        assert!(r.transitions.iter().any(|t| t.message.contains("not the aorta level 2 centred")));
+        assert!(
+            r.minor_diameter_mm.is_none_or(|d| (d - 20.0).abs() < 0.5),
+            "the loop's 25 mm: {:?}",
+            r.minor_diameter_mm
+        );
     }
 
     #[test]

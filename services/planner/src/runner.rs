@@ -143,8 +143,8 @@ pub struct Step<T> {
     pub reference: Option<ReferenceRequest>,
     /// Scanner settings to send now (`us/settings`).
     pub scanner: Option<ScannerRequest>,
-    /// The last of this tick's measurements that detected the aorta while the exam measured:
-    /// the candidate best frame (index into the measurements).
+    /// The last of this tick's measurements that detected the aorta while the exam measured its
+    /// section: the candidate best frame (index into the measurements).
     pub best: Option<usize>,
     /// The exam that ended at this tick.
     pub finished: Option<Finished<T>>,
@@ -385,6 +385,7 @@ impl<T> Runner<T> {
             return step;
         };
         let phase = a.exam.phase();
+        let measuring_section = a.exam.measuring_section();
         // The depth stays put while the final measurement is taken (its offset is Table 4's).
         let adjust = matches!(phase, Phase::Searching | Phase::Refining | Phase::Sweeping);
         let frames: Vec<FrameGeometry> = measurements
@@ -405,7 +406,7 @@ impl<T> Runner<T> {
                 continue;
             }
             a.exam.on_frame(&m.sample, now_s);
-            if phase == Phase::Measuring && m.sample.detected {
+            if measuring_section && m.sample.detected {
                 step.best = Some(i);
             }
         }
@@ -607,7 +608,7 @@ mod tests {
         let eq = Isometry3::translation(0.55, 0.0, 0.25);
         r.sense(0.0, Some(&robot(0, 0.0, 0.0, eq)), false, &alive());
         let start = r.tick(0.0, &[], &alive(), Due::default()).scanner.expect("the start settings");
-        assert_eq!((start.seq, start.depth_mm), (1, 160.0));
+        assert_eq!((start.seq, start.depth_mm), (1, ImagingSettings::default().start_depth_mm));
         // Pressed on the skin, frames wanted: those from before the acknowledgement are withheld,
         // yet show perception alive (no pause).
         let mut t = 0.0;
@@ -639,12 +640,16 @@ mod tests {
         assert!(!r.exam().unwrap().paused(), "withheld measurements are not an outage");
         assert_eq!(r.exam().unwrap().phase(), Phase::Searching, "no observation from unacknowledged frames");
         assert_eq!(r.imaging().withheld(), 20);
-        // Acknowledged: the detection counts and re-centres the aorta 40 mm above the centre.
+        // Acknowledged: the detection counts and re-centres the aorta 40 mm above the centre:
+        // the image centre lies at half the depth, so 80 mm shallower.
         let tk = t + 0.7;
         r.sense(tk, Some(&robot(20_000, tk, 5.0, eq)), false, &alive());
         let step = r.tick(tk, &[frame(1, tk)], &alive(), Due::default());
         let recentre = step.scanner.expect("a shallower image");
-        assert_eq!((recentre.seq, recentre.depth_mm, recentre.focal_depth_mm), (2, 90.0, 65.0));
+        assert_eq!(
+            (recentre.seq, recentre.depth_mm, recentre.focal_depth_mm),
+            (2, ImagingSettings::default().start_depth_mm - 80.0, 65.0)
+        );
     }
 
     #[test]

@@ -230,6 +230,15 @@ pub struct MeasureSettings {
     /// Frames whose centre lies further than this from the median centre are rejected, mm
     /// ("position jump": another vessel; breathing moves the aorta by a few mm only).
     pub max_position_jump_mm: f64,
+    /// A measurement whose aorta centre lies further than this from the image centre is not
+    /// reported, mm: level 2 centres the aorta (thesis Table 4, requirement < 25 mm), so a
+    /// structure this far off is not the one it centred (a fluid-filled bowel loop beside it).
+    /// The exam goes back to level 1, as when detection is lost.
+    pub max_centre_offset_mm: f64,
+    /// A measured diameter below this is not an adult abdominal aorta and is not reported, mm
+    /// (the narrowest normal infrarenal aortas are ≈ 12–14 mm; the superior mesenteric artery
+    /// in front of it is 6–8 mm): back to level 1.
+    pub min_diameter_mm: f64,
 }
 
 impl Default for MeasureSettings {
@@ -241,6 +250,8 @@ impl Default for MeasureSettings {
             max_size_jump: 0.15,
             max_axis_ratio_jump: 0.15,
             max_position_jump_mm: 8.0,
+            max_centre_offset_mm: 25.0,
+            min_diameter_mm: 10.0,
         }
     }
 }
@@ -400,6 +411,8 @@ impl ExamSettings {
         positive("measure.max_size_jump", m.max_size_jump)?;
         positive("measure.max_axis_ratio_jump", m.max_axis_ratio_jump)?;
         positive("measure.max_position_jump_mm", m.max_position_jump_mm)?;
+        positive("measure.max_centre_offset_mm", m.max_centre_offset_mm)?;
+        positive("measure.min_diameter_mm", m.min_diameter_mm)?;
         if self.sweep.enabled {
             let s = &self.sweep;
             positive("sweep.length_mm", s.length_mm)?;
@@ -470,6 +483,8 @@ mod tests {
             (Box::new(|s| s.measure.min_frames = 0), "measure.min_frames"),
             (Box::new(|s| s.measure.max_window_s = 0.5), "measure.max_window_s"),
             (Box::new(|s| s.measure.min_confidence = 1.2), "measure.min_confidence"),
+            (Box::new(|s| s.measure.max_centre_offset_mm = f64::NAN), "measure.max_centre_offset_mm"),
+            (Box::new(|s| s.measure.min_diameter_mm = -10.0), "measure.min_diameter_mm"),
             (
                 Box::new(|s| {
                     s.sweep.enabled = true;
