@@ -135,6 +135,11 @@ fn swept_exams_start_from_the_api_and_the_cli_and_aborted_exams_do_not_climb() {
     let report: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("report JSON: {e}\n{err}"));
     assert_eq!(report["outcome"], "measured", "{report}");
     assert!(report["sweep"].as_array().map_or(0, Vec::len) >= 3, "{report}");
+    assert_eq!(report["schema_version"], 4, "{report}");
+    assert!(
+        report["max_diameter_measurement"]["frames_used"].as_u64().is_some(),
+        "the report says how the largest diameter was measured: {report}"
+    );
     let id = report["exam_id"].as_str().unwrap();
     assert!(err.contains("sweeping"), "the sweep was followed: {err}");
     let lines: Vec<&str> = err.lines().filter(|l| l.starts_with('[')).collect();

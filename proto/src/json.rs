@@ -5,7 +5,9 @@ use serde_json::{Value, json};
 
 use crate::v1;
 
-/// Version of the exam report's JSON. 3 adds how the diameter was measured (`measurement`:
+/// Version of the exam report's JSON. 4 adds `max_diameter_measurement`: how the sweep's
+/// largest diameter was measured (its widest station measured again over a pulse cycle; `null`
+/// without a sweep). 3 adds how the diameter was measured (`measurement`:
 /// frames used and rejected by reason, the interquartile range of the used frames' diameters,
 /// the window, whether it was consistent), the sweep's ends (`sweep_caudal_end`,
 /// `sweep_cranial_end`: status `found`, `limit_reached` or `detection_lost`, position, reason;
@@ -13,7 +15,7 @@ use crate::v1;
 /// the measured section, + towards the feet; `max_diameter_above_bifurcation_mm`, `null` unless
 /// the bifurcation was found). 2 named the obliquity-corrected diameter `minor_diameter_mm`
 /// (version 1's `ellipse_minor_mm` is gone).
-pub const EXAM_REPORT_SCHEMA_VERSION: u32 = 3;
+pub const EXAM_REPORT_SCHEMA_VERSION: u32 = 4;
 
 /// A sweep end as JSON (`null` when there is none).
 fn sweep_end(e: &Option<v1::SweepEnd>) -> Value {
@@ -69,6 +71,7 @@ pub fn exam_report(r: &v1::ExamReport) -> Value {
         "duration_s": r.finished_ns.saturating_sub(r.started_ns) as f64 * 1e-9,
         "measurement": measurement_quality(&r.measurement),
         "max_diameter_mm": r.max_diameter_mm,
+        "max_diameter_measurement": measurement_quality(&r.max_diameter_measurement),
         "max_diameter_position_mm": r.max_diameter_position_mm,
         "max_diameter_above_bifurcation_mm": (r.sweep_caudal_end.as_ref().map(|e| e.status)
             == Some(v1::SweepEndStatus::Found as i32))
@@ -243,7 +246,10 @@ mod tests {
         let unfound = v1::ExamReport { sweep_caudal_end: None, ..r.clone() };
         assert!(exam_report(&unfound)["max_diameter_above_bifurcation_mm"].is_null(), "no bifurcation: null");
         assert_eq!((j["outcome"].as_str(), j["classification"].as_str()), (Some("measured"), Some("AneurysmSmall")));
-        assert_eq!(j["schema_version"].as_u64(), Some(3));
+        assert_eq!(j["schema_version"].as_u64(), Some(4));
+        assert!(j["max_diameter_measurement"].is_null(), "not measured: null");
+        let remeasured = v1::ExamReport { max_diameter_measurement: r.measurement, ..r.clone() };
+        assert_eq!(exam_report(&remeasured)["max_diameter_measurement"]["frames_used"].as_u64(), Some(30));
         assert_eq!(
             (j["minor_diameter_mm"].as_f64(), j["sweep"][0]["minor_diameter_mm"].as_f64()),
             (Some(31.5), Some(32.0))

@@ -210,6 +210,7 @@ pub fn exam_report() -> v1::ExamReport {
         sweep_caudal_end: None,
         sweep_cranial_end: None,
         max_diameter_above_bifurcation_mm: 0.0,
+        max_diameter_measurement: None,
     }
 }
 

@@ -584,8 +584,11 @@ impl Validate for v1::ExamReport {
             range(ps.field("mec_diameter_mm"), s.mec_diameter_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
             range(ps.field("minor_diameter_mm"), s.minor_diameter_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
         }
-        if let Some(m) = &self.measurement {
-            let pm = p.field("measurement");
+        for (name, m) in
+            [("measurement", &self.measurement), ("max_diameter_measurement", &self.max_diameter_measurement)]
+        {
+            let Some(m) = m else { continue };
+            let pm = p.field(name);
             range(pm.field("minor_diameter_iqr_mm"), m.minor_diameter_iqr_mm, 0.0, MAX_DIAMETER_MM, " mm")?;
             range(pm.field("window_s"), m.window_s, 0.0, 3600.0, " s")?;
             let reasons = [

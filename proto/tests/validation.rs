@@ -190,6 +190,15 @@ fn ranges_are_enforced() {
     r.started_ns = 10;
     r.finished_ns = 5;
     assert_names(&rejected(&r), "ExamReport.finished_ns");
+
+    // The sweep maximum's measurement is checked as the section's is.
+    let mut r = samples::exam_report();
+    r.max_diameter_measurement = r.measurement;
+    r.validate().expect("a re-measured maximum");
+    if let Some(m) = r.max_diameter_measurement.as_mut() {
+        m.frames_rejected += 1;
+    }
+    assert_names(&rejected(&r), "ExamReport.max_diameter_measurement.frames_rejected");
 }
 
 #[test]

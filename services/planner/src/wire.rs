@@ -7,7 +7,9 @@ use aorta_proto::geometry::{norm, pose, to_pose};
 use aorta_proto::v1;
 
 use crate::classify::Classification;
-use crate::exam::{AortaSample, Exam, ExamResult, Outcome, Phase, RobotSample, SweepEnd, SweepEndStatus};
+use crate::exam::{
+    AortaSample, Exam, ExamResult, MeasurementQuality, Outcome, Phase, RobotSample, SweepEnd, SweepEndStatus,
+};
 use crate::imaging::ScannerRequest;
 use crate::reference::{PERIOD_S, ReferenceSample};
 use crate::runner::{ImpedanceCommand, Measured, RobotInput, RobotMode, StartOptions};
@@ -133,6 +135,21 @@ fn sweep_end(e: Option<&SweepEnd>) -> Option<v1::SweepEnd> {
 }
 
 /// The `exam/report` message of a finished exam.
+fn measurement_quality(q: &MeasurementQuality) -> v1::MeasurementQuality {
+    v1::MeasurementQuality {
+        frames_used: q.frames_used as u32,
+        frames_rejected: q.rejected.total() as u32,
+        rejected_not_detected: q.rejected.not_detected as u32,
+        rejected_low_confidence: q.rejected.low_confidence as u32,
+        rejected_size_jump: q.rejected.size_jump as u32,
+        rejected_shape_jump: q.rejected.shape_jump as u32,
+        rejected_position_jump: q.rejected.position_jump as u32,
+        minor_diameter_iqr_mm: q.minor_diameter_iqr_mm,
+        window_s: q.window_s,
+        consistent: q.consistent,
+    }
+}
+
 pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finished_ns: u64) -> v1::ExamReport {
     let outcome = match r.outcome {
         Outcome::Measured => v1::ExamOutcome::Measured,
@@ -166,18 +183,8 @@ pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finish
             .collect(),
         max_diameter_mm: r.max_diameter_mm.unwrap_or(0.0),
         max_diameter_position_mm: r.max_diameter_offset_mm.unwrap_or(0.0),
-        measurement: r.measurement_quality.map(|q| v1::MeasurementQuality {
-            frames_used: q.frames_used as u32,
-            frames_rejected: q.rejected.total() as u32,
-            rejected_not_detected: q.rejected.not_detected as u32,
-            rejected_low_confidence: q.rejected.low_confidence as u32,
-            rejected_size_jump: q.rejected.size_jump as u32,
-            rejected_shape_jump: q.rejected.shape_jump as u32,
-            rejected_position_jump: q.rejected.position_jump as u32,
-            minor_diameter_iqr_mm: q.minor_diameter_iqr_mm,
-            window_s: q.window_s,
-            consistent: q.consistent,
-        }),
+        measurement: r.measurement_quality.as_ref().map(measurement_quality),
+        max_diameter_measurement: r.max_diameter_quality.as_ref().map(measurement_quality),
         sweep_caudal_end: sweep_end(r.sweep_caudal_end.as_ref()),
         sweep_cranial_end: sweep_end(r.sweep_cranial_end.as_ref()),
         max_diameter_above_bifurcation_mm: r.max_diameter_above_bifurcation_mm.unwrap_or(0.0),

@@ -81,15 +81,10 @@ export interface Report {
   finished_ns: number;
   duration_s: number;
   /** How the diameter was measured (report schema 3); null when it was not. */
-  measurement: {
-    frames_used: number;
-    frames_rejected: number;
-    rejected: { not_detected: number; low_confidence: number; size_jump: number; shape_jump: number; position_jump: number };
-    minor_diameter_iqr_mm: number;
-    window_s: number;
-    consistent: boolean;
-  } | null;
+  measurement: MeasurementQuality | null;
   max_diameter_mm: number;
+  /** How the sweep's largest diameter was measured (schema 4): its widest station measured again. */
+  max_diameter_measurement: MeasurementQuality | null;
   /** From the measured section, + towards the feet. */
   max_diameter_position_mm: number;
   /** Null unless the sweep found the bifurcation. */
@@ -101,6 +96,16 @@ export interface Report {
 }
 
 /** One end of the sweep: found, or why not ("limit_reached", "detection_lost"). */
+/** Frames a reported diameter comes from, those left out by reason, their spread. */
+export interface MeasurementQuality {
+  frames_used: number;
+  frames_rejected: number;
+  rejected: { not_detected: number; low_confidence: number; size_jump: number; shape_jump: number; position_jump: number };
+  minor_diameter_iqr_mm: number;
+  window_s: number;
+  consistent: boolean;
+}
+
 export interface SweepEnd {
   status: string;
   position_mm: number;

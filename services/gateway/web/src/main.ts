@@ -407,17 +407,15 @@ async function reportPage(id: string) {
     ["Iterations", String(r.iterations)],
     ["Duration", `${fmt(r.duration_s)} s`],
   ];
-  const q = r.measurement;
-  if (q) {
+  const frames = (q: api.MeasurementQuality) => {
     const why = Object.entries(q.rejected).filter(([, n]) => n > 0).map(([k, n]) => `${n} ${k.replace("_", " ")}`).join(", ");
-    rows.push([
-      "Measuring frames",
-      `${q.frames_used} used, ${q.frames_rejected} rejected${why ? ` (${why})` : ""} over ${fmt(q.window_s)} s; spread (IQR) ${fmt(q.minor_diameter_iqr_mm)} mm${q.consistent ? "" : " — not consistent"}`,
-    ]);
-  }
+    return `${q.frames_used} used, ${q.frames_rejected} rejected${why ? ` (${why})` : ""} over ${fmt(q.window_s)} s; spread (IQR) ${fmt(q.minor_diameter_iqr_mm)} mm${q.consistent ? "" : " — not consistent"}`;
+  };
+  if (r.measurement) rows.push(["Measuring frames", frames(r.measurement)]);
   if (r.sweep.length) {
     const above = r.max_diameter_above_bifurcation_mm === null ? "" : `, ${fmt(r.max_diameter_above_bifurcation_mm)} mm above the bifurcation`;
     rows.push(["Largest diameter along the sweep", `${fmt(r.max_diameter_mm)} mm at ${fmt(r.max_diameter_position_mm)} mm from the measured section${above}`]);
+    if (r.max_diameter_measurement) rows.push(["Largest diameter: measuring frames", frames(r.max_diameter_measurement)]);
     const end = (e: api.SweepEnd | null) => (e ? `${e.status.replace("_", " ")} at ${fmt(e.position_mm)} mm — ${e.reason}` : "—");
     rows.push(["Sweep: caudal end (bifurcation)", end(r.sweep_caudal_end)]);
     rows.push(["Sweep: cranial end (renal arteries)", end(r.sweep_cranial_end)]);
