@@ -134,7 +134,7 @@ fn sweep_end(e: Option<&SweepEnd>) -> Option<v1::SweepEnd> {
     })
 }
 
-/// The `exam/report` message of a finished exam.
+/// How a diameter was measured, as on the wire.
 fn measurement_quality(q: &MeasurementQuality) -> v1::MeasurementQuality {
     v1::MeasurementQuality {
         frames_used: q.frames_used as u32,
@@ -150,6 +150,7 @@ fn measurement_quality(q: &MeasurementQuality) -> v1::MeasurementQuality {
     }
 }
 
+/// The `exam/report` message of a finished exam.
 pub fn report(id: &str, pseudonym: &str, r: &ExamResult, started_ns: u64, finished_ns: u64) -> v1::ExamReport {
     let outcome = match r.outcome {
         Outcome::Measured => v1::ExamOutcome::Measured,
