@@ -1167,6 +1167,13 @@ impl Exam {
             self.lost(at, layer, t_s);
             return;
         }
+        let consistent = obs.quality.is_none_or(|q| q.consistent);
+        if let Some(reason) = self.implausible(&obs).filter(|_| consistent) {
+            self.result.measurements_rejected += 1;
+            self.transition(t_s, Phase::Measuring, reason);
+            self.lost(at, layer, t_s);
+            return;
+        }
         self.result.measurement_quality = obs.quality;
         self.result.measurement_offset = Some(at);
         self.result.measurement_pose = Some(at.apply(&self.start));
@@ -1189,31 +1196,9 @@ impl Exam {
             self.finish(t_s, Phase::NotFound, reason);
             return;
         }
-        let m = &self.settings.measure;
-        let centre_offset_mm = obs.offset_mm[0].hypot(obs.offset_mm[1]);
-        let implausible = if centre_offset_mm > m.max_centre_offset_mm {
-            Some(format!(
-                "measured {:.1} mm at {centre_offset_mm:.0} mm from the image centre (> measure.max_centre_offset_mm \
-                 = {} mm): not the aorta level 2 centred",
-                obs.minor_mm, m.max_centre_offset_mm
-            ))
-        } else if obs.minor_mm < m.min_diameter_mm {
-            Some(format!(
-                "measured {:.1} mm (< measure.min_diameter_mm = {} mm): not an adult aorta",
-                obs.minor_mm, m.min_diameter_mm
-            ))
-        } else {
-            None
-        };
-        if let Some(reason) = implausible {
-            self.result.measurements_rejected += 1;
-            self.transition(t_s, Phase::Measuring, reason);
-            self.lost(at, layer, t_s);
-            return;
-        }
         self.result.mec_diameter_mm = Some(obs.mec_mm);
         self.result.minor_diameter_mm = Some(obs.minor_mm);
-        self.result.final_offset_mm = Some(centre_offset_mm);
+        self.result.final_offset_mm = Some(obs.offset_mm[0].hypot(obs.offset_mm[1]));
         self.result.classification = Classification::of(obs.minor_mm);
         if !self.settings.sweep.enabled {
             self.result.outcome = Outcome::Measured;
@@ -1242,6 +1227,27 @@ impl Exam {
             mec_diameter_mm: obs.mec_mm,
         });
         self.observe_section(sweep, at, t_s);
+    }
+
+    /// Why a consistent measurement is not the aorta level 2 centred, if it is not: too far from
+    /// the image centre, or too narrow for an adult aorta.
+    fn implausible(&self, obs: &Observation) -> Option<String> {
+        let m = &self.settings.measure;
+        let centre_offset_mm = obs.offset_mm[0].hypot(obs.offset_mm[1]);
+        if centre_offset_mm > m.max_centre_offset_mm {
+            Some(format!(
+                "measured {:.1} mm at {centre_offset_mm:.0} mm from the image centre (> measure.max_centre_offset_mm \
+                 = {} mm): not the aorta level 2 centred",
+                obs.minor_mm, m.max_centre_offset_mm
+            ))
+        } else if obs.minor_mm < m.min_diameter_mm {
+            Some(format!(
+                "measured {:.1} mm (< measure.min_diameter_mm = {} mm): not an adult aorta",
+                obs.minor_mm, m.min_diameter_mm
+            ))
+        } else {
+            None
+        }
     }
 
     /// Observes the section at `sweep.offset_mm`, laterally where `from` was.
@@ -1846,6 +1852,7 @@ mod tests {
         let r = exam.result().unwrap();
         assert_ne!(r.outcome, Outcome::Measured);
         assert_eq!((r.minor_diameter_mm, r.classification), (None, None));
+        assert_eq!((r.measurement_offset, r.measurement_quality), (None, None), "no measuring pose is reported");
         assert_eq!(r.measurements_rejected, ExamSettings::default().max_restarts + 1);
         assert!(r.transitions.iter().any(|t| t.message.contains("not an adult aorta")), "{:?}", r.transitions);
         assert!(r.failure.as_deref().unwrap_or_default().contains("implausible measurements"), "{:?}", r.failure);
