@@ -77,7 +77,7 @@ pub enum Phase {
     Refining,
     /// Averaging at the final pose.
     Measuring,
-    /// The cranio-caudal sweep.
+    /// The cranio-caudal sweep (the re-measurement of its widest section included).
     Sweeping,
     /// Waiting for perception or the robot to come back.
     Paused,
@@ -608,6 +608,12 @@ impl Exam {
     /// distance come from; not the sweep's re-measurement of its widest station).
     pub fn measuring_section(&self) -> bool {
         matches!(self.stage, Stage::Measure { .. })
+    }
+
+    /// Whether the exam is taking a measurement over a pulse cycle: its section's, or the
+    /// sweep's widest station's (the imaging depth must stay put for either).
+    pub fn measuring(&self) -> bool {
+        matches!(self.stage, Stage::Measure { .. } | Stage::MeasureWidest { .. })
     }
 
     /// Whether the probe is still being lowered onto the skin.
@@ -1477,7 +1483,7 @@ impl Exam {
             Some(station) if station.offset_mm != 0.0 => {
                 self.transition(
                     t_s,
-                    Phase::Measuring,
+                    Phase::Sweeping,
                     format!(
                         "widest section {:.1} mm at {:+.0} mm: measuring it over a pulse cycle",
                         station.minor_diameter_mm, station.offset_mm
@@ -1503,7 +1509,7 @@ impl Exam {
         } else {
             self.transition(
                 t_s,
-                Phase::Measuring,
+                Phase::Sweeping,
                 format!(
                     "widest section not re-measured consistently: reporting its sweep median {:.1} mm",
                     station.minor_diameter_mm
@@ -1837,6 +1843,8 @@ mod tests {
         assert_eq!(r.classification, Some(Classification::Ectatic));
         let last = r.observations.last().unwrap();
         assert_eq!((last.purpose, last.at), ("measure-widest", widest.pose));
+        let measuring = r.transitions.iter().filter(|t| t.phase == Phase::Measuring).count();
+        assert_eq!(measuring, 1, "the re-measurement is part of the sweep: {:?}", r.transitions);
     }
 
     #[test]

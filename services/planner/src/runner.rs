@@ -386,8 +386,9 @@ impl<T> Runner<T> {
         };
         let phase = a.exam.phase();
         let measuring_section = a.exam.measuring_section();
-        // The depth stays put while the final measurement is taken (its offset is Table 4's).
-        let adjust = matches!(phase, Phase::Searching | Phase::Refining | Phase::Sweeping);
+        // The depth stays put while a measurement is taken (the section's offset is Table 4's;
+        // a new depth would withhold the window's frames).
+        let adjust = matches!(phase, Phase::Searching | Phase::Refining | Phase::Sweeping) && !a.exam.measuring();
         let frames: Vec<FrameGeometry> = measurements
             .iter()
             .map(|m| FrameGeometry {
