@@ -175,6 +175,16 @@ fn wait_report(s: &Session, id: &str, timeout: Duration, planner_dir: &Path) -> 
     }
 }
 
+/// The exam was measured; if not, its report and the planner's log say why.
+fn assert_measured(report: &Value, planner_dir: &Path) {
+    assert_eq!(
+        report["outcome"],
+        "measured",
+        "{report}\n--- planner.log\n{}",
+        tail(&planner_dir.join("planner.log"), 80)
+    );
+}
+
 type Log<M> = Arc<Mutex<Vec<M>>>;
 
 fn last<M: Clone>(v: &Log<M>) -> Option<M> {
@@ -279,7 +289,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         // 2. A full exam, commanded through the dashboard's API.
         let id = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-1"));
         let report = tokio::task::block_in_place(|| wait_report(&session, &id, Duration::from_secs(120), &control_dir));
-        assert_eq!(report["outcome"], "measured", "{report}");
+        assert_measured(&report, &control_dir);
         println!("exam 1 across hosts: {}", reference.assert_agrees(&report));
         // The planner takes raw frames only while refining and measuring: the record has one.
         assert_eq!(report["best_frame"], true, "{report}");
@@ -361,7 +371,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         perception = start(&clinic, "vision-pc", &vision_dir, "perception");
         let report =
             tokio::task::block_in_place(|| wait_report(&session, &id2, Duration::from_secs(180), &control_dir));
-        assert_eq!(report["outcome"], "measured", "{report}");
+        assert_measured(&report, &control_dir);
         println!("exam 2 (link cut + perception restart): {}", reference.assert_agrees(&report));
 
         // 5. The control PC's cable out for longer than the zenoh lease (10 s): the dashboard
@@ -394,7 +404,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         let back_s = healed.elapsed().as_secs_f64();
         let report =
             tokio::task::block_in_place(|| wait_report(&session, &id_long, Duration::from_secs(180), &control_dir));
-        assert_eq!(report["outcome"], "measured", "{report}");
+        assert_measured(&report, &control_dir);
         println!(
             "14 s cut: control PC shown down after {shown_down_s:.1} s, back {back_s:.1} s after the heal; exam: {}",
             reference.assert_agrees(&report)

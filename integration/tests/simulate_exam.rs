@@ -86,6 +86,30 @@ fn an_exam_measures_p017_within_the_targets_and_is_deterministic() {
 }
 
 #[test]
+fn gas_over_the_start_section_hides_the_aorta_until_compression_or_another_pose_clears_it() {
+    // P017 with a gas pocket between the start pose and the aorta. The bowel is at rest when the
+    // operator places the probe and follows the force over seconds, so the first grid point sees
+    // the gas's shadow, not a bowel already pushed aside.
+    let dir = tempfile::tempdir().unwrap();
+    let mut patient: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p017()).unwrap()).unwrap();
+    patient["gas"].as_array_mut().unwrap().push(serde_json::json!({"center_mm": [0.0, 30.0, -50.0], "radius_mm": 7.0}));
+    let gassy = dir.path().join("P017-gas.json");
+    std::fs::write(&gassy, serde_json::to_string(&patient).unwrap()).unwrap();
+    let (clear, hidden) = (dir.path().join("clear.json"), dir.path().join("hidden.json"));
+    for (file, out) in [(p017(), &clear), (gassy, &hidden)] {
+        let (ok, err) = simulate(&file, &["--seed", "3"], out);
+        assert!(ok, "{err}");
+    }
+    let (clear, hidden) = (report(&clear), report(&hidden));
+    assert_eq!(clear["level1_iterations"], 1, "{clear}");
+    assert!(hidden["level1_iterations"].as_u64().unwrap() >= 2, "the first point sees the gas: {hidden}");
+    assert_eq!(hidden["detected"], true, "{hidden}");
+    let (minor, truth) =
+        (hidden["minor_diameter_mm"].as_f64().unwrap(), hidden["truth"]["diameter_mm"].as_f64().unwrap());
+    assert!((minor - truth).abs() < 2.5, "measured {minor} mm, true {truth} mm");
+}
+
+#[test]
 fn with_the_mpc_between_planner_and_robot_the_exam_still_measures() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("mpc.json");

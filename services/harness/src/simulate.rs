@@ -282,6 +282,9 @@ const DT_S: f64 = 1e-3;
 const ROBOT_STATE_EVERY: u64 = 10;
 /// The planner's reference every 0.1 s (10 Hz, as `planner/reference`).
 const REFERENCE_EVERY: u64 = 100;
+/// Ticks between updates of the bowel's graded compression (10 ms, well under its time constant
+/// of seconds), so it follows the force between frames too.
+const TISSUE_EVERY: u64 = 10;
 
 /// The exam loop's settings in the simulation: the service's defaults, the probe moved by the
 /// MPC or by the impedance targets.
@@ -334,7 +337,7 @@ struct MeasuringFrame {
 /// The simulated cell: the robot (with the patient), the scanner, perception and the MPC.
 struct Cell<'a> {
     patient: &'a Patient,
-    /// The bowel's graded compression, carried from frame to frame.
+    /// The bowel's graded compression, following the contact force through the exam.
     tissue: aorta_sim::TissueState,
     driver: SimDriver,
     scanner: ScannerControl,
@@ -346,6 +349,13 @@ struct Cell<'a> {
 }
 
 impl Cell<'_> {
+    /// The bowel's graded compression at `t_s`, under the contact force held since the last update.
+    fn compress_bowel(&mut self, t_s: f64) {
+        if let Some((_, force_n)) = self.driver.scan_input(t_s) {
+            self.tissue = self.tissue.advanced(self.patient, force_n, t_s);
+        }
+    }
+
     /// Renders and measures the frame at `t_s`.
     fn frame(&mut self, t_s: f64) -> Result<(Measured, MeasuringFrame), HarnessError> {
         let tcp = self.driver.output().arm.pose;
@@ -444,7 +454,9 @@ pub fn simulate_exam(
     let exam = Exam::new(settings.exam.clone(), start, t0).map_err(|e| HarnessError::Settings(e.to_string()))?;
     let mut cell = Cell {
         patient,
-        tissue: aorta_sim::TissueState::default(),
+        // The bowel is at rest when the operator places the probe: graded compression builds up
+        // over the exam's first seconds, it is not there at the first frame.
+        tissue: aorta_sim::TissueState::settled(0.0, t0),
         driver: SimDriver::new(controller, world),
         scanner,
         segmenter,
@@ -486,6 +498,9 @@ pub fn simulate_exam(
         tick += 1;
         t = t0 + tick as f64 * DT_S;
         cell.driver.step(t, DT_S);
+        if tick.is_multiple_of(TISSUE_EVERY) {
+            cell.compress_bowel(t);
+        }
         if tick.is_multiple_of(1000) {
             progress(SimProgress { t_s: t - t0, frames: cell.frames });
         }
