@@ -368,6 +368,10 @@ struct SweepState {
     narrowest_mm: f64,
     /// Set once both ends are known: the stations bracketing the widest section.
     bracket: Option<Bracket>,
+    /// A section that looked like an iliac branch, waiting for the next caudal one to confirm
+    /// the bifurcation above it (gas can hide the aorta at one section and leave a small
+    /// vessel to the side).
+    bifurcation: Option<SweepEnd>,
 }
 
 /// Stations either side of the widest section so far (`SweepSettings::refine_levels`).
@@ -1223,6 +1227,7 @@ impl Exam {
             last_aortic_mm: 0.0,
             narrowest_mm: obs.minor_mm,
             bracket: None,
+            bifurcation: None,
         };
         // The measured section is the sweep's first, at offset 0.
         self.result.sweep.push(SweepSample {
@@ -1265,20 +1270,42 @@ impl Exam {
         self.observe(x, Purpose::SweepStation, t_s);
     }
 
-    /// A sweep station: an iliac branch ends the caudal direction (the bifurcation); a detected
-    /// aorta is re-centred laterally before its section is measured; an undetected section is
-    /// recorded as such.
-    fn station_observed(&mut self, sweep: SweepState, p: &Pending, obs: Observation, t_s: f64) {
+    /// A sweep station: two iliac-looking sections in a row end the caudal direction (the
+    /// bifurcation above the first); a detected aorta is re-centred laterally before its section
+    /// is measured; an undetected section is recorded as such.
+    fn station_observed(&mut self, mut sweep: SweepState, p: &Pending, obs: Observation, t_s: f64) {
+        let s = &self.settings.sweep;
+        let branch = obs.detected
+            && sweep.bracket.is_none()
+            && sweep.direction == Direction::Caudal
+            && obs.minor_mm < s.bifurcation_ratio * sweep.narrowest_mm
+            && obs.offset_mm[0].abs() >= s.bifurcation_shift_mm;
+        if let Some(mut end) = sweep.bifurcation.take() {
+            if branch || !obs.detected {
+                let seen = if obs.detected {
+                    format!("{:.1} mm wide, {:.1} mm to the side", obs.minor_mm, obs.offset_mm[0].abs())
+                } else {
+                    "no aorta".to_owned()
+                };
+                end.reason = format!("{}; confirmed by the section at {:+.0} mm ({seen})", end.reason, sweep.offset_mm);
+                self.end_direction(sweep, end, t_s);
+                return;
+            }
+            self.transition(
+                t_s,
+                Phase::Sweeping,
+                format!(
+                    "no bifurcation after all: the aorta is back at {:+.0} mm ({:.1} mm)",
+                    sweep.offset_mm, obs.minor_mm
+                ),
+            );
+        }
         if !obs.detected {
             self.section_observed(sweep, p, obs, t_s);
             return;
         }
-        let s = &self.settings.sweep;
-        let branch = sweep.bracket.is_none()
-            && sweep.direction == Direction::Caudal
-            && obs.minor_mm < s.bifurcation_ratio * sweep.narrowest_mm
-            && obs.offset_mm[0].abs() >= s.bifurcation_shift_mm;
         if branch {
+            let s = &self.settings.sweep;
             let end = SweepEnd {
                 status: SweepEndStatus::Found,
                 offset_mm: 0.5 * (sweep.last_aortic_mm + sweep.offset_mm),
@@ -1294,7 +1321,15 @@ impl Exam {
                     obs.offset_mm[0].abs()
                 ),
             };
-            self.end_direction(sweep, end, t_s);
+            let next = sweep.offset_mm + s.step_mm;
+            if next - sweep.limit_mm > 1e-9 {
+                let end = SweepEnd { reason: format!("{} (at the sweep's limit, not confirmed)", end.reason), ..end };
+                self.end_direction(sweep, end, t_s);
+                return;
+            }
+            sweep.bifurcation = Some(end);
+            sweep.offset_mm = next;
+            self.observe_section(sweep, p.at, t_s);
             return;
         }
         let mut x = p.at;
@@ -1419,6 +1454,7 @@ impl Exam {
             last_aortic_mm: 0.0,
             narrowest_mm: sweep.narrowest_mm,
             bracket: None,
+            bifurcation: None,
         };
         self.observe_section(cranial, centre, t_s);
     }
@@ -1501,11 +1537,25 @@ impl Exam {
 
     /// The widest station re-measured: its consistent frames' mean is the sweep's maximum; when
     /// too few frames agreed (or the aorta was lost), the station's own median stands, and the
-    /// quality says it was not consistent.
+    /// quality says it was not consistent; when what was measured is not plausibly the aorta
+    /// ([`Exam::implausible`]), the station's median stands without a quality, and the
+    /// rejection is counted.
     fn widest_measured(&mut self, station: SweepSample, obs: Observation, t_s: f64) {
         let consistent = obs.quality.is_some_and(|q| q.consistent);
-        let diameter_mm = if obs.detected && consistent {
-            obs.minor_mm
+        let rejected = if obs.detected && consistent { self.implausible(&obs) } else { None };
+        let (diameter_mm, quality) = if let Some(reason) = rejected {
+            self.result.measurements_rejected += 1;
+            self.transition(
+                t_s,
+                Phase::Sweeping,
+                format!(
+                    "widest section's re-measurement rejected ({reason}): reporting its sweep median {:.1} mm",
+                    station.minor_diameter_mm
+                ),
+            );
+            (station.minor_diameter_mm, None)
+        } else if obs.detected && consistent {
+            (obs.minor_mm, obs.quality)
         } else {
             self.transition(
                 t_s,
@@ -1515,9 +1565,9 @@ impl Exam {
                     station.minor_diameter_mm
                 ),
             );
-            station.minor_diameter_mm
+            (station.minor_diameter_mm, obs.quality)
         };
-        self.finish_sweep(Some((station, diameter_mm, obs.quality)), t_s);
+        self.finish_sweep(Some((station, diameter_mm, quality)), t_s);
     }
 
     /// The sweep's maximum (the widest station, its diameter and how that was measured), where
@@ -1848,6 +1898,42 @@ mod tests {
     }
 
     #[test]
+    fn an_implausible_re_measurement_of_the_widest_station_leaves_its_sweep_median() {
+        // A 35 mm sac 40 mm caudal of the start section; dwelling there (only the re-measurement
+        // does, off the start section) perception prefers a 50 mm loop 58 mm to the side.
+        let sac = |y: f64| 20.0 + 15.0 * (-(y - 40.0).powi(2) / 200.0).exp();
+        let dwell = std::cell::Cell::new((PoseOffset::default(), 0.0));
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let (pose, since) = dwell.get();
+            if pose != *at {
+                dwell.set((*at, t));
+            }
+            if pose == *at && t - since > 0.5 && at.0[1] != 0.0 {
+                AortaSample { offset_mm: [58.0, 0.0], ..section(at, t, 50.0) }
+            } else {
+                section(at, t, sac(at.0[1]))
+            }
+        });
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        let widest = r.sweep.iter().find(|s| Some(s.offset_mm) == r.max_diameter_offset_mm).unwrap();
+        assert!((widest.offset_mm - 40.0).abs() <= 5.0, "{widest:?}");
+        assert_eq!(r.max_diameter_mm, Some(widest.minor_diameter_mm), "the station's median, not the loop's 50 mm");
+        assert!(r.max_diameter_mm.unwrap() > 30.0 && r.max_diameter_mm.unwrap() < 36.0, "{:?}", r.max_diameter_mm);
+        assert_eq!(r.max_diameter_quality, None, "no quality for a rejected re-measurement");
+        assert_eq!(r.measurements_rejected, 1);
+        assert!(
+            r.transitions
+                .iter()
+                .any(|t| t.message.contains("re-measurement rejected") && t.message.contains("image centre")),
+            "{:?}",
+            r.transitions
+        );
+        assert_eq!(r.classification, Some(Classification::AneurysmSmall));
+    }
+
+    #[test]
     fn a_vessel_too_narrow_for_an_aorta_is_never_reported() {
         // Perception centres on a 7 mm vessel (the SMA's calibre) wherever the probe is.
         let mut exam = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
@@ -1911,6 +1997,7 @@ mod tests {
         let caudal = r.sweep_caudal_end.as_ref().unwrap();
         assert_eq!(caudal.status, SweepEndStatus::Found, "{caudal:?}");
         assert!((caudal.offset_mm - 25.0).abs() < 1e-9, "between +20 and +30: {caudal:?}");
+        assert!(caudal.reason.contains("confirmed by the section at +40 mm"), "{caudal:?}");
         assert!(r.sweep.iter().all(|s| s.offset_mm < 30.0), "no iliac section among the aorta's");
         let cranial = r.sweep_cranial_end.as_ref().unwrap();
         assert_eq!(cranial.status, SweepEndStatus::LimitReached);
@@ -1919,6 +2006,37 @@ mod tests {
         assert!((r.max_diameter_offset_mm.unwrap() + 60.0).abs() <= 5.0, "{:?}", r.max_diameter_offset_mm);
         let above = r.max_diameter_above_bifurcation_mm.unwrap();
         assert!((above - 85.0).abs() <= 5.0, "90 mm above the bifurcation (±½ step): {above}");
+    }
+
+    #[test]
+    fn one_small_vessel_to_the_side_is_no_bifurcation_when_the_aorta_is_back_below_it() {
+        // Gas hides the aorta 10 mm caudal of the measured section, where perception finds a
+        // 6 mm vessel 15 mm to the side; below it a 35 mm localised sac at +25 mm, the true
+        // bifurcation at +60 mm (the left iliac, 10 mm, 15 mm to the side).
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            let y = at.0[1];
+            if (y - 10.0).abs() < 1e-9 {
+                AortaSample { offset_mm: [15.0 - at.0[0], 0.0], ..section(at, t, 6.0) }
+            } else if y >= 60.0 {
+                AortaSample { offset_mm: [15.0 - at.0[0], 0.0], ..section(at, t, 10.0) }
+            } else {
+                section(at, t, 20.0 + 15.0 * (-(y - 25.0).powi(2) / 72.0).exp())
+            }
+        });
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        let caudal = r.sweep_caudal_end.as_ref().unwrap();
+        assert_eq!(caudal.status, SweepEndStatus::Found, "{caudal:?}");
+        assert!((caudal.offset_mm - 55.0).abs() < 1e-9, "between +50 and +60, not at +5: {caudal:?}");
+        assert!(
+            r.transitions.iter().any(|t| t.message.contains("no bifurcation after all: the aorta is back at +20 mm")),
+            "{:?}",
+            r.transitions
+        );
+        assert!((r.max_diameter_offset_mm.unwrap() - 25.0).abs() <= 2.5, "{:?}", r.max_diameter_offset_mm);
+        assert!(r.max_diameter_mm.unwrap() > 0.9 * 35.0, "the sac within 10 %: {:?}", r.max_diameter_mm);
+        assert_eq!(r.classification, Some(Classification::AneurysmSmall));
     }
 
     #[test]
