@@ -1270,9 +1270,10 @@ impl Exam {
         self.observe(x, Purpose::SweepStation, t_s);
     }
 
-    /// A sweep station: two iliac-looking sections in a row end the caudal direction (the
-    /// bifurcation above the first); a detected aorta is re-centred laterally before its section
-    /// is measured; an undetected section is recorded as such.
+    /// A sweep station: an iliac-looking section (narrow and to the side) ends the caudal
+    /// direction (the bifurcation above it) unless the next section shows the aorta again —
+    /// as wide as the aorta and where it was; a detected aorta is re-centred laterally before
+    /// its section is measured; an undetected section is recorded as such.
     fn station_observed(&mut self, mut sweep: SweepState, p: &Pending, obs: Observation, t_s: f64) {
         let s = &self.settings.sweep;
         let branch = obs.detected
@@ -1280,8 +1281,11 @@ impl Exam {
             && sweep.direction == Direction::Caudal
             && obs.minor_mm < s.bifurcation_ratio * sweep.narrowest_mm
             && obs.offset_mm[0].abs() >= s.bifurcation_shift_mm;
+        let aortic = obs.detected
+            && obs.minor_mm >= s.bifurcation_ratio * sweep.narrowest_mm
+            && obs.offset_mm[0].abs() < s.bifurcation_shift_mm;
         if let Some(mut end) = sweep.bifurcation.take() {
-            if branch || !obs.detected {
+            if !aortic {
                 let seen = if obs.detected {
                     format!("{:.1} mm wide, {:.1} mm to the side", obs.minor_mm, obs.offset_mm[0].abs())
                 } else {
