@@ -635,8 +635,8 @@ impl<'p> Scene<'p> {
         let depth = (-q[2]).max(0.0);
         let rel = sub(q, self.face);
         let rho2 = rel[0] * rel[0] + rel[1] * rel[1];
-        let w_indent =
-            (-depth / INDENT_DECAY_MM).exp() * (-rho2 / (2.0 * INDENT_FOOTPRINT_MM * INDENT_FOOTPRINT_MM)).exp();
+        // One exponential for both factors (depth decay × footprint): this runs twice per sample.
+        let w_indent = (-(depth / INDENT_DECAY_MM + rho2 / (2.0 * INDENT_FOOTPRINT_MM * INDENT_FOOTPRINT_MM))).exp();
         let w_breath = (-depth / BREATH_DECAY_MM).exp();
         let b = self.beam_axis;
         let d = self.indentation * w_indent;
