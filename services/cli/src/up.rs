@@ -37,8 +37,10 @@ pub struct UpArgs {
     /// Cell name.
     #[arg(long, default_value = aorta_proto::keys::DEFAULT_CELL)]
     cell: String,
-    /// Seconds to wait for every service's liveliness token.
-    #[arg(long, default_value_t = 10.0)]
+    /// Seconds to wait for the router to accept connections and for every service's liveliness
+    /// token. A service whose process exits is reported at once; one that is only slow (a busy
+    /// machine) is waited for this long.
+    #[arg(long, default_value_t = 60.0)]
     start_timeout_s: f64,
     /// Directory for one log file per service.
     #[arg(long, default_value = ".aorta/logs")]
@@ -388,7 +390,8 @@ async fn open_observer(
                 if Instant::now() > deadline {
                     stop_all(procs).await;
                     bail!(
-                        "router failed to start: {} not reachable after {:.1} s ({e}); see {}",
+                        "router not reachable at {} after {:.1} s (--start-timeout-s), though its process is \
+                         running ({e}); see {}",
                         observer.zenoh.connect.join(", "),
                         args.start_timeout_s,
                         procs[0].log.display()
@@ -427,7 +430,7 @@ async fn wait_alive(
             let missing: Vec<&str> = expected.iter().copied().filter(|n| !alive.contains(*n)).collect();
             stop_all(procs).await;
             bail!(
-                "not alive after {:.1} s: {} (logs in {})",
+                "no liveliness token after {:.1} s (--start-timeout-s) from: {} (still running; logs in {})",
                 args.start_timeout_s,
                 missing.join(", "),
                 args.log_dir.display()
