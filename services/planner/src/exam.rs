@@ -2044,6 +2044,27 @@ mod tests {
     }
 
     #[test]
+    fn an_iliac_looking_section_at_the_sweeps_reach_ends_it_unconfirmed() {
+        // The aorta is normal down to +110 mm; the last station within the sweep's reach
+        // (+120 mm) shows a 10 mm vessel 15 mm to the side, and there is no station below it.
+        let mut exam = Exam::new(sweeping(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut exam, 300.0, &|at, t| {
+            if at.0[1] >= 115.0 {
+                AortaSample { offset_mm: [15.0 - at.0[0], 0.0], ..section(at, t, 10.0) }
+            } else {
+                section(at, t, 20.0)
+            }
+        });
+        let r = exam.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.failure);
+        let caudal = r.sweep_caudal_end.as_ref().unwrap();
+        assert_eq!(caudal.status, SweepEndStatus::Found, "{caudal:?}");
+        assert!((caudal.offset_mm - 115.0).abs() < 1e-9, "between +110 and +120: {caudal:?}");
+        assert!(caudal.reason.contains("not confirmed"), "{caudal:?}");
+        assert!(r.sweep.iter().all(|s| s.offset_mm <= 110.0), "no section beyond the reach: {:?}", r.sweep);
+    }
+
+    #[test]
     fn sweep_ends_where_the_aorta_is_lost_and_not_below_an_aneurysm() {
         // Measured in a 45 mm aneurysm that narrows caudally in place (no bifurcation), and
         // lost (bowel gas) from 60 mm towards the feet.
