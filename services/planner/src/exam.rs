@@ -424,6 +424,8 @@ pub struct Exam {
     max_layer: usize,
     /// The lowest-cost pose of this refinement, its cost and the iteration it was seen at.
     best: Option<(PoseOffset, f64, usize)>,
+    /// Whether the planner sets the imaging depth (see [`Exam::set_depth_controlled`]).
+    depth_controlled: bool,
 }
 
 /// Retract this far out of the body (along the beam, from where the probe touched the skin)
@@ -578,6 +580,7 @@ impl Exam {
             iteration: 0,
             max_layer: 0,
             best: None,
+            depth_controlled: true,
         };
         // Hold where the operator placed the probe (it may already press: breathing lifts the
         // skin); the approach's lower cap applies only once it moves the equilibrium.
@@ -585,6 +588,14 @@ impl Exam {
         exam.stage = Stage::Approach { since_s: t_s };
         exam.transition(t_s, Phase::Searching, "exam started: lowering the probe onto the skin");
         Ok(exam)
+    }
+
+    /// Tells the exam whether the planner sets the imaging depth now (the default), so where the
+    /// aorta lies above or below the image centre is the planner's doing. When the depth is the
+    /// scanner's (imaging control disabled, or a scanner that has not acknowledged), only the
+    /// lateral offset — the one level 2 centres — counts against `measure.max_centre_offset_mm`.
+    pub fn set_depth_controlled(&mut self, controlled: bool) {
+        self.depth_controlled = controlled;
     }
 
     /// The settings the exam runs with.
@@ -1241,10 +1252,12 @@ impl Exam {
     }
 
     /// Why a consistent measurement is not the aorta level 2 centred, if it is not: too far from
-    /// the image centre, or too narrow for an adult aorta.
+    /// the image centre (laterally only, when the depth is the scanner's), or too narrow for an
+    /// adult aorta.
     fn implausible(&self, obs: &Observation) -> Option<String> {
         let m = &self.settings.measure;
-        let centre_offset_mm = obs.offset_mm[0].hypot(obs.offset_mm[1]);
+        let centre_offset_mm =
+            if self.depth_controlled { obs.offset_mm[0].hypot(obs.offset_mm[1]) } else { obs.offset_mm[0].abs() };
         if centre_offset_mm > m.max_centre_offset_mm {
             Some(format!(
                 "measured {:.1} mm at {centre_offset_mm:.0} mm from the image centre (> measure.max_centre_offset_mm \
@@ -1981,6 +1994,28 @@ mod tests {
             "the loop's 25 mm: {:?}",
             r.minor_diameter_mm
         );
+    }
+
+    #[test]
+    fn an_aorta_below_the_image_centre_counts_against_the_limit_only_where_the_planner_sets_the_depth() {
+        // Level 2 centres the aorta laterally; it lies 40 mm below the image centre.
+        let below = |at: &PoseOffset, t: f64| {
+            let s = section(at, t, 20.0);
+            AortaSample { offset_mm: [s.offset_mm[0], 40.0], ..s }
+        };
+        let mut controlled = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        drive_with(&mut controlled, 300.0, &below);
+        let r = controlled.result().unwrap();
+        assert_ne!(r.outcome, Outcome::Measured, "a depth the planner set leaves no aorta 40 mm off its centre");
+        assert!(r.transitions.iter().any(|t| t.message.contains("not the aorta level 2 centred")));
+        // The scanner's own depth: where the aorta lies in depth is not the robot's doing.
+        let mut scanners = Exam::new(ExamSettings::default(), Isometry3::identity(), 0.0).unwrap();
+        scanners.set_depth_controlled(false);
+        drive_with(&mut scanners, 300.0, &below);
+        let r = scanners.result().unwrap();
+        assert_eq!(r.outcome, Outcome::Measured, "{:?}", r.transitions);
+        assert_eq!(r.measurements_rejected, 0);
+        assert!(r.minor_diameter_mm.is_some_and(|d| (d - 20.0).abs() < 0.5), "{:?}", r.minor_diameter_mm);
     }
 
     #[test]

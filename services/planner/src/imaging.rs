@@ -27,8 +27,11 @@
 //!   the acknowledged settings count. A scanner that does not acknowledge within
 //!   [`ImagingSettings::ack_timeout_s`] of imaging (from the first frame after the request: the
 //!   simulation renders frames only while the exam wants them) — one that does not take
-//!   `us/settings`, or refused the request — leaves the depth to the scanner for the rest of the
-//!   exam, and the exam says so.
+//!   `us/settings`, refused the request, or did not get it (a link cut, a restarted scanner) —
+//!   leaves the depth to the scanner, and the exam says so. Frames are then used as they come,
+//!   and the request goes out again every [`ImagingSettings::ack_retry_s`]: the first frame that
+//!   acknowledges it (a late delivery counts too) gives the depth back to the planner, and the
+//!   exam says that as well.
 //!
 //! Pure: time comes in as an argument, requests go out as values.
 
@@ -66,8 +69,11 @@ pub struct ImagingSettings {
     /// Consecutive detections whose median offset a re-centring uses (the first centring: one).
     pub frames: usize,
     /// A request not acknowledged within this time of frames arriving leaves the depth to the
-    /// scanner, s.
+    /// scanner, s (a pause in the frames longer than this restarts the clock).
     pub ack_timeout_s: f64,
+    /// While the depth is left to the scanner, the unacknowledged request is sent again this
+    /// often, s.
+    pub ack_retry_s: f64,
 }
 
 impl Default for ImagingSettings {
@@ -84,6 +90,7 @@ impl Default for ImagingSettings {
             retarget_mm: 10.0,
             frames: 3,
             ack_timeout_s: 1.0,
+            ack_retry_s: 2.0,
         }
     }
 }
@@ -107,7 +114,8 @@ impl ImagingSettings {
         check("imaging.centre_per_depth", self.centre_per_depth, 0.1, 1.0)?;
         check("imaging.retarget_mm", self.retarget_mm, 1.0, 50.0)?;
         check("imaging.frames", self.frames as f64, 1.0, 30.0)?;
-        check("imaging.ack_timeout_s", self.ack_timeout_s, 0.05, 10.0)
+        check("imaging.ack_timeout_s", self.ack_timeout_s, 0.05, 10.0)?;
+        check("imaging.ack_retry_s", self.ack_retry_s, 0.1, 60.0)
     }
 }
 
@@ -147,7 +155,7 @@ pub struct ImagingStep {
     pub trusted: Vec<bool>,
     /// Settings to send now.
     pub request: Option<ScannerRequest>,
-    /// Something the exam's record should say (the scanner did not acknowledge).
+    /// Something the exam's record should say (the scanner did not acknowledge, or did at last).
     pub note: Option<String>,
 }
 
@@ -161,10 +169,15 @@ pub struct DepthPolicy {
     /// Sent, not yet acknowledged: the request and since when frames without its
     /// acknowledgement arrive, s.
     pending: Option<(ScannerRequest, Option<f64>)>,
+    /// When frames last arrived, s.
+    last_frames_s: Option<f64>,
     /// To send at the next tick.
     outbox: Option<ScannerRequest>,
-    /// The scanner did not acknowledge: frames are used as they come for the rest of the exam.
+    /// The scanner did not acknowledge: frames are used as they come until it does.
     uncontrolled: bool,
+    /// While uncontrolled, the request sent again until acknowledged and when it last went out, s
+    /// (`None` when disabled).
+    unacknowledged: Option<(ScannerRequest, f64)>,
     /// Centred at least once in this exam.
     centred: bool,
     /// Offsets and depths of the consecutive trusted detections since the last change, mm.
@@ -180,8 +193,10 @@ impl DepthPolicy {
             last_seq: 0,
             current: None,
             pending: None,
+            last_frames_s: None,
             outbox: None,
             uncontrolled: false,
+            unacknowledged: None,
             centred: false,
             recent: Vec::new(),
             withheld: 0,
@@ -191,6 +206,13 @@ impl DepthPolicy {
     /// The settings.
     pub fn settings(&self) -> &ImagingSettings {
         &self.settings
+    }
+
+    /// Whether the planner sets the imaging depth now (false: disabled, or left to a scanner
+    /// that has not acknowledged), so that where the aorta lies above or below the image centre
+    /// is the planner's doing.
+    pub fn controls_depth(&self) -> bool {
+        !self.uncontrolled
     }
 
     /// The acknowledged imaging depth, mm (`None`: none acknowledged in this exam yet).
@@ -208,6 +230,7 @@ impl DepthPolicy {
         self.current = None;
         self.pending = None;
         self.uncontrolled = !self.settings.enabled;
+        self.unacknowledged = None;
         self.centred = false;
         self.recent.clear();
         if self.settings.enabled {
@@ -237,6 +260,17 @@ impl DepthPolicy {
             self.pending = Some((r, None));
             step.request = Some(r);
         }
+        // Frames that stopped for longer than the timeout (a link cut, a paused exam) restart
+        // its clock: the request may still be on its way.
+        let resumed = !frames.is_empty() && self.last_frames_s.is_some_and(|t| now_s - t > self.settings.ack_timeout_s);
+        if !frames.is_empty() {
+            self.last_frames_s = Some(now_s);
+        }
+        if let Some((_, since)) = &mut self.pending
+            && resumed
+        {
+            *since = None;
+        }
         if let Some((r, since)) = &mut self.pending
             && !frames.is_empty()
             && !frames.iter().any(|f| f.settings_seq == r.seq)
@@ -245,13 +279,20 @@ impl DepthPolicy {
             let r = *r;
             self.pending = None;
             self.uncontrolled = true;
+            self.unacknowledged = Some((r, now_s));
             step.note = Some(format!(
-                "the scanner did not acknowledge imaging depth {:.0} mm within {:.1} s: depth left to the scanner",
-                r.depth_mm, self.settings.ack_timeout_s
+                "the scanner did not acknowledge imaging depth {:.0} mm within {:.1} s: depth left to the scanner \
+                 until it does (asking again every {:.1} s)",
+                r.depth_mm, self.settings.ack_timeout_s, self.settings.ack_retry_s
             ));
+        } else if let Some((r, sent_s)) = &mut self.unacknowledged
+            && now_s - *sent_s >= self.settings.ack_retry_s
+        {
+            *sent_s = now_s;
+            step.request = Some(*r);
         }
         for f in frames {
-            let trusted = self.trust(f);
+            let trusted = self.trust(f, &mut step.note);
             step.trusted.push(trusted);
             if !trusted {
                 self.withheld += 1;
@@ -276,9 +317,22 @@ impl DepthPolicy {
         step
     }
 
-    /// Whether a frame was taken with the acknowledged settings (acknowledging a pending request).
-    fn trust(&mut self, f: &FrameGeometry) -> bool {
+    /// Whether a frame was taken with the acknowledged settings (acknowledging a pending request,
+    /// or the one left unacknowledged: then `note` says the depth is the planner's again).
+    fn trust(&mut self, f: &FrameGeometry, note: &mut Option<String>) -> bool {
         if self.uncontrolled {
+            if let Some((r, _)) = self.unacknowledged
+                && f.settings_seq == r.seq
+            {
+                self.current = Some(r);
+                self.uncontrolled = false;
+                self.unacknowledged = None;
+                self.recent.clear();
+                *note = Some(format!(
+                    "the scanner acknowledged imaging depth {:.0} mm: the planner sets the depth again",
+                    r.depth_mm
+                ));
+            }
             return true;
         }
         if let Some((r, _)) = self.pending
@@ -378,6 +432,20 @@ mod tests {
     }
 
     #[test]
+    fn a_pause_in_the_frames_restarts_the_acknowledgement_clock() {
+        let (mut p, _) = started();
+        // Frames without the acknowledgement for 0.5 s, then none for 3 s (the link cut).
+        p.tick(10.0, &[frame(0, 160.0, 60.0)], true);
+        p.tick(10.5, &[frame(0, 160.0, 60.0)], true);
+        let after = p.tick(13.5, &[frame(0, 160.0, 60.0)], true);
+        assert!(after.note.is_none(), "only 0.5 s of frames so far: {after:?}");
+        assert!(p.tick(14.3, &[frame(0, 160.0, 60.0)], true).note.is_none());
+        assert!(p.controls_depth());
+        let late = p.tick(14.6, &[frame(0, 160.0, 60.0)], true);
+        assert!(late.note.as_deref().is_some_and(|n| n.contains("did not acknowledge")), "{late:?}");
+    }
+
+    #[test]
     fn hysteresis_keeps_the_depth_while_breathing_moves_the_aorta() {
         let (mut p, _) = started();
         p.tick(0.03, &[frame(1, 160.0, 100.0)], true);
@@ -408,9 +476,20 @@ mod tests {
         assert!(step.note.as_deref().is_some_and(|n| n.contains("did not acknowledge")), "{step:?}");
         assert_eq!(step.trusted, [true], "frames are used as they come");
         assert!(p.tick(31.7, &[frame(0, 160.0, 60.0)], true).request.is_none());
+        // Asked again every ack_retry_s; a frame that acknowledges gives the depth back.
+        assert!(!p.controls_depth());
+        let again = p.tick(33.6, &[frame(0, 160.0, 60.0)], true).request.expect("asked again");
+        assert_eq!((again.seq, again.depth_mm), (1, 160.0), "the same request");
+        assert!(p.tick(34.0, &[frame(0, 160.0, 60.0)], true).request.is_none(), "not before another 2 s");
+        let back = p.tick(34.1, &[frame(1, 160.0, 60.0)], true);
+        assert!(back.note.as_deref().is_some_and(|n| n.contains("sets the depth again")), "{back:?}");
+        assert!(p.controls_depth());
+        assert_eq!(p.depth_mm(), Some(160.0));
+        assert_eq!(back.trusted, [true]);
+        assert_eq!(back.request.map(|r| r.depth_mm), Some(90.0), "and it centres the aorta at once");
         // The next exam tries again, with a new request number.
         p.begin();
-        assert_eq!(p.tick(2.0, &[], true).request.map(|r| r.seq), Some(2));
+        assert_eq!(p.tick(40.0, &[], true).request.map(|r| r.seq), Some(3));
         // Disabled: nothing is sent and every frame counts.
         let mut off = DepthPolicy::new(ImagingSettings { enabled: false, ..ImagingSettings::default() });
         off.begin();

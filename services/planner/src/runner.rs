@@ -399,6 +399,7 @@ impl<T> Runner<T> {
             })
             .collect();
         let imaging = self.imaging.tick(now_s, &frames, adjust);
+        a.exam.set_depth_controlled(self.imaging.controls_depth());
         step.scanner = imaging.request;
         for (i, (m, trusted)) in measurements.iter().zip(&imaging.trusted).enumerate() {
             // A withheld measurement still shows that perception is alive.
