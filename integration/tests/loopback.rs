@@ -261,6 +261,19 @@ fn aorta_up_starts_every_service_and_stops_on_ctrl_c() {
     for s in ["router", "robot", "perception", "planner", "mpc", "tracker", "gateway", "recorder"] {
         assert!(names.contains(&s), "{s} not in aorta status: {names:?}");
     }
+    // As a health check: every expected service alive, or exit 1 naming the missing ones.
+    let expect = |services: &[&str]| {
+        let mut args = vec!["status".to_owned(), "--connect".into(), format!("tcp/127.0.0.1:{port}")];
+        args.extend(["--site", "it", "--cell", "up"].map(String::from));
+        args.extend(services.iter().flat_map(|s| ["--expect".to_owned(), (*s).to_owned()]));
+        Command::new(AORTA).args(&args).output().expect("aorta status --expect")
+    };
+    let healthy = expect(&["planner", "router"]);
+    assert!(healthy.status.success(), "{}", String::from_utf8_lossy(&healthy.stderr));
+    let sick = expect(&["planner", "vegan"]);
+    let why = String::from_utf8_lossy(&sick.stderr);
+    assert_eq!(sick.status.code(), Some(1), "{why}");
+    assert!(why.contains("not alive in it/up") && why.ends_with("vegan\n"), "{why}");
 
     let t0 = Instant::now();
     up.signal(rustix::process::Signal::INT);

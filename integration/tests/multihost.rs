@@ -23,10 +23,9 @@ use std::time::{Duration, Instant};
 use aorta_planner::store::ExamStore;
 use aorta_proto::{Topic, v1};
 use aorta_runtime::{Node, Shutdown};
-use serde_json::{Value, json};
 
 mod common;
-use common::web::{Session, Ws, api, login};
+use common::web::{Dashboard, Ws, all_alive, assert_measured};
 use common::*;
 
 const ROUTER_IP: &str = "10.77.0.1";
@@ -128,63 +127,6 @@ fn start(clinic: &Clinic, host: &str, dir: &Path, service: &str) -> Proc {
     Proc::spawn_in("ip", &args, dir, service)
 }
 
-fn health(s: &Session) -> Value {
-    let (status, h) = api(DASHBOARD_IP, 8080, s, "GET", "/api/health", None);
-    assert_eq!(status, 200, "{h}");
-    h
-}
-
-fn all_alive(h: &Value) -> bool {
-    ["robot", "perception", "planner", "mpc", "tracker", "gateway", "recorder"]
-        .iter()
-        .all(|s| h["services"][*s] == true)
-}
-
-/// Starts an exam through the gateway's API (as the dashboard does); returns its id.
-fn start_exam_via_gateway(s: &Session, pseudonym: &str) -> String {
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let body = json!({ "patient_pseudonym": pseudonym });
-        let (status, reply) = api(DASHBOARD_IP, 8080, s, "POST", "/api/exams", Some(&body));
-        match status {
-            202 => return reply["exam_id"].as_str().expect("exam_id").to_owned(),
-            // The planner not reachable yet, or without robot state yet.
-            503 | 409 if !reply["error"].as_str().unwrap_or_default().contains("already running") => {}
-            _ => panic!("exam refused: {status} {reply}"),
-        }
-        assert!(Instant::now() < deadline, "exam not started: {status} {reply}");
-        std::thread::sleep(Duration::from_millis(250));
-    }
-}
-
-/// The exam's report from the gateway's history, once it has one; the planner's log (in
-/// `planner_dir`) when it has none in time.
-fn wait_report(s: &Session, id: &str, timeout: Duration, planner_dir: &Path) -> Value {
-    let deadline = Instant::now() + timeout;
-    loop {
-        let (status, r) = api(DASHBOARD_IP, 8080, s, "GET", &format!("/api/exams/{id}"), None);
-        if status == 200 {
-            return r;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no report of {id} within {timeout:?}: {status} {r}\n--- planner.log\n{}",
-            tail(&planner_dir.join("planner.log"), 40)
-        );
-        std::thread::sleep(Duration::from_millis(250));
-    }
-}
-
-/// The exam was measured; if not, its report and the planner's log say why.
-fn assert_measured(report: &Value, planner_dir: &Path) {
-    assert_eq!(
-        report["outcome"],
-        "measured",
-        "{report}\n--- planner.log\n{}",
-        tail(&planner_dir.join("planner.log"), 80)
-    );
-}
-
 type Log<M> = Arc<Mutex<Vec<M>>>;
 
 fn last<M: Clone>(v: &Log<M>) -> Option<M> {
@@ -223,6 +165,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
     let vision_dir = d("vision-pc", &["perception"]);
     let control_dir = d("control-pc", &["planner", "mpc", "tracker"]);
     let dash_dir = d("dashboard-host", &["gateway", "recorder"]);
+    let planner_log = || tail(&control_dir.join("planner.log"), 80);
 
     let mut router = start(&clinic, "router-host", &router_dir, "router");
     let _robot = start(&clinic, "robot-pc", &robot_dir, "robot");
@@ -243,10 +186,10 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
     std::thread::sleep(Duration::from_millis(200));
     let text = std::fs::read_to_string(&first).unwrap();
     let password = text.lines().find_map(|l| l.strip_prefix("password: ")).expect("password").to_owned();
-    let session = login(DASHBOARD_IP, 8080, "operator", &password);
+    let dash = Dashboard::login(DASHBOARD_IP, 8080, "operator", &password);
     let t0 = Instant::now();
-    while !all_alive(&health(&session)) {
-        assert!(t0.elapsed() < Duration::from_secs(90), "not all alive: {}\n{}", health(&session), router.log_text());
+    while !dash.all_alive() {
+        assert!(t0.elapsed() < Duration::from_secs(90), "not all alive: {}\n{}", dash.health(), router.log_text());
         std::thread::sleep(Duration::from_millis(200));
     }
     println!("all 7 services alive on 5 hosts after {:.1} s", t0.elapsed().as_secs_f64());
@@ -287,9 +230,9 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         intruder.close().await;
 
         // 2. A full exam, commanded through the dashboard's API.
-        let id = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-1"));
-        let report = tokio::task::block_in_place(|| wait_report(&session, &id, Duration::from_secs(120), &control_dir));
-        assert_measured(&report, &control_dir);
+        let id = tokio::task::block_in_place(|| dash.start_exam("CLINIC-1"));
+        let report = tokio::task::block_in_place(|| dash.wait_report(&id, Duration::from_secs(120), &planner_log));
+        assert_measured(&report, &planner_log());
         println!("exam 1 across hosts: {}", reference.assert_agrees(&report));
         // The planner takes raw frames only while refining and measuring: the record has one.
         assert_eq!(report["best_frame"], true, "{report}");
@@ -297,14 +240,14 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         eventually(Duration::from_secs(40), "the recording on the dashboard host", || mcap.is_file()).await;
 
         // 3. The control PC's link cut while the probe moves: the robot holds by itself.
-        let id2 = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-2"));
+        let id2 = tokio::task::block_in_place(|| dash.start_exam("CLINIC-2"));
         eventually(Duration::from_secs(60), "exam 2 moving the probe", || {
             last(&statuses).is_some_and(|s| s.exam_id == id2 && in_motion(&s))
                 && last(&states).is_some_and(|s| s.mode == v1::RobotMode::Twist as i32)
         })
         .await;
         let origin = format!("http://{DASHBOARD_IP}:8080");
-        let mut ws = Ws::open(DASHBOARD_IP, 8080, &session.cookie, &origin).expect("the dashboard's live stream");
+        let mut ws = Ws::open(DASHBOARD_IP, 8080, &dash.session.cookie, &origin).expect("the dashboard's live stream");
         tokio::task::block_in_place(|| {
             ws.send(r#"{"subscribe": ["robot/state"]}"#);
             ws.text_until(Duration::from_secs(5), "subscribed", |v| v.get("subscribed").is_some());
@@ -370,14 +313,14 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         .await;
         perception = start(&clinic, "vision-pc", &vision_dir, "perception");
         let report =
-            tokio::task::block_in_place(|| wait_report(&session, &id2, Duration::from_secs(180), &control_dir));
-        assert_measured(&report, &control_dir);
+            tokio::task::block_in_place(|| dash.wait_report(&id2, Duration::from_secs(180), &planner_log));
+        assert_measured(&report, &planner_log());
         println!("exam 2 (link cut + perception restart): {}", reference.assert_agrees(&report));
 
         // 5. The control PC's cable out for longer than the zenoh lease (10 s): the dashboard
         // shows its services down, they reconnect by themselves once it is back, and the paused
         // exam resumes where it was and is measured.
-        let id_long = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-5"));
+        let id_long = tokio::task::block_in_place(|| dash.start_exam("CLINIC-5"));
         eventually(Duration::from_secs(60), "the exam moving the probe", || {
             last(&statuses).is_some_and(|s| s.exam_id == id_long && in_motion(&s))
         })
@@ -386,7 +329,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         let cut = Instant::now();
         clinic.link("control-pc", false);
         loop {
-            let h = tokio::task::block_in_place(|| health(&session));
+            let h = tokio::task::block_in_place(|| dash.health());
             if control_pc.iter().all(|s| h["services"][*s] == false) {
                 break;
             }
@@ -397,21 +340,21 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         tokio::time::sleep(Duration::from_secs(14).saturating_sub(cut.elapsed())).await;
         clinic.link("control-pc", true);
         let healed = Instant::now();
-        while !all_alive(&tokio::task::block_in_place(|| health(&session))) {
+        while !tokio::task::block_in_place(|| dash.all_alive()) {
             assert!(healed.elapsed() < Duration::from_secs(30), "the control PC did not come back");
             tokio::time::sleep(Duration::from_millis(250)).await;
         }
         let back_s = healed.elapsed().as_secs_f64();
         let report =
-            tokio::task::block_in_place(|| wait_report(&session, &id_long, Duration::from_secs(180), &control_dir));
-        assert_measured(&report, &control_dir);
+            tokio::task::block_in_place(|| dash.wait_report(&id_long, Duration::from_secs(180), &planner_log));
+        assert_measured(&report, &planner_log());
         println!(
             "14 s cut: control PC shown down after {shown_down_s:.1} s, back {back_s:.1} s after the heal; exam: {}",
             reference.assert_agrees(&report)
         );
 
         // 6. The planner killed with SIGKILL mid-exam: the record survives and reads interrupted.
-        let id3 = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-3"));
+        let id3 = tokio::task::block_in_place(|| dash.start_exam("CLINIC-3"));
         eventually(Duration::from_secs(60), "exam 3 running", || {
             last(&statuses).is_some_and(|s| s.exam_id == id3 && in_motion(&s))
         })
@@ -440,7 +383,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         router = start(&clinic, "router-host", &router_dir, "router");
         let t_router = Instant::now();
         loop {
-            let h = tokio::task::block_in_place(|| health(&session));
+            let h = tokio::task::block_in_place(|| dash.health());
             if all_alive(&h) && states.lock().unwrap().len() > gone + 10 {
                 break;
             }
@@ -449,7 +392,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         }
         println!("every service back {:.1} s after the router restarted", t_router.elapsed().as_secs_f64());
         // And exams run again.
-        let id4 = tokio::task::block_in_place(|| start_exam_via_gateway(&session, "CLINIC-4"));
+        let id4 = tokio::task::block_in_place(|| dash.start_exam("CLINIC-4"));
         assert_ne!(id4, id3);
         monitor.close().await;
     });

@@ -9,13 +9,37 @@ use serde_json::{Value, json};
 
 /// One HTTP/1.1 request; returns (status, headers, body).
 pub fn http(host: &str, port: u16, request: &str) -> (u16, String, String) {
+    let (status, head, body) = http_bytes(host, port, request);
+    (status, head, String::from_utf8_lossy(&body).into_owned())
+}
+
+/// One HTTP/1.1 request; returns (status, headers, body bytes), a chunked body decoded.
+pub fn http_bytes(host: &str, port: u16, request: &str) -> (u16, String, Vec<u8>) {
     let mut s = TcpStream::connect((host, port)).expect("connect");
     s.write_all(request.as_bytes()).expect("write");
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).expect("read");
-    let (head, body) = reply.split_once("\r\n\r\n").unwrap_or((&reply, ""));
+    let mut reply = Vec::new();
+    s.read_to_end(&mut reply).expect("read");
+    let split = reply.windows(4).position(|w| w == b"\r\n\r\n").unwrap_or(reply.len());
+    let head = String::from_utf8_lossy(&reply[..split]).into_owned();
+    let body = reply.get(split + 4..).unwrap_or_default();
     let status = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    (status, head.to_owned(), body.to_owned())
+    let chunked = head.lines().any(|l| l.eq_ignore_ascii_case("transfer-encoding: chunked"));
+    (status, head, if chunked { dechunk(body) } else { body.to_vec() })
+}
+
+/// A `Transfer-Encoding: chunked` body's bytes (RFC 9112 §7.1; no trailers expected).
+fn dechunk(mut body: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while let Some(eol) = body.windows(2).position(|w| w == b"\r\n") {
+        let size = String::from_utf8_lossy(&body[..eol]);
+        let size = usize::from_str_radix(size.split(';').next().unwrap_or_default().trim(), 16).expect("chunk size");
+        if size == 0 {
+            break;
+        }
+        out.extend_from_slice(&body[eol + 2..eol + 2 + size]);
+        body = &body[eol + 2 + size + 2..];
+    }
+    out
 }
 
 /// A dashboard session: the cookie (`name=value`) and its CSRF token.
@@ -153,4 +177,90 @@ impl Ws {
             }
         }
     }
+}
+
+/// A logged-in dashboard at `host:port`, driven as the browser drives it.
+pub struct Dashboard {
+    pub host: String,
+    pub port: u16,
+    pub session: Session,
+}
+
+impl Dashboard {
+    pub fn login(host: &str, port: u16, user: &str, password: &str) -> Dashboard {
+        Dashboard { host: host.to_owned(), port, session: login(host, port, user, password) }
+    }
+
+    pub fn api(&self, method: &str, path: &str, body: Option<&Value>) -> (u16, Value) {
+        api(&self.host, self.port, &self.session, method, path, body)
+    }
+
+    /// A GET with the session's cookie; returns (status, body bytes).
+    pub fn get_bytes(&self, path: &str) -> (u16, Vec<u8>) {
+        let (host, port) = (&self.host, self.port);
+        let request = format!(
+            "GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nCookie: {}\r\nConnection: close\r\n\r\n",
+            self.session.cookie
+        );
+        let (status, _, body) = http_bytes(host, port, &request);
+        (status, body)
+    }
+
+    pub fn health(&self) -> Value {
+        let (status, h) = self.api("GET", "/api/health", None);
+        assert_eq!(status, 200, "{h}");
+        h
+    }
+
+    /// Whether the gateway's health shows all seven services alive.
+    pub fn all_alive(&self) -> bool {
+        all_alive(&self.health())
+    }
+
+    /// Starts an exam through the API (as the dashboard does), retrying while the planner is not
+    /// reachable yet or has no robot state yet; returns its id.
+    pub fn start_exam(&self, pseudonym: &str) -> String {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let body = json!({ "patient_pseudonym": pseudonym });
+            let (status, reply) = self.api("POST", "/api/exams", Some(&body));
+            match status {
+                202 => return reply["exam_id"].as_str().expect("exam_id").to_owned(),
+                503 | 409 if !reply["error"].as_str().unwrap_or_default().contains("already running") => {}
+                _ => panic!("exam refused: {status} {reply}"),
+            }
+            assert!(Instant::now() < deadline, "exam not started: {status} {reply}");
+            std::thread::sleep(Duration::from_millis(250));
+        }
+    }
+
+    /// The exam's report from the history, once it has one; `log()` (the planner's log) in the
+    /// failure when it has none in time.
+    pub fn wait_report(&self, id: &str, timeout: Duration, log: &dyn Fn() -> String) -> Value {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let (status, r) = self.api("GET", &format!("/api/exams/{id}"), None);
+            if status == 200 {
+                return r;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no report of {id} within {timeout:?}: {status} {r}\n--- planner log\n{}",
+                log()
+            );
+            std::thread::sleep(Duration::from_millis(250));
+        }
+    }
+}
+
+/// Whether a `/api/health` reply shows all seven services alive.
+pub fn all_alive(health: &Value) -> bool {
+    ["robot", "perception", "planner", "mpc", "tracker", "gateway", "recorder"]
+        .iter()
+        .all(|s| health["services"][*s] == true)
+}
+
+/// The exam was measured; if not, its report and `log` (the planner's) say why.
+pub fn assert_measured(report: &Value, log: &str) {
+    assert_eq!(report["outcome"], "measured", "{report}\n--- planner log\n{log}");
 }

@@ -1,4 +1,8 @@
 //! `aorta status`: the services whose liveliness token is visible on the zenoh network.
+//!
+//! With `--expect SERVICE` it is a health check (a container's `HEALTHCHECK`, a monitoring
+//! probe): exit status 1, naming what is missing, unless every expected service of this cell has
+//! its token.
 
 use std::process::ExitCode;
 use std::time::Duration;
@@ -20,6 +24,9 @@ pub struct StatusArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
+    /// Exit with status 1 unless this service of this cell is alive (repeatable): a health check.
+    #[arg(long, value_name = "SERVICE")]
+    expect: Vec<String>,
 }
 
 pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
@@ -54,6 +61,15 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
         let tokens =
             aorta_runtime::node::alive_tokens(&session, &selector, Duration::from_millis(args.timeout_ms)).await?;
         let _ = session.close().await;
+        let here = (config.site.as_str(), config.cell.as_str());
+        let missing: Vec<&str> = args
+            .expect
+            .iter()
+            .map(String::as_str)
+            .filter(|e| {
+                !tokens.iter().any(|(site, cell, service)| (site.as_str(), cell.as_str()) == here && service == e)
+            })
+            .collect();
         if args.json {
             let list: Vec<_> = tokens
                 .iter()
@@ -68,6 +84,17 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
                 println!("{site:<10} {cell:<10} {service}");
             }
         }
-        Ok(ExitCode::SUCCESS)
+        if missing.is_empty() {
+            Ok(ExitCode::SUCCESS)
+        } else {
+            eprintln!(
+                "not alive in {}/{} (no liveliness token within {} ms): {}",
+                here.0,
+                here.1,
+                args.timeout_ms,
+                missing.join(", ")
+            );
+            Ok(ExitCode::FAILURE)
+        }
     })
 }
