@@ -38,7 +38,8 @@ pub struct SimulateExamArgs {
     /// The patient (`aorta.patient.v2` JSON, or v1 upgraded on load).
     #[arg(long)]
     patient: PathBuf,
-    /// Where to write the report (JSON); the best frame with its overlay goes next to it as PNG.
+    /// Where to write the report (JSON); the best frame with its overlay goes next to it as PNG,
+    /// the measurement's frames as `.cine/` (PNGs and `cine.json`, for `aorta dicom export`).
     #[arg(long)]
     out: PathBuf,
     #[command(flatten)]
@@ -177,6 +178,7 @@ pub fn run_exam(args: SimulateExamArgs) -> anyhow::Result<std::process::ExitCode
     let json = serde_json::to_string_pretty(&exam.report)?;
     std::fs::write(&args.out, json + "\n").with_context(|| format!("--out {}", args.out.display()))?;
     save_frame(&args.out.with_extension("png"), &exam)?;
+    crate::dicom::write_cine(&args.out.with_extension("cine"), &exam.cine, exam.frame_interval_s)?;
     eprintln!("{}", summary_line(&exam.report));
     Ok(std::process::ExitCode::SUCCESS)
 }

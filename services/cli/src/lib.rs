@@ -8,6 +8,7 @@
 
 mod bench;
 mod certs;
+mod dicom;
 mod exam;
 mod exam_cmd;
 mod gateway;
@@ -53,6 +54,9 @@ enum Command {
     Bench(BenchCommand),
     /// The clinic's TLS certificates: a CA and one certificate per zenoh identity.
     Certs(certs::CertsArgs),
+    /// An exam's DICOM objects: ultrasound image, cine and structured report.
+    #[command(subcommand)]
+    Dicom(dicom::DicomCommand),
     /// The zenoh router (configured from deploy/router/*.json5).
     Router(aorta_runtime::NodeArgs),
     /// The screening-robot service, or a kinematics tool (`aorta robot fk|jacobian`).
@@ -149,6 +153,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Replay(a) => replay::run(a),
         Command::Bench(b) => run_bench(b),
         Command::Certs(a) => certs::run(a),
+        Command::Dicom(c) => dicom::run(c),
         Command::Router(a) => services::run_router(a),
         Command::Robot(RobotArgs { tool: Some(t), .. }) => robot::run(t),
         Command::Robot(RobotArgs { tool: None, node }) => services::run(services::Service::Robot, node),

@@ -204,6 +204,8 @@ pub struct SimReport {
     pub observations: Vec<ObservationRecord>,
     /// The MPC's statistics (`--with-mpc`).
     pub mpc: Option<MpcSummary>,
+    /// Pixel spacing of the best frame (`report.png`), mm.
+    pub best_frame_mm_per_px: Option<f64>,
 }
 
 /// A simulated exam: the report, the planner's result and the last measuring frame.
@@ -214,7 +216,16 @@ pub struct SimulatedExam {
     pub result: ExamResult,
     /// The last frame measured at the measuring pose, with its measurement.
     pub best_frame: Option<(Frame, Measurement)>,
+    /// The frames of the last measuring window (the measurement's pulse cycle: a DICOM cine),
+    /// in order, [`CINE_GAP_S`] apart at most.
+    pub cine: Vec<Frame>,
+    /// Time between frames, s.
+    pub frame_interval_s: f64,
 }
+
+/// Measuring frames further apart than this belong to different measuring windows, s (one
+/// window's frames come every frame interval, 33 ms at 30 Hz).
+pub const CINE_GAP_S: f64 = 0.5;
 
 /// Progress of a running simulation, for a progress line.
 #[derive(Clone, Copy, Debug)]
@@ -474,6 +485,7 @@ pub fn simulate_exam(
     let mut result = None;
     let mut finished_at = None;
     let mut measured = None;
+    let mut cine: Vec<(f64, Frame)> = Vec::new();
     loop {
         let robot = robot_input(&cell.driver, tick, t);
         runner.sense(t, Some(&robot), false, &alive);
@@ -484,6 +496,12 @@ pub fn simulate_exam(
         let samples: Vec<Measured> = frame.iter().map(|f| f.0).collect();
         let step = runner.tick(t, &samples, &alive, Due { reference: tick.is_multiple_of(REFERENCE_EVERY) });
         if step.best.is_some() {
+            if let Some((_, m)) = &frame {
+                if cine.last().is_some_and(|(t_last, _)| t - t_last > CINE_GAP_S) {
+                    cine.clear();
+                }
+                cine.push((t, m.frame.clone()));
+            }
             measured = frame.map(|f| f.1);
         }
         cell.apply(&step, &mut runner, &robot.equilibrium, tick, t);
@@ -516,7 +534,14 @@ pub fn simulate_exam(
     let report = SimReport { frames_withheld: withheld, ..report };
     let mpc = cell.mpc.as_ref().map(MpcLoop::summary);
     let best_frame = measured.map(|m| (m.frame, m.measurement));
-    Ok(SimulatedExam { report: SimReport { mpc, ..report }, result, best_frame })
+    let best_frame_mm_per_px = best_frame.as_ref().map(|(f, _)| f.mm_per_px);
+    Ok(SimulatedExam {
+        report: SimReport { mpc, best_frame_mm_per_px, ..report },
+        result,
+        best_frame,
+        cine: cine.into_iter().map(|(_, f)| f).collect(),
+        frame_interval_s: frame_every as f64 * DT_S,
+    })
 }
 
 /// `report.json`: the planner's result in the patient frame, with the simulator's truth at the
@@ -593,5 +618,6 @@ fn report(
         seed: settings.seed,
         observations: result.observations.clone(),
         mpc: None,
+        best_frame_mm_per_px: None,
     }
 }
