@@ -29,8 +29,8 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("services/recorder", &["aorta-proto", "aorta-runtime"]),
     ("services/router", &["aorta-proto", "aorta-runtime"]),
     ("services/shim", &["aorta-proto", "aorta-runtime"]),
-    // The DICOM objects of an exam: pure, from the exam's values (no protocol types needed).
-    ("services/dicom", &[]),
+    // The DICOM objects of an exam: from the exam's values (the protocol's calendar only).
+    ("services/dicom", &["aorta-proto"]),
     // The in-process simulation composes the domain crates.
     (
         "services/harness",

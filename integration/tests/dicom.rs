@@ -4,8 +4,8 @@
 //! (`integration/dicom/read.py`); and `aorta dicom send` (C-STORE) to a real PACS, Debian's
 //! Orthanc, in a network namespace the test makes (loopback only), checked through Orthanc's
 //! REST API. `integration/run-tests` installs Debian's `dicom3tools` and `orthanc` and a venv with
-//! the pinned pydicom (`integration/dicom/requirements.txt`), and says where
-//! (`AORTA_DICOM_PYTHON`).
+//! the pinned pydicom (`integration/dicom/requirements.txt`) under
+//! `${AORTA_PY_CACHE:-$HOME/.cache/aorta}/dicom-venv`.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -22,12 +22,10 @@ use common::*;
 const STARTED_NS: &str = "1797943726500000000";
 
 fn python() -> PathBuf {
-    let path = std::env::var_os("AORTA_DICOM_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
-        let cache = std::env::var_os("AORTA_PY_CACHE")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap()).join(".cache/aorta"));
-        cache.join("dicom-venv/bin/python")
-    });
+    let cache = std::env::var_os("AORTA_PY_CACHE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap()).join(".cache/aorta"));
+    let path = cache.join("dicom-venv/bin/python");
     assert!(path.is_file(), "{}: no pydicom venv (integration/run-tests installs it)", path.display());
     path
 }

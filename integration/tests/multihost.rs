@@ -258,23 +258,8 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
             last(&states).is_some_and(|s| s.mode == v1::RobotMode::Hold as i32)
         })
         .await;
-        let hold = states
-            .lock()
-            .unwrap()
-            .iter()
-            .find(|s| s.mode == v1::RobotMode::Hold as i32 && s.header.as_ref().is_some_and(|h| h.stamp_ns > cut_ns))
-            .cloned()
-            .expect("a hold after the cut");
+        let (hold, last_twist_ns) = first_hold_after(&states.lock().unwrap(), &commands.lock().unwrap(), cut_ns);
         let hold_ns = hold.header.as_ref().unwrap().stamp_ns;
-        // The last twist the mpc got through (the monitor sees what the router forwards).
-        let last_twist_ns = commands
-            .lock()
-            .unwrap()
-            .iter()
-            .filter_map(|c| c.header.as_ref().map(|h| h.stamp_ns))
-            .filter(|t| *t < hold_ns)
-            .max()
-            .expect("twists before the hold");
         let hold_ms = (hold_ns - cut_ns) as f64 * 1e-6;
         let after_twist_ms = (hold_ns - last_twist_ns) as f64 * 1e-6;
         println!(

@@ -4,12 +4,14 @@
 //!   time with protox, so no `protoc` binary is needed.
 //! * [`FILE_DESCRIPTOR_SET`] — the encoded `FileDescriptorSet` of those files, embedded as the
 //!   MCAP / Foxglove schema of every channel.
+//! * [`calendar`] — civil dates (UTC) from Unix days and nanoseconds, without a clock.
 //! * [`defaults`] — values several services must agree on (the scanning impedance).
 //! * [`geometry`] — wire poses and vectors as nalgebra types, both ways.
 //! * [`keys`] — the only place key expressions are spelled out (DESIGN §4).
 //! * [`validate`] — [`Validate`] for every message; [`decode`] is what every subscriber uses, so
 //!   nothing malformed reaches a controller.
 
+pub mod calendar;
 pub mod defaults;
 pub mod geometry;
 pub mod json;

@@ -422,3 +422,27 @@ fn mean_half_spread(v: &[f64]) -> (f64, f64) {
     let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), x| (lo.min(*x), hi.max(*x)));
     (mean, (hi - lo) / 2.0)
 }
+
+/// The first hold the robot reported after `cut_ns` and the stamp of the last twist (as the
+/// router forwarded them) before it: what a link cut's hold is timed with.
+pub fn first_hold_after(
+    states: &[aorta_proto::v1::RobotState],
+    twists: &[aorta_proto::v1::TwistCommand],
+    cut_ns: u64,
+) -> (aorta_proto::v1::RobotState, u64) {
+    let hold = states
+        .iter()
+        .find(|s| {
+            s.mode == aorta_proto::v1::RobotMode::Hold as i32 && s.header.as_ref().is_some_and(|h| h.stamp_ns > cut_ns)
+        })
+        .cloned()
+        .expect("a hold after the cut");
+    let hold_ns = hold.header.as_ref().map_or(0, |h| h.stamp_ns);
+    let last_twist_ns = twists
+        .iter()
+        .filter_map(|c| c.header.as_ref().map(|h| h.stamp_ns))
+        .filter(|t| *t < hold_ns)
+        .max()
+        .expect("twists before the hold");
+    (hold, last_twist_ns)
+}

@@ -6,8 +6,9 @@ use dicom_core::{DataElement, PrimitiveValue, VR};
 use dicom_dictionary_std::{tags, uids};
 use dicom_object::InMemDicomObject;
 
+use crate::document::{Cine, DicomError, DicomInstance, ExamDocument, ObjectKind, RgbImage, date_time_utc};
 use crate::modules::{common, ds, finish, put, put_seq, put_strs, put_value};
-use crate::{Cine, DicomError, DicomInstance, ExamDocument, ObjectKind, RgbImage, UidScheme};
+use crate::uid::UidScheme;
 
 /// Series numbers of the exam's objects.
 pub const BEST_FRAME_SERIES: u32 = 1;
@@ -15,27 +16,6 @@ pub const BEST_FRAME_SERIES: u32 = 1;
 pub const CINE_SERIES: u32 = 2;
 /// The SR's series.
 pub const REPORT_SERIES: u32 = 3;
-
-pub fn check_size(
-    what: &str,
-    width: u32,
-    height: u32,
-    mm_per_px: f64,
-    len: usize,
-    samples: usize,
-) -> Result<(), DicomError> {
-    if !(1..=4096).contains(&width) || !(1..=4096).contains(&height) {
-        return Err(DicomError::Input(format!("{what}: {width} × {height} px is outside 1..4096")));
-    }
-    if !(mm_per_px.is_finite() && mm_per_px > 0.0 && mm_per_px < 10.0) {
-        return Err(DicomError::Input(format!("{what}: mm_per_px = {mm_per_px} is not in (0, 10)")));
-    }
-    let want = width as usize * height as usize * samples;
-    if len != want {
-        return Err(DicomError::Input(format!("{what}: {len} bytes for {width} × {height} × {samples} (want {want})")));
-    }
-    Ok(())
-}
 
 /// Image Pixel and US Image for 8-bit pixels (`samples` 1: MONOCHROME2, 3: RGB, interleaved).
 fn pixels(obj: &mut InMemDicomObject, width: u32, height: u32, samples: u16, data: Vec<u8>) {
@@ -74,7 +54,7 @@ fn region(obj: &mut InMemDicomObject, width: u32, height: u32, mm_per_px: f64) {
 
 /// General Image: numbers, content time, orientation (none: a 2D fan), the image type.
 fn general_image(obj: &mut InMemDicomObject, doc: &ExamDocument, image_type: &[&str]) {
-    let (date, time) = crate::date_time_utc(doc.started_ns);
+    let (date, time) = date_time_utc(doc.started_ns);
     put(obj, tags::INSTANCE_NUMBER, VR::IS, "1");
     put(obj, tags::PATIENT_ORIENTATION, VR::CS, "");
     put(obj, tags::CONTENT_DATE, VR::DA, &date);

@@ -7,7 +7,8 @@ use dicom_dictionary_std::{tags, uids};
 use dicom_object::{FileDicomObject, FileMetaTableBuilder, InMemDicomObject};
 
 use crate::codes::Code;
-use crate::{DicomError, DicomInstance, ExamDocument, ObjectKind, UidScheme};
+use crate::document::{DicomError, DicomInstance, ExamDocument, ObjectKind, date_time_utc};
+use crate::uid::UidScheme;
 
 /// Puts a string-valued element (empty string: a present, empty Type 2 element).
 pub fn put(obj: &mut InMemDicomObject, tag: Tag, vr: VR, value: &str) {
@@ -60,7 +61,7 @@ pub fn common(
     modality: &str,
     series: u32,
 ) -> String {
-    let (date, time) = crate::date_time_utc(doc.started_ns);
+    let (date, time) = date_time_utc(doc.started_ns);
     let sop_instance_uid = uids.instance(&doc.exam_key, series, 1);
     // SOP Common.
     put(obj, tags::SPECIFIC_CHARACTER_SET, VR::CS, "ISO_IR 192");

@@ -18,9 +18,10 @@ use dicom_dictionary_std::{tags, uids};
 use dicom_object::InMemDicomObject;
 
 use crate::codes::{self, Code};
+use crate::document::{DicomError, DicomInstance, ExamDocument, ObjectKind, date_time_utc};
 use crate::image::{BEST_FRAME_SERIES, CINE_SERIES, REPORT_SERIES};
 use crate::modules::{code_item, common, ds, finish, put, put_seq};
-use crate::{DicomError, DicomInstance, ExamDocument, ObjectKind, UidScheme};
+use crate::uid::UidScheme;
 
 /// A content item with its relationship, value type and concept name.
 fn item(relationship: &str, value_type: &str, concept: Code) -> InMemDicomObject {
@@ -90,7 +91,7 @@ pub fn report(doc: &ExamDocument, uids: &UidScheme, images: &[Referenced]) -> Re
     // SR Document Series.
     put_seq(&mut obj, tags::REFERENCED_PERFORMED_PROCEDURE_STEP_SEQUENCE, Vec::new());
     // SR Document General.
-    let (date, time) = crate::date_time_utc(doc.started_ns);
+    let (date, time) = date_time_utc(doc.started_ns);
     put(&mut obj, tags::INSTANCE_NUMBER, VR::IS, "1");
     put(&mut obj, tags::CONTENT_DATE, VR::DA, &date);
     put(&mut obj, tags::CONTENT_TIME, VR::TM, &time);

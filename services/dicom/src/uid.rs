@@ -10,7 +10,7 @@
 //!   the exam key's (device serial's) 64-bit FNV-1a hash in decimal. The root is at most 30
 //!   characters so every UID stays within 64.
 
-use crate::DicomError;
+use crate::document::DicomError;
 
 /// How the exam's UIDs are made (see the module text).
 #[derive(Clone, Debug, PartialEq, Eq)]
