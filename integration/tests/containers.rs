@@ -22,7 +22,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use aorta_proto::{Topic, v1};
@@ -147,16 +147,6 @@ fn chown_for_image(dir: &Path) {
     for entry in std::fs::read_dir(dir).unwrap() {
         std::os::unix::fs::chown(entry.unwrap().path(), Some(10001), Some(10001)).unwrap();
     }
-}
-
-type Log<M> = Arc<Mutex<Vec<M>>>;
-
-fn last<M: Clone>(v: &Log<M>) -> Option<M> {
-    v.lock().unwrap().last().cloned()
-}
-
-fn in_motion(s: &v1::ExamStatus) -> bool {
-    [v1::ExamState::Searching, v1::ExamState::Refining].iter().any(|st| s.state == *st as i32)
 }
 
 #[test]

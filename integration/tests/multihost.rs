@@ -17,7 +17,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use aorta_planner::store::ExamStore;
@@ -125,16 +125,6 @@ fn start(clinic: &Clinic, host: &str, dir: &Path, service: &str) -> Proc {
     let config = profile(host, service);
     let args = ["netns", "exec", &ns, AORTA, service, "--config", &config];
     Proc::spawn_in("ip", &args, dir, service)
-}
-
-type Log<M> = Arc<Mutex<Vec<M>>>;
-
-fn last<M: Clone>(v: &Log<M>) -> Option<M> {
-    v.lock().unwrap().last().cloned()
-}
-
-fn in_motion(s: &v1::ExamStatus) -> bool {
-    [v1::ExamState::Searching, v1::ExamState::Refining].iter().any(|st| s.state == *st as i32)
 }
 
 #[test]

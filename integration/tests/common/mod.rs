@@ -446,3 +446,17 @@ pub fn first_hold_after(
         .expect("twists before the hold");
     (hold, last_twist_ns)
 }
+
+/// What a monitor's subscriber collected.
+pub type Log<M> = std::sync::Arc<std::sync::Mutex<Vec<M>>>;
+
+/// The newest message of a log.
+pub fn last<M: Clone>(v: &Log<M>) -> Option<M> {
+    v.lock().unwrap().last().cloned()
+}
+
+/// Whether an exam is moving the probe (searching or refining).
+pub fn in_motion(s: &aorta_proto::v1::ExamStatus) -> bool {
+    use aorta_proto::v1::ExamState;
+    [ExamState::Searching, ExamState::Refining].iter().any(|st| s.state == *st as i32)
+}
