@@ -219,23 +219,19 @@ fn document(report: &Value, a: &ExportArgs, started_ns: u64) -> anyhow::Result<E
     })
 }
 
-fn read_png(path: &Path) -> anyhow::Result<(png::OutputInfo, Vec<u8>)> {
+/// The best frame with its overlay: an 8-bit RGB PNG.
+fn read_rgb(path: &Path, mm_per_px: f64) -> anyhow::Result<RgbImage> {
     let file = std::fs::File::open(path).with_context(|| path.display().to_string())?;
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = decoder.read_info().with_context(|| format!("{}: not a PNG", path.display()))?;
-    let mut buf = vec![0; reader.output_buffer_size().unwrap_or(0)];
-    let info = reader.next_frame(&mut buf).with_context(|| format!("{}: not a PNG", path.display()))?;
-    buf.truncate(info.buffer_size());
-    Ok((info, buf))
-}
-
-fn read_rgb(path: &Path, mm_per_px: f64) -> anyhow::Result<RgbImage> {
-    let (info, buf) = read_png(path)?;
+    let mut rgb = vec![0; reader.output_buffer_size().unwrap_or(0)];
+    let info = reader.next_frame(&mut rgb).with_context(|| format!("{}: not a PNG", path.display()))?;
     if info.color_type != png::ColorType::Rgb {
         bail!("{}: {:?} PNG, want 8-bit RGB (the best frame with its overlay)", path.display(), info.color_type);
     }
-    Ok(RgbImage { width: info.width, height: info.height, mm_per_px, rgb: buf })
+    rgb.truncate(info.buffer_size());
+    Ok(RgbImage { width: info.width, height: info.height, mm_per_px, rgb })
 }
 
 fn read_cine(dir: &Path) -> anyhow::Result<Cine> {
@@ -246,17 +242,20 @@ fn read_cine(dir: &Path) -> anyhow::Result<Cine> {
     let mut size = None;
     for name in &index.frames {
         let path = dir.join(name);
-        let (info, buf) = read_png(&path)?;
-        if info.color_type != png::ColorType::Grayscale {
-            bail!("{}: {:?} PNG, want 8-bit grayscale (a B-mode frame)", path.display(), info.color_type);
+        let (width, height, pixels) = aorta_sim::image::load_png_gray(&path)?;
+        if *size.get_or_insert((width, height)) != (width, height) {
+            bail!("{}: {width} × {height} px, unlike the cine's first frame", path.display());
         }
-        if *size.get_or_insert((info.width, info.height)) != (info.width, info.height) {
-            bail!("{}: {} × {} px, unlike the cine's first frame", path.display(), info.width, info.height);
-        }
-        frames.push(buf);
+        frames.push(pixels);
     }
     let (width, height) = size.with_context(|| format!("{}: no frames", index_path.display()))?;
-    Ok(Cine { width, height, mm_per_px: index.mm_per_px, frame_time_ms: index.frame_time_ms, frames })
+    Ok(Cine {
+        width: width as u32,
+        height: height as u32,
+        mm_per_px: index.mm_per_px,
+        frame_time_ms: index.frame_time_ms,
+        frames,
+    })
 }
 
 /// Writes the measurement's frames as `dir/frame-NNN.png` (8-bit grayscale) and `dir/cine.json`,
@@ -272,13 +271,7 @@ pub fn write_cine(dir: &Path, frames: &[aorta_sim::render::Frame], frame_interva
     let mut names = Vec::with_capacity(frames.len());
     for (i, f) in frames.iter().enumerate() {
         let name = format!("frame-{i:03}.png");
-        let path = dir.join(&name);
-        let file = std::fs::File::create(&path).with_context(|| path.display().to_string())?;
-        let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), f.width as u32, f.height as u32);
-        encoder.set_color(png::ColorType::Grayscale);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header().with_context(|| path.display().to_string())?;
-        writer.write_image_data(&f.pixels).with_context(|| path.display().to_string())?;
+        aorta_sim::image::save_png_gray(&dir.join(&name), f.width, f.height, &f.pixels)?;
         names.push(name);
     }
     let index = CineIndex { frame_time_ms: frame_interval_s * 1000.0, mm_per_px: frames[0].mm_per_px, frames: names };
