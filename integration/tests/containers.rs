@@ -312,13 +312,7 @@ fn the_clinic_runs_as_containers_and_survives_kills_cuts_and_restarts() {
         // allow 20 ms for the way and a loaded machine. Without the watchdog it would be never.
         assert!(after_twist_ms <= 50.0 + 20.0, "held {after_twist_ms} ms after the last twist");
         assert!(hold.faults.iter().any(|f| f.code == "watchdog"), "{:?}", hold.faults);
-        let held = tokio::task::block_in_place(|| {
-            ws.text_until(Duration::from_secs(5), "the hold on the dashboard's stream", |v| {
-                v["topic"] == "robot/state"
-                    && v["data"]["mode"] == "hold"
-                    && v["data"]["faults"].as_array().is_some_and(|f| f.iter().any(|f| f["code"] == "watchdog"))
-            })
-        });
+        let held = tokio::task::block_in_place(|| ws.watchdog_hold(Duration::from_secs(5)));
         println!("dashboard stream: robot {} ({})", held["data"]["mode"], held["data"]["faults"]);
         tokio::time::sleep(Duration::from_secs(2)).await;
         for (c, ip) in control.iter().zip(CONTROL_PC_IPS) {

@@ -261,13 +261,7 @@ fn the_clinic_deployment_runs_exams_and_survives_link_cuts_and_crashes() {
         // takes to cut: 0–20 ms here. What the robot guarantees is counted from the last twist.)
         assert!(hold.faults.iter().any(|f| f.code == "watchdog"), "{:?}", hold.faults);
         // The dashboard shows it: the robot's hold and its watchdog fault on the live stream.
-        let held = tokio::task::block_in_place(|| {
-            ws.text_until(Duration::from_secs(5), "the hold on the dashboard's stream", |v| {
-                v["topic"] == "robot/state"
-                    && v["data"]["mode"] == "hold"
-                    && v["data"]["faults"].as_array().is_some_and(|f| f.iter().any(|f| f["code"] == "watchdog"))
-            })
-        });
+        let held = tokio::task::block_in_place(|| ws.watchdog_hold(Duration::from_secs(5)));
         println!("dashboard stream: robot {} ({})", held["data"]["mode"], held["data"]["faults"]);
         // Healed within the zenoh lease (10 s): the sessions survive and the exam goes on (a
         // longer cut follows in phase 5).

@@ -165,6 +165,16 @@ impl Ws {
         }
     }
 
+    /// The next `robot/state` on the stream that shows the robot holding with a `watchdog`
+    /// fault (what a cut link looks like on the dashboard), within `timeout`.
+    pub fn watchdog_hold(&mut self, timeout: Duration) -> Value {
+        self.text_until(timeout, "the hold on the dashboard's stream", |v| {
+            v["topic"] == "robot/state"
+                && v["data"]["mode"] == "hold"
+                && v["data"]["faults"].as_array().is_some_and(|f| f.iter().any(|f| f["code"] == "watchdog"))
+        })
+    }
+
     /// The next text frame `pick` accepts, within `timeout`.
     pub fn text_until(&mut self, timeout: Duration, what: &str, pick: impl Fn(&Value) -> bool) -> Value {
         let deadline = Instant::now() + timeout;
