@@ -25,7 +25,8 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("services/mpc", &["aorta-proto", "aorta-runtime"]),
     ("services/planner", &["aorta-proto", "aorta-runtime"]),
     ("services/tracker", &["aorta-proto", "aorta-runtime"]),
-    ("services/gateway", &["aorta-proto", "aorta-runtime"]),
+    // The gateway sends each exam's DICOM objects to the PACS and reads its worklist.
+    ("services/gateway", &["aorta-proto", "aorta-runtime", "aorta-dicom"]),
     ("services/recorder", &["aorta-proto", "aorta-runtime"]),
     ("services/router", &["aorta-proto", "aorta-runtime"]),
     ("services/shim", &["aorta-proto", "aorta-runtime"]),

@@ -3,7 +3,8 @@
 //! object (no error allowed) and pydicom reading every tag the export writes back
 //! (`integration/dicom/read.py`); and `aorta dicom send` (C-STORE) to a real PACS, Debian's
 //! Orthanc, in a network namespace the test makes (loopback only), checked through Orthanc's
-//! REST API. `integration/run-tests` installs Debian's `dicom3tools` and `orthanc` and a venv with
+//! REST API — also over TLS (certificates by openssl) — and `aorta bench dicom` against it.
+//! `integration/run-tests` installs Debian's `dicom3tools` and `orthanc` and a venv with
 //! the pinned pydicom (`integration/dicom/requirements.txt`) under
 //! `${AORTA_PY_CACHE:-$HOME/.cache/aorta}/dicom-venv`.
 #![allow(clippy::unwrap_used)]
@@ -11,24 +12,16 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use serde_json::Value;
 
 mod common;
+use common::pacs::*;
 use common::*;
 
 /// 2026-12-22T12:48:46.5Z.
 const STARTED_NS: &str = "1797943726500000000";
-
-fn python() -> PathBuf {
-    let cache = std::env::var_os("AORTA_PY_CACHE")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap()).join(".cache/aorta"));
-    let path = cache.join("dicom-venv/bin/python");
-    assert!(path.is_file(), "{}: no pydicom venv (integration/run-tests installs it)", path.display());
-    path
-}
 
 fn export(report: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(AORTA)
@@ -40,17 +33,6 @@ fn export(report: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
         .args(extra)
         .output()
         .expect("aorta dicom export")
-}
-
-/// dciodvfy's findings for one file: (errors, warnings).
-fn dciodvfy(path: &Path) -> (Vec<String>, Vec<String>) {
-    let out = Command::new("dciodvfy")
-        .arg(path)
-        .output()
-        .unwrap_or_else(|e| panic!("dciodvfy (Debian dicom3tools; integration/run-tests installs it): {e}"));
-    let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
-    let pick = |prefix: &str| text.lines().filter(|l| l.starts_with(prefix)).map(str::to_owned).collect::<Vec<_>>();
-    (pick("Error"), pick("Warning"))
 }
 
 /// The content item of `items` whose concept name starts with `concept` and, for NUMs, whose
@@ -219,80 +201,6 @@ fn an_exams_dicom_objects_pass_dciodvfy_and_read_back_with_pydicom() {
     refused(&bad_path, &[], "measured nothing");
 }
 
-/// A network namespace with only loopback, removed when dropped.
-struct Netns(String);
-
-impl Netns {
-    fn new() -> Netns {
-        let name = format!("aorta-pacs-{}", std::process::id());
-        let ip = |args: &[&str]| {
-            let o = Command::new("ip").args(args).output().expect("ip");
-            assert!(o.status.success(), "ip {args:?}: {}", String::from_utf8_lossy(&o.stderr));
-        };
-        ip(&["netns", "add", &name]);
-        ip(&["-n", &name, "link", "set", "lo", "up"]);
-        Netns(name)
-    }
-
-    fn command(&self, program: &str) -> Command {
-        let mut c = Command::new("ip");
-        c.args(["netns", "exec", &self.0, program]);
-        c
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        let _ = Command::new("ip").args(["netns", "delete", &self.0]).output();
-    }
-}
-
-const DICOM_PORT: &str = "4242";
-const HTTP_PORT: &str = "8042";
-
-/// Orthanc in `ns` with its storage in `dir`, `extra` merged into its configuration.
-fn orthanc(ns: &Netns, dir: &Path, extra: &Value) -> Proc {
-    std::fs::create_dir_all(dir.join("storage")).unwrap();
-    let mut config = serde_json::json!({
-        "Name": "aorta-it",
-        "StorageDirectory": dir.join("storage"),
-        "IndexDirectory": dir.join("storage"),
-        "DicomAet": "ORTHANC",
-        "DicomPort": DICOM_PORT.parse::<u16>().unwrap(),
-        "HttpPort": HTTP_PORT.parse::<u16>().unwrap(),
-        "RemoteAccessAllowed": false,
-        "AuthenticationEnabled": false,
-        "DicomCheckCalledAet": true,
-        "Plugins": [],
-    });
-    for (k, v) in extra.as_object().unwrap() {
-        config[k] = v.clone();
-    }
-    std::fs::write(dir.join("orthanc.json"), config.to_string()).unwrap();
-    let args = ["netns", "exec", &ns.0, "Orthanc", "orthanc.json"];
-    let p = Proc::spawn_in("ip", &args, dir, "orthanc");
-    let t0 = Instant::now();
-    while rest(ns, "/system").is_err() {
-        assert!(t0.elapsed() < Duration::from_secs(30), "Orthanc did not start:\n{}", p.log_text());
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    p
-}
-
-fn rest(ns: &Netns, path: &str) -> Result<Value, String> {
-    let o = ns
-        .command(python().to_str().unwrap())
-        .arg(repo().join("integration/dicom/orthanc.py"))
-        .args([HTTP_PORT, path])
-        .output()
-        .unwrap();
-    if o.status.success() {
-        Ok(serde_json::from_slice(&o.stdout).unwrap())
-    } else {
-        Err(String::from_utf8_lossy(&o.stderr).into_owned())
-    }
-}
-
 fn send(ns: &Netns, dir: &Path) -> std::process::Output {
     ns.command(AORTA)
         .args([
@@ -367,4 +275,104 @@ fn an_exams_objects_are_stored_in_orthanc_once_and_a_refusing_pacs_is_named() {
     assert_eq!(rest(&ns, "/instances").unwrap().as_array().map(Vec::len), Some(0));
     assert!(pacs.log_text().contains("AET AORTA"), "Orthanc's log names the refused AE:\n{}", pacs.log_text());
     println!("a PACS that refuses our AE title: {}", why.trim());
+    drop(pacs);
+
+    // The benchmark: export + C-STORE of one exam (512² frame, 30-frame cine) on loopback.
+    let bench_dir = exam.dir.path().join("orthanc-bench");
+    pacs = orthanc(&ns, &bench_dir, &serde_json::json!({}));
+    let o = ns
+        .command(AORTA)
+        .args(["bench", "dicom", "--to", &format!("127.0.0.1:{DICOM_PORT}"), "--runs", "3"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}\n{}", String::from_utf8_lossy(&o.stderr), pacs.log_text());
+    let bench: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(bench["frames"], 30);
+    assert_eq!(rest(&ns, "/instances").unwrap().as_array().map(Vec::len), Some(9), "3 exams × 3 objects");
+    println!("aorta bench dicom: {bench}");
+    drop(pacs);
+
+    // TLS (PS3.15 B.1) with certificates made by openssl: the PACS's (its IP in the SAN) and
+    // ours, both from a test CA; Orthanc requires ours.
+    let tls = exam.dir.path().join("tls");
+    test_certificates(&tls);
+    let tls_dir = exam.dir.path().join("orthanc-tls");
+    let path = |n: &str| tls.join(n).display().to_string();
+    pacs = orthanc(
+        &ns,
+        &tls_dir,
+        &serde_json::json!({
+            "DicomTlsEnabled": true,
+            "DicomTlsCertificate": path("pacs.pem"),
+            "DicomTlsPrivateKey": path("pacs.key"),
+            "DicomTlsTrustedCertificates": path("ca.pem"),
+            "DicomTlsRemoteCertificateRequired": true,
+        }),
+    );
+    let send_tls = |extra: &[&str]| {
+        let mut c = ns.command(AORTA);
+        c.args(["dicom", "send", "--to", &format!("127.0.0.1:{DICOM_PORT}"), "--timeout-s", "5"]).args(extra);
+        c.arg(&objects).output().unwrap()
+    };
+    let plain = send_tls(&[]);
+    assert!(!plain.status.success(), "plain TCP to a TLS port must fail");
+    let other_ca = exam.dir.path().join("tls-other");
+    test_certificates(&other_ca);
+    let wrong = send_tls(&["--tls-ca", &other_ca.join("ca.pem").display().to_string()]);
+    let why = String::from_utf8_lossy(&wrong.stderr).into_owned();
+    assert!(!wrong.status.success() && why.to_lowercase().contains("certificate"), "a PACS our CA did not sign: {why}");
+    let ok =
+        send_tls(&["--tls-ca", &path("ca.pem"), "--tls-cert", &path("aorta.pem"), "--tls-key", &path("aorta.key")]);
+    let lines = String::from_utf8_lossy(&ok.stdout).into_owned();
+    assert!(ok.status.success(), "{lines}{}\n{}", String::from_utf8_lossy(&ok.stderr), pacs.log_text());
+    assert_eq!(lines.matches("  stored (status 0x0000, success)").count(), 3, "{lines}");
+    assert_eq!(rest(&ns, "/instances").unwrap().as_array().map(Vec::len), Some(3));
+    println!("over TLS: {} objects stored; a wrong CA: {}", 3, why.trim());
+}
+
+/// A CA and two certificates it signs (ECDSA P-256, by openssl): `pacs` for 127.0.0.1 and our
+/// `aorta`, as PEM files in `dir`.
+fn test_certificates(dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    let openssl = |args: &[&str]| {
+        let o = Command::new("openssl").args(args).current_dir(dir).output().expect("openssl");
+        assert!(o.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    };
+    let ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
+    let mut ca = vec!["req", "-x509"];
+    ca.extend(ec);
+    ca.extend(["-keyout", "ca.key", "-out", "ca.pem", "-days", "7", "-subj", "/CN=aorta test CA"]);
+    ca.extend(["-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign"]);
+    openssl(&ca);
+    for (name, san) in [("pacs", "IP:127.0.0.1"), ("aorta", "DNS:aorta")] {
+        let (key, csr, pem, ext) =
+            (format!("{name}.key"), format!("{name}.csr"), format!("{name}.pem"), format!("{name}.ext"));
+        let mut req = vec!["req"];
+        req.extend(ec);
+        req.extend(["-keyout", &key, "-out", &csr, "-subj"]);
+        let subject = format!("/CN={name}");
+        req.push(&subject);
+        openssl(&req);
+        let extensions = format!(
+            "subjectAltName={san}\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n"
+        );
+        std::fs::write(dir.join(&ext), extensions).unwrap();
+        openssl(&[
+            "x509",
+            "-req",
+            "-in",
+            &csr,
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            &pem,
+            "-days",
+            "7",
+            "-extfile",
+            &ext,
+        ]);
+    }
 }

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use aorta_runtime::NodeConfig;
 
+pub mod pacs;
 pub mod web;
 
 pub const AORTA: &str = env!("CARGO_BIN_EXE_aorta-it");

@@ -17,16 +17,20 @@
 //! so exporting the same exam twice yields the same objects (a PACS stores it once). The patient
 //! is the exam's pseudonym unless a worklist supplied real identifiers ([`Patient`]).
 //!
-//! [`store`] sends them to a PACS (C-STORE); it is the crate's only network module. The rest is
-//! pure: no sockets, no clock — the exam's time comes in with the exam.
+//! [`store`] sends them to a PACS (C-STORE), [`worklist`] asks its modality worklist (C-FIND),
+//! both over [`net`]'s associations (TCP or TLS); [`outbox`] keeps what is still to be sent.
+//! The rest is pure: no sockets, no clock — the exam's time comes in with the exam.
 
 pub mod codes;
 mod document;
 mod image;
 mod modules;
+pub mod net;
+pub mod outbox;
 mod sr;
 pub mod store;
 pub mod uid;
+pub mod worklist;
 
 pub use document::{
     Cine, Device, DicomError, DicomFile, DicomInstance, ExamDocument, Findings, ObjectKind, Patient, RgbImage,

@@ -4,32 +4,19 @@
 //! C-STORE-RQ per object in the transfer syntax the PACS accepted for its class, and the status
 //! of its C-STORE-RSP.
 //!
-//! This is the crate's network module (blocking TCP with timeouts, like a service module): the
-//! rest of the crate is pure.
+//! The association (TCP or TLS) and the message framing are [`crate::net`]'s.
 
-use std::time::Duration;
-
-use dicom_core::{DataElement, PrimitiveValue, VR};
+use dicom_core::VR;
 use dicom_dictionary_std::{tags, uids};
 use dicom_encoding::TransferSyntaxIndex;
 use dicom_object::{FileDicomObject, InMemDicomObject};
 use dicom_transfer_syntax_registry::TransferSyntaxRegistry;
-use dicom_transfer_syntax_registry::entries::IMPLICIT_VR_LITTLE_ENDIAN;
-use dicom_ul::pdu::{PDataValue, PDataValueType, PresentationContextResultReason};
-use dicom_ul::{ClientAssociationOptions, Pdu};
+use dicom_ul::pdu::PresentationContextResultReason;
 
-/// Where to send: the PACS's DICOM address and AE titles.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Pacs {
-    /// `host:port` of its storage SCP.
-    pub address: String,
-    /// Its AE title (the called AE).
-    pub called_ae_title: String,
-    /// Ours (the calling AE).
-    pub calling_ae_title: String,
-    /// Connection, read and write timeout.
-    pub timeout: Duration,
-}
+use crate::net::{IMPLICIT_LE, Link, Proposal, command_bytes, command_u16, element, error_comment};
+use crate::outbox::{Outbox, OutboxError};
+
+pub use crate::net::{Pacs, Tls, TlsError};
 
 /// What the PACS said about one object.
 #[derive(Clone, Debug, PartialEq)]
@@ -103,28 +90,21 @@ pub enum StoreError {
     },
 }
 
-/// Implicit VR Little Endian: every command set is in it (PS3.7 6.3.1).
-const IMPLICIT_LE: &str = "1.2.840.10008.1.2";
-
-fn element(obj: &mut InMemDicomObject, tag: dicom_core::Tag, vr: VR, value: impl Into<PrimitiveValue>) {
-    obj.put(DataElement::new(tag, vr, value.into()));
-}
-
-/// The command set bytes with its group length (PS3.7 E.1).
-fn command_bytes(mut cmd: InMemDicomObject, uid: &str) -> Result<Vec<u8>, StoreError> {
-    let ts = IMPLICIT_VR_LITTLE_ENDIAN.erased();
-    let err = |e: dicom_object::WriteError| StoreError::Transfer { uid: uid.to_owned(), message: e.to_string() };
-    let mut body = Vec::new();
-    cmd.write_dataset_with_ts(&mut body, &ts).map_err(err)?;
-    element(&mut cmd, tags::COMMAND_GROUP_LENGTH, VR::UL, body.len() as u32);
-    let mut out = Vec::new();
-    cmd.write_dataset_with_ts(&mut out, &ts).map_err(err)?;
-    Ok(out)
-}
-
 /// Sends `objects` to `pacs` in one association; the PACS's status per object, in order. A
 /// failed object (a status the PACS refused with) does not stop the others.
 pub fn store(pacs: &Pacs, objects: &[&FileDicomObject<InMemDicomObject>]) -> Result<Vec<StoreStatus>, StoreError> {
+    let mut statuses = Vec::with_capacity(objects.len());
+    store_into(pacs, objects, &mut statuses)?;
+    Ok(statuses)
+}
+
+/// [`store`], the statuses pushed as they come: after an error, those of the objects the PACS
+/// answered before it.
+fn store_into(
+    pacs: &Pacs,
+    objects: &[&FileDicomObject<InMemDicomObject>],
+    statuses: &mut Vec<StoreStatus>,
+) -> Result<(), StoreError> {
     let association_error = |message: String| StoreError::Association {
         ae: pacs.called_ae_title.clone(),
         address: pacs.address.clone(),
@@ -133,32 +113,24 @@ pub fn store(pacs: &Pacs, objects: &[&FileDicomObject<InMemDicomObject>]) -> Res
     let mut classes: Vec<String> = objects.iter().map(|o| o.meta().media_storage_sop_class_uid().to_owned()).collect();
     classes.sort();
     classes.dedup();
-    let mut options = ClientAssociationOptions::new()
-        .calling_ae_title(pacs.calling_ae_title.as_str())
-        .called_ae_title(pacs.called_ae_title.as_str())
-        .connection_timeout(pacs.timeout)
-        .read_timeout(pacs.timeout)
-        .write_timeout(pacs.timeout);
-    for class in &classes {
-        options = options.with_presentation_context(class.as_str(), vec![uids::EXPLICIT_VR_LITTLE_ENDIAN, IMPLICIT_LE]);
-    }
-    let mut association = options.establish(pacs.address.as_str()).map_err(|e| association_error(e.to_string()))?;
-    let mut statuses = Vec::with_capacity(objects.len());
+    let syntaxes = [uids::EXPLICIT_VR_LITTLE_ENDIAN, IMPLICIT_LE];
+    let proposals: Vec<Proposal<'_>> = classes.iter().map(|c| (c.as_str(), &syntaxes[..])).collect();
+    let mut link = Link::open(pacs, &proposals).map_err(association_error)?;
     for (n, object) in objects.iter().enumerate() {
         let class = object.meta().media_storage_sop_class_uid().to_owned();
         let uid = object.meta().media_storage_sop_instance_uid().to_owned();
-        let context = association
-            .presentation_contexts()
+        let transfer = |message: String| StoreError::Transfer { uid: uid.clone(), message };
+        let context = link
+            .contexts()
             .iter()
             .find(|c| c.abstract_syntax == class && c.reason == PresentationContextResultReason::Acceptance)
             .cloned()
             .ok_or_else(|| StoreError::NotAccepted(class.clone()))?;
-        let ts = TransferSyntaxRegistry.get(&context.transfer_syntax).ok_or_else(|| StoreError::Transfer {
-            uid: uid.clone(),
-            message: format!(
+        let ts = TransferSyntaxRegistry.get(&context.transfer_syntax).ok_or_else(|| {
+            transfer(format!(
                 "the PACS chose transfer syntax {} that this writer does not know",
                 context.transfer_syntax
-            ),
+            ))
         })?;
         let message_id = (n + 1) as u16;
         let mut cmd = InMemDicomObject::new_empty();
@@ -168,76 +140,121 @@ pub fn store(pacs: &Pacs, objects: &[&FileDicomObject<InMemDicomObject>]) -> Res
         element(&mut cmd, tags::PRIORITY, VR::US, 0x0000_u16);
         element(&mut cmd, tags::COMMAND_DATA_SET_TYPE, VR::US, 0x0000_u16);
         element(&mut cmd, tags::AFFECTED_SOP_INSTANCE_UID, VR::UI, uid.as_str());
-        let command = command_bytes(cmd, &uid)?;
+        let command = command_bytes(cmd).map_err(transfer)?;
         let mut data = Vec::new();
-        object
-            .write_dataset_with_ts(&mut data, ts)
-            .map_err(|e| StoreError::Transfer { uid: uid.clone(), message: e.to_string() })?;
-        let transfer =
-            |e: dicom_ul::association::Error| StoreError::Transfer { uid: uid.clone(), message: e.to_string() };
-        association
-            .send(&Pdu::PData {
-                data: vec![PDataValue {
-                    presentation_context_id: context.id,
-                    value_type: PDataValueType::Command,
-                    is_last: true,
-                    data: command,
-                }],
-            })
-            .map_err(transfer)?;
-        {
-            use std::io::Write;
-            let mut writer = association.send_pdata(context.id);
-            writer
-                .write_all(&data)
-                .and_then(|()| writer.finish())
-                .map_err(|e| StoreError::Transfer { uid: uid.clone(), message: e.to_string() })?;
-        }
-        statuses.push(response(&mut association, &uid, message_id)?);
+        object.write_dataset_with_ts(&mut data, ts).map_err(|e| transfer(e.to_string()))?;
+        link.send_message(context.id, command, Some(&data)).map_err(transfer)?;
+        statuses.push(response(&mut link, &uid, message_id)?);
     }
-    association.release().map_err(|e| association_error(format!("release: {e}")))?;
-    Ok(statuses)
+    link.release().map_err(|e| association_error(format!("release: {e}")))
+}
+
+/// What one delivery from the outbox did (for the log and the audit).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Delivered {
+    /// The PACS stored the object (success or warning).
+    Stored {
+        /// The exam.
+        exam_id: String,
+        /// The object's file name (which object).
+        file_name: String,
+        /// Its SOP Instance UID.
+        uid: String,
+        /// What the PACS said (`success`, or the warning).
+        detail: String,
+        /// Attempts it took.
+        attempts: u32,
+    },
+    /// The PACS refused the object; it stays refused until requeued.
+    Rejected {
+        /// The exam.
+        exam_id: String,
+        /// The object's file name.
+        file_name: String,
+        /// Its SOP Instance UID.
+        uid: String,
+        /// The status, its meaning and the PACS's Error Comment.
+        detail: String,
+    },
+    /// No answer (no association, a broken connection): tried again later.
+    Failed {
+        /// The exam.
+        exam_id: String,
+        /// The objects still pending.
+        uids: Vec<String>,
+        /// Why.
+        why: String,
+        /// When they are tried again, s from now.
+        retry_in_s: f64,
+    },
+}
+
+/// Sends the objects of the exam that has waited longest among those due (one association),
+/// records each answer in the outbox, and says what happened; nothing due: an empty list.
+/// `now_ns` is the clock (answers are stamped when they arrive).
+pub fn send_due(outbox: &mut Outbox, pacs: &Pacs, now_ns: &dyn Fn() -> i64) -> Result<Vec<Delivered>, OutboxError> {
+    let Some((exam_id, uids)) = outbox.next_due(now_ns())? else { return Ok(Vec::new()) };
+    let names: std::collections::HashMap<String, (String, u32)> =
+        outbox.objects(&exam_id)?.into_iter().map(|o| (o.sop_instance_uid, (o.file_name, o.attempts))).collect();
+    let mut events = Vec::new();
+    let mut objects = Vec::with_capacity(uids.len());
+    let mut sendable = Vec::with_capacity(uids.len());
+    for uid in &uids {
+        match outbox.object(uid) {
+            Ok(o) => {
+                objects.push(o);
+                sendable.push(uid.clone());
+            }
+            Err(e) => {
+                // A stored object that no longer parses cannot get better by waiting.
+                let detail = format!("cannot be read back from the outbox: {e}");
+                outbox.answered(uid, None, false, &detail, now_ns())?;
+                let file_name = names.get(uid).map(|n| n.0.clone()).unwrap_or_default();
+                events.push(Delivered::Rejected { exam_id: exam_id.clone(), file_name, uid: uid.clone(), detail });
+            }
+        }
+    }
+    if objects.is_empty() {
+        return Ok(events);
+    }
+    let refs: Vec<&FileDicomObject<InMemDicomObject>> = objects.iter().collect();
+    let mut statuses = Vec::with_capacity(refs.len());
+    let result = store_into(pacs, &refs, &mut statuses);
+    for s in &statuses {
+        let (file_name, attempts) = names.get(&s.sop_instance_uid).cloned().unwrap_or_default();
+        let comment = s.comment.as_deref().filter(|c| !c.is_empty()).map(|c| format!(": {c}")).unwrap_or_default();
+        let detail = format!("{} (0x{:04X}){comment}", s.meaning(), s.status);
+        outbox.answered(&s.sop_instance_uid, Some(s.status), s.stored(), &detail, now_ns())?;
+        let (exam_id, uid) = (exam_id.clone(), s.sop_instance_uid.clone());
+        events.push(if s.stored() {
+            Delivered::Stored { exam_id, file_name, uid, detail, attempts: attempts + 1 }
+        } else {
+            Delivered::Rejected { exam_id, file_name, uid, detail }
+        });
+    }
+    // An error after the last answer (the release) leaves nothing pending.
+    let unanswered: Vec<String> = sendable.into_iter().skip(statuses.len()).collect();
+    if let (Err(e), false) = (result, unanswered.is_empty()) {
+        let why = e.to_string();
+        let retry_in_s = outbox.failed(&unanswered, &why, now_ns())?;
+        events.push(Delivered::Failed { exam_id, uids: unanswered, why, retry_in_s });
+    }
+    Ok(events)
 }
 
 /// Reads the C-STORE-RSP to message `message_id`.
-fn response(
-    association: &mut dicom_ul::ClientAssociation<std::net::TcpStream>,
-    uid: &str,
-    message_id: u16,
-) -> Result<StoreStatus, StoreError> {
+fn response(link: &mut Link, uid: &str, message_id: u16) -> Result<StoreStatus, StoreError> {
     let bad = |message: String| StoreError::Response { uid: uid.to_owned(), message };
-    let mut command = Vec::new();
-    loop {
-        match association.receive().map_err(|e| bad(e.to_string()))? {
-            Pdu::PData { data } => {
-                let mut last = false;
-                for v in data {
-                    if v.value_type == PDataValueType::Command {
-                        command.extend_from_slice(&v.data);
-                        last |= v.is_last;
-                    }
-                }
-                if last {
-                    break;
-                }
-            }
-            Pdu::AbortRQ { source } => return Err(bad(format!("the PACS aborted the association ({source:?})"))),
-            other => return Err(bad(format!("unexpected {other:?}"))),
-        }
+    // A C-STORE-RSP has no data set; anything the PACS attaches is refused beyond a few KiB.
+    let (rsp, _) = link.receive_message(64 * 1024).map_err(bad)?;
+    let field = command_u16(&rsp, tags::COMMAND_FIELD);
+    if field != Some(0x8001) {
+        return Err(bad(format!("command field {field:?}, not C-STORE-RSP (0x8001)")));
     }
-    let ts = IMPLICIT_VR_LITTLE_ENDIAN.erased();
-    let rsp = InMemDicomObject::read_dataset_with_ts(command.as_slice(), &ts).map_err(|e| bad(e.to_string()))?;
-    let u16_of = |tag| rsp.element(tag).ok().and_then(|e| e.to_int::<u16>().ok());
-    if u16_of(tags::COMMAND_FIELD) != Some(0x8001) {
-        return Err(bad(format!("command field {:?}, not C-STORE-RSP (0x8001)", u16_of(tags::COMMAND_FIELD))));
+    let answered = command_u16(&rsp, tags::MESSAGE_ID_BEING_RESPONDED_TO);
+    if answered != Some(message_id) {
+        return Err(bad(format!("answers message {answered:?}, not {message_id}")));
     }
-    if u16_of(tags::MESSAGE_ID_BEING_RESPONDED_TO) != Some(message_id) {
-        return Err(bad(format!(
-            "answers message {:?}, not {message_id}",
-            u16_of(tags::MESSAGE_ID_BEING_RESPONDED_TO)
-        )));
-    }
-    let status = u16_of(tags::STATUS).ok_or_else(|| bad("no Status".into()))?;
-    let comment = rsp.element(tags::ERROR_COMMENT).ok().and_then(|e| e.to_str().ok()).map(|s| s.trim().to_owned());
-    Ok(StoreStatus { sop_instance_uid: uid.to_owned(), status, comment })
+    let status = command_u16(&rsp, tags::STATUS).ok_or_else(|| bad("no Status".into()))?;
+    Ok(StoreStatus { sop_instance_uid: uid.to_owned(), status, comment: error_comment(&rsp) })
 }

@@ -90,6 +90,26 @@ pub trait Backend: Send + Sync + 'static {
     fn live(&self, topic: LiveTopic) -> BoxFuture<'_, Result<broadcast::Receiver<Arc<LiveFrame>>, String>>;
     /// The best frame (JPEG with the overlay) of an exam, when one was kept.
     fn best_frame(&self, exam_id: &str) -> Option<Vec<u8>>;
+    /// The PACS's worklist: the scheduled procedures (C-FIND), as JSON objects with at least
+    /// `accession_number`, `patient_id` and `patient_name`.
+    fn worklist(&self) -> BoxFuture<'_, Result<Vec<Value>, String>> {
+        Box::pin(async { Err("no worklist is configured (service.pacs.worklist)".to_owned()) })
+    }
+    /// The worklist item with `accession_number`, from the latest worklist answer.
+    fn worklist_item(&self, _accession_number: &str) -> Option<Value> {
+        None
+    }
+    /// Records that `user` started exam `exam_id`, of the worklist's `item` when given (its
+    /// identifiers go into the exam's DICOM objects and printed report).
+    fn exam_started(&self, _exam_id: &str, _user: &str, _item: Option<&Value>) {}
+    /// The PACS link: configuration and the outbox's counts.
+    fn pacs_status(&self) -> Value {
+        json!({ "enabled": false })
+    }
+    /// Puts the objects of `exam_id` the PACS refused back in the outbox; how many.
+    fn pacs_retry(&self, _exam_id: &str, _user: &str) -> Result<usize, String> {
+        Err("no PACS is configured (service.pacs.enabled)".to_owned())
+    }
 }
 
 /// Counters of the live streams, shown in `/api/health`.
@@ -481,6 +501,9 @@ struct StartBody {
     patient_pseudonym: String,
     #[serde(default)]
     sweep: bool,
+    /// A worklist item's accession number: the exam is of that scheduled patient.
+    #[serde(default)]
+    accession_number: Option<String>,
 }
 
 fn outcome_response(r: Result<CommandOutcome, String>) -> ApiResult {
@@ -510,9 +533,64 @@ async fn start_exam(
     operator(&s, "starting an exam")?;
     let b: StartBody = parse(&headers, body)?;
     check_pseudonym(&b.patient_pseudonym)?;
+    let item = match &b.accession_number {
+        None => None,
+        Some(a) => Some(g.backend.worklist_item(a).ok_or_else(|| {
+            ApiError::new(
+                StatusCode::BAD_REQUEST,
+                format!("accession_number {a:?} is not on the worklist (refresh it: GET /api/worklist)"),
+            )
+        })?),
+    };
     let r = g.backend.start_exam(b.patient_pseudonym.clone(), b.sweep, s.user.clone()).await;
-    g.audit(&s.user, "exam.start", &b.patient_pseudonym, &outcome_text(&r));
+    if let Some(o) = r.as_ref().ok().filter(|o| o.accepted) {
+        g.backend.exam_started(&o.exam_id, &s.user, item.as_ref());
+    }
+    let detail = match &b.accession_number {
+        Some(a) => format!("{} (worklist accession {a})", b.patient_pseudonym),
+        None => b.patient_pseudonym.clone(),
+    };
+    g.audit(&s.user, "exam.start", &detail, &outcome_text(&r));
     outcome_response(r)
+}
+
+async fn worklist(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    let (_, s) = session(&g, &headers)?;
+    let r = g.backend.worklist().await;
+    let outcome = r.as_ref().map_or_else(|e| format!("failed: {e}"), |items| format!("{} item(s)", items.len()));
+    g.audit(&s.user, "worklist.query", "", &outcome);
+    r.map(|items| Json(json!({ "items": items })).into_response())
+        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, format!("worklist: {e}")))
+}
+
+async fn pacs_status(State(g): State<Arc<Gateway>>, headers: HeaderMap) -> ApiResult {
+    session(&g, &headers)?;
+    Ok(Json(g.backend.pacs_status()).into_response())
+}
+
+async fn pacs_retry(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
+    let (_, s) = changing(&g, &headers)?;
+    operator(&s, "sending an exam to the PACS again")?;
+    check_exam_id(&id)?;
+    let r = g.backend.pacs_retry(&id, &s.user);
+    let outcome = r.as_ref().map_or_else(|e| format!("failed: {e}"), |n| format!("{n} object(s) queued again"));
+    g.audit(&s.user, "pacs.retry", &id, &outcome);
+    r.map(|n| (StatusCode::ACCEPTED, Json(json!({ "requeued": n }))).into_response())
+        .map_err(|e| ApiError::new(StatusCode::CONFLICT, e))
+}
+
+async fn report_pdf(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
+    let (_, s) = session(&g, &headers)?;
+    check_exam_id(&id)?;
+    let report = g.backend.exam(&id).ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no exam {id}")))?;
+    let jpeg = g.backend.best_frame(&id);
+    let printed = format!("printed {} by {}", crate::pacs::utc_text((g.now_s() * 1e9) as u64), s.user);
+    let pdf = crate::pacs::printable_report(&report, jpeg.as_deref(), &g.backend.pacs_status(), &printed)
+        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, format!("report of {id}: {e}")))?;
+    g.audit(&s.user, "report.print", &id, "ok");
+    let disposition = format!("inline; filename=\"aorta-{id}.pdf\"");
+    Ok(([(header::CONTENT_TYPE, "application/pdf".to_owned()), (header::CONTENT_DISPOSITION, disposition)], pdf)
+        .into_response())
 }
 
 async fn abort_exam(State(g): State<Arc<Gateway>>, Path(id): Path<String>, headers: HeaderMap) -> ApiResult {
@@ -786,7 +864,7 @@ async fn method_not_allowed() -> ApiError {
 }
 
 /// The API's routes (method, path), as the OpenAPI document lists them.
-pub const ROUTES: [(&str, &str); 15] = [
+pub const ROUTES: [(&str, &str); 19] = [
     ("post", "/api/login"),
     ("post", "/api/logout"),
     ("get", "/api/session"),
@@ -796,6 +874,10 @@ pub const ROUTES: [(&str, &str); 15] = [
     ("post", "/api/exams/{id}/abort"),
     ("get", "/api/exams/{id}/recording.mcap"),
     ("get", "/api/exams/{id}/best-frame.jpg"),
+    ("get", "/api/exams/{id}/report.pdf"),
+    ("post", "/api/exams/{id}/pacs/retry"),
+    ("get", "/api/worklist"),
+    ("get", "/api/pacs"),
     ("post", "/api/estop"),
     ("post", "/api/estop/reset"),
     ("get", "/api/health"),
@@ -833,6 +915,10 @@ pub fn router(gateway: Arc<Gateway>) -> Router {
         .route("/api/exams/{id}/abort", post(abort_exam))
         .route("/api/exams/{id}/recording.mcap", get(recording))
         .route("/api/exams/{id}/best-frame.jpg", get(best_frame))
+        .route("/api/exams/{id}/report.pdf", get(report_pdf))
+        .route("/api/exams/{id}/pacs/retry", post(pacs_retry))
+        .route("/api/worklist", get(worklist))
+        .route("/api/pacs", get(pacs_status))
         .route("/api/estop", post(estop_engage))
         .route("/api/estop/reset", post(estop_reset))
         .route("/api/health", get(health))
@@ -864,7 +950,8 @@ pub fn openapi_document() -> Value {
                            "properties": { "username": { "type": "string" }, "password": { "type": "string" } } },
                 "Session": { "type": "object", "properties": { "user": { "type": "string" }, "role": { "enum": ["viewer", "operator"] }, "csrf": { "type": "string" } } },
                 "StartExam": { "type": "object", "required": ["patient_pseudonym"], "additionalProperties": false,
-                               "properties": { "patient_pseudonym": { "type": "string", "pattern": "^[A-Z]{1,12}-?[0-9]{1,12}$" }, "sweep": { "type": "boolean" } } }
+                               "properties": { "patient_pseudonym": { "type": "string", "pattern": "^[A-Z]{1,12}-?[0-9]{1,12}$" }, "sweep": { "type": "boolean" },
+                                               "accession_number": { "type": "string", "description": "a worklist item's: the exam is of that scheduled patient" } } }
             }
         },
         "paths": {
@@ -886,6 +973,12 @@ pub fn openapi_document() -> Value {
                 "responses": { "200": { "description": "MCAP", "content": { "application/octet-stream": {} } }, "401": err, "404": err } } },
             "/api/exams/{id}/best-frame.jpg": { "get": { "summary": "The exam's best frame: the preview with the overlay of its most confident measurement", "security": [{ "session": [] }], "parameters": [id],
                 "responses": { "200": { "description": "JPEG", "content": { "image/jpeg": {} } }, "401": err, "404": err } } },
+            "/api/exams/{id}/report.pdf": { "get": { "summary": "The printable report: one A4 page (identifiers, best frame, diameters, classification, recommendation and its guideline, device)", "security": [{ "session": [] }], "parameters": [id],
+                "responses": { "200": { "description": "PDF", "content": { "application/pdf": {} } }, "401": err, "404": err, "422": err } } },
+            "/api/exams/{id}/pacs/retry": { "post": { "summary": "Queue the exam's objects the PACS refused again (operator)", "security": [{ "session": [] }],
+                "parameters": [id, csrf[0]], "responses": { "202": ok("{requeued: n}"), "401": err, "403": err, "409": err } } },
+            "/api/worklist": { "get": { "summary": "The PACS's modality worklist (C-FIND): the scheduled screenings", "security": [{ "session": [] }], "responses": { "200": ok("{items: [...]}"), "401": err, "503": err } } },
+            "/api/pacs": { "get": { "summary": "The PACS link: configuration and the outbox (pending, stored, rejected, last failure)", "security": [{ "session": [] }], "responses": { "200": ok("{enabled, address, pending, stored, rejected, ...}"), "401": err } } },
             "/api/estop": { "post": { "summary": "Engage the e-stop (any logged-in user)", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("engaged"), "401": err, "403": err, "503": err } } },
             "/api/estop/reset": { "post": { "summary": "Ask the robot to reset a latched e-stop (operator)", "security": [{ "session": [] }], "parameters": csrf, "responses": { "200": ok("reset requested"), "401": err, "403": err, "503": err } } },
             "/api/health": { "get": { "summary": "Liveliness of every service", "responses": { "200": ok("{services: {...}}") } } },

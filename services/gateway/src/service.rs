@@ -30,6 +30,8 @@ use tokio::sync::{broadcast, watch};
 use crate::api::{Backend, BoxFuture, CommandOutcome, Gateway, router};
 use crate::auth::{AuthSettings, token};
 use crate::live::{BestFrame, LiveFrame, LiveTopic, preview_frame, telemetry_frame};
+use crate::pacs::{CineRecorder, PacsSettings};
+use crate::sender::{ExportJob, Job};
 use crate::users::{ExamHistory, Role, UserStore};
 
 /// Liveliness name of this service (`alive/gateway`).
@@ -56,6 +58,8 @@ pub struct Settings {
     pub web_root: String,
     /// Sessions and login rate limits.
     pub auth: AuthSettings,
+    /// The PACS: DICOM objects of every exam, their outbox, the worklist, TLS.
+    pub pacs: PacsSettings,
 }
 
 impl Default for Settings {
@@ -67,6 +71,7 @@ impl Default for Settings {
             query_timeout_s: 5.0,
             web_root: String::new(),
             auth: AuthSettings::default(),
+            pacs: PacsSettings::default(),
         }
     }
 }
@@ -83,7 +88,8 @@ impl Settings {
         if !(self.query_timeout_s.is_finite() && (0.1..=60.0).contains(&self.query_timeout_s)) {
             return Err(format!("service.query_timeout_s = {} must be within [0.1, 60]", self.query_timeout_s));
         }
-        self.auth.validate().map_err(|e| format!("service.{e}"))
+        self.auth.validate().map_err(|e| format!("service.{e}"))?;
+        self.pacs.validate().map_err(|e| format!("service.{e}"))
     }
 
     /// Where the dashboard's assets are.
@@ -129,6 +135,17 @@ struct ZenohBackend {
     heard: Heard,
     query_timeout: Duration,
     best: Arc<Mutex<BestFrame>>,
+    /// The measuring phase's frames, for the exam's cine.
+    cine: Arc<Mutex<CineRecorder>>,
+    /// Whether `us/frame` is wanted now (the cine), for the task that follows it.
+    measuring: watch::Sender<bool>,
+    pacs: PacsSettings,
+    /// The outbox, read side (the sender thread writes).
+    outbox: Mutex<aorta_dicom::outbox::Outbox>,
+    /// To the sender thread.
+    jobs: Mutex<std::sync::mpsc::Sender<Job>>,
+    /// The latest worklist answer.
+    worklist: Mutex<Vec<Value>>,
     /// Per live topic: its fan-out and, once subscribed, the zenoh subscription.
     live: tokio::sync::Mutex<HashMap<LiveTopic, (LiveSender, Option<Subscription>)>>,
 }
@@ -217,10 +234,18 @@ impl ZenohBackend {
                 self.forward(Topic::RobotDiagnostics, topic, tx, views::robot_diagnostics).await
             }
             LiveTopic::ExamStatus => {
+                let (cine, measuring) = (self.cine.clone(), self.measuring.clone());
                 self.node
                     .subscribe(Topic::ExamStatus, move |m: v1::ExamStatus| {
                         let data = views::exam_status(&m);
-                        lock(&best).status(&m.exam_id, data["state"].as_str().unwrap_or_default());
+                        let state = data["state"].as_str().unwrap_or_default();
+                        lock(&best).status(&m.exam_id, state);
+                        let wanted = {
+                            let mut c = lock(&cine);
+                            c.status(&m.exam_id, state);
+                            c.wants_frames()
+                        };
+                        measuring.send_if_modified(|w| std::mem::replace(w, wanted) != wanted);
                         fan_out(&tx, || telemetry_frame(topic, data));
                     })
                     .await
@@ -295,7 +320,84 @@ impl Backend for ZenohBackend {
         let history = lock(&self.history);
         let mut report = history.get(exam_id).ok().flatten()?;
         report["best_frame"] = json!(history.best_frame(exam_id).ok().flatten().is_some());
+        let start = history.start_of(exam_id).ok().flatten();
+        drop(history);
+        let pseudonym = report["patient_pseudonym"].clone();
+        report["patient"] = match start.as_ref().and_then(|(_, p)| p.clone()) {
+            Some(p) => p,
+            None => json!({ "patient_id": pseudonym, "source": "pseudonym" }),
+        };
+        report["started_by"] = json!(start.map(|(u, _)| u));
+        let objects = lock(&self.outbox).objects(exam_id).unwrap_or_default();
+        report["pacs"] = json!({
+            "enabled": self.pacs.enabled,
+            "objects": objects.iter().map(crate::pacs::object_json).collect::<Vec<_>>(),
+        });
         Some(report)
+    }
+
+    fn worklist(&self) -> BoxFuture<'_, Result<Vec<Value>, String>> {
+        Box::pin(async move {
+            if !self.pacs.worklist {
+                return Err("no worklist is configured (service.pacs.worklist = false)".to_owned());
+            }
+            let peer = crate::sender::peer(&self.pacs)?;
+            let query = aorta_dicom::worklist::WorklistQuery {
+                modality: self.pacs.worklist_modality.clone(),
+                scheduled_date: String::new(),
+                station_ae_title: self.pacs.worklist_station.clone(),
+            };
+            let items = tokio::task::spawn_blocking(move || aorta_dicom::worklist::query(&peer, &query))
+                .await
+                .map_err(|e| format!("worklist query: {e}"))?
+                .map_err(|e| e.to_string())?;
+            let items: Vec<Value> = items.iter().map(crate::pacs::worklist_json).collect();
+            *lock(&self.worklist) = items.clone();
+            Ok(items)
+        })
+    }
+
+    fn worklist_item(&self, accession_number: &str) -> Option<Value> {
+        lock(&self.worklist).iter().find(|i| i["accession_number"] == accession_number).cloned()
+    }
+
+    fn exam_started(&self, exam_id: &str, user: &str, item: Option<&Value>) {
+        if let Err(e) = lock(&self.history).started(exam_id, user, item) {
+            tracing::error!(exam = %exam_id, "exam history: {e}");
+        }
+    }
+
+    fn pacs_status(&self) -> Value {
+        let summary = lock(&self.outbox).summary();
+        let p = &self.pacs;
+        let mut v = json!({
+            "enabled": p.enabled, "address": p.address, "called_ae_title": p.called_ae_title,
+            "calling_ae_title": p.calling_ae_title, "tls": !p.tls_ca.is_empty(), "worklist": p.worklist,
+            "device_serial": p.device_serial, "institution": p.institution,
+        });
+        match summary {
+            Ok(s) => {
+                v["pending"] = json!(s.pending);
+                v["stored"] = json!(s.stored);
+                v["rejected"] = json!(s.rejected);
+                v["oldest_pending_ns"] = json!(s.oldest_pending_ns);
+                v["last_failure"] = json!(s.last_failure);
+            }
+            Err(e) => v["error"] = json!(e.to_string()),
+        }
+        v
+    }
+
+    fn pacs_retry(&self, exam_id: &str, _user: &str) -> Result<usize, String> {
+        if !self.pacs.enabled {
+            return Err("no PACS is configured (service.pacs.enabled = false)".to_owned());
+        }
+        let n = lock(&self.outbox).requeue(exam_id, now_ns() as i64).map_err(|e| e.to_string())?;
+        if n == 0 {
+            return Err(format!("{exam_id} has no object the PACS refused"));
+        }
+        let _ = lock(&self.jobs).send(Job::Wake);
+        Ok(n)
     }
 
     fn recording(&self, exam_id: &str) -> Option<PathBuf> {
@@ -373,6 +475,20 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
     let node = Node::start(NAME, &config, shutdown.clone()).await?;
     let estop = node.publisher::<v1::EStop>(Topic::EStop).await?;
     let (_liveliness, alive) = node.watch_alive().await?;
+    let outbox_path = PathBuf::from(&s.pacs.outbox);
+    if let Some(dir) = outbox_path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| invalid(format!("service.pacs.outbox = {}: {e}", outbox_path.display())))?;
+    }
+    let stop_sender = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (jobs, sender_thread) =
+        crate::sender::spawn(&s.pacs, &outbox_path, &database, || now_ns() as i64, stop_sender.clone())
+            .map_err(invalid)?;
+    let outbox = aorta_dicom::outbox::Outbox::open(&outbox_path, s.pacs.retry())
+        .map_err(|e| invalid(format!("service.pacs.outbox: {e}")))?;
+    if s.pacs.enabled {
+        tracing::info!(pacs = %s.pacs.address, ae = %s.pacs.called_ae_title, tls = !s.pacs.tls_ca.is_empty(), "exams go to the PACS");
+    }
     let backend = Arc::new(ZenohBackend {
         node,
         estop,
@@ -382,20 +498,63 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         heard: Arc::default(),
         query_timeout: Duration::from_secs_f64(s.query_timeout_s),
         best: Arc::default(),
+        cine: Arc::default(),
+        measuring: watch::channel(false).0,
+        pacs: s.pacs.clone(),
+        outbox: Mutex::new(outbox),
+        jobs: Mutex::new(jobs),
+        worklist: Mutex::default(),
         live: tokio::sync::Mutex::default(),
     });
     // Followed from the start: they make each exam's best frame.
     for t in [LiveTopic::ExamStatus, LiveTopic::AortaMeasurement, LiveTopic::UltrasoundPreview] {
         drop(backend.open(t).await?);
     }
+    // us/frame only while the exam measures: the cine of its DICOM export.
+    let cine_follower = {
+        let (b, stop, mut wanted) = (backend.clone(), shutdown.clone(), backend.measuring.subscribe());
+        tokio::spawn(async move {
+            let mut sub = None;
+            loop {
+                if *wanted.borrow_and_update() && sub.is_none() {
+                    let cine = b.cine.clone();
+                    let follow = b.node.subscribe(Topic::UltrasoundFrame, move |f: v1::UltrasoundFrame| {
+                        let t_s = f.header.as_ref().map_or(0, |h| h.stamp_ns) as f64 * 1e-9;
+                        lock(&cine).frame(t_s, f.width, f.height, f.mm_per_px, &f.pixels);
+                    });
+                    match follow.await {
+                        Ok(s) => sub = Some(s),
+                        Err(e) => tracing::warn!("us/frame for the cine: {e}"),
+                    }
+                } else if !*wanted.borrow() {
+                    sub = None;
+                }
+                tokio::select! {
+                    _ = stop.wait() => break,
+                    changed = wanted.changed() => if changed.is_err() { break },
+                }
+            }
+        })
+    };
     let b = backend.clone();
     let _reports = backend
         .node
         .subscribe(Topic::ExamReport, move |r: v1::ExamReport| {
             let finished = i64::try_from(r.finished_ns).unwrap_or(i64::MAX);
             let best = lock(&b.best).take(&r.exam_id);
-            if let Err(e) = lock(&b.history).record(&r.exam_id, finished, &views::exam_report(&r), best.as_deref()) {
+            let report = views::exam_report(&r);
+            let history = lock(&b.history);
+            if let Err(e) = history.record(&r.exam_id, finished, &report, best.as_deref()) {
                 tracing::error!("exam history: {e}");
+            }
+            let start = history.start_of(&r.exam_id).ok().flatten();
+            drop(history);
+            let (cine, width_mm) = lock(&b.cine).take(&r.exam_id);
+            let (user, item) = start.map_or(("unknown".to_owned(), None), |(u, p)| (u, p));
+            let patient = crate::pacs::patient(item.as_ref(), &r.patient_pseudonym);
+            let job = ExportJob { report, best_jpeg: best, cine, width_mm, patient, user };
+            if lock(&b.jobs).send(Job::Export(Box::new(job))).is_err() {
+                tracing::error!(exam = %r.exam_id, "the PACS sender has stopped: no DICOM export");
             }
         })
         .await?;
@@ -441,6 +600,11 @@ pub async fn run(config: ServiceConfig<Settings>, shutdown: Shutdown) -> Result<
         tracing::error!("http server: {e}");
     }
     health.abort();
+    cine_follower.abort();
+    stop_sender.store(true, std::sync::atomic::Ordering::Relaxed);
+    if sender_thread.join().is_err() {
+        tracing::error!("the PACS sender thread panicked");
+    }
     drop(_heartbeats);
     drop(_liveliness);
     drop(_reports);

@@ -20,7 +20,7 @@ use argon2::password_hash::{PasswordHash, PasswordHasher, SaltString};
 use rusqlite::{Connection, OptionalExtension, params};
 
 /// Schema version this code writes (`PRAGMA user_version`).
-pub const SCHEMA_VERSION: i32 = 3;
+pub const SCHEMA_VERSION: i32 = 4;
 
 /// Longest audit detail or outcome stored, bytes (longer ones are cut, their length noted).
 pub const MAX_AUDIT_TEXT: usize = 256;
@@ -507,6 +507,19 @@ fn migrate(conn: &Connection) -> Result<(), UserError> {
              COMMIT;",
         )?;
     }
+    if version < 4 {
+        // v4: who started each exam, and the worklist patient it is of (issue 24).
+        conn.execute_batch(
+            "BEGIN;
+             CREATE TABLE exam_starts (
+                exam_id TEXT PRIMARY KEY,
+                user TEXT NOT NULL,
+                patient TEXT
+             );
+             PRAGMA user_version = 4;
+             COMMIT;",
+        )?;
+    }
     Ok(())
 }
 
@@ -541,6 +554,26 @@ impl ExamHistory {
             params![exam_id, finished_ns, report.to_string(), best_jpeg],
         )?;
         Ok(())
+    }
+
+    /// Records who started `exam_id` and, when it came from the worklist, the patient (JSON).
+    pub fn started(&self, exam_id: &str, user: &str, patient: Option<&serde_json::Value>) -> Result<(), UserError> {
+        self.conn.execute(
+            "INSERT OR REPLACE INTO exam_starts (exam_id, user, patient) VALUES (?1, ?2, ?3)",
+            params![exam_id, user, patient.map(|p| p.to_string())],
+        )?;
+        Ok(())
+    }
+
+    /// Who started `exam_id` and its worklist patient, when recorded.
+    pub fn start_of(&self, exam_id: &str) -> Result<Option<(String, Option<serde_json::Value>)>, UserError> {
+        let row: Option<(String, Option<String>)> = self
+            .conn
+            .query_row("SELECT user, patient FROM exam_starts WHERE exam_id = ?1", [exam_id], |r| {
+                Ok((r.get(0)?, r.get(1)?))
+            })
+            .optional()?;
+        Ok(row.map(|(user, p)| (user, p.and_then(|p| serde_json::from_str(&p).ok()))))
     }
 
     /// The best frame of `exam_id` (JPEG), when one was kept.
@@ -760,7 +793,7 @@ mod tests {
     }
 
     #[test]
-    fn a_version_2_file_is_migrated_to_3_keeping_users_and_audit_rows() {
+    fn a_version_2_file_is_migrated_to_the_current_schema_keeping_users_and_audit_rows() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("v2.sqlite");
         {
@@ -770,7 +803,7 @@ mod tests {
         // Back to the v2 layout, as an older gateway left it.
         let c = Connection::open(&path).unwrap();
         c.execute_batch(
-            "ALTER TABLE audit DROP COLUMN count; ALTER TABLE users DROP COLUMN generation;
+            "ALTER TABLE audit DROP COLUMN count; ALTER TABLE users DROP COLUMN generation; DROP TABLE exam_starts;
              INSERT INTO audit (t_ns, user, action, detail, outcome) VALUES (5, 'op', 'login', '', 'ok');
              PRAGMA user_version = 2;",
         )
@@ -782,6 +815,11 @@ mod tests {
         assert_eq!(s.audit_log(5).unwrap()[0].count, 1);
         let v: i32 = s.conn.query_row("PRAGMA user_version", [], |r| r.get(0)).unwrap();
         assert_eq!(v, SCHEMA_VERSION);
+        let history = ExamHistory::open(&path).unwrap();
+        history.started("EX-1", "op", Some(&serde_json::json!({ "patient_id": "MRN-1" }))).unwrap();
+        let (user, patient) = history.start_of("EX-1").unwrap().unwrap();
+        assert_eq!((user.as_str(), patient.unwrap()["patient_id"].as_str()), ("op", Some("MRN-1")));
+        assert_eq!(history.start_of("EX-2").unwrap(), None);
     }
 
     #[cfg(unix)]

@@ -40,8 +40,9 @@ pub struct Grant {
     pub watches_health: bool,
 }
 
-/// The topics the gateway streams to the dashboard (`services/gateway/src/live.rs`).
-const GATEWAY_STREAMS: &[Topic] = &[
+/// What the gateway subscribes: the streams of its dashboard (`services/gateway/src/live.rs`), and `us/frame` while an exam measures (the cine of
+/// the exam's DICOM export; never streamed to a page).
+const GATEWAY_SUBSCRIBES: &[Topic] = &[
     Topic::RobotState,
     Topic::UltrasoundPreview,
     Topic::AortaMeasurement,
@@ -51,6 +52,7 @@ const GATEWAY_STREAMS: &[Topic] = &[
     Topic::MpcDiagnostics,
     Topic::EStop,
     Topic::RobotDiagnostics,
+    Topic::UltrasoundFrame,
 ];
 
 /// Who does what, from the services' code (DESIGN §2 and §4). `estop` is open to every
@@ -105,7 +107,7 @@ pub const GRANTS: &[Grant] = &[
     Grant {
         identity: "gateway",
         publishes: &[],
-        subscribes: GATEWAY_STREAMS,
+        subscribes: GATEWAY_SUBSCRIBES,
         queries: &[Topic::ExamCommand],
         answers: &[],
         watches_health: true,

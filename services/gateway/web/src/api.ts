@@ -60,8 +60,36 @@ export interface Started {
   exam_id: string;
   message: string;
 }
-export const startExam = (patient_pseudonym: string, sweep: boolean) =>
-  call<Started>("POST", "/api/exams", { patient_pseudonym, sweep });
+export const startExam = (patient_pseudonym: string, sweep: boolean, accession_number?: string) =>
+  call<Started>("POST", "/api/exams", accession_number ? { patient_pseudonym, sweep, accession_number } : { patient_pseudonym, sweep });
+
+/** A scheduled procedure of the PACS's modality worklist. */
+export interface WorklistItem {
+  patient_name: string;
+  patient_id: string;
+  birth_date: string;
+  sex: string;
+  accession_number: string;
+  requested_procedure_description: string;
+  scheduled_start_date: string;
+  scheduled_start_time: string;
+  modality: string;
+  scheduled_procedure_step_description: string;
+}
+export const worklist = () => call<{ items: WorklistItem[] }>("GET", "/api/worklist");
+
+/** One DICOM object of an exam on its way to the PACS. */
+export interface PacsObject {
+  object: string;
+  sop_instance_uid: string;
+  state: "pending" | "stored" | "rejected";
+  attempts: number;
+  next_attempt_ns: number | null;
+  answered_ns: number | null;
+  status: number | null;
+  detail: string | null;
+}
+export const pacsRetry = (id: string) => call<{ requeued: number }>("POST", `/api/exams/${encodeURIComponent(id)}/pacs/retry`);
 export const abortExam = (id: string) => call<Started>("POST", `/api/exams/${encodeURIComponent(id)}/abort`);
 export const estop = () => call<unknown>("POST", "/api/estop");
 export const resetEstop = () => call<unknown>("POST", "/api/estop/reset");
@@ -93,6 +121,10 @@ export interface Report {
   sweep_cranial_end: SweepEnd | null;
   sweep: { position_mm: number; minor_diameter_mm: number }[];
   best_frame?: boolean;
+  /** Who: the worklist's patient, or the pseudonym. */
+  patient?: { source: string; patient_id: string; patient_name?: string; accession_number?: string };
+  /** The exam's DICOM objects and where they are. */
+  pacs?: { enabled: boolean; objects: PacsObject[] };
 }
 
 /** One end of the sweep: found, or why not ("limit_reached", "detection_lost"). */

@@ -129,6 +129,10 @@ const LIVE_HTML = `
       </dl>
       <form id="start">
         <label>Patient pseudonym <input name="pseudonym" value="DEMO-01" pattern="[A-Za-z0-9_\\-]{1,64}" required></label>
+        <div class="worklist">
+          <button type="button" id="worklist-load">Worklist</button>
+          <select id="worklist" name="accession" hidden><option value="">— no worklist patient (pseudonym only) —</option></select>
+        </div>
         <label class="check"><input type="checkbox" name="sweep"> sweep along the aorta</label>
         <div class="buttons">
           <button type="submit" id="start-exam">Start exam</button>
@@ -188,10 +192,24 @@ function liveControls(view: LiveView) {
     ev.preventDefault();
     const d = new FormData(form);
     guarded("start", async () => {
-      const r = await api.startExam(String(d.get("pseudonym")), d.get("sweep") === "on");
-      banner(`Exam ${r.exam_id} started.`, "info");
+      const accession = String(d.get("accession") ?? "") || undefined;
+      const r = await api.startExam(String(d.get("pseudonym")), d.get("sweep") === "on", accession);
+      banner(`Exam ${r.exam_id} started${accession ? ` for worklist accession ${accession}` : ""}.`, "info");
     });
   };
+  $<HTMLButtonElement>("#worklist-load").onclick = () =>
+    guarded("worklist", async () => {
+      const { items } = await api.worklist();
+      const select = $<HTMLSelectElement>("#worklist");
+      select.replaceChildren(el("option", { value: "" }, "— no worklist patient (pseudonym only) —"));
+      for (const i of items) {
+        const when = `${i.scheduled_start_date} ${i.scheduled_start_time}`.trim();
+        const label = `${i.patient_name.replace("^", ", ")} (${i.patient_id}) — ${i.accession_number} — ${i.requested_procedure_description || i.scheduled_procedure_step_description} ${when}`;
+        select.append(el("option", { value: i.accession_number }, label));
+      }
+      select.hidden = false;
+      banner(`${items.length} scheduled procedure(s) on the worklist.`, "info");
+    });
   $<HTMLButtonElement>("#abort-exam").onclick = () =>
     guarded("abort", async () => {
       const id = view.latest.status?.exam_id;
@@ -394,10 +412,14 @@ async function reportPage(id: string) {
   page.innerHTML = `<section class="card report"><h1>Report <span class="muted" id="report-id"></span></h1>
     <div class="report-grid"><dl class="state" id="report"></dl><figure id="best"></figure></div>
     <div id="sweep"></div>
-    <p><a id="mcap" href="/api/exams/${encodeURIComponent(id)}/recording.mcap" download>Download the recording (MCAP)</a></p></section>`;
+    <div id="pacs"></div>
+    <p><a id="pdf" class="button" href="/api/exams/${encodeURIComponent(id)}/report.pdf" target="_blank">Print report (PDF)</a>
+       <a id="mcap" href="/api/exams/${encodeURIComponent(id)}/recording.mcap" download>Download the recording (MCAP)</a></p></section>`;
   $<HTMLElement>("#report-id").textContent = r.exam_id;
   const rows: [string, string][] = [
-    ["Patient", r.patient_pseudonym],
+    ["Patient", r.patient?.source === "worklist"
+      ? `${(r.patient.patient_name ?? "").replace("^", ", ")} (${r.patient.patient_id}), accession ${r.patient.accession_number ?? "—"}`
+      : r.patient_pseudonym],
     ["Outcome", r.outcome + (r.reason ? ` — ${r.reason}` : "")],
     ["Diameter (obliquity-corrected)", measured ? `${fmt(r.minor_diameter_mm)} mm` : "—"],
     ["Diameter (enclosing circle)", measured ? `${fmt(r.mec_diameter_mm)} mm` : "—"],
@@ -429,6 +451,7 @@ async function reportPage(id: string) {
       el("figcaption", {}, "Best frame: the most confident measurement, with its enclosing circle"),
     );
   } else fig.append(el("figcaption", { class: "muted" }, "no frame kept for this exam"));
+  showPacs(id, r);
   if (r.sweep.length) {
     const t = el("table");
     t.innerHTML = "<thead><tr><th>Position (mm)</th><th>Diameter (mm)</th></tr></thead>";
@@ -436,6 +459,38 @@ async function reportPage(id: string) {
     for (const s of r.sweep) tb.append(Object.assign(el("tr"), { innerHTML: `<td>${fmt(s.position_mm)}</td><td>${fmt(s.minor_diameter_mm)}</td>` }));
     t.append(tb);
     $<HTMLElement>("#sweep").append(el("h2", {}, "Sweep"), t);
+  }
+}
+
+/** Where the exam's DICOM objects are: one row per object, the PACS's answer, a retry button. */
+function showPacs(id: string, r: api.Report) {
+  const box = $<HTMLElement>("#pacs");
+  const objects = r.pacs?.objects ?? [];
+  if (!r.pacs?.enabled && !objects.length) return;
+  box.append(el("h2", {}, "PACS"));
+  if (!objects.length) {
+    box.append(el("p", { class: "muted" }, "no DICOM objects (the exam measured nothing)"));
+    return;
+  }
+  const t = el("table", { id: "pacs-objects" });
+  t.innerHTML = "<thead><tr><th>Object</th><th>State</th><th>Attempts</th><th>PACS answer</th></tr></thead>";
+  const tb = el("tbody");
+  for (const o of objects) {
+    const row = el("tr", { "data-object": o.object, "data-state": o.state });
+    const next = o.state === "pending" && o.next_attempt_ns ? ` (next try ${new Date(o.next_attempt_ns / 1e6).toLocaleTimeString()})` : "";
+    row.append(el("td", {}, o.object), el("td", { class: `pacs-${o.state}` }, o.state + next), el("td", {}, String(o.attempts)), el("td", {}, o.detail ?? "—"));
+    tb.append(row);
+  }
+  t.append(tb);
+  box.append(t);
+  if (objects.some((o) => o.state === "rejected") && me?.role === "operator") {
+    const retry = el("button", { type: "button", id: "pacs-retry" }, "Send the refused objects again");
+    retry.onclick = () =>
+      guarded("retry", async () => {
+        const { requeued } = await api.pacsRetry(id);
+        banner(`${requeued} object(s) queued for the PACS again.`, "info");
+      });
+    box.append(retry);
   }
 }
 
