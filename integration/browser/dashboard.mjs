@@ -20,6 +20,8 @@ const { values: args } = parseArgs({
     out: { type: "string", default: "artifacts" },
     chromium: { type: "string", default: "/usr/bin/chromium" },
     patient: { type: "string", default: "DEMO-01" },
+    // An accession number on the PACS's worklist: the exam is started for that patient.
+    worklist: { type: "string" },
   },
 });
 for (const k of ["url", "operator", "viewer"]) {
@@ -132,6 +134,14 @@ try {
 
   await doing("start an exam: the diameter and its plot update", async () => {
     await page.fill("input[name=pseudonym]", args.patient);
+    if (args.worklist) {
+      await page.click("#worklist-load");
+      await page.waitForSelector(`#worklist option[value='${args.worklist}']`, { state: "attached", timeout: 15000 });
+      await page.selectOption("#worklist", args.worklist);
+      const picked = await page.$eval("#worklist", (s) => s.selectedOptions[0].textContent);
+      log(`worklist: picked ${picked}`);
+      await snap(page, "worklist");
+    }
     await startExam(page);
     examId = await page.evaluate(() => window.__aorta.view.latest.status.exam_id);
     await waitFor(page, () => /^\d+\.\d$/.test(document.querySelector("#diameter")?.textContent ?? ""), undefined, 60000);
@@ -177,6 +187,25 @@ try {
       await page.getAttribute("#mcap", "href"));
     if (mcap[0] !== 200 || !(Number(mcap[1]) > 0)) throw new Error(`MCAP download: HTTP ${mcap[0]}, ${mcap[1]} bytes`);
     log(`report: ${outcome}, ${diameter}; MCAP ${mcap[1]} bytes`);
+    if (args.worklist) {
+      const patient = await page.textContent("#report dd[data-field='Patient']");
+      if (!patient.includes(args.worklist)) throw new Error(`the report's patient is not the worklist's: ${patient}`);
+      // The PACS holds the exam's three objects (the page reloads the report until it shows them).
+      for (const until = Date.now() + 60000; ; await page.waitForTimeout(1000)) {
+        const stored = await page.$$eval("#pacs-objects tr[data-state='stored']", (r) => r.length).catch(() => 0);
+        if (stored === 3) break;
+        if (Date.now() > until) throw new Error(`the report shows ${stored} of 3 objects stored in the PACS`);
+        await page.reload();
+        await page.waitForSelector("#report dd");
+      }
+      const pdf = await page.evaluate(async (href) => {
+        const r = await fetch(href);
+        const b = new Uint8Array(await r.arrayBuffer());
+        return [r.status, r.headers.get("content-type"), String.fromCharCode(...b.slice(0, 5)), b.length];
+      }, await page.getAttribute("#pdf", "href"));
+      if (pdf[0] !== 200 || pdf[1] !== "application/pdf" || pdf[2] !== "%PDF-") throw new Error(`the PDF button: ${pdf}`);
+      log(`report: ${patient}; 3 objects stored in the PACS; PDF ${pdf[3]} bytes`);
+    }
     await snap(page, "report");
   });
 

@@ -1,7 +1,9 @@
 //! The dashboard in a real browser: `aorta up` on loopback (the tracker's scripted human reaching
 //! in), then `integration/browser/dashboard.mjs` drives Debian's Chromium through playwright-core:
-//! log in as operator, start an exam, see the diameter and the plots update and the distance plot
-//! move, read the report, abort a second exam, e-stop and reset, a request without the CSRF token
+//! log in as operator, pick the patient from the PACS's worklist (Orthanc with its worklist plugin,
+//! in the test's network namespace with everything else) and start the exam, see the diameter and
+//! the plots update and the distance plot move, read the report (the worklist's identifiers, the
+//! objects stored in the PACS, the printable PDF), abort a second exam, e-stop and reset, a request without the CSRF token
 //! refused, a viewer refused a start. Screenshots of every step and the measured live figures
 //! (`live.json`) go to `integration/browser/artifacts/` (or `$AORTA_ARTIFACTS`).
 //!
@@ -12,6 +14,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
+use common::pacs::*;
 use common::*;
 
 fn chromium() -> String {
@@ -39,8 +42,18 @@ fn the_dashboard_watches_and_drives_an_exam_in_a_real_browser() {
     if let Err(e) = prerequisites(&browser_dir) {
         panic!("the browser test cannot run: {e}");
     }
+    assert!(rustix::process::geteuid().is_root(), "this test makes a network namespace (CI runs as root)");
+    // The clinic's PACS with its worklist beside the cell: all of it, the browser included, in
+    // a network namespace of its own (loopback only).
+    Netns::new().run(move |ns| in_the_clinic(ns, &browser_dir));
+}
+
+fn in_the_clinic(ns: &Netns, browser_dir: &Path) {
     let _turn = exam_turn();
     let dir = tempfile::tempdir().expect("tempdir");
+    let worklist = scheduled_worklist(&dir.path().join("worklist"));
+    let pacs = orthanc(ns, &dir.path().join("orthanc"), &worklist);
+    let mut pacs_settings = gateway_pacs_settings(&[]);
     let (port, http_port) = (free_port(), free_port());
     let scenario = repo().join("services/tracker/scenarios/reaching_human.toml");
     let logs = dir.path().join("logs");
@@ -64,7 +77,14 @@ fn the_dashboard_watches_and_drives_an_exam_in_a_real_browser() {
             &format!("tracker.service.scenario={}", scenario.display()),
             "--set",
             &format!("gateway.service.web_root={}", web_root().display()),
-        ],
+        ]
+        .into_iter()
+        .map(str::to_owned)
+        .chain(pacs_settings.drain(..))
+        .collect::<Vec<_>>()
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>(),
         dir.path(),
         "up",
     ));
@@ -97,12 +117,13 @@ fn the_dashboard_watches_and_drives_an_exam_in_a_real_browser() {
         .join("dashboard");
     let _ = std::fs::remove_dir_all(&artifacts);
     let out = Command::new("node")
-        .current_dir(&browser_dir)
+        .current_dir(browser_dir)
         .arg("dashboard.mjs")
         .args(["--url", &format!("http://127.0.0.1:{http_port}")])
         .args(["--operator", &format!("operator:{password}")])
         .args(["--viewer", &format!("viewer:{viewer_password}")])
         .args(["--chromium", &chromium()])
+        .args(["--worklist", "ACC-0001"])
         .arg("--out")
         .arg(&artifacts)
         .output()
@@ -114,7 +135,7 @@ fn the_dashboard_watches_and_drives_an_exam_in_a_real_browser() {
         .map(|s| format!("--- {s}.log (tail)\n{}", tail(&logs.join(format!("{s}.log")), 15)))
         .collect::<Vec<_>>()
         .join("\n");
-    assert!(out.status.success(), "browser test failed:\n{stdout}\n{stderr}\n{services}");
+    assert!(out.status.success(), "browser test failed:\n{stdout}\n{stderr}\n{services}\n{}", pacs.log_text());
 
     // The figures the page measured: written for run-tests to print, and checked for sense.
     let live = stdout
@@ -128,5 +149,5 @@ fn the_dashboard_watches_and_drives_an_exam_in_a_real_browser() {
     assert!(safety["received_hz"].as_f64().unwrap_or(0.0) > 0.0, "{figures}");
     assert!(safety["latency_ms"]["n"].as_u64().unwrap_or(0) > 0, "{figures}");
     let shots = std::fs::read_dir(&artifacts).expect("artifacts").filter_map(Result::ok).count();
-    assert!(shots >= 11, "a screenshot per step in {}", artifacts.display());
+    assert!(shots >= 12, "a screenshot per step in {}", artifacts.display());
 }

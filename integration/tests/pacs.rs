@@ -81,10 +81,12 @@ fn rest_here(path: &str) -> Result<Value, String> {
     }
 }
 
+/// A poppler tool's standard output for `file` (`pdftotext` writes to `-`: stdout).
 fn poppler(tool: &str, args: &[&str], file: &Path) -> String {
     let o = Command::new(tool)
         .args(args)
         .arg(file)
+        .args(if tool == "pdftotext" { &["-"][..] } else { &[] })
         .output()
         .unwrap_or_else(|e| panic!("{tool} (Debian poppler-utils; integration/run-tests installs it): {e}"));
     assert!(o.status.success(), "{tool}: {}", String::from_utf8_lossy(&o.stderr));
@@ -94,62 +96,19 @@ fn poppler(tool: &str, args: &[&str], file: &Path) -> String {
 #[test]
 fn a_live_exam_from_the_worklist_reaches_the_pacs_once_through_an_outage_a_restart_and_a_refusal() {
     assert!(rustix::process::geteuid().is_root(), "this test makes a network namespace (CI runs as root)");
-    let ns = Netns::new();
-    let inside = Netns(ns.0.clone());
     // The namespace's owner keeps it; the work runs on a thread inside it.
-    ns.run(move || live_exam_to_the_pacs(&inside));
+    Netns::new().run(live_exam_to_the_pacs);
 }
 
 fn live_exam_to_the_pacs(ns: &Netns) {
     let _turn = exam_turn();
     let dir = tempfile::tempdir().unwrap();
     let pacs_dir = dir.path().join("orthanc");
-    let worklist_dir = dir.path().join("worklist");
-    std::fs::create_dir_all(&worklist_dir).unwrap();
-    let today = aorta_proto::calendar::utc_from_unix_ns(aorta_runtime::now_ns()).0;
-    let today = format!("{:04}{:02}{:02}", today.year, today.month, today.day);
-    let items = json!([
-        { "patient_name": "DOE^JANE", "patient_id": "MRN-4711", "issuer_of_patient_id": "CLINIC", "birth_date": "19560312",
-          "sex": "F", "accession_number": "ACC-0001", "requested_procedure_id": "RP-1",
-          "requested_procedure_description": "AAA screening", "study_instance_uid": "", "scheduled_station_ae_title": "AORTA",
-          "scheduled_start_date": today, "scheduled_start_time": "090000", "modality": "US",
-          "scheduled_procedure_step_id": "SPS-1", "scheduled_procedure_step_description": "Abdominal aorta ultrasound" },
-        { "patient_name": "ROE^RICHARD", "patient_id": "MRN-0815", "issuer_of_patient_id": "CLINIC", "birth_date": "19500101",
-          "sex": "M", "accession_number": "ACC-0002", "requested_procedure_id": "RP-2",
-          "requested_procedure_description": "CT abdomen", "study_instance_uid": "", "scheduled_station_ae_title": "CT1",
-          "scheduled_start_date": today, "scheduled_start_time": "100000", "modality": "CT",
-          "scheduled_procedure_step_id": "SPS-2", "scheduled_procedure_step_description": "CT" },
-    ]);
-    let o = Command::new(python())
-        .arg(repo().join("integration/dicom/worklist.py"))
-        .arg(&worklist_dir)
-        .arg(items.to_string())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "worklist.py: {}", String::from_utf8_lossy(&o.stderr));
-    // Our AE is a known modality (Orthanc refuses worklist queries from unknown ones); answers
-    // in UTF-8, as the objects are.
-    let with_worklist = json!({
-        "Plugins": ["/usr/share/orthanc/plugins/libModalityWorklists.so"],
-        "Worklists": { "Enable": true, "Database": worklist_dir },
-        "DicomModalities": { "aorta": ["AORTA", "127.0.0.1", 104] },
-        "DefaultEncoding": "Utf8",
-    });
+    let with_worklist = scheduled_worklist(&dir.path().join("worklist"));
     let mut pacs = Some(orthanc(ns, &pacs_dir, &with_worklist));
 
     let (port, http_port) = (free_port(), free_port());
-    let set = |kv: &str| ["--set".to_owned(), format!("gateway.service.pacs.{kv}")];
-    let mut extra: Vec<String> = Vec::new();
-    for kv in [
-        "enabled=true".to_owned(),
-        format!("address=\"127.0.0.1:{DICOM_PORT}\""),
-        "first_retry_s=1.0".to_owned(),
-        "max_retry_s=3.0".to_owned(),
-        "worklist=true".to_owned(),
-        "institution=\"aorta test clinic\"".to_owned(),
-    ] {
-        extra.extend(set(&kv));
-    }
+    let extra = gateway_pacs_settings(&["first_retry_s=1.0", "max_retry_s=3.0"]);
     let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
     let up = aorta_up(dir.path(), port, http_port, CELL, &extra);
     let password = up_operator_password(&up);
@@ -310,7 +269,7 @@ fn live_exam_to_the_pacs(ns: &Netns) {
     let o =
         Command::new("pdftoppm").args(["-r", "60", "-png", "-singlefile"]).arg(&pdf_path).arg(&png).output().unwrap();
     assert!(o.status.success() && png.with_extension("png").is_file(), "pdftoppm rendered the page");
-    if let Some(keep) = std::env::var_os("AORTA_KEEP_REPORT_PNG") {
+    if let Some(keep) = std::env::var_os("PACS_TEST_KEEP_PNG") {
         std::fs::copy(png.with_extension("png"), keep).unwrap();
     }
 

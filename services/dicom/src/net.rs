@@ -120,15 +120,22 @@ impl Link {
         for (abstract_syntax, syntaxes) in proposals {
             options = options.with_presentation_context(*abstract_syntax, syntaxes.to_vec());
         }
-        match &pacs.tls {
-            None => options.establish(pacs.address.as_str()).map(Link::Tcp),
+        // No Nagle: a command set and a small response are single short writes.
+        let link = match &pacs.tls {
+            None => options.establish(pacs.address.as_str()).map(|mut a| {
+                let _ = a.inner_stream().set_nodelay(true);
+                Link::Tcp(a)
+            }),
             Some(tls) => options
                 .tls_config(tls.config.clone())
                 .server_name(&tls.server_name)
                 .establish_tls(pacs.address.as_str())
-                .map(|a| Link::Tls(Box::new(a))),
-        }
-        .map_err(|e| e.to_string())
+                .map(|mut a| {
+                    let _ = a.inner_stream().get_ref().set_nodelay(true);
+                    Link::Tls(Box::new(a))
+                }),
+        };
+        link.map_err(|e| causes(&e))
     }
 
     /// The presentation contexts the PACS answered.
@@ -240,6 +247,19 @@ impl Link {
         }
         .map_err(|e| e.to_string())
     }
+}
+
+/// An error with its causes (dicom-ul's errors say "could not connect" and keep the why in
+/// their source).
+pub(crate) fn causes(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut source = e.source();
+    while let Some(cause) = source {
+        s.push_str(": ");
+        s.push_str(&cause.to_string());
+        source = cause.source();
+    }
+    s
 }
 
 /// Puts one element into `obj`.

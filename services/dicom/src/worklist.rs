@@ -30,7 +30,7 @@ use dicom_ul::pdu::{PDataValue, PDataValueType, PresentationContextNegotiated, P
 use dicom_ul::{ClientAssociation, ClientAssociationOptions, Pdu};
 
 use crate::modules::{put, put_seq, put_value};
-use crate::net::{IMPLICIT_LE, Pacs, Tls, check_lengths, command_bytes};
+use crate::net::{IMPLICIT_LE, Pacs, Tls, causes, check_lengths, command_bytes};
 
 /// The Modality Worklist Information Model – FIND SOP class UID (PS3.4 K.6.1, PS3.6 Annex A).
 pub const MODALITY_WORKLIST_FIND: &str = "1.2.840.10008.5.1.4.31";
@@ -205,19 +205,6 @@ fn association_error(peer: &Pacs, e: dicom_ul::association::Error) -> WorklistEr
         return WorklistError::NotAccepted;
     }
     WorklistError::Association { ae: peer.called_ae_title.clone(), address: peer.address.clone(), message: causes(&e) }
-}
-
-/// An error with its causes (dicom-ul's errors say "could not connect" and keep the why in
-/// their source).
-fn causes(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut source = e.source();
-    while let Some(cause) = source {
-        s.push_str(": ");
-        s.push_str(&cause.to_string());
-        source = cause.source();
-    }
-    s
 }
 
 /// Runs the query on an established association, then releases it (or aborts it when the

@@ -191,10 +191,7 @@ impl CineRecorder {
     /// A frame (acquired at `t_s`): kept while measuring when its geometry is sane.
     pub fn frame(&mut self, t_s: f64, width: u32, height: u32, mm_per_px: f64, pixels: &[u8]) {
         let sane = mm_per_px.is_finite() && mm_per_px > 0.0;
-        if !(self.wants_frames() && sane)
-            || width == 0
-            || pixels.len() != width as usize * height as usize
-        {
+        if !(self.wants_frames() && sane) || width == 0 || pixels.len() != width as usize * height as usize {
             return;
         }
         self.width_mm = Some(mm_per_px * f64::from(width));
@@ -347,8 +344,7 @@ pub fn utc_text(ns: u64) -> String {
 
 /// The guideline the recommendation follows, as the printed report names it.
 pub const GUIDELINE: &str = "Classes of DESIGN \u{a7}7 (normal < 25 mm, ectatic 25\u{2013}29.9 mm, aneurysm \u{2265} 30 mm); \
-     surveillance intervals as the UK NHS AAA Screening Programme and the 2024 ESVS guideline; the clinic's own \
-     protocol overrides them.";
+     intervals as the UK NHS AAA Screening Programme and the 2024 ESVS guideline.";
 
 /// The printable report (one A4 PDF page) of a gateway report with its `patient` and
 /// `pacs` status (the device), printed as `printed`.
