@@ -1216,6 +1216,37 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn worklist_pacs_and_printed_report_requests_are_answered_with_reasons_and_audited() {
+        let r = rig();
+        let op = r.login("op", "operator password").await;
+        let viewer = r.login("viewer", "viewer password").await;
+        let (s, _, b) = r.call("GET", "/api/worklist", Some(&viewer), "").await;
+        assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE, "{b}");
+        assert!(b["error"].as_str().unwrap().contains("service.pacs.worklist"), "{b}");
+        let start = r#"{"patient_pseudonym":"IT-0001","accession_number":"ACC-7"}"#;
+        let (s, _, b) = r.call("POST", "/api/exams", Some(&op), start).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{b}");
+        assert!(b["error"].as_str().unwrap().contains("\"ACC-7\" is not on the worklist"), "{b}");
+        assert!(lock(&r.backend.commands).is_empty(), "nothing reached the planner");
+        assert_eq!(r.call("POST", "/api/exams/EX-1/pacs/retry", Some(&viewer), "").await.0, StatusCode::FORBIDDEN);
+        let (s, _, b) = r.call("POST", "/api/exams/EX-1/pacs/retry", Some(&op), "").await;
+        assert_eq!(s, StatusCode::CONFLICT, "{b}");
+        assert!(b["error"].as_str().unwrap().contains("service.pacs.enabled"), "{b}");
+        assert_eq!(r.call("GET", "/api/pacs", Some(&viewer), "").await.2["enabled"], false);
+        assert_eq!(r.call("GET", "/api/pacs", None, "").await.0, StatusCode::UNAUTHORIZED);
+        assert_eq!(r.call("GET", "/api/exams/EX-9/report.pdf", Some(&viewer), "").await.0, StatusCode::NOT_FOUND);
+        assert_eq!(r.call("GET", "/api/exams/bad%20id/report.pdf", Some(&viewer), "").await.0, StatusCode::BAD_REQUEST);
+        // The fake's best frame is not a JPEG: the PDF is refused naming why, never a 500.
+        let (s, _, b) = r.call("GET", "/api/exams/EX-1/report.pdf", Some(&viewer), "").await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
+        assert!(b["error"].as_str().unwrap().contains("best frame"), "{b}");
+        let audit = r.gateway.audit_log(50);
+        let has = |action: &str, outcome: &str| audit.iter().any(|e| e.action == action && e.outcome.contains(outcome));
+        assert!(has("worklist.query", "failed: no worklist"), "{audit:?}");
+        assert!(has("pacs.retry", "failed: no PACS"), "{audit:?}");
+    }
+
+    #[tokio::test]
     async fn names_are_refused_as_pseudonyms_saying_what_is_expected() {
         let r = rig();
         let op = r.login("op", "operator password").await;

@@ -224,3 +224,68 @@ impl Sender {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tls_files_that_cannot_be_used_name_their_key() {
+        let s = PacsSettings { tls_ca: "/nonexistent/ca.pem".into(), ..PacsSettings::default() };
+        let e = peer(&s).unwrap_err();
+        assert!(e.contains("service.pacs.tls_ca = /nonexistent/ca.pem"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let ca = dir.path().join("ca.pem");
+        std::fs::write(&ca, "not a certificate").unwrap();
+        let s = PacsSettings { tls_ca: ca.display().to_string(), ..PacsSettings::default() };
+        let e = peer(&s).unwrap_err();
+        assert!(e.contains("no PEM certificate"), "{e}");
+        let plain = peer(&PacsSettings::default()).unwrap();
+        assert!(plain.tls.is_none() && plain.timeout == Duration::from_secs(10));
+    }
+
+    fn now() -> i64 {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+    }
+
+    #[test]
+    fn an_exam_is_queued_audited_and_retried_while_the_pacs_is_unreachable() {
+        let dir = tempfile::tempdir().unwrap();
+        let (outbox, database) = (dir.path().join("outbox.sqlite"), dir.path().join("gateway.sqlite"));
+        // Nothing listens on port 9 of loopback: every association fails at once.
+        let settings = PacsSettings {
+            enabled: true,
+            address: "127.0.0.1:9".into(),
+            timeout_s: 1.0,
+            first_retry_s: 0.1,
+            max_retry_s: 0.2,
+            ..PacsSettings::default()
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let (jobs, thread) = spawn(&settings, &outbox, &database, now, stop.clone()).unwrap();
+        let report = serde_json::json!({
+            "exam_id": "EX-1", "outcome": "measured", "mec_diameter_mm": 21.0, "minor_diameter_mm": 20.0,
+            "classification": "Normal", "recommendation": "Normal aortic diameter.", "started_ns": 1_797_943_726_500_000_000u64,
+        });
+        let patient = Patient { id: "IT-0001".into(), ..Patient::default() };
+        let job = ExportJob { report, best_jpeg: None, cine: None, width_mm: None, patient, user: "op".into() };
+        jobs.send(Job::Export(Box::new(job))).unwrap();
+        let read = Outbox::open(&outbox, settings.retry()).unwrap();
+        let deadline = std::time::Instant::now() + Duration::from_secs(20);
+        while read.objects("EX-1").unwrap().first().is_none_or(|o| o.attempts < 3) {
+            assert!(std::time::Instant::now() < deadline, "{:?}", read.objects("EX-1"));
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        stop.store(true, Ordering::Relaxed);
+        thread.join().unwrap();
+        let objects = read.objects("EX-1").unwrap();
+        assert_eq!(objects.len(), 1, "the SR only: no frame, no cine");
+        assert_eq!(objects[0].delivery, aorta_dicom::outbox::Delivery::Pending);
+        assert!(objects[0].detail.as_deref().unwrap_or_default().contains("association with ORTHANC@127.0.0.1:9"));
+        let audit = UserStore::open(&database).unwrap().audit_log(50).unwrap();
+        assert!(
+            audit.iter().any(|e| e.action == "dicom.export" && e.user == "op" && e.outcome.contains("1 object(s)"))
+        );
+        assert!(audit.iter().filter(|e| e.action == "pacs.failure" && e.user == SYSTEM_USER).count() >= 3, "{audit:?}");
+    }
+}
