@@ -41,6 +41,9 @@ pub struct Patient {
     pub sex: Option<String>,
     /// Accession Number (0008,0050) from the worklist; `None`: empty.
     pub accession_number: Option<String>,
+    /// The order's Study Instance UID (0020,000D) from the worklist: the exam's objects join the
+    /// study the order made; `None`: the UID scheme's.
+    pub study_instance_uid: Option<String>,
 }
 
 /// The robot and its software: the SR's observer device and every object's equipment.
@@ -175,6 +178,14 @@ pub(crate) fn check(doc: &ExamDocument) -> Result<(), DicomError> {
     }
     if doc.patient.id.trim().is_empty() {
         return Err(DicomError::Input("patient.id is empty".into()));
+    }
+    if let Some(uid) = &doc.patient.study_instance_uid {
+        let components_ok = uid
+            .split('.')
+            .all(|c| !c.is_empty() && c.bytes().all(|b| b.is_ascii_digit()) && (c == "0" || !c.starts_with('0')));
+        if uid.len() > 64 || !components_ok {
+            return Err(DicomError::Input(format!("patient.study_instance_uid {uid:?} is not a DICOM UID")));
+        }
     }
     if doc.study_id.chars().count() > 16 {
         return Err(DicomError::Input(format!("study_id {:?} is longer than 16 characters", doc.study_id)));

@@ -79,7 +79,7 @@ pub fn common(
     put(obj, tags::PATIENT_BIRTH_DATE, VR::DA, p.birth_date.as_deref().unwrap_or_default());
     put(obj, tags::PATIENT_SEX, VR::CS, p.sex.as_deref().unwrap_or_default());
     // General Study.
-    put(obj, tags::STUDY_INSTANCE_UID, VR::UI, &uids.study(&doc.exam_key));
+    put(obj, tags::STUDY_INSTANCE_UID, VR::UI, &study_uid(doc, uids));
     put(obj, tags::STUDY_DATE, VR::DA, &date);
     put(obj, tags::STUDY_TIME, VR::TM, &time);
     put(obj, tags::REFERRING_PHYSICIAN_NAME, VR::PN, "");
@@ -122,6 +122,11 @@ pub fn finish(
     Ok(DicomInstance { kind, sop_class_uid, sop_instance_uid, object })
 }
 
+/// The study's UID: the worklist's when it gave one, else the scheme's for this exam.
+pub(crate) fn study_uid(doc: &ExamDocument, uids: &UidScheme) -> String {
+    doc.patient.study_instance_uid.clone().unwrap_or_else(|| uids.study(&doc.exam_key))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,5 +138,51 @@ mod tests {
         assert_eq!(ds(0.0153333333), "0.015333");
         assert_eq!(ds(123456789.123456), "123456789.123456");
         assert!(ds(1.0e15 / 3.0).len() <= 16);
+    }
+
+    use crate::{Device, Findings, Patient, exam_objects};
+
+    fn doc(study_instance_uid: Option<&str>) -> ExamDocument {
+        ExamDocument {
+            exam_key: "EX-study".into(),
+            study_id: "EX-study".into(),
+            started_ns: 1_797_943_726_500_000_000,
+            patient: Patient {
+                id: "MRN-4711".into(),
+                accession_number: Some("ACC-0001".into()),
+                study_instance_uid: study_instance_uid.map(str::to_owned),
+                ..Patient::default()
+            },
+            device: Device {
+                manufacturer: "aorta project".into(),
+                model: "test".into(),
+                serial_number: "cell0".into(),
+                software_version: "aorta test".into(),
+                institution: None,
+            },
+            findings: Findings {
+                mec_diameter_mm: 21.0,
+                minor_diameter_mm: 20.0,
+                classification: "normal".into(),
+                recommendation: "Normal aortic diameter.".into(),
+            },
+            best_frame: None,
+            cine: None,
+        }
+    }
+
+    #[test]
+    fn the_worklists_study_uid_is_the_studys_and_a_malformed_one_is_refused() {
+        let uids = UidScheme::new("2.25").unwrap();
+        let study = |d: &ExamDocument| {
+            let o = exam_objects(d, &uids).unwrap();
+            o[0].object.element(tags::STUDY_INSTANCE_UID).unwrap().to_str().unwrap().trim_end_matches('\0').to_owned()
+        };
+        assert_eq!(study(&doc(Some("1.2.826.0.1.3680043.10.1234.77"))), "1.2.826.0.1.3680043.10.1234.77");
+        assert_eq!(study(&doc(None)), uids.study("EX-study"));
+        for bad in ["1.2.03", "1..2", "1.2.x", &format!("1.{}", "2".repeat(64))] {
+            let e = exam_objects(&doc(Some(bad)), &uids).err().unwrap().to_string();
+            assert!(e.contains("study_instance_uid"), "{bad}: {e}");
+        }
     }
 }

@@ -113,7 +113,7 @@ pub fn report(doc: &ExamDocument, uids: &UidScheme, images: &[Referenced]) -> Re
             })
             .collect();
         let mut study = InMemDicomObject::new_empty();
-        put(&mut study, tags::STUDY_INSTANCE_UID, VR::UI, &uids.study(&doc.exam_key));
+        put(&mut study, tags::STUDY_INSTANCE_UID, VR::UI, &crate::modules::study_uid(doc, uids));
         put_seq(&mut study, tags::REFERENCED_SERIES_SEQUENCE, series);
         put_seq(&mut obj, tags::PERTINENT_OTHER_EVIDENCE_SEQUENCE, vec![study]);
     }

@@ -333,6 +333,7 @@ pub fn patient(worklist_item: Option<&Value>, pseudonym: &str) -> Patient {
         birth_date: field("birth_date"),
         sex: field("sex"),
         accession_number: field("accession_number"),
+        study_instance_uid: field("study_instance_uid"),
     }
 }
 
