@@ -51,34 +51,20 @@ fn states(report: &Value) -> Vec<(String, String)> {
         .collect()
 }
 
-fn instances(uids: bool) -> Vec<String> {
-    let ids = rest_here("/instances").unwrap();
+fn instances(ns: &Netns, uids: bool) -> Vec<String> {
+    let ids = rest(ns, "/instances").unwrap();
     let ids: Vec<String> = ids.as_array().unwrap().iter().map(|i| i.as_str().unwrap().to_owned()).collect();
     if !uids {
         return ids;
     }
     ids.iter()
         .map(|id| {
-            rest_here(&format!("/instances/{id}/simplified-tags")).unwrap()["SOPInstanceUID"]
+            rest(ns, &format!("/instances/{id}/simplified-tags")).unwrap()["SOPInstanceUID"]
                 .as_str()
                 .unwrap()
                 .to_owned()
         })
         .collect()
-}
-
-/// Orthanc's REST API from inside the namespace (this thread is in it).
-fn rest_here(path: &str) -> Result<Value, String> {
-    let o = Command::new(python())
-        .arg(repo().join("integration/dicom/orthanc.py"))
-        .args([HTTP_PORT, path])
-        .output()
-        .unwrap();
-    if o.status.success() {
-        Ok(serde_json::from_slice(&o.stdout).unwrap())
-    } else {
-        Err(String::from_utf8_lossy(&o.stderr).into_owned())
-    }
 }
 
 /// A poppler tool's standard output for `file` (`pdftotext` writes to `-`: stdout).
@@ -204,7 +190,7 @@ fn live_exam_to_the_pacs(ns: &Netns) {
     let why = cine["detail"].as_str().unwrap();
     assert!(cine["status"].as_u64().is_some_and(|s| s != 0) && why.contains("0x"), "the refusal's status: {cine}");
     println!("a full PACS refused the cine: {why}");
-    assert_eq!(instances(false).len(), 2);
+    assert_eq!(instances(ns, false).len(), 2);
     drop(pacs.take());
 
     // Room again; an operator sends the refused cine again.
@@ -223,13 +209,13 @@ fn live_exam_to_the_pacs(ns: &Netns) {
     );
     // Exactly once, with our UIDs and the worklist's identifiers.
     std::thread::sleep(Duration::from_secs(3));
-    let mut stored = instances(true);
+    let mut stored = instances(ns, true);
     stored.sort();
     let mut want = sent_uids.clone();
     want.sort();
     assert_eq!(stored, want, "each object once");
-    for i in rest_here("/instances").unwrap().as_array().unwrap() {
-        let tags = rest_here(&format!("/instances/{}/simplified-tags", i.as_str().unwrap())).unwrap();
+    for i in rest(ns, "/instances").unwrap().as_array().unwrap() {
+        let tags = rest(ns, &format!("/instances/{}/simplified-tags", i.as_str().unwrap())).unwrap();
         assert_eq!(tags["PatientID"], "MRN-4711", "{tags}");
         assert_eq!(tags["PatientName"], "DOE^JANE");
         assert_eq!(tags["AccessionNumber"], "ACC-0001");

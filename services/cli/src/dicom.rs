@@ -26,6 +26,19 @@ pub enum DicomCommand {
 
 #[derive(clap::Args)]
 pub struct SendArgs {
+    #[command(flatten)]
+    peer: PeerArgs,
+    /// Connection, read and write timeout, s.
+    #[arg(long, default_value_t = 10.0)]
+    timeout_s: f64,
+    /// Files, or folders whose `.dcm` files are sent.
+    #[arg(required = true)]
+    paths: Vec<PathBuf>,
+}
+
+/// The PACS to associate with.
+#[derive(clap::Args)]
+pub struct PeerArgs {
     /// The PACS's storage SCP, `host:port`.
     #[arg(long)]
     to: String,
@@ -35,14 +48,29 @@ pub struct SendArgs {
     /// Our AE title.
     #[arg(long, default_value = "AORTA")]
     calling_ae: String,
-    /// Connection, read and write timeout, s.
-    #[arg(long, default_value_t = 10.0)]
-    timeout_s: f64,
     #[command(flatten)]
     tls: TlsArgs,
-    /// Files, or folders whose `.dcm` files are sent.
-    #[arg(required = true)]
-    paths: Vec<PathBuf>,
+}
+
+impl PeerArgs {
+    /// The association settings, with `timeout_s` for connecting, reading and writing.
+    fn pacs(&self, timeout_s: f64) -> anyhow::Result<aorta_dicom::store::Pacs> {
+        if !(timeout_s.is_finite() && timeout_s > 0.0) {
+            bail!("--timeout-s {timeout_s} is not a positive number of seconds");
+        }
+        for (name, ae) in [("--called-ae", &self.called_ae), ("--calling-ae", &self.calling_ae)] {
+            if ae.trim().is_empty() || ae.len() > 16 || !ae.is_ascii() || ae.contains('\\') {
+                bail!("{name} {ae:?}: an AE title is 1 to 16 ASCII characters without a backslash");
+            }
+        }
+        Ok(aorta_dicom::store::Pacs {
+            address: self.to.clone(),
+            called_ae_title: self.called_ae.clone(),
+            calling_ae_title: self.calling_ae.clone(),
+            timeout: std::time::Duration::from_secs_f64(timeout_s),
+            tls: self.tls.tls(&self.to)?,
+        })
+    }
 }
 
 /// TLS for the association (PS3.15 B.1).
@@ -120,14 +148,7 @@ pub fn run(cmd: DicomCommand) -> anyhow::Result<std::process::ExitCode> {
 }
 
 fn send(a: SendArgs) -> anyhow::Result<std::process::ExitCode> {
-    if !(a.timeout_s.is_finite() && a.timeout_s > 0.0) {
-        bail!("--timeout-s {} is not a positive number of seconds", a.timeout_s);
-    }
-    for (name, ae) in [("--called-ae", &a.called_ae), ("--calling-ae", &a.calling_ae)] {
-        if ae.trim().is_empty() || ae.len() > 16 || !ae.is_ascii() || ae.contains('\\') {
-            bail!("{name} {ae:?}: an AE title is 1 to 16 ASCII characters without a backslash");
-        }
-    }
+    let pacs = a.peer.pacs(a.timeout_s)?;
     let mut files = Vec::new();
     for p in &a.paths {
         if p.is_dir() {
@@ -143,13 +164,6 @@ fn send(a: SendArgs) -> anyhow::Result<std::process::ExitCode> {
         }
     }
     let objects = files.iter().map(|f| dicom_object_open(f)).collect::<anyhow::Result<Vec<_>>>()?;
-    let pacs = aorta_dicom::store::Pacs {
-        address: a.to.clone(),
-        called_ae_title: a.called_ae.clone(),
-        calling_ae_title: a.calling_ae.clone(),
-        timeout: std::time::Duration::from_secs_f64(a.timeout_s),
-        tls: a.tls.tls(&a.to)?,
-    };
     let refs: Vec<_> = objects.iter().collect();
     let statuses = aorta_dicom::store::store(&pacs, &refs)?;
     let mut failed = 0;
@@ -364,23 +378,14 @@ pub fn write_cine(dir: &Path, frames: &[aorta_sim::render::Frame], frame_interva
 /// `aorta bench dicom`: export + C-STORE of one exam, timed.
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// The PACS's storage SCP, `host:port`.
-    #[arg(long)]
-    to: String,
-    /// The PACS's AE title.
-    #[arg(long, default_value = "ORTHANC")]
-    called_ae: String,
-    /// Our AE title.
-    #[arg(long, default_value = "AORTA")]
-    calling_ae: String,
+    #[command(flatten)]
+    peer: PeerArgs,
     /// Frames of the cine (512 × 512, as the scanner's).
     #[arg(long, default_value_t = 30)]
     frames: usize,
     /// Exams sent (each with its own UIDs, so the PACS stores each).
     #[arg(long, default_value_t = 5)]
     runs: usize,
-    #[command(flatten)]
-    tls: TlsArgs,
 }
 
 /// Times, for `runs` exams of a 512² best frame and a `frames`-frame cine: making the three
@@ -389,13 +394,7 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     if a.runs == 0 || a.frames == 0 || a.frames > 1000 {
         bail!("--runs must be ≥ 1 and --frames within 1..=1000");
     }
-    let pacs = aorta_dicom::store::Pacs {
-        address: a.to.clone(),
-        called_ae_title: a.called_ae.clone(),
-        calling_ae_title: a.calling_ae.clone(),
-        timeout: std::time::Duration::from_secs(30),
-        tls: a.tls.tls(&a.to)?,
-    };
+    let pacs = a.peer.pacs(30.0)?;
     let uids = UidScheme::new("2.25")?;
     let (w, h) = (512u32, 512u32);
     // Speckle-like bytes (an LCG): the objects are uncompressed, so only their size matters.
@@ -455,7 +454,7 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let pixel_bytes = (w * h * 3) as usize + a.frames * (w * h) as usize;
     let report = serde_json::json!({
         "benchmark": "dicom export + C-STORE of one exam",
-        "pacs": a.to, "tls": a.tls.tls_ca.is_some(),
+        "pacs": a.peer.to, "tls": a.peer.tls.tls_ca.is_some(),
         "frames": a.frames, "runs": a.runs, "pixel_bytes": pixel_bytes,
         "export_s": stats(&mut export_s), "store_s": stats(&mut store_s), "total_s": stats(&mut total_s),
         "target_total_s": 2.0,
