@@ -1,4 +1,5 @@
-//! `aorta robot fk|jacobian`: kinematics of any serial-chain URDF, as JSON.
+//! `aorta robot fk|jacobian|geometry`: kinematics and collision geometry of any serial-chain
+//! URDF, as JSON.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,6 +14,9 @@ pub enum RobotTool {
     Fk(KinArgs),
     /// Geometric Jacobian at the tip: {"jacobian":[[...6 rows of n...]]} (rows linear, angular).
     Jacobian(KinArgs),
+    /// Every link's pose and its collision shapes in the base frame, as JSON:
+    /// {"links":[{"link","position","quaternion"}],"shapes":[{"link","kind",...,"position","quaternion"}]}.
+    Geometry(KinArgs),
 }
 
 #[derive(clap::Args)]
@@ -45,10 +49,60 @@ fn parse_q(s: &str) -> anyhow::Result<Vec<f64>> {
         .collect()
 }
 
+fn pose_json(t: &nalgebra::Isometry3<f64>) -> (serde_json::Value, serde_json::Value) {
+    let (p, r) = (t.translation.vector, t.rotation);
+    (serde_json::json!([p.x, p.y, p.z]), serde_json::json!([r.w, r.i, r.j, r.k]))
+}
+
+/// `aorta robot geometry`: link poses and collision shapes in the base frame.
+fn geometry(args: &KinArgs) -> anyhow::Result<ExitCode> {
+    use aorta_robot::body::{Primitive, RobotGeometry};
+    let xml = std::fs::read_to_string(&args.urdf).with_context(|| format!("--urdf {}", args.urdf.display()))?;
+    let chain = Chain::from_urdf_str(&xml, &args.tip).with_context(|| format!("--urdf {}", args.urdf.display()))?;
+    let geometry =
+        RobotGeometry::from_urdf_str(&xml, &chain).with_context(|| format!("--urdf {}", args.urdf.display()))?;
+    let q = parse_q(&args.q)?;
+    let links = chain.link_poses(&q)?;
+    let placed = geometry.placed(&links);
+    let links_json: Vec<serde_json::Value> = links
+        .iter()
+        .map(|(name, t)| {
+            let (p, r) = pose_json(t);
+            serde_json::json!({ "link": name, "position": p, "quaternion": r })
+        })
+        .collect();
+    let shapes: Vec<serde_json::Value> = geometry
+        .shapes()
+        .iter()
+        .zip(&placed)
+        .map(|(s, t)| {
+            let (p, r) = pose_json(t);
+            let mut v = match &s.primitive {
+                Primitive::Sphere { radius } => serde_json::json!({ "kind": "sphere", "radius": radius }),
+                Primitive::Box { size } => serde_json::json!({ "kind": "box", "size": size }),
+                Primitive::Cylinder { radius, length } => {
+                    serde_json::json!({ "kind": "cylinder", "radius": radius, "length": length })
+                }
+                Primitive::Capsule { radius, length } => {
+                    serde_json::json!({ "kind": "capsule", "radius": radius, "length": length })
+                }
+                Primitive::Mesh { filename } => serde_json::json!({ "kind": "mesh", "filename": filename }),
+            };
+            v["link"] = serde_json::json!(s.link);
+            v["position"] = p;
+            v["quaternion"] = r;
+            v
+        })
+        .collect();
+    println!("{}", serde_json::json!({ "links": links_json, "shapes": shapes }));
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn run(tool: RobotTool) -> anyhow::Result<ExitCode> {
     let (args, jacobian) = match tool {
         RobotTool::Fk(a) => (a, false),
         RobotTool::Jacobian(a) => (a, true),
+        RobotTool::Geometry(a) => return geometry(&a),
     };
     let chain = Chain::from_urdf_file(&args.urdf, &args.tip)?;
     let q = parse_q(&args.q)?;
@@ -57,10 +111,8 @@ pub fn run(tool: RobotTool) -> anyhow::Result<ExitCode> {
         let rows: Vec<Vec<f64>> = (0..6).map(|r| (0..j.ncols()).map(|c| j[(r, c)]).collect()).collect();
         serde_json::json!({ "jacobian": rows })
     } else {
-        let t = chain.fk(&q)?;
-        let p = t.translation.vector;
-        let r = t.rotation;
-        serde_json::json!({ "position": [p.x, p.y, p.z], "quaternion": [r.w, r.i, r.j, r.k] })
+        let (p, r) = pose_json(&chain.fk(&q)?);
+        serde_json::json!({ "position": p, "quaternion": r })
     };
     println!("{out}");
     Ok(ExitCode::SUCCESS)

@@ -259,6 +259,33 @@ mod tests {
             prop_assert!((norm(sub(c2, p2)) + norm(sub(q2, c2)) - norm(sub(q2, p2))).abs() < 1e-9);
         }
 
+        /// parry (an independent implementation) agrees with the closed form the MPC keeps for
+        /// its derivatives: the distance between two capsules' axes (parry's segment–segment
+        /// query) to 1e-9 m, so their surface distance ℓ − r₁ − r₂ too; parry's general convex
+        /// query (GJK on the capsules as shapes, iterative) to 1e-5 m (seen: 1.1e-6 m).
+        #[test]
+        fn parry_agrees_with_the_closed_form_capsule_distance(
+            p1 in v3(), q1 in v3(), p2 in v3(), q2 in v3(), r1 in 0.01..0.2f64, r2 in 0.01..0.2f64,
+        ) {
+            use parry3d_f64::na::{Isometry3, Point3};
+            use parry3d_f64::shape::{Capsule as ParryCapsule, Segment};
+            let robot = Capsule { a: p1, b: q1, radius: r1 };
+            let other = Capsule { a: p2, b: q2, radius: r2 };
+            let id = [1.0, 0.0, 0.0, 0.0];
+            let ours = capsule_contact(&robot, [0.0; 3], id, &other, [0.0; 3], id);
+            let pt = |v: [f64; 3]| Point3::new(v[0], v[1], v[2]);
+            let at = Isometry3::identity();
+            let axis = parry3d_f64::query::distance(&at, &Segment::new(pt(p1), pt(q1)), &at, &Segment::new(pt(p2), pt(q2)))
+                .unwrap();
+            prop_assert!((axis - ours.axis_distance).abs() < 1e-9, "axes: parry {axis}, ours {}", ours.axis_distance);
+            if ours.distance > 1e-3 {
+                let shapes = parry3d_f64::query::distance(
+                    &at, &ParryCapsule::new(pt(p1), pt(q1), r1), &at, &ParryCapsule::new(pt(p2), pt(q2), r2),
+                ).unwrap();
+                prop_assert!((shapes - ours.distance).abs() < 1e-5, "surfaces: parry {shapes}, ours {}", ours.distance);
+            }
+        }
+
         /// Rotations keep lengths and `qexp` composes to the rotation about a fixed axis.
         #[test]
         fn rotation_is_rigid(v in v3(), w in v3(), dt in 0.001..0.1f64) {

@@ -100,8 +100,10 @@ pub struct ChainJoint {
     pub kind: JointKind,
     /// Pose of the joint frame in the parent link frame.
     pub origin: Isometry3<f64>,
-    /// Axis in the joint frame.
+    /// Axis in the joint frame (a fixed joint's is ignored, as the URDF spec says: x here).
     pub axis: Unit<Vector3<f64>>,
+    /// The link this joint moves (its child).
+    pub child: String,
 }
 
 /// A root→tip serial chain.
@@ -161,7 +163,8 @@ impl Chain {
             };
             let xyz = *j.origin.xyz;
             let rpy = *j.origin.rpy;
-            let axis = Vector3::from(*j.axis.xyz);
+            // A fixed joint's axis means nothing (URDF spec); published models write `0 0 0`.
+            let axis = if kind == JointKind::Fixed { Vector3::x() } else { Vector3::from(*j.axis.xyz) };
             if !(xyz.iter().chain(&rpy).all(|v| v.is_finite()) && axis.iter().all(|v| v.is_finite()))
                 || axis.norm() < 1e-9
             {
@@ -177,6 +180,7 @@ impl Chain {
                 kind,
                 origin: iso(xyz, rpy),
                 axis: Unit::new_normalize(axis),
+                child: link.clone(),
             });
             link = j.parent.link.clone();
         }
@@ -253,6 +257,32 @@ impl Chain {
             }
         }
         t
+    }
+
+    /// The pose of every link of the chain in the root frame, root first, then each joint's
+    /// child (the URDF link frames).
+    pub fn link_poses(&self, q: &[f64]) -> Result<Vec<(&str, Isometry3<f64>)>, KinematicsError> {
+        self.check(q)?;
+        let mut out = Vec::with_capacity(self.joints.len() + 1);
+        out.push((self.root.as_str(), Isometry3::identity()));
+        let mut t = Isometry3::identity();
+        let mut k = 0;
+        for j in &self.joints {
+            t *= j.origin;
+            match j.kind {
+                JointKind::Fixed => {}
+                JointKind::Revolute { .. } | JointKind::Continuous => {
+                    t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
+                    k += 1;
+                }
+                JointKind::Prismatic { .. } => {
+                    t *= Translation3::from(j.axis.into_inner() * q[k]);
+                    k += 1;
+                }
+            }
+            out.push((j.child.as_str(), t));
+        }
+        Ok(out)
     }
 
     /// Pose of the tip in the root frame.
@@ -517,6 +547,33 @@ mod tests {
         let z = t.rotation * Vector3::z();
         assert!((z - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12, "{z}");
         assert_eq!(panda.joint_names()[0], "panda_joint1");
+    }
+
+    #[test]
+    fn a_fixed_joints_axis_is_ignored_and_every_link_has_a_pose() {
+        // As Franka's own description and pybullet's panda.urdf write it.
+        let xml = PANDA.replace(
+            r#"<joint name="panda_joint8" type="fixed">"#,
+            r#"<joint name="panda_joint8" type="fixed"><axis xyz="0 0 0"/>"#,
+        );
+        assert!(xml.contains(r#"<axis xyz="0 0 0"/>"#));
+        let c = Chain::from_urdf_str(&xml, "probe_tcp").unwrap();
+        let q = [0.1, -0.4, 0.2, -2.0, 0.3, 1.7, 0.5];
+        let links = c.link_poses(&q).unwrap();
+        let names: Vec<&str> = links.iter().map(|(n, _)| *n).collect();
+        assert_eq!(names[0], "panda_link0");
+        assert_eq!(names.last(), Some(&"probe_tcp"));
+        assert_eq!(names.len(), c.joints().len() + 1);
+        let tip = c.fk(&q).unwrap();
+        assert!((links.last().unwrap().1.translation.vector - tip.translation.vector).norm() < 1e-15);
+        let bad = PANDA.replace(
+            r#"<origin xyz="0 0 0.333" rpy="0 0 0"/><axis xyz="0 0 1"/>"#,
+            r#"<origin xyz="0 0 0.333" rpy="0 0 0"/><axis xyz="0 0 0"/>"#,
+        );
+        // A movable joint still needs its axis.
+        assert!(
+            matches!(Chain::from_urdf_str(&bad, "probe_tcp"), Err(KinematicsError::BadJoint(j)) if j == "panda_joint1")
+        );
     }
 
     #[test]

@@ -3,6 +3,8 @@
 //! * [`kinematics`] — URDF serial chains (KUKA LBR Med 14 R820 and Franka Panda models with the
 //!   probe as a fixed tool ship in `urdf/`): forward kinematics, geometric Jacobian, DLS IK,
 //!   manipulability.
+//! * [`body`] — the links' collision geometry (URDF `<collision>` primitives) and whole-body
+//!   distances to the tracked human capsules with parry, with each closest point's velocity.
 //! * [`control`] — Cartesian impedance with the force cap, modes and the actuator-side safety
 //!   layer (pure; time is an argument).
 //! * [`driver`] — the driver trait, the `sim` driver (the arm pressing on the simulator's
@@ -16,6 +18,7 @@
 //! A robot this crate does not simulate (the UDP driver's external arm, a vendor controller on
 //! the C shim) is imaged by `aorta sim scanner` ([`aorta_sim::scanner`]).
 
+pub mod body;
 pub mod control;
 pub mod driver;
 pub mod kinematics;

@@ -5,17 +5,46 @@
        alpha = [0, -pi/2, pi/2, pi/2, -pi/2, pi/2, pi/2], flange d = 0.107 m;
      joint limits from Franka's datasheet (rad, rad/s).
      Probe: a holder and convex probe, 0.145 m from the flange to the centre of the probe face;
-     the TCP frame `probe_tcp` has z along the central beam (flange z). -->
+     the TCP frame `probe_tcp` has z along the central beam (flange z).
+     Collision geometry (primitives, for whole-body distances): a sphere at each link's joint and
+     a cylinder from it to the next joint, radius = the link's outline from the datasheet drawing
+     + 10 mm margin; on the flange, the probe holder (cylinder, r 45 mm, 60 mm long) and the probe
+     (box 75 × 35 mm, to the probe face at the TCP). -->
 <robot name="franka_panda_probe">
-  <link name="panda_link0"/>
-  <link name="panda_link1"/>
-  <link name="panda_link2"/>
-  <link name="panda_link3"/>
-  <link name="panda_link4"/>
-  <link name="panda_link5"/>
-  <link name="panda_link6"/>
-  <link name="panda_link7"/>
-  <link name="panda_link8"/>
+  <link name="panda_link0">
+    <collision name="panda_link0_joint"><geometry><sphere radius="0.09"/></geometry></collision>
+    <collision name="panda_link0_segment"><origin xyz="0 0 0.1665" rpy="0 0 0"/><geometry><cylinder radius="0.09" length="0.333"/></geometry></collision>
+  </link>
+  <link name="panda_link1">
+    <collision name="panda_link1_joint"><geometry><sphere radius="0.08"/></geometry></collision>
+  </link>
+  <link name="panda_link2">
+    <collision name="panda_link2_joint"><geometry><sphere radius="0.08"/></geometry></collision>
+    <collision name="panda_link2_segment"><origin xyz="0 -0.158 0" rpy="0 1.570796 -1.570796"/><geometry><cylinder radius="0.08" length="0.316"/></geometry></collision>
+  </link>
+  <link name="panda_link3">
+    <collision name="panda_link3_joint"><geometry><sphere radius="0.07"/></geometry></collision>
+    <collision name="panda_link3_segment"><origin xyz="0.04125 0 0" rpy="0 1.570796 0"/><geometry><cylinder radius="0.07" length="0.0825"/></geometry></collision>
+  </link>
+  <link name="panda_link4">
+    <collision name="panda_link4_joint"><geometry><sphere radius="0.07"/></geometry></collision>
+    <collision name="panda_link4_segment"><origin xyz="-0.04125 0.192 0" rpy="0 1.570796 1.782423"/><geometry><cylinder radius="0.07" length="0.392762"/></geometry></collision>
+  </link>
+  <link name="panda_link5">
+    <collision name="panda_link5_joint"><geometry><sphere radius="0.065"/></geometry></collision>
+  </link>
+  <link name="panda_link6">
+    <collision name="panda_link6_joint"><geometry><sphere radius="0.06"/></geometry></collision>
+    <collision name="panda_link6_segment"><origin xyz="0.044 0 0" rpy="0 1.570796 0"/><geometry><cylinder radius="0.06" length="0.088"/></geometry></collision>
+  </link>
+  <link name="panda_link7">
+    <collision name="panda_link7_joint"><geometry><sphere radius="0.05"/></geometry></collision>
+    <collision name="panda_link7_segment"><origin xyz="0 0 0.0535" rpy="0 0 0"/><geometry><cylinder radius="0.05" length="0.107"/></geometry></collision>
+  </link>
+  <link name="panda_link8">
+    <collision name="probe_holder"><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.06"/></geometry></collision>
+    <collision name="probe"><origin xyz="0 0 0.1025" rpy="0 0 0"/><geometry><box size="0.075 0.035 0.085"/></geometry></collision>
+  </link>
   <link name="probe_tcp"/>
   <joint name="panda_joint1" type="revolute">
     <parent link="panda_link0"/><child link="panda_link1"/>

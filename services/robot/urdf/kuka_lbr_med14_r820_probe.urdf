@@ -5,17 +5,48 @@
      0.126 m; axes A1 z, A2 y, A3 z, A4 -y, A5 z, A6 y, A7 z (zero position: arm straight up).
      Axis limits A1/A3/A5 ±170°, A2/A4/A6 ±120°, A7 ±175°; speeds from the datasheet.
      Probe: holder + convex probe, 0.160 m from the flange to the centre of the probe face;
-     the TCP frame `probe_tcp` has z along the central beam (flange z). -->
+     the TCP frame `probe_tcp` has z along the central beam (flange z).
+     Collision geometry (primitives, for whole-body distances): a sphere at each link's joint and
+     a cylinder from it to the next joint, radius = the link's outline from the datasheet drawing
+     + 10 mm margin; on the flange, the probe holder (cylinder, r 45 mm, 60 mm long) and the probe
+     (box 75 × 35 mm, to the probe face at the TCP). -->
 <robot name="kuka_lbr_med14_r820_probe">
-  <link name="lbr_link_0"/>
-  <link name="lbr_link_1"/>
-  <link name="lbr_link_2"/>
-  <link name="lbr_link_3"/>
-  <link name="lbr_link_4"/>
-  <link name="lbr_link_5"/>
-  <link name="lbr_link_6"/>
-  <link name="lbr_link_7"/>
-  <link name="lbr_flange"/>
+  <link name="lbr_link_0">
+    <collision name="lbr_link_0_joint"><geometry><sphere radius="0.11"/></geometry></collision>
+    <collision name="lbr_link_0_segment"><origin xyz="0 0 0.07875" rpy="0 0 0"/><geometry><cylinder radius="0.11" length="0.1575"/></geometry></collision>
+  </link>
+  <link name="lbr_link_1">
+    <collision name="lbr_link_1_joint"><geometry><sphere radius="0.095"/></geometry></collision>
+    <collision name="lbr_link_1_segment"><origin xyz="0 0 0.10125" rpy="0 0 0"/><geometry><cylinder radius="0.095" length="0.2025"/></geometry></collision>
+  </link>
+  <link name="lbr_link_2">
+    <collision name="lbr_link_2_joint"><geometry><sphere radius="0.095"/></geometry></collision>
+    <collision name="lbr_link_2_segment"><origin xyz="0 0 0.10225" rpy="0 0 0"/><geometry><cylinder radius="0.095" length="0.2045"/></geometry></collision>
+  </link>
+  <link name="lbr_link_3">
+    <collision name="lbr_link_3_joint"><geometry><sphere radius="0.085"/></geometry></collision>
+    <collision name="lbr_link_3_segment"><origin xyz="0 0 0.10775" rpy="0 0 0"/><geometry><cylinder radius="0.085" length="0.2155"/></geometry></collision>
+  </link>
+  <link name="lbr_link_4">
+    <collision name="lbr_link_4_joint"><geometry><sphere radius="0.085"/></geometry></collision>
+    <collision name="lbr_link_4_segment"><origin xyz="0 0 0.09225" rpy="0 0 0"/><geometry><cylinder radius="0.085" length="0.1845"/></geometry></collision>
+  </link>
+  <link name="lbr_link_5">
+    <collision name="lbr_link_5_joint"><geometry><sphere radius="0.075"/></geometry></collision>
+    <collision name="lbr_link_5_segment"><origin xyz="0 0 0.10775" rpy="0 0 0"/><geometry><cylinder radius="0.075" length="0.2155"/></geometry></collision>
+  </link>
+  <link name="lbr_link_6">
+    <collision name="lbr_link_6_joint"><geometry><sphere radius="0.07"/></geometry></collision>
+    <collision name="lbr_link_6_segment"><origin xyz="0 0 0.0405" rpy="0 0 0"/><geometry><cylinder radius="0.07" length="0.081"/></geometry></collision>
+  </link>
+  <link name="lbr_link_7">
+    <collision name="lbr_link_7_joint"><geometry><sphere radius="0.055"/></geometry></collision>
+    <collision name="lbr_link_7_segment"><origin xyz="0 0 0.0225" rpy="0 0 0"/><geometry><cylinder radius="0.055" length="0.045"/></geometry></collision>
+  </link>
+  <link name="lbr_flange">
+    <collision name="probe_holder"><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.06"/></geometry></collision>
+    <collision name="probe"><origin xyz="0 0 0.11" rpy="0 0 0"/><geometry><box size="0.075 0.035 0.1"/></geometry></collision>
+  </link>
   <link name="probe_tcp"/>
   <joint name="lbr_A1" type="revolute">
     <parent link="lbr_link_0"/><child link="lbr_link_1"/>

@@ -1,0 +1,439 @@
+//! The robot's whole body as collision geometry, and its distances to the people around it
+//! (issue 23; thesis §5.1 and its future work: every capsule of the human, every link of the arm).
+//!
+//! * [`RobotGeometry`] reads the `<collision>` elements of every link of a [`Chain`] from its
+//!   URDF — box, cylinder, sphere and capsule primitives; a mesh is listed but not used for
+//!   distances (the project's URDFs are primitives; a third-party model's meshes are refused
+//!   where a distance is asked of them) — and places them with the chain's link poses.
+//! * [`BodyDistances`] measures, with parry (`parry3d-f64`), every robot shape against every
+//!   tracked human capsule: the distance per pair (negative: penetration depth), the closest
+//!   points, and the robot point's velocity `v = Σᵢ q̇ᵢ zᵢ × (p − pᵢ)` (revolute) or `q̇ᵢ zᵢ`
+//!   (prismatic) over the joints before the link — the link's speed towards the person that
+//!   speed and separation monitoring needs. Its buffers are allocated once and reused.
+//!
+//! Pure: no clock, no I/O beyond the URDF text it is given.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use parry3d_f64::query;
+use parry3d_f64::shape::{Ball, Capsule, Cuboid, Cylinder, Shape};
+
+use crate::kinematics::{Chain, JointKind, KinematicsError};
+
+/// Why geometry could not be read or a distance measured.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BodyError {
+    /// The chain (URDF, joint values).
+    #[error(transparent)]
+    Kinematics(#[from] KinematicsError),
+    /// A collision element is malformed; names the link and the value.
+    #[error("{0}")]
+    Geometry(String),
+    /// A human capsule has a non-finite end or a non-positive radius.
+    #[error("human capsule {index} ({part}): ends must be finite and the radius > 0")]
+    Human {
+        /// Its index.
+        index: usize,
+        /// Its body part.
+        part: String,
+    },
+    /// parry has no query for this pair of shapes.
+    #[error("parry cannot measure {0}")]
+    Unsupported(String),
+}
+
+/// One collision primitive, in its link's frame (URDF: a cylinder's and capsule's axis is z).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Primitive {
+    /// A sphere of `radius`, m.
+    Sphere {
+        /// Radius, m.
+        radius: f64,
+    },
+    /// A box of `size` (x, y, z edge lengths), m.
+    Box {
+        /// Edge lengths, m.
+        size: [f64; 3],
+    },
+    /// A cylinder along z.
+    Cylinder {
+        /// Radius, m.
+        radius: f64,
+        /// Length along z, m.
+        length: f64,
+    },
+    /// A capsule along z (the cylinder part `length` long, hemispheres beyond).
+    Capsule {
+        /// Radius, m.
+        radius: f64,
+        /// Length of the straight part, m.
+        length: f64,
+    },
+    /// A mesh file: listed, not used for distances.
+    Mesh {
+        /// As the URDF names it.
+        filename: String,
+    },
+}
+
+/// One collision shape of a link.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkShape {
+    /// The link.
+    pub link: String,
+    /// Index of the link in [`Chain::link_poses`]' list.
+    pub link_index: usize,
+    /// Its pose in the link frame.
+    pub origin: Isometry3<f64>,
+    /// What it is.
+    pub primitive: Primitive,
+}
+
+/// The collision geometry of a chain's links.
+#[derive(Clone, Debug)]
+pub struct RobotGeometry {
+    shapes: Vec<LinkShape>,
+    /// parry's shape for each of `shapes` (`None`: a mesh), in the shape's own frame.
+    solids: Vec<Option<ParryShape>>,
+    /// Rotation from the URDF's z-axis convention to parry's y-axis one, per shape.
+    to_parry: Vec<Isometry3<f64>>,
+}
+
+#[derive(Clone, Debug)]
+enum ParryShape {
+    Ball(Ball),
+    Cuboid(Cuboid),
+    Cylinder(Cylinder),
+    Capsule(Capsule),
+}
+
+impl ParryShape {
+    fn shape(&self) -> &dyn Shape {
+        match self {
+            ParryShape::Ball(s) => s,
+            ParryShape::Cuboid(s) => s,
+            ParryShape::Cylinder(s) => s,
+            ParryShape::Capsule(s) => s,
+        }
+    }
+}
+
+fn positive(link: &str, what: &str, v: f64) -> Result<f64, BodyError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(BodyError::Geometry(format!("link {link:?}: collision {what} = {v} must be a positive length (m)")))
+    }
+}
+
+impl RobotGeometry {
+    /// The collision shapes of `chain`'s links, from the URDF text the chain was read from.
+    pub fn from_urdf_str(xml: &str, chain: &Chain) -> Result<RobotGeometry, BodyError> {
+        let robot = urdf_rs::read_from_string(xml).map_err(|e| KinematicsError::Urdf(e.to_string()))?;
+        let names: Vec<&str> =
+            std::iter::once(chain.root()).chain(chain.joints().iter().map(|j| j.child.as_str())).collect();
+        let mut g = RobotGeometry { shapes: Vec::new(), solids: Vec::new(), to_parry: Vec::new() };
+        for (link_index, name) in names.iter().enumerate() {
+            let Some(link) = robot.links.iter().find(|l| l.name == *name) else { continue };
+            for c in &link.collision {
+                let (xyz, rpy) = (*c.origin.xyz, *c.origin.rpy);
+                if !xyz.iter().chain(&rpy).all(|v| v.is_finite()) {
+                    return Err(BodyError::Geometry(format!("link {name:?}: a collision origin is not finite")));
+                }
+                let origin = Isometry3::from_parts(
+                    Translation3::new(xyz[0], xyz[1], xyz[2]),
+                    UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]),
+                );
+                let z_to_y = Isometry3::rotation(Vector3::x() * std::f64::consts::FRAC_PI_2);
+                let (primitive, solid, to_parry) = match &c.geometry {
+                    urdf_rs::Geometry::Sphere { radius } => {
+                        let r = positive(name, "sphere radius", *radius)?;
+                        (Primitive::Sphere { radius: r }, Some(ParryShape::Ball(Ball::new(r))), Isometry3::identity())
+                    }
+                    urdf_rs::Geometry::Box { size } => {
+                        let s = [size[0], size[1], size[2]];
+                        for v in s {
+                            positive(name, "box size", v)?;
+                        }
+                        let half = Vector3::new(s[0], s[1], s[2]) / 2.0;
+                        (Primitive::Box { size: s }, Some(ParryShape::Cuboid(Cuboid::new(half))), Isometry3::identity())
+                    }
+                    urdf_rs::Geometry::Cylinder { radius, length } => {
+                        let (r, l) =
+                            (positive(name, "cylinder radius", *radius)?, positive(name, "cylinder length", *length)?);
+                        // parry's cylinder is along y: turn it onto the URDF's z.
+                        (
+                            Primitive::Cylinder { radius: r, length: l },
+                            Some(ParryShape::Cylinder(Cylinder::new(l / 2.0, r))),
+                            z_to_y,
+                        )
+                    }
+                    urdf_rs::Geometry::Capsule { radius, length } => {
+                        let (r, l) =
+                            (positive(name, "capsule radius", *radius)?, positive(name, "capsule length", *length)?);
+                        (
+                            Primitive::Capsule { radius: r, length: l },
+                            Some(ParryShape::Capsule(Capsule::new_z(l / 2.0, r))),
+                            Isometry3::identity(),
+                        )
+                    }
+                    urdf_rs::Geometry::Mesh { filename, .. } => {
+                        (Primitive::Mesh { filename: filename.clone() }, None, Isometry3::identity())
+                    }
+                };
+                g.shapes.push(LinkShape { link: (*name).to_owned(), link_index, origin, primitive });
+                g.solids.push(solid);
+                g.to_parry.push(to_parry);
+            }
+        }
+        Ok(g)
+    }
+
+    /// The shapes, link by link, root first.
+    pub fn shapes(&self) -> &[LinkShape] {
+        &self.shapes
+    }
+
+    /// Each shape's pose in the chain's root frame for the link poses `links`
+    /// ([`Chain::link_poses`]).
+    pub fn placed(&self, links: &[(&str, Isometry3<f64>)]) -> Vec<Isometry3<f64>> {
+        self.shapes.iter().map(|s| links[s.link_index].1 * s.origin).collect()
+    }
+}
+
+/// A tracked human capsule in the robot's base frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HumanCapsule {
+    /// Which body part (`left_forearm`, `head`, …).
+    pub part: String,
+    /// One end of its axis, m.
+    pub a: Point3<f64>,
+    /// The other end, m.
+    pub b: Point3<f64>,
+    /// Radius, m.
+    pub radius: f64,
+}
+
+/// One robot shape against one human capsule.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairDistance {
+    /// Index of the robot shape in [`RobotGeometry::shapes`].
+    pub shape: usize,
+    /// Index of the human capsule.
+    pub human: usize,
+    /// Surface distance, m; negative: they overlap by that much.
+    pub distance_m: f64,
+    /// The closest point on the robot shape, base frame.
+    pub on_robot: Point3<f64>,
+    /// The closest point on the human capsule, base frame.
+    pub on_human: Point3<f64>,
+    /// The robot point's velocity, m/s (base frame).
+    pub robot_velocity: Vector3<f64>,
+}
+
+impl PairDistance {
+    /// The robot point's speed towards the person, m/s (positive: approaching).
+    pub fn approach_speed(&self) -> f64 {
+        let d = self.on_human - self.on_robot;
+        let n = d.norm();
+        if n > 1e-12 { self.robot_velocity.dot(&(d / n)) } else { self.robot_velocity.norm() }
+    }
+}
+
+/// Whole-body distances, with their buffers kept between calls.
+#[derive(Debug, Default)]
+pub struct BodyDistances {
+    pairs: Vec<PairDistance>,
+    poses: Vec<Isometry3<f64>>,
+}
+
+/// Beyond this, a pair's closest points are not computed (parry's prediction), m.
+const MAX_RANGE_M: f64 = 1e3;
+
+impl BodyDistances {
+    /// Measures every robot shape of `geometry` (at joint positions `q`, velocities `qd`)
+    /// against every capsule of `humans`; the pairs, in shape-major order.
+    pub fn measure(
+        &mut self,
+        chain: &Chain,
+        geometry: &RobotGeometry,
+        q: &[f64],
+        qd: &[f64],
+        humans: &[HumanCapsule],
+    ) -> Result<&[PairDistance], BodyError> {
+        if qd.len() != chain.dof() {
+            let names = chain.joint_names().join(", ");
+            return Err(KinematicsError::WrongJointCount { expected: chain.dof(), got: qd.len(), names }.into());
+        }
+        let links = chain.link_poses(q)?;
+        self.poses.clear();
+        self.poses.extend(geometry.placed(&links));
+        self.pairs.clear();
+        for (index, human) in humans.iter().enumerate() {
+            let ends = human.a.coords.iter().chain(human.b.coords.iter()).all(|v| v.is_finite());
+            if !(ends && human.radius.is_finite() && human.radius > 0.0) {
+                return Err(BodyError::Human { index, part: human.part.clone() });
+            }
+        }
+        for (s, solid) in geometry.solids.iter().enumerate() {
+            let Some(solid) = solid else { continue };
+            let pose = self.poses[s] * geometry.to_parry[s];
+            for (h, human) in humans.iter().enumerate() {
+                let capsule = Capsule::new(human.a, human.b, human.radius);
+                let contact = query::contact(&pose, solid.shape(), &Isometry3::identity(), &capsule, MAX_RANGE_M)
+                    .map_err(|_| BodyError::Unsupported(format!("{} against a capsule", geometry.shapes[s].link)))?;
+                let Some(c) = contact else { continue };
+                let link = geometry.shapes[s].link_index;
+                let robot_velocity = chain.point_velocity(q, qd, link, &c.point1)?;
+                self.pairs.push(PairDistance {
+                    shape: s,
+                    human: h,
+                    distance_m: c.dist,
+                    on_robot: c.point1,
+                    on_human: c.point2,
+                    robot_velocity,
+                });
+            }
+        }
+        Ok(&self.pairs)
+    }
+
+    /// The closest pair of the last [`BodyDistances::measure`].
+    pub fn closest(&self) -> Option<&PairDistance> {
+        self.pairs.iter().min_by(|a, b| a.distance_m.total_cmp(&b.distance_m))
+    }
+}
+
+impl Chain {
+    /// The velocity of point `p` (root frame) carried by link `link` (an index into
+    /// [`Chain::link_poses`]) at joint positions `q` and velocities `qd`: the sum over the
+    /// movable joints before that link of `q̇ᵢ zᵢ × (p − pᵢ)` (revolute) or `q̇ᵢ zᵢ` (prismatic).
+    pub fn point_velocity(
+        &self,
+        q: &[f64],
+        qd: &[f64],
+        link: usize,
+        p: &Point3<f64>,
+    ) -> Result<Vector3<f64>, KinematicsError> {
+        if qd.len() != self.dof() {
+            return Err(KinematicsError::WrongJointCount {
+                expected: self.dof(),
+                got: qd.len(),
+                names: self.joint_names().join(", "),
+            });
+        }
+        let mut t = Isometry3::identity();
+        let mut v = Vector3::zeros();
+        let mut k = 0;
+        // Link 0 is the root; link i + 1 is joint i's child.
+        for j in self.joints().iter().take(link) {
+            t *= j.origin;
+            match j.kind {
+                JointKind::Fixed => {}
+                JointKind::Revolute { .. } | JointKind::Continuous => {
+                    let z = t.rotation * j.axis.into_inner();
+                    v += z.cross(&(p.coords - t.translation.vector)) * qd[k];
+                    t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
+                    k += 1;
+                }
+                JointKind::Prismatic { .. } => {
+                    v += t.rotation * j.axis.into_inner() * qd[k];
+                    t *= Translation3::from(j.axis.into_inner() * q[k]);
+                    k += 1;
+                }
+            }
+        }
+        Ok(v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const KUKA: &str = include_str!("../urdf/kuka_lbr_med14_r820_probe.urdf");
+    const PANDA: &str = include_str!("../urdf/franka_panda_probe.urdf");
+
+    fn kuka() -> (Chain, RobotGeometry) {
+        let chain = Chain::from_urdf_str(KUKA, "probe_tcp").unwrap();
+        let g = RobotGeometry::from_urdf_str(KUKA, &chain).unwrap();
+        (chain, g)
+    }
+
+    #[test]
+    fn both_arms_have_collision_geometry_on_every_link_and_the_probe() {
+        for (xml, links) in [(KUKA, 9), (PANDA, 9)] {
+            let chain = Chain::from_urdf_str(xml, "probe_tcp").unwrap();
+            let g = RobotGeometry::from_urdf_str(xml, &chain).unwrap();
+            let mut with: Vec<&str> = g.shapes().iter().map(|s| s.link.as_str()).collect();
+            with.dedup();
+            assert_eq!(with.len(), links, "{with:?}");
+            assert!(g.shapes().iter().all(|s| !matches!(s.primitive, Primitive::Mesh { .. })));
+        }
+    }
+
+    #[test]
+    fn a_hand_at_the_elbow_is_the_closest_pair_and_the_elbow_moves_towards_it() {
+        let (chain, g) = kuka();
+        let q = [0.0, 0.6, 0.0, -1.2, 0.0, 0.6, 0.0];
+        let links = chain.link_poses(&q).unwrap();
+        let elbow = links.iter().find(|(n, _)| *n == "lbr_link_4").unwrap().1.translation.vector;
+        // A forearm 0.25 m beside the elbow (along +y), far from the probe.
+        let hand = HumanCapsule {
+            part: "left_forearm".into(),
+            a: Point3::from(elbow + Vector3::new(0.0, 0.25, -0.1)),
+            b: Point3::from(elbow + Vector3::new(0.0, 0.25, 0.1)),
+            radius: 0.04,
+        };
+        let mut d = BodyDistances::default();
+        // Joint 1 turning: the elbow sweeps sideways, towards +y.
+        let qd = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        d.measure(&chain, &g, &q, &qd, std::slice::from_ref(&hand)).unwrap();
+        let c = d.closest().unwrap();
+        let link = &g.shapes()[c.shape].link;
+        assert!(link == "lbr_link_3" || link == "lbr_link_4", "{link}");
+        assert!(c.distance_m > 0.1 && c.distance_m < 0.2, "{}", c.distance_m);
+        let gap = (c.on_human - c.on_robot).norm();
+        assert!((gap - c.distance_m).abs() < 1e-9);
+        assert!(c.approach_speed() > 0.0, "the elbow moves towards the hand: {}", c.approach_speed());
+        // Overlap is a negative distance.
+        let touching = HumanCapsule { radius: 0.3, ..hand };
+        d.measure(&chain, &g, &q, &qd, std::slice::from_ref(&touching)).unwrap();
+        assert!(d.closest().unwrap().distance_m < 0.0);
+    }
+
+    #[test]
+    fn bad_geometry_and_inputs_are_named() {
+        let bad = KUKA.replacen("<cylinder radius=\"0.11\"", "<cylinder radius=\"-0.11\"", 1);
+        assert_ne!(bad, KUKA);
+        let chain = Chain::from_urdf_str(&bad, "probe_tcp").unwrap();
+        let e = RobotGeometry::from_urdf_str(&bad, &chain).unwrap_err().to_string();
+        assert!(e.contains("cylinder radius") && e.contains("lbr_link_0"), "{e}");
+        let (chain, g) = kuka();
+        let nan =
+            HumanCapsule { part: "head".into(), a: Point3::new(f64::NAN, 0.0, 0.0), b: Point3::origin(), radius: 0.1 };
+        let mut d = BodyDistances::default();
+        assert!(d.measure(&chain, &g, &[0.0; 7], &[0.0; 7], &[nan]).is_err());
+        assert!(d.measure(&chain, &g, &[0.0; 7], &[0.0; 6], &[]).is_err());
+    }
+
+    proptest! {
+        /// The point velocity is the derivative of the point's position along the motion.
+        #[test]
+        fn point_velocity_is_the_finite_difference_of_the_carried_point(
+            q in proptest::collection::vec(-1.5f64..1.5, 7),
+            qd in proptest::collection::vec(-1.0f64..1.0, 7),
+            local in proptest::collection::vec(-0.1f64..0.1, 3),
+            link in 1usize..10,
+        ) {
+            let (chain, _) = kuka();
+            let p_local = Point3::new(local[0], local[1], local[2]);
+            let at = |q: &[f64]| chain.link_poses(q).unwrap()[link].1 * p_local;
+            let h = 1e-6;
+            let q2: Vec<f64> = q.iter().zip(&qd).map(|(a, b)| a + b * h).collect();
+            let numeric = (at(&q2) - at(&q)) / h;
+            let v = chain.point_velocity(&q, &qd, link, &at(&q)).unwrap();
+            prop_assert!((v - numeric).norm() < 1e-5, "{v} vs {numeric}");
+        }
+    }
+}
