@@ -127,6 +127,8 @@ enum BenchCommand {
     Perception(perception::PerceptionBenchArgs),
     /// MPC solve times (mean, p99) of layer 1 (MBAL) and layer 2 (SQP) at ph 1, 10, 50.
     Mpc(mpc::MpcBenchArgs),
+    /// The whole-body distance query: every link against every human capsule (p50, p99, max).
+    Safety(robot::SafetyBenchArgs),
     /// One exam's DICOM export (512² best frame, 30-frame cine, SR) and its C-STORE to a PACS.
     Dicom(dicom::BenchArgs),
 }
@@ -140,6 +142,7 @@ fn run_bench(cmd: BenchCommand) -> anyhow::Result<std::process::ExitCode> {
         BenchCommand::Perception(args) => perception::bench(args),
         BenchCommand::Mpc(args) => mpc::bench(args),
         BenchCommand::Dicom(args) => dicom::bench(args),
+        BenchCommand::Safety(args) => robot::bench_safety(args),
     }
 }
 

@@ -283,3 +283,83 @@ pub fn bench(args: RobotBenchArgs) -> anyhow::Result<ExitCode> {
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(ExitCode::SUCCESS)
 }
+
+/// `aorta bench safety` arguments.
+#[derive(clap::Args)]
+pub struct SafetyBenchArgs {
+    /// Robot model: kuka or panda.
+    #[arg(long, default_value = "kuka")]
+    model: String,
+    /// Human capsules around the arm.
+    #[arg(long, default_value_t = 20)]
+    capsules: usize,
+    /// Queries timed (each at another configuration).
+    #[arg(long, default_value_t = 2000)]
+    queries: usize,
+}
+
+/// The whole-body distance query (every link shape against every human capsule, closest points
+/// and the robot points' velocities; `aorta_robot::body`) timed one query at a time on this
+/// thread, as JSON: p50, p99 and max in µs, and the pairs per query.
+pub fn bench_safety(args: SafetyBenchArgs) -> anyhow::Result<ExitCode> {
+    use aorta_robot::body::{BodyDistances, HumanCapsule, RobotGeometry};
+    use nalgebra::{Point3, Vector3};
+    let xml = match args.model.as_str() {
+        "kuka" => aorta_robot::KUKA_URDF,
+        "panda" => aorta_robot::PANDA_URDF,
+        other => bail!("--model {other:?}: kuka or panda"),
+    };
+    if args.capsules == 0 || args.queries == 0 {
+        bail!("--capsules and --queries must be ≥ 1");
+    }
+    let chain = Chain::from_urdf_str(xml, "probe_tcp")?;
+    let geometry = RobotGeometry::from_urdf_str(xml, &chain)?;
+    // A deterministic sequence of configurations and capsules (a ring of people's limbs at
+    // 0.3–0.9 m from the base, at arm height).
+    let mut x = 0x9e37_79b9_7f4a_7c15_u64;
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let humans: Vec<HumanCapsule> = (0..args.capsules)
+        .map(|i| {
+            let angle = i as f64 / args.capsules as f64 * std::f64::consts::TAU;
+            let r = 0.3 + 0.6 * next();
+            let c = Vector3::new(r * angle.cos(), r * angle.sin(), 0.4 + 0.8 * next());
+            let d = Vector3::new(next() - 0.5, next() - 0.5, next() - 0.5).normalize() * 0.15;
+            HumanCapsule { part: format!("part{i}"), a: Point3::from(c - d), b: Point3::from(c + d), radius: 0.05 }
+        })
+        .collect();
+    let limits = chain.limits().to_vec();
+    let configs: Vec<(Vec<f64>, Vec<f64>)> = (0..args.queries)
+        .map(|_| {
+            let q = limits.iter().map(|(lo, hi)| lo + (hi - lo) * next()).collect();
+            let qd = limits.iter().map(|_| next() - 0.5).collect();
+            (q, qd)
+        })
+        .collect();
+    let mut body = BodyDistances::default();
+    let mut times_us = Vec::with_capacity(args.queries);
+    let mut pairs = 0;
+    for (q, qd) in &configs {
+        let t = std::time::Instant::now();
+        let n = body.measure(&chain, &geometry, q, qd, &humans)?.len();
+        times_us.push(t.elapsed().as_secs_f64() * 1e6);
+        pairs = pairs.max(n);
+    }
+    let links = {
+        let mut l: Vec<&str> = geometry.shapes().iter().map(|s| s.link.as_str()).collect();
+        l.dedup();
+        l.len()
+    };
+    let report = serde_json::json!({
+        "benchmark": "whole-body distance query (parry): every link shape × every human capsule",
+        "model": args.model, "links": links, "shapes": geometry.shapes().len(), "capsules": args.capsules,
+        "pairs_per_query": pairs, "queries": args.queries,
+        "query_us": percentiles(times_us), "target_p99_us": 50.0,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(ExitCode::SUCCESS)
+}

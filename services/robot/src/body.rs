@@ -15,7 +15,7 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use parry3d_f64::query;
-use parry3d_f64::shape::{Ball, Capsule, Cuboid, Cylinder, Shape};
+use parry3d_f64::shape::{Capsule, Cuboid, Segment, Shape};
 
 use crate::kinematics::{Chain, JointKind, KinematicsError};
 
@@ -92,27 +92,30 @@ pub struct LinkShape {
 #[derive(Clone, Debug)]
 pub struct RobotGeometry {
     shapes: Vec<LinkShape>,
-    /// parry's shape for each of `shapes` (`None`: a mesh), in the shape's own frame.
-    solids: Vec<Option<ParryShape>>,
-    /// Rotation from the URDF's z-axis convention to parry's y-axis one, per shape.
-    to_parry: Vec<Isometry3<f64>>,
+    /// How each of `shapes` is measured (`None`: a mesh).
+    solids: Vec<Option<Solid>>,
+}
+
+/// A shape as the distance query sees it, in the shape's own frame.
+#[derive(Clone, Debug)]
+enum Solid {
+    /// A segment `a`–`b` inflated by `radius`: a sphere (`a = b`), a capsule, or a cylinder's
+    /// bounding capsule (its axis, its radius: conservative by at most the radius beyond each
+    /// end face, where the joint spheres are). Measured in closed form (parry's segment–segment).
+    Rounded { a: Point3<f64>, b: Point3<f64>, radius: f64 },
+    /// Any other convex shape: parry's GJK/EPA.
+    Convex(ParryShape),
 }
 
 #[derive(Clone, Debug)]
 enum ParryShape {
-    Ball(Ball),
     Cuboid(Cuboid),
-    Cylinder(Cylinder),
-    Capsule(Capsule),
 }
 
 impl ParryShape {
     fn shape(&self) -> &dyn Shape {
         match self {
-            ParryShape::Ball(s) => s,
             ParryShape::Cuboid(s) => s,
-            ParryShape::Cylinder(s) => s,
-            ParryShape::Capsule(s) => s,
         }
     }
 }
@@ -131,7 +134,7 @@ impl RobotGeometry {
         let robot = urdf_rs::read_from_string(xml).map_err(|e| KinematicsError::Urdf(e.to_string()))?;
         let names: Vec<&str> =
             std::iter::once(chain.root()).chain(chain.joints().iter().map(|j| j.child.as_str())).collect();
-        let mut g = RobotGeometry { shapes: Vec::new(), solids: Vec::new(), to_parry: Vec::new() };
+        let mut g = RobotGeometry { shapes: Vec::new(), solids: Vec::new() };
         for (link_index, name) in names.iter().enumerate() {
             let Some(link) = robot.links.iter().find(|l| l.name == *name) else { continue };
             for c in &link.collision {
@@ -143,11 +146,14 @@ impl RobotGeometry {
                     Translation3::new(xyz[0], xyz[1], xyz[2]),
                     UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]),
                 );
-                let z_to_y = Isometry3::rotation(Vector3::x() * std::f64::consts::FRAC_PI_2);
-                let (primitive, solid, to_parry) = match &c.geometry {
+                let axis = |half: f64| (Point3::new(0.0, 0.0, -half), Point3::new(0.0, 0.0, half));
+                let (primitive, solid) = match &c.geometry {
                     urdf_rs::Geometry::Sphere { radius } => {
                         let r = positive(name, "sphere radius", *radius)?;
-                        (Primitive::Sphere { radius: r }, Some(ParryShape::Ball(Ball::new(r))), Isometry3::identity())
+                        (
+                            Primitive::Sphere { radius: r },
+                            Some(Solid::Rounded { a: Point3::origin(), b: Point3::origin(), radius: r }),
+                        )
                     }
                     urdf_rs::Geometry::Box { size } => {
                         let s = [size[0], size[1], size[2]];
@@ -155,34 +161,24 @@ impl RobotGeometry {
                             positive(name, "box size", v)?;
                         }
                         let half = Vector3::new(s[0], s[1], s[2]) / 2.0;
-                        (Primitive::Box { size: s }, Some(ParryShape::Cuboid(Cuboid::new(half))), Isometry3::identity())
+                        (Primitive::Box { size: s }, Some(Solid::Convex(ParryShape::Cuboid(Cuboid::new(half)))))
                     }
                     urdf_rs::Geometry::Cylinder { radius, length } => {
                         let (r, l) =
                             (positive(name, "cylinder radius", *radius)?, positive(name, "cylinder length", *length)?);
-                        // parry's cylinder is along y: turn it onto the URDF's z.
-                        (
-                            Primitive::Cylinder { radius: r, length: l },
-                            Some(ParryShape::Cylinder(Cylinder::new(l / 2.0, r))),
-                            z_to_y,
-                        )
+                        let (a, b) = axis(l / 2.0);
+                        (Primitive::Cylinder { radius: r, length: l }, Some(Solid::Rounded { a, b, radius: r }))
                     }
                     urdf_rs::Geometry::Capsule { radius, length } => {
                         let (r, l) =
                             (positive(name, "capsule radius", *radius)?, positive(name, "capsule length", *length)?);
-                        (
-                            Primitive::Capsule { radius: r, length: l },
-                            Some(ParryShape::Capsule(Capsule::new_z(l / 2.0, r))),
-                            Isometry3::identity(),
-                        )
+                        let (a, b) = axis(l / 2.0);
+                        (Primitive::Capsule { radius: r, length: l }, Some(Solid::Rounded { a, b, radius: r }))
                     }
-                    urdf_rs::Geometry::Mesh { filename, .. } => {
-                        (Primitive::Mesh { filename: filename.clone() }, None, Isometry3::identity())
-                    }
+                    urdf_rs::Geometry::Mesh { filename, .. } => (Primitive::Mesh { filename: filename.clone() }, None),
                 };
                 g.shapes.push(LinkShape { link: (*name).to_owned(), link_index, origin, primitive });
                 g.solids.push(solid);
-                g.to_parry.push(to_parry);
             }
         }
         Ok(g)
@@ -244,6 +240,18 @@ impl PairDistance {
 pub struct BodyDistances {
     pairs: Vec<PairDistance>,
     poses: Vec<Isometry3<f64>>,
+    joints: Vec<MovableFrame>,
+}
+
+/// A movable joint's axis and origin in the root frame at the current configuration.
+#[derive(Clone, Copy, Debug)]
+pub struct MovableFrame {
+    /// Its origin, m.
+    pub origin: Vector3<f64>,
+    /// Its unit axis.
+    pub axis: Vector3<f64>,
+    /// Revolute (or continuous); else prismatic.
+    pub revolute: bool,
 }
 
 /// Beyond this, a pair's closest points are not computed (parry's prediction), m.
@@ -274,24 +282,43 @@ impl BodyDistances {
                 return Err(BodyError::Human { index, part: human.part.clone() });
             }
         }
+        self.joints.clear();
+        self.joints.extend(chain.movable_frames_at(&links));
+        let before = |link: usize| chain.joints().iter().take(link).filter(|j| j.kind.is_movable()).count();
         for (s, solid) in geometry.solids.iter().enumerate() {
             let Some(solid) = solid else { continue };
-            let pose = self.poses[s] * geometry.to_parry[s];
+            let pose = self.poses[s];
+            let movable = before(geometry.shapes[s].link_index);
             for (h, human) in humans.iter().enumerate() {
-                let capsule = Capsule::new(human.a, human.b, human.radius);
-                let contact = query::contact(&pose, solid.shape(), &Isometry3::identity(), &capsule, MAX_RANGE_M)
-                    .map_err(|_| BodyError::Unsupported(format!("{} against a capsule", geometry.shapes[s].link)))?;
-                let Some(c) = contact else { continue };
-                let link = geometry.shapes[s].link_index;
-                let robot_velocity = chain.point_velocity(q, qd, link, &c.point1)?;
-                self.pairs.push(PairDistance {
-                    shape: s,
-                    human: h,
-                    distance_m: c.dist,
-                    on_robot: c.point1,
-                    on_human: c.point2,
-                    robot_velocity,
+                let (distance_m, on_robot, on_human) = match solid {
+                    Solid::Rounded { a, b, radius } => {
+                        let (a, b) = (pose * a, pose * b);
+                        let (la, lb) = query::details::closest_points_segment_segment_with_locations_nD(
+                            (&a, &b),
+                            (&human.a, &human.b),
+                        );
+                        let (c1, c2) = (Segment::new(a, b).point_at(&la), Segment::new(human.a, human.b).point_at(&lb));
+                        let d = c2 - c1;
+                        let l = d.norm();
+                        // Axes touching: any direction is as good (the distance is −r₁ − r₂).
+                        let n = if l > 1e-12 { d / l } else { Vector3::z() };
+                        (l - radius - human.radius, c1 + n * *radius, c2 - n * human.radius)
+                    }
+                    Solid::Convex(shape) => {
+                        let capsule = Capsule::new(human.a, human.b, human.radius);
+                        let contact =
+                            query::contact(&pose, shape.shape(), &Isometry3::identity(), &capsule, MAX_RANGE_M)
+                                .map_err(|_| {
+                                    BodyError::Unsupported(format!("{} against a capsule", geometry.shapes[s].link))
+                                })?;
+                        let Some(c) = contact else { continue };
+                        (c.dist, c.point1, c.point2)
+                    }
+                };
+                let robot_velocity = self.joints[..movable].iter().zip(qd).fold(Vector3::zeros(), |v, (j, rate)| {
+                    v + if j.revolute { j.axis.cross(&(on_robot.coords - j.origin)) * *rate } else { j.axis * *rate }
                 });
+                self.pairs.push(PairDistance { shape: s, human: h, distance_m, on_robot, on_human, robot_velocity });
             }
         }
         Ok(&self.pairs)
@@ -304,6 +331,24 @@ impl BodyDistances {
 }
 
 impl Chain {
+    /// Each movable joint's origin and axis in the root frame at `q`, root to tip.
+    pub fn movable_frames(&self, q: &[f64]) -> Result<Vec<MovableFrame>, KinematicsError> {
+        Ok(self.movable_frames_at(&self.link_poses(q)?).collect())
+    }
+
+    /// [`Chain::movable_frames`] from the link poses of [`Chain::link_poses`].
+    pub fn movable_frames_at<'a>(
+        &'a self,
+        links: &'a [(&str, Isometry3<f64>)],
+    ) -> impl Iterator<Item = MovableFrame> + 'a {
+        self.joints().iter().enumerate().filter(|(_, j)| j.kind.is_movable()).map(move |(i, j)| {
+            // Joint i's frame before its motion: its parent's pose times its origin.
+            let frame = links[i].1 * j.origin;
+            let revolute = matches!(j.kind, JointKind::Revolute { .. } | JointKind::Continuous);
+            MovableFrame { origin: frame.translation.vector, axis: frame.rotation * j.axis.into_inner(), revolute }
+        })
+    }
+
     /// The velocity of point `p` (root frame) carried by link `link` (an index into
     /// [`Chain::link_poses`]) at joint positions `q` and velocities `qd`: the sum over the
     /// movable joints before that link of `q̇ᵢ zᵢ × (p − pᵢ)` (revolute) or `q̇ᵢ zᵢ` (prismatic).
@@ -321,28 +366,11 @@ impl Chain {
                 names: self.joint_names().join(", "),
             });
         }
-        let mut t = Isometry3::identity();
-        let mut v = Vector3::zeros();
-        let mut k = 0;
-        // Link 0 is the root; link i + 1 is joint i's child.
-        for j in self.joints().iter().take(link) {
-            t *= j.origin;
-            match j.kind {
-                JointKind::Fixed => {}
-                JointKind::Revolute { .. } | JointKind::Continuous => {
-                    let z = t.rotation * j.axis.into_inner();
-                    v += z.cross(&(p.coords - t.translation.vector)) * qd[k];
-                    t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
-                    k += 1;
-                }
-                JointKind::Prismatic { .. } => {
-                    v += t.rotation * j.axis.into_inner() * qd[k];
-                    t *= Translation3::from(j.axis.into_inner() * q[k]);
-                    k += 1;
-                }
-            }
-        }
-        Ok(v)
+        let movable = self.joints().iter().take(link).filter(|j| j.kind.is_movable()).count();
+        let frames = self.movable_frames(q)?;
+        Ok(frames[..movable].iter().zip(qd).fold(Vector3::zeros(), |v, (j, rate)| {
+            v + if j.revolute { j.axis.cross(&(p.coords - j.origin)) * *rate } else { j.axis * *rate }
+        }))
     }
 }
 
@@ -418,6 +446,46 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(23), ..ProptestConfig::default() })]
+
+        /// The closed form (every link shape a rounded segment) agrees with parry's general
+        /// query on the same capsules — GJK, iterative: within 2e-5 m + 2e-4 of the distance
+        /// (seen: 1.1e-5 m at 0.11 m) — and its closest points are exactly that far apart.
+        #[test]
+        fn the_closed_form_agrees_with_parrys_convex_query(
+            q in proptest::collection::vec(-2.0f64..2.0, 7),
+            c in proptest::collection::vec(-0.9f64..0.9, 6),
+            r in 0.02f64..0.1,
+        ) {
+            let (chain, g) = kuka();
+            let human = HumanCapsule {
+                part: "hand".into(),
+                a: Point3::new(c[0], c[1], c[2] + 0.9),
+                b: Point3::new(c[3], c[4], c[5] + 0.9),
+                radius: r,
+            };
+            let mut d = BodyDistances::default();
+            let pairs = d.measure(&chain, &g, &q, &[0.0; 7], std::slice::from_ref(&human)).unwrap().to_vec();
+            let links = chain.link_poses(&q).unwrap();
+            let poses = g.placed(&links);
+            for p in pairs {
+                let Some(Solid::Rounded { a, b, radius }) = &g.solids[p.shape] else { continue };
+                let theirs = query::distance(
+                    &Isometry3::identity(),
+                    &Capsule::new(poses[p.shape] * a, poses[p.shape] * b, *radius),
+                    &Isometry3::identity(),
+                    &Capsule::new(human.a, human.b, human.radius),
+                )
+                .unwrap();
+                if p.distance_m > 1e-3 {
+                    prop_assert!((theirs - p.distance_m).abs() < 2e-5 + 2e-4 * theirs, "{} vs parry {theirs}", p.distance_m);
+                    prop_assert!(((p.on_human - p.on_robot).norm() - p.distance_m).abs() < 1e-9);
+                } else {
+                    prop_assert!(theirs < 1e-3 + 1e-5);
+                }
+            }
+        }
+
         /// The point velocity is the derivative of the point's position along the motion.
         #[test]
         fn point_velocity_is_the_finite_difference_of_the_carried_point(

@@ -76,8 +76,8 @@ pub enum JointKind {
 }
 
 impl JointKind {
-    /// Whether the joint contributes a joint value.
-    fn is_movable(self) -> bool {
+    /// Whether the joint contributes a joint value (every kind but fixed).
+    pub fn is_movable(self) -> bool {
         !matches!(self, JointKind::Fixed)
     }
 

@@ -9,7 +9,7 @@
      Collision geometry (primitives, for whole-body distances): a sphere at each link's joint and
      a cylinder from it to the next joint, radius = the link's outline from the datasheet drawing
      + 10 mm margin; on the flange, the probe holder (cylinder, r 45 mm, 60 mm long) and the probe
-     (box 75 × 35 mm, to the probe face at the TCP). -->
+     (its 75 × 35 mm footprint inside a cylinder of r 42 mm, to the probe face at the TCP). -->
 <robot name="franka_panda_probe">
   <link name="panda_link0">
     <collision name="panda_link0_joint"><geometry><sphere radius="0.09"/></geometry></collision>
@@ -43,7 +43,7 @@
   </link>
   <link name="panda_link8">
     <collision name="probe_holder"><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><cylinder radius="0.045" length="0.06"/></geometry></collision>
-    <collision name="probe"><origin xyz="0 0 0.1025" rpy="0 0 0"/><geometry><box size="0.075 0.035 0.085"/></geometry></collision>
+    <collision name="probe"><origin xyz="0 0 0.1025" rpy="0 0 0"/><geometry><cylinder radius="0.042" length="0.085"/></geometry></collision>
   </link>
   <link name="probe_tcp"/>
   <joint name="panda_joint1" type="revolute">
