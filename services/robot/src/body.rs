@@ -274,7 +274,7 @@ impl BodyDistances {
         }
         let links = chain.link_poses(q)?;
         self.poses.clear();
-        self.poses.extend(geometry.placed(&links));
+        self.poses.extend(geometry.shapes.iter().map(|s| links[s.link_index].1 * s.origin));
         self.pairs.clear();
         for (index, human) in humans.iter().enumerate() {
             let ends = human.a.coords.iter().chain(human.b.coords.iter()).all(|v| v.is_finite());

@@ -236,8 +236,13 @@ impl Chain {
     }
 
     /// Walks the chain, calling `visit(k, joint_origin_in_root, axis_in_root)` for movable
-    /// joint k; returns the tip pose.
-    fn walk(&self, q: &[f64], mut visit: impl FnMut(usize, Vector3<f64>, Vector3<f64>, bool)) -> Isometry3<f64> {
+    /// joint k and `moved(joint, child_pose_in_root)` after every joint; returns the tip pose.
+    fn walk<'a>(
+        &'a self,
+        q: &[f64],
+        mut visit: impl FnMut(usize, Vector3<f64>, Vector3<f64>, bool),
+        mut moved: impl FnMut(&'a ChainJoint, &Isometry3<f64>),
+    ) -> Isometry3<f64> {
         let mut t = Isometry3::identity();
         let mut k = 0;
         for j in &self.joints {
@@ -255,6 +260,7 @@ impl Chain {
                     k += 1;
                 }
             }
+            moved(j, &t);
         }
         t
     }
@@ -265,30 +271,14 @@ impl Chain {
         self.check(q)?;
         let mut out = Vec::with_capacity(self.joints.len() + 1);
         out.push((self.root.as_str(), Isometry3::identity()));
-        let mut t = Isometry3::identity();
-        let mut k = 0;
-        for j in &self.joints {
-            t *= j.origin;
-            match j.kind {
-                JointKind::Fixed => {}
-                JointKind::Revolute { .. } | JointKind::Continuous => {
-                    t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
-                    k += 1;
-                }
-                JointKind::Prismatic { .. } => {
-                    t *= Translation3::from(j.axis.into_inner() * q[k]);
-                    k += 1;
-                }
-            }
-            out.push((j.child.as_str(), t));
-        }
+        self.walk(q, |_, _, _, _| {}, |j, t| out.push((j.child.as_str(), *t)));
         Ok(out)
     }
 
     /// Pose of the tip in the root frame.
     pub fn fk(&self, q: &[f64]) -> Result<Isometry3<f64>, KinematicsError> {
         self.check(q)?;
-        Ok(self.walk(q, |_, _, _, _| {}))
+        Ok(self.walk(q, |_, _, _, _| {}, |_, _| {}))
     }
 
     /// Tip pose and geometric Jacobian (6 × dof) at `q`, written into `jacobian`.
@@ -300,13 +290,17 @@ impl Chain {
         }
         let mut axes = [(Vector3::zeros(), Vector3::zeros(), true); 32];
         let mut heap = Vec::new();
-        let tip = self.walk(q, |k, p, z, rev| {
-            if k < axes.len() {
-                axes[k] = (p, z, rev);
-            } else {
-                heap.push((p, z, rev));
-            }
-        });
+        let tip = self.walk(
+            q,
+            |k, p, z, rev| {
+                if k < axes.len() {
+                    axes[k] = (p, z, rev);
+                } else {
+                    heap.push((p, z, rev));
+                }
+            },
+            |_, _| {},
+        );
         let pt = tip.translation.vector;
         for k in 0..n {
             let (p, z, revolute) = if k < axes.len() { axes[k] } else { heap[k - axes.len()] };
