@@ -458,18 +458,53 @@ impl Layer1 {
 }
 
 /// Layer 2's reference from a layer-1 plan: the plan's predicted velocity (and angular input)
-/// at each layer-2 step, held over each T₁ step, and the position integrated from it from the
-/// current position `p`.
-pub fn plan_reference(plan: &Plan, now_s: f64, p: [f64; 3], t2_s: f64, ph2: usize) -> Reference {
+/// at the middle of each layer-2 step, joined from the twist layer 2 applied last period
+/// (`applied`, linear and angular; `None` after a reset), and the position integrated from it
+/// from the current position `p`.
+///
+/// Two things keep layer 2's command from jumping with layer 1's plans (layer 2 tracks its
+/// reference to within 1 cm/s):
+/// * the plan holds each velocity over a T₁ step, so it is read piecewise linearly through the
+///   middle of each T₁ step (held before the first and after the last), which keeps each step's
+///   mean to within `T₁ |Δ²v| / 8`, instead of as a staircase;
+/// * layer 1 replaces its plan as soon as it has solved again, and consecutive plans can differ
+///   by 0.1 m/s (a hand's crest passed, three capsules re-weighted). Row j blends the applied
+///   twist into the plan, `r_j = (1 − j/ph₂)·applied + (j/ph₂)·plan(τ_j)` — a bumpless transfer
+///   between plans, as in hierarchical MPC. It only shapes the reference: layer 2 still avoids
+///   the current obstacles itself under its own constraints.
+pub fn plan_reference(
+    plan: &Plan,
+    now_s: f64,
+    p: [f64; 3],
+    t2_s: f64,
+    ph2: usize,
+    applied: Option<([f64; 3], [f64; 3])>,
+) -> Reference {
     let sol = &plan.solution;
-    let n = sol.predicted_v.len();
+    let n = sol.predicted_v.len().min(sol.u.len() / NU);
     let mut p = p;
     let mut r = Reference { v: Vec::with_capacity(ph2), p: Vec::with_capacity(ph2), w: Vec::with_capacity(ph2) };
     for j in 1..=ph2 {
-        let tau = now_s + j as f64 * t2_s;
-        let i = (((tau - plan.start_s) / plan.t1_s).ceil().max(1.0) as usize).min(n.max(1)) - 1;
-        let v = sol.predicted_v.get(i).copied().unwrap_or([0.0; 3]);
-        let w = sol.u.get(NU * i + 3..NU * i + 6).map_or([0.0; 3], |w| [w[0], w[1], w[2]]);
+        let tau = now_s + (j as f64 - 0.5) * t2_s;
+        let (v, w) = if n == 0 {
+            ([0.0; 3], [0.0; 3])
+        } else {
+            let x = ((tau - plan.start_s) / plan.t1_s - 0.5).clamp(0.0, (n - 1) as f64);
+            let i = (x.floor() as usize).min(n - 1);
+            let next = (i + 1).min(n - 1);
+            let f = x - i as f64;
+            let w_at = |k: usize| [0, 1, 2].map(|c| sol.u[NU * k + 3 + c]);
+            let (w0, w1) = (w_at(i), w_at(next));
+            let (v0, v1) = (sol.predicted_v[i], sol.predicted_v[next]);
+            ([0, 1, 2].map(|c| v0[c] + f * (v1[c] - v0[c])), [0, 1, 2].map(|c| w0[c] + f * (w1[c] - w0[c])))
+        };
+        let (v, w) = match applied {
+            Some((va, wa)) => {
+                let beta = j as f64 / ph2 as f64;
+                ([0, 1, 2].map(|c| va[c] + beta * (v[c] - va[c])), [0, 1, 2].map(|c| wa[c] + beta * (w[c] - wa[c])))
+            }
+            None => (v, w),
+        };
         for k in 0..3 {
             p[k] += v[k] * t2_s;
         }
@@ -502,6 +537,8 @@ pub struct Layer2 {
     settings: ControlSettings,
     sqp: Sqp,
     warm: Option<Vec<f64>>,
+    /// The twist sent last period (linear, angular), where the next plan reference starts.
+    applied: Option<([f64; 3], [f64; 3])>,
     /// Solves that hit the timeout.
     pub timeouts: u64,
     /// Last-resort clamps.
@@ -512,12 +549,14 @@ impl Layer2 {
     /// Layer 2 with its workspace.
     pub fn new(settings: ControlSettings) -> Self {
         let sqp = Sqp::new(SolverSettings { timeout_s: Some(settings.l2_timeout_s), ..SolverSettings::default() });
-        Self { settings, sqp, warm: None, timeouts: 0, clamps: 0 }
+        Self { settings, sqp, warm: None, applied: None, timeouts: 0, clamps: 0 }
     }
 
-    /// Forgets the warm start (after a standstill the previous motion is no guide).
+    /// Forgets the warm start and the last twist (after a standstill the previous motion is no
+    /// guide).
     pub fn reset(&mut self) {
         self.warm = None;
+        self.applied = None;
     }
 
     /// The twist for this period: layer 2 solved against `plan` (when fresh) or the planner's
@@ -529,7 +568,7 @@ impl Layer2 {
             (0.0..=s.l1_timeout_s + pl.t1_s).contains(&age)
         });
         let reference = match fresh {
-            Some(pl) => plan_reference(pl, inputs.now_s, inputs.p, s.t2_s, s.ph2),
+            Some(pl) => plan_reference(pl, inputs.now_s, inputs.p, s.t2_s, s.ph2, self.applied),
             None => inputs.reference.rows(inputs.now_s, s.t2_s, s.ph2),
         };
         let problem = problem(inputs, s.ph2, s.t2_s, &s, reference);
@@ -539,6 +578,7 @@ impl Layer2 {
         let (linear, clamped) = clamp_to_limit(first_output(&problem, &solution.u), inputs.v_max);
         let angular = [solution.u[3], solution.u[4], solution.u[5]];
         self.clamps += u64::from(clamped);
+        self.applied = Some((linear, angular));
         Command { linear, angular, clamped, tracked_plan: fresh.is_some(), solution, solve_time_s }
     }
 }
@@ -693,6 +733,60 @@ mod tests {
         assert!(top <= 0.01 + 1e-12, "{top}");
         assert!(p[0] < 0.54 - 0.005, "slower than the reference: {p:?}");
         assert_eq!(l2.clamps, 0, "the cones hold the limit; the clamp is a last resort");
+    }
+
+    /// A two-step plan (T₁ = 0.05 s from t = 0) whose velocity steps from `a` to `b`.
+    fn stepping_plan(a: [f64; 3], b: [f64; 3]) -> Plan {
+        let mut u = vec![0.0; 2 * NU];
+        u[..3].copy_from_slice(&a);
+        u[NU..NU + 3].copy_from_slice(&b);
+        u[NU + 5] = 0.2;
+        let solution = Solution {
+            u,
+            cost: 0.0,
+            max_violation: 0.0,
+            status: crate::solver::SolveStatus::Converged,
+            iterations: 1,
+            inner_iterations: 1,
+            kkt: Default::default(),
+            predicted_p: vec![[0.0; 3]; 2],
+            predicted_v: vec![a, b],
+        };
+        Plan { solution, start_s: 0.0, t1_s: 0.05, solve_time_s: 0.0 }
+    }
+
+    #[test]
+    fn the_plan_reference_ramps_between_steps_and_joins_from_the_applied_twist() {
+        let (a, b) = ([0.02, 0.0, 0.0], [0.12, 0.0, 0.0]);
+        let plan = stepping_plan(a, b);
+        let (t2, ph2) = (0.015, 10);
+        let r = plan_reference(&plan, 0.0, [0.3, 0.0, 0.2], t2, ph2, None);
+        // Held until the first step's middle (25 ms), linear to the second's (75 ms), held after.
+        assert_eq!(r.v[0], a);
+        assert!((r.v[ph2 - 1][0] - b[0]).abs() < 1e-15);
+        for j in 1..ph2 {
+            let rise = r.v[j][0] - r.v[j - 1][0];
+            assert!((-1e-15..=0.1 * t2 / 0.05 + 1e-12).contains(&rise), "row {j}: {:?}", r.v);
+        }
+        let mid = ((4.5 * t2) / 0.05 - 0.5) * 0.1 + 0.02;
+        assert!((r.v[4][0] - mid).abs() < 1e-12, "{} vs {mid}", r.v[4][0]);
+        // Positions are the integral from the current position; ω follows the plan too.
+        let integral: f64 = r.v.iter().map(|v| v[0] * t2).sum();
+        assert!((r.p[ph2 - 1][0] - 0.3 - integral).abs() < 1e-12);
+        assert!(r.w[ph2 - 1][2] > 0.19 && r.w[0][2] == 0.0);
+        // From the applied twist: row j is (1 − j/ph₂)·applied + (j/ph₂)·plan, the last the plan's.
+        let applied = ([-0.05, 0.03, 0.0], [0.0, 0.0, -0.1]);
+        let joined = plan_reference(&plan, 0.0, [0.3, 0.0, 0.2], t2, ph2, Some(applied));
+        for j in 0..ph2 {
+            let beta = (j + 1) as f64 / ph2 as f64;
+            for k in 0..3 {
+                let want = applied.0[k] + beta * (r.v[j][k] - applied.0[k]);
+                assert!((joined.v[j][k] - want).abs() < 1e-15, "row {j}");
+                let want_w = applied.1[k] + beta * (r.w[j][k] - applied.1[k]);
+                assert!((joined.w[j][k] - want_w).abs() < 1e-15, "row {j}");
+            }
+        }
+        assert!((joined.v[ph2 - 1][0] - r.v[ph2 - 1][0]).abs() < 1e-15);
     }
 
     #[test]

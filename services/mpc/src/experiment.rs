@@ -9,11 +9,11 @@
 //! the *current* state (eq. 18), with a last-resort clamp to v_max that is counted.
 
 use crate::alm::{Mbal, MbalSettings};
-use crate::controller::{ObstacleSample, clamp_to_limit, nearest_obstacles, place_obstacles};
+use crate::controller::{ObstacleSample, Plan, clamp_to_limit, nearest_obstacles, place_obstacles, plan_reference};
 use crate::geometry::{capsule_contact, norm, qexp, qmul, qnormalise};
-use crate::problem::{MpcProblem, NU, Reference, Weights, first_output};
+use crate::problem::{MpcProblem, NU, Weights, first_output};
 use crate::scenario::VirtualObstacle;
-use crate::solver::{Clock, Solution, Solver, SolverSettings, shifted};
+use crate::solver::{Clock, Solver, SolverSettings, shifted};
 use crate::sqp::Sqp;
 
 /// Which controller commands the robot.
@@ -236,8 +236,8 @@ pub fn run(
     let (mut l2_timeouts, mut clamps, mut violations, mut collisions) = (0, 0, 0, 0);
     let mut l2_warm: Option<Vec<f64>> = None;
     // Layer 1: the plan in use (solution, its start time) and the solve in flight (ready time).
-    let mut l1_plan: Option<(Solution, f64)> = None;
-    let mut l1_pending: Option<(Solution, f64, f64)> = None;
+    let mut l1_plan: Option<Plan> = None;
+    let mut l1_pending: Option<(Plan, f64)> = None;
     // The k obstacles nearest the robot capsule, and the smallest surface distance of all.
     let nearest = |t: f64, p: [f64; 3], q: [f64; 4]| -> (Vec<ObstacleSample>, f64) {
         let all = obstacles.at(t);
@@ -253,20 +253,22 @@ pub fn run(
     for tick in 0..=total_ticks {
         let t = tick as f64 * dt_robot;
         if matches!(s.mode, Mode::L1 | Mode::Dual) {
-            if let Some((sol, started, ready)) = l1_pending.take() {
+            if let Some((plan, ready)) = l1_pending.take() {
                 if t >= ready {
-                    l1_plan = Some((sol, started));
+                    l1_plan = Some(plan);
                 } else {
-                    l1_pending = Some((sol, started, ready));
+                    l1_pending = Some((plan, ready));
                 }
             }
             if l1_pending.is_none() {
                 let problem = placed(scenario.problem(t, p, s.ph1, s.t1_s, s.v_max, s.weights), &current, q, s.w_max);
-                let warm = l1_plan.as_ref().map(|(u, t0)| shifted(&u.u, ((t - t0) / s.t1_s).floor() as usize));
+                let warm =
+                    l1_plan.as_ref().map(|pl| shifted(&pl.solution.u, ((t - pl.start_s) / s.t1_s).floor() as usize));
                 let (sol, took) = mbal.solve_timed(&problem, warm.as_deref(), clock);
                 let took = took.min(s.l1_timeout_s);
                 dt1.push(took);
-                l1_pending = Some((sol, t, t + took.max(s.l1_latency_s)));
+                let plan = Plan { solution: sol, start_s: t, t1_s: s.t1_s, solve_time_s: took };
+                l1_pending = Some((plan, t + took.max(s.l1_latency_s)));
             }
         }
         if tick % control_ticks == 0 {
@@ -278,17 +280,17 @@ pub fn run(
                     vec![scenario.ee_velocity[0], scenario.ee_velocity[1], scenario.ee_velocity[2], 0.0, 0.0, 0.0]
                 }
                 Mode::L1 => match &l1_plan {
-                    Some((sol, t0)) => {
-                        let i = (((t - t0) / s.t1_s).floor() as usize).min(s.ph1 - 1);
-                        sol.u[NU * i..NU * i + NU].to_vec()
+                    Some(plan) => {
+                        let i = (((t - plan.start_s) / s.t1_s).floor() as usize).min(s.ph1 - 1);
+                        plan.solution.u[NU * i..NU * i + NU].to_vec()
                     }
                     None => vec![0.0; NU],
                 },
                 Mode::L2 | Mode::Dual => {
                     let mut problem =
                         placed(scenario.problem(t, p, s.ph2, s.t2_s, s.v_max, s.weights), &current, q, s.w_max);
-                    if let (Mode::Dual, Some((plan, t0))) = (s.mode, &l1_plan) {
-                        problem.reference = dual_reference(plan, *t0, t, p, &s);
+                    if let (Mode::Dual, Some(plan)) = (s.mode, &l1_plan) {
+                        problem.reference = plan_reference(plan, t, p, s.t2_s, s.ph2, Some((v_cmd, w_cmd)));
                     }
                     let (sol, took) = sqp.solve_timed(&problem, l2_warm.as_deref(), clock);
                     dt2.push(took);
@@ -357,25 +359,6 @@ pub fn run(
     Run { metrics, trace }
 }
 
-/// Layer 2's reference in the dual mode: layer 1's predicted velocity at each layer-2 step
-/// (held over each T₁ step) and the position integrated from it from the current EE position.
-fn dual_reference(plan: &Solution, plan_start: f64, t: f64, p_ee: [f64; 3], s: &ExperimentSettings) -> Reference {
-    let mut p = p_ee;
-    let mut r = Reference::default();
-    for j in 1..=s.ph2 {
-        let tau = t + j as f64 * s.t2_s;
-        let i = (((tau - plan_start) / s.t1_s).ceil() as usize).clamp(1, plan.predicted_v.len()) - 1;
-        let v = plan.predicted_v[i];
-        for k in 0..3 {
-            p[k] += v[k] * s.t2_s;
-        }
-        r.v.push(v);
-        r.p.push(p);
-        r.w.push([0.0; 3]);
-    }
-    r
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -423,5 +406,18 @@ mod tests {
         let closest_only = run(&scenario, &hands, &ExperimentSettings { obstacles: 1, ..settings }, &|| 0.0).metrics;
         // Closest-only switching between the hands chatters; composing them does not.
         assert!(m.command_change_rms_mps < 0.5 * closest_only.command_change_rms_mps, "{m:?} vs {closest_only:?}");
+    }
+
+    #[test]
+    fn the_dual_layer_with_k_3_is_no_more_chattery_than_closest_only() {
+        let hands = crate::scenario::TwoHandedReach::default();
+        let scenario = VirtualObstacle { duration_s: hands.duration_s() + 0.5, ..VirtualObstacle::default() };
+        // Layer 1's answers after a fixed 15 ms (a clock that does not move): deterministic.
+        let settings = ExperimentSettings { mode: Mode::Dual, l1_latency_s: 0.015, ..ExperimentSettings::default() };
+        let k3 = run(&scenario, &hands, &settings, &|| 0.0).metrics;
+        let k1 = run(&scenario, &hands, &ExperimentSettings { obstacles: 1, ..settings }, &|| 0.0).metrics;
+        assert_eq!(k3.collisions + k1.collisions, 0, "{k3:?} {k1:?}");
+        assert!(k3.command_change_rms_mps <= k1.command_change_rms_mps, "k = 3 {k3:?} vs k = 1 {k1:?}");
+        assert!(k3.reversals <= k1.reversals, "k = 3 {k3:?} vs k = 1 {k1:?}");
     }
 }
