@@ -226,6 +226,10 @@ pub struct ExperimentArgs {
     /// How many of the nearest capsules both layers avoid at once (k; 1: closest-only).
     #[arg(long, default_value_t = 3)]
     k: usize,
+    /// Dual mode: layer 2 joins each new layer-1 plan from the twist it applied over this long,
+    /// s (0: follows every plan at once; the service's control.plan_join_s).
+    #[arg(long, default_value_t = aorta_mpc::controller::DEFAULT_PLAN_JOIN_S)]
+    plan_join_s: f64,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -266,8 +270,12 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<ExitCode> {
     if !(args.l1_latency_s.is_finite() && (0.0..=5.0).contains(&args.l1_latency_s)) {
         anyhow::bail!("--l1-latency-s {}: must be within [0, 5] s", args.l1_latency_s);
     }
+    if !(args.plan_join_s.is_finite() && (0.0..=1.0).contains(&args.plan_join_s)) {
+        anyhow::bail!("--plan-join-s {}: must be within [0, 1] s", args.plan_join_s);
+    }
     let settings = ExperimentSettings {
         mode,
+        plan_join_s: args.plan_join_s,
         ph1: args.ph1,
         ph2: args.ph2,
         l1_latency_s: args.l1_latency_s,

@@ -31,6 +31,10 @@ use crate::problem::{MpcProblem, MpcState, NU, Obstacle, Reference, Weights, fir
 use crate::solver::{Clock, Solution, Solver, SolverSettings, shifted};
 use crate::sqp::Sqp;
 
+/// Default of [`ControlSettings::plan_join_s`]: one layer-1 step T₁, the plan's own time
+/// resolution (services/mpc/README.md measures 0–0.1 s).
+pub const DEFAULT_PLAN_JOIN_S: f64 = 0.05;
+
 /// Settings of the controller (config `[service.control]`).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -56,6 +60,9 @@ pub struct ControlSettings {
     pub weights: Weights,
     /// A planner reference older than this is stale (zero velocity), s.
     pub reference_timeout_s: f64,
+    /// Layer 2's reference joins each new layer-1 plan from the twist it applied, linearly over
+    /// this long, s ([`plan_reference`]; 0: follow every plan at once).
+    pub plan_join_s: f64,
 }
 
 impl Default for ControlSettings {
@@ -71,6 +78,7 @@ impl Default for ControlSettings {
             obstacles: 3,
             weights: Weights::default(),
             reference_timeout_s: 0.5,
+            plan_join_s: DEFAULT_PLAN_JOIN_S,
         }
     }
 }
@@ -88,6 +96,7 @@ impl ControlSettings {
             ("control.w_max", self.w_max, 1e-3, 2.0),
             ("control.obstacles", self.obstacles as f64, 1.0, crate::problem::MAX_OBSTACLES as f64),
             ("control.reference_timeout_s", self.reference_timeout_s, 0.01, 10.0),
+            ("control.plan_join_s", self.plan_join_s, 0.0, 1.0),
             ("control.weights.w_v", self.weights.w_v, 0.0, 1e6),
             ("control.weights.w_p", self.weights.w_p, 0.0, 1e6),
             ("control.weights.w_w", self.weights.w_w, 1e-6, 1e6),
@@ -458,9 +467,9 @@ impl Layer1 {
 }
 
 /// Layer 2's reference from a layer-1 plan: the plan's predicted velocity (and angular input)
-/// at the middle of each layer-2 step, joined from the twist layer 2 applied last period
-/// (`applied`, linear and angular; `None` after a reset), and the position integrated from it
-/// from the current position `p`.
+/// at the middle of each layer-2 step, joined over `join_s` from the twist layer 2 applied last
+/// period (`applied`, linear and angular; `None` after a reset), and the position integrated
+/// from it from the current position `p`.
 ///
 /// Two things keep layer 2's command from jumping with layer 1's plans (layer 2 tracks its
 /// reference to within 1 cm/s):
@@ -469,9 +478,10 @@ impl Layer1 {
 ///   mean to within `T₁ |Δ²v| / 8`, instead of as a staircase;
 /// * layer 1 replaces its plan as soon as it has solved again, and consecutive plans can differ
 ///   by 0.1 m/s (a hand's crest passed, three capsules re-weighted). Row j blends the applied
-///   twist into the plan, `r_j = (1 − j/ph₂)·applied + (j/ph₂)·plan(τ_j)` — a bumpless transfer
-///   between plans, as in hierarchical MPC. It only shapes the reference: layer 2 still avoids
-///   the current obstacles itself under its own constraints.
+///   twist into the plan, `r_j = (1 − β_j)·applied + β_j·plan(τ_j)` with
+///   `β_j = min(1, j·T₂/join_s)` — a bumpless transfer between plans, as in hierarchical MPC.
+///   It only shapes the reference: layer 2 still avoids the current obstacles itself under its
+///   own constraints.
 pub fn plan_reference(
     plan: &Plan,
     now_s: f64,
@@ -479,6 +489,7 @@ pub fn plan_reference(
     t2_s: f64,
     ph2: usize,
     applied: Option<([f64; 3], [f64; 3])>,
+    join_s: f64,
 ) -> Reference {
     let sol = &plan.solution;
     let n = sol.predicted_v.len().min(sol.u.len() / NU);
@@ -498,12 +509,12 @@ pub fn plan_reference(
             let (v0, v1) = (sol.predicted_v[i], sol.predicted_v[next]);
             ([0, 1, 2].map(|c| v0[c] + f * (v1[c] - v0[c])), [0, 1, 2].map(|c| w0[c] + f * (w1[c] - w0[c])))
         };
+        let beta = j as f64 * t2_s / join_s;
         let (v, w) = match applied {
-            Some((va, wa)) => {
-                let beta = j as f64 / ph2 as f64;
+            Some((va, wa)) if beta < 1.0 => {
                 ([0, 1, 2].map(|c| va[c] + beta * (v[c] - va[c])), [0, 1, 2].map(|c| wa[c] + beta * (w[c] - wa[c])))
             }
-            None => (v, w),
+            _ => (v, w),
         };
         for k in 0..3 {
             p[k] += v[k] * t2_s;
@@ -568,7 +579,7 @@ impl Layer2 {
             (0.0..=s.l1_timeout_s + pl.t1_s).contains(&age)
         });
         let reference = match fresh {
-            Some(pl) => plan_reference(pl, inputs.now_s, inputs.p, s.t2_s, s.ph2, self.applied),
+            Some(pl) => plan_reference(pl, inputs.now_s, inputs.p, s.t2_s, s.ph2, self.applied, s.plan_join_s),
             None => inputs.reference.rows(inputs.now_s, s.t2_s, s.ph2),
         };
         let problem = problem(inputs, s.ph2, s.t2_s, &s, reference);
@@ -760,7 +771,7 @@ mod tests {
         let (a, b) = ([0.02, 0.0, 0.0], [0.12, 0.0, 0.0]);
         let plan = stepping_plan(a, b);
         let (t2, ph2) = (0.015, 10);
-        let r = plan_reference(&plan, 0.0, [0.3, 0.0, 0.2], t2, ph2, None);
+        let r = plan_reference(&plan, 0.0, [0.3, 0.0, 0.2], t2, ph2, None, 0.06);
         // Held until the first step's middle (25 ms), linear to the second's (75 ms), held after.
         assert_eq!(r.v[0], a);
         assert!((r.v[ph2 - 1][0] - b[0]).abs() < 1e-15);
@@ -774,11 +785,13 @@ mod tests {
         let integral: f64 = r.v.iter().map(|v| v[0] * t2).sum();
         assert!((r.p[ph2 - 1][0] - 0.3 - integral).abs() < 1e-12);
         assert!(r.w[ph2 - 1][2] > 0.19 && r.w[0][2] == 0.0);
-        // From the applied twist: row j is (1 − j/ph₂)·applied + (j/ph₂)·plan, the last the plan's.
+        // From the applied twist: row j is (1 − β)·applied + β·plan with β = min(1, j·T₂/0.06):
+        // the plan's from row 4 on; no join (0 s) is the plan itself.
         let applied = ([-0.05, 0.03, 0.0], [0.0, 0.0, -0.1]);
-        let joined = plan_reference(&plan, 0.0, [0.3, 0.0, 0.2], t2, ph2, Some(applied));
+        assert_eq!(plan_reference(&plan, 0.0, [0.3, 0.0, 0.2], t2, ph2, Some(applied), 0.0), r);
+        let joined = plan_reference(&plan, 0.0, [0.3, 0.0, 0.2], t2, ph2, Some(applied), 0.06);
         for j in 0..ph2 {
-            let beta = (j + 1) as f64 / ph2 as f64;
+            let beta = ((j + 1) as f64 * t2 / 0.06).min(1.0);
             for k in 0..3 {
                 let want = applied.0[k] + beta * (r.v[j][k] - applied.0[k]);
                 assert!((joined.v[j][k] - want).abs() < 1e-15, "row {j}");
