@@ -33,6 +33,9 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("services/shim", &["aorta-proto", "aorta-runtime"]),
     // The DICOM objects of an exam: from the exam's values (the protocol's calendar only).
     ("services/dicom", &["aorta-proto"]),
+    // VEGAN learns from image + mask pairs; perception's pictures (and, for its evaluation,
+    // its segmentation network); the simulator's seeded generator.
+    ("services/vegan", &["aorta-sim", "aorta-perception"]),
     // The in-process simulation composes the domain crates.
     (
         "services/harness",
