@@ -191,12 +191,11 @@ mod tests {
     #[test]
     fn tract_and_burn_agree_on_the_same_weights() {
         let device = Device::flex();
-        device.seed(3);
         for config in [
             UNetConfig { base_channels: 4, depth: 2, stem_factor: 4 },
             UNetConfig { base_channels: 3, depth: 1, stem_factor: 1 },
         ] {
-            let net = UNet::new(config, &device);
+            let net = UNet::seeded(config, &device, 3);
             let n = 32;
             let input: Vec<f32> = (0..n * n).map(|i| ((i * 37 % 101) as f32) / 100.0).collect();
             let burn = Engine::new(EngineKind::Burn, &net, n).unwrap().logits(&input, n).unwrap();

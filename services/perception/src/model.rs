@@ -13,7 +13,7 @@
 //! Input: `[batch, 1, H, W]` grey frames scaled to [0, 1], H and W divisible by f·2^depth.
 //! Output: `[batch, 1, H, W]` logits of "aorta (lumen + wall)".
 
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::interpolate::{Interpolate2d, Interpolate2dConfig, InterpolateMode};
@@ -127,9 +127,20 @@ pub struct UNet {
 }
 
 impl UNet {
-    /// A freshly initialised network on `device` (`config` must be valid, see
-    /// [`UNetConfig::validate`]).
+    /// A freshly initialised network on `device`, its values drawn from burn's RNG unseeded
+    /// (through [`materialised`]; also the network to load weights into). `config` must be
+    /// valid, see [`UNetConfig::validate`].
     pub fn new(config: UNetConfig, device: &Device) -> UNet {
+        materialised(|| Self::build(config, device))
+    }
+
+    /// A network on `device` initialised from `seed` (through [`seeded`]: deterministic, also
+    /// while other threads build networks). `config` must be valid.
+    pub fn seeded(config: UNetConfig, device: &Device, seed: u64) -> UNet {
+        seeded(device, seed, || Self::build(config, device))
+    }
+
+    fn build(config: UNetConfig, device: &Device) -> UNet {
         let c = |level: usize| config.base_channels << level;
         let f2 = config.stem_factor * config.stem_factor;
         let encoder =
@@ -173,6 +184,43 @@ impl UNet {
         }
         depth_to_space(self.head.forward(x), self.stem_factor)
     }
+}
+
+/// Burn's device RNG, which initialises every parameter, is one per process, and a parameter
+/// draws its initial values lazily, on first use: two threads that build and use networks at
+/// once (tests, parallel runs) would interleave their draws, so a seeded network would not be
+/// the seed's. [`seeded`] and [`materialised`] build under this lock and draw every value
+/// before releasing it ([`Materialise`]); every network of the workspace is built through them.
+static INITIALISATION: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Draws every lazily initialised parameter's values now.
+struct Materialise;
+
+impl ModuleVisitor for Materialise {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        drop(param.val());
+    }
+}
+
+/// The module(s) `build` makes (a tuple for several), initialised from `seed` on `device`:
+/// deterministic, also while other threads build modules through this function or
+/// [`materialised`]. `build` must construct on `device` and must not call either function.
+pub fn seeded<M: Module>(device: &Device, seed: u64, build: impl FnOnce() -> M) -> M {
+    let _only_us = INITIALISATION.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    device.seed(seed);
+    let module = build();
+    module.visit(&mut Materialise);
+    module
+}
+
+/// The module(s) `build` makes, every initial value drawn now from burn's RNG unseeded (for a
+/// module to load weights into, or whose values do not matter), so that it draws nothing
+/// later, while another thread's [`seeded`] runs. `build` must not call either function.
+pub fn materialised<M: Module>(build: impl FnOnce() -> M) -> M {
+    let _only_us = INITIALISATION.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let module = build();
+    module.visit(&mut Materialise);
+    module
 }
 
 /// `[B, C, H, W]` → `[B, C·f², H/f, W/f]`: each f×f block becomes f² channels (lossless).
@@ -312,8 +360,7 @@ mod tests {
     #[test]
     fn a_few_training_steps_lower_the_loss() {
         let device = Device::flex().autodiff();
-        device.seed(11);
-        let mut net = UNet::new(UNetConfig { base_channels: 4, depth: 2, stem_factor: 2 }, &device);
+        let mut net = UNet::seeded(UNetConfig { base_channels: 4, depth: 2, stem_factor: 2 }, &device, 11);
         let mut optim = AdamConfig::new().init();
         let (x, y) = batch(4, 32, 7, &device);
         let mut losses = Vec::new();

@@ -340,12 +340,11 @@ mod tests {
     #[test]
     fn small_networks_round_trip_and_bad_sides_are_refused() {
         let device = Device::flex();
-        device.seed(5);
         for config in [
             UNetConfig { base_channels: 4, depth: 2, stem_factor: 4 },
             UNetConfig { base_channels: 3, depth: 1, stem_factor: 1 },
         ] {
-            let net = UNet::new(config, &device);
+            let net = UNet::seeded(config, &device, 5);
             let n = 32;
             let input: Vec<f32> = (0..n * n).map(|i| ((i * 37 % 101) as f32) / 100.0).collect();
             let (bytes, _) = onnx_bytes(&net, &config, n).unwrap();

@@ -3,8 +3,9 @@
 //! a checkpoint per epoch, the best epoch (validation Dice) kept as the model, `history.csv` and
 //! the training curve.
 //!
-//! Deterministic for a given seed: burn's device RNG (initialisation), the shuffling and the
-//! augmentation are all seeded from [`TrainSettings::seed`].
+//! Deterministic for a given seed: the initialisation ([`UNet::seeded`], also while other
+//! threads build networks), the shuffling and the augmentation are all seeded from
+//! [`TrainSettings::seed`].
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -175,8 +176,7 @@ pub fn train(
     std::fs::create_dir_all(&checkpoints).map_err(|e| write_err(&checkpoints)(e.to_string()))?;
 
     let device = Device::flex().autodiff();
-    device.seed(settings.seed);
-    let mut net = UNet::new(settings.unet, &device);
+    let mut net = UNet::seeded(settings.unet, &device, settings.seed);
     let mut optim = AdamConfig::new().init();
     let mut rng = SplitMix64::new(settings.seed ^ 0xA07A);
     let steps = train.len().div_ceil(settings.batch_size);

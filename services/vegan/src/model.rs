@@ -29,7 +29,8 @@
 //! batch's mean of the other kind, which BatchNorm would mix. No equalised learning rate
 //! (standard initialisation, Adam's per-parameter scaling does most of the same).
 
-use burn::module::{Module, ModuleVisitor, Param};
+use aorta_perception::model::{materialised, seeded};
+use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::interpolate::{Interpolate2d, Interpolate2dConfig, InterpolateMode};
 use burn::nn::pool::{AvgPool2d, AvgPool2dConfig};
@@ -195,12 +196,10 @@ pub struct Generator {
 
 impl Generator {
     /// A generator of `config` on `device` to load weights into (its initial values come from
-    /// burn's RNG unseeded; `config` must be valid).
+    /// burn's RNG unseeded, all drawn now by [`materialised`], so that it cannot disturb
+    /// another thread's [`initialise`]; `config` must be valid).
     pub fn to_load(config: &VeganConfig, device: &Device) -> Self {
-        let _only_us = INITIALISATION.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        let network = Self::new(config, device);
-        network.visit(&mut Materialise);
-        network
+        materialised(|| Self::new(config, device))
     }
 
     fn new(config: &VeganConfig, device: &Device) -> Self {
@@ -257,30 +256,10 @@ impl Generator {
     }
 }
 
-/// Burn's device RNG, which initialises every parameter, is one per process, and a parameter
-/// draws its initial values lazily, on first use: two threads that build and use networks at
-/// once (tests, a study's parallel runs) would interleave their draws. Every construction goes
-/// through this lock and draws all its values before releasing it ([`Materialise`]).
-static INITIALISATION: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// Draws every lazily initialised parameter's values now.
-struct Materialise;
-
-impl ModuleVisitor for Materialise {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        drop(param.val());
-    }
-}
-
-/// Both networks of `config`, initialised from `seed` on `device` (deterministic, also while
-/// other threads build networks).
+/// Both networks of `config`, initialised from `seed` on `device` (through perception's
+/// [`seeded`]: deterministic, also while other threads build networks, theirs or U-Nets).
 pub fn initialise(config: &VeganConfig, device: &Device, seed: u64) -> (Generator, Discriminator) {
-    let _only_us = INITIALISATION.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-    device.seed(seed);
-    let (g, d) = (Generator::new(config, device), Discriminator::new(config, device));
-    g.visit(&mut Materialise);
-    d.visit(&mut Materialise);
-    (g, d)
+    seeded(device, seed, || (Generator::new(config, device), Discriminator::new(config, device)))
 }
 
 /// Block of the discriminator: two 3×3 convolutions with LeakyReLU, then 2× average pooling.
@@ -316,10 +295,7 @@ impl Discriminator {
     /// A discriminator of `config` on `device` to load weights into (see
     /// [`Generator::to_load`]).
     pub fn to_load(config: &VeganConfig, device: &Device) -> Self {
-        let _only_us = INITIALISATION.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        let network = Self::new(config, device);
-        network.visit(&mut Materialise);
-        network
+        materialised(|| Self::new(config, device))
     }
 
     fn new(config: &VeganConfig, device: &Device) -> Self {
