@@ -21,6 +21,7 @@ mod services;
 mod sim;
 mod status;
 mod up;
+mod vegan;
 
 use clap::{Parser, Subcommand};
 
@@ -73,6 +74,9 @@ enum Command {
     Gateway(GatewayArgs),
     /// The MCAP recorder service.
     Recorder(aorta_runtime::NodeArgs),
+    /// VEGAN (thesis ch. 3): synthetic ultrasound from masks — dataset, train, generate.
+    #[command(subcommand)]
+    Vegan(vegan::VeganCommand),
 }
 
 #[derive(clap::Args)]
@@ -172,6 +176,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Gateway(GatewayArgs { tool: Some(t), .. }) => gateway::run(t),
         Command::Gateway(GatewayArgs { tool: None, node }) => services::run(services::Service::Gateway, node),
         Command::Recorder(a) => services::run(services::Service::Recorder, a),
+        Command::Vegan(c) => vegan::run(c),
     };
     match result {
         Ok(code) => code,

@@ -8,8 +8,8 @@
 //!
 //! **Schedule.** The thesis trained 10, 10, 20, 20, 30, 50, 60 and 80 epochs of 3300 frames at
 //! 4², 8², …, 512². Here a step sees the same *number of frames* as the thesis' step, times
-//! `schedule_scale` (1: as the thesis; the CPU default is smaller, the README says what was
-//! run), as whole epochs of the dataset at hand — so a small dataset is passed over more often.
+//! `schedule_scale` (1: as the thesis; [`CPU_SCHEDULE_SCALE`] by default), as whole epochs of
+//! the dataset at hand — so a small dataset is passed over more often.
 //!
 //! **Outputs** in the model directory: `model.json` (the configuration and where training
 //! stands), `generator.bpk` and `discriminator.bpk` (after every epoch), `history.csv` (per
@@ -39,6 +39,11 @@ use crate::model::{Discriminator, Generator, VeganConfig, initialise, mask_pyram
 pub const THESIS_EPOCHS: [usize; 8] = [10, 10, 20, 20, 30, 50, 60, 80];
 /// Frames of the thesis' training set.
 pub const THESIS_FRAMES: usize = 3300;
+/// [`TrainSettings::schedule_scale`] by default: 4 % of the thesis' frames per step reaches
+/// 128×128 in about 54 min on this project's 2-core machine (measured per-frame costs of a
+/// generator + discriminator update: 0.003, 0.017, 0.053, 0.12, 0.18 and 0.31 s from 4² to
+/// 128², batch 16; services/vegan/README.md).
+pub const CPU_SCHEDULE_SCALE: f64 = 0.04;
 /// `model.json`'s schema.
 pub const MODEL_SCHEMA: &str = "aorta.vegan.model.v1";
 /// The generator's weights in a model directory.
@@ -100,7 +105,7 @@ impl Default for TrainSettings {
     fn default() -> Self {
         Self {
             config: VeganConfig::cpu(),
-            schedule_scale: 0.1,
+            schedule_scale: CPU_SCHEDULE_SCALE,
             batch_size: 16,
             learning_rate_first: 1e-3,
             learning_rate_last: 1e-4,
@@ -631,6 +636,33 @@ pub fn generate(
     Ok(out)
 }
 
+/// A trained generator on the CPU, ready to generate frames.
+pub struct TrainedGenerator {
+    /// The model's description.
+    pub info: ModelInfo,
+    generator: Generator,
+    device: Device,
+}
+
+impl TrainedGenerator {
+    /// The generator of model directory `dir` (see [`load_generator`]).
+    pub fn open(dir: &Path) -> Result<Self, TrainError> {
+        let device = Device::flex();
+        let (info, generator) = load_generator(dir, &device)?;
+        Ok(Self { info, generator, device })
+    }
+
+    /// Side of the frames it makes, px.
+    pub fn side(&self) -> usize {
+        self.info.settings.config.max_resolution()
+    }
+
+    /// [`generate`] with this generator.
+    pub fn generate(&self, masks: &[Vec<bool>], alpha: f64, n: usize, seed: u64) -> Result<Vec<Vec<u8>>, TrainError> {
+        generate(&self.generator, masks, self.side(), alpha, n, seed, &self.device)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -758,8 +790,8 @@ mod tests {
     fn settings_are_checked_and_the_schedule_follows_the_thesis() {
         let s = TrainSettings::default();
         assert!(s.validate().is_ok());
-        // Step 5 (128²): 50 thesis epochs of 3300 frames, a tenth of that, over 300 frames.
-        assert_eq!(s.epochs(5, 300), 55);
+        // Step 5 (128²): 50 thesis epochs of 3300 frames, 4 % of that, over 300 frames.
+        assert_eq!(s.epochs(5, 300), 22);
         assert!((s.learning_rate(0) - 1e-3).abs() < 1e-12 && (s.learning_rate(5) - 1e-4).abs() < 1e-12);
         assert!(TrainSettings { batch_size: 1, ..s.clone() }.validate().unwrap_err().to_string().contains("batch"));
         assert!(
