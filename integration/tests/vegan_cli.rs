@@ -59,7 +59,7 @@ fn a_dataset_trains_a_generator_that_generates_from_masks() {
         "--out",
         &s(&model),
         "--max-res",
-        "8",
+        "16",
         "--schedule-scale",
         "0.0001",
         "--batch-size",
@@ -90,10 +90,17 @@ fn a_dataset_trains_a_generator_that_generates_from_masks() {
     ]);
     let g = json(&out);
     assert_eq!(g["frames"], 7);
-    assert_eq!(g["size"], 8);
+    assert_eq!(g["size"], 16);
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(generated.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["frames"].as_array().unwrap().len(), 7);
+    // The metrics: a set against itself, and the synthetic set against the real one.
+    let same = json(&aorta(&["vegan", "metrics", "--real", &s(&data), "--synthetic", &s(&data), "--pairs", "20"]));
+    assert_eq!(same["js_distance"], 0.0);
+    assert!(same["cross_ssim"].as_f64().unwrap() > 0.0);
+    let m = json(&aorta(&["vegan", "metrics", "--real", &s(&data), "--synthetic", &s(&generated), "--pairs", "20"]));
+    assert!(m["js_distance"].as_f64().unwrap() > 0.0, "{m}");
+    assert_eq!(m["mask_fidelity"]["frames"], 7);
     // The generated set is itself a dataset VEGAN reads.
     let reread = json(&aorta(&["vegan", "dataset", "--input", &s(&generated), "--out", &s(&dir.path().join("re"))]));
     assert_eq!(reread["frames_read"], 7);

@@ -17,6 +17,28 @@ pub enum VeganCommand {
     Train(TrainArgs),
     /// Generate frames from masks with a trained generator.
     Generate(GenerateArgs),
+    /// Compare a synthetic set with a real one: JS distance of grey levels, SSIM across the
+    /// sets, mask fidelity under the perception network (JSON).
+    Metrics(MetricsArgs),
+}
+
+#[derive(clap::Args)]
+pub struct MetricsArgs {
+    /// The real (held-out) dataset folder.
+    #[arg(long)]
+    real: PathBuf,
+    /// The synthetic dataset folder (`aorta vegan generate`'s output).
+    #[arg(long)]
+    synthetic: PathBuf,
+    /// Random (real, synthetic) pairs for the SSIM across the sets.
+    #[arg(long, default_value_t = 200)]
+    pairs: usize,
+    /// Seed of the pairs.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Perception model folder for the mask fidelity (default: the model built into aorta).
+    #[arg(long)]
+    perception_model: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -93,6 +115,7 @@ pub fn run(command: VeganCommand) -> anyhow::Result<ExitCode> {
         VeganCommand::Dataset(a) => dataset(a),
         VeganCommand::Train(a) => train(a),
         VeganCommand::Generate(a) => generate(a),
+        VeganCommand::Metrics(a) => metrics(a),
     }
 }
 
@@ -229,8 +252,7 @@ fn generate(args: GenerateArgs) -> anyhow::Result<ExitCode> {
     let masks_set = load(&args.masks).context("--masks")?;
     let conditioning: Vec<Frame> = masks_set.frames.iter().map(|f| resize(f, side)).collect();
     // Masks whose aorta vanishes at the generator's size cannot condition it.
-    let masks: Vec<Vec<bool>> =
-        conditioning.iter().map(|f| f.mask.clone()).filter(|m| m.iter().any(|&x| x)).collect();
+    let masks: Vec<Vec<bool>> = conditioning.iter().map(|f| f.mask.clone()).filter(|m| m.iter().any(|&x| x)).collect();
     if masks.is_empty() {
         anyhow::bail!("--masks {}: no mask keeps its aorta at {side}×{side} px", args.masks.display());
     }
@@ -265,6 +287,146 @@ fn generate(args: GenerateArgs) -> anyhow::Result<ExitCode> {
         "alpha": args.alpha,
         "size": side,
         "frames_per_s": frames.len() as f64 / seconds.max(1e-9),
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn metrics(args: MetricsArgs) -> anyhow::Result<ExitCode> {
+    use aorta_perception::segment::{PostSettings, Segmenter};
+    use aorta_vegan::dataset::{load, resize};
+    use aorta_vegan::metrics::{cross_ssim, grey_histogram, js_distance, mask_fidelity};
+    if !(1..=100_000).contains(&args.pairs) {
+        anyhow::bail!("--pairs {}: must be in 1..=100000", args.pairs);
+    }
+    let real = load(&args.real).context("--real")?;
+    let synthetic = load(&args.synthetic).context("--synthetic")?;
+    if synthetic.width != synthetic.height {
+        anyhow::bail!("--synthetic: frames are {}×{}, generated frames are square", synthetic.width, synthetic.height);
+    }
+    // Both sets compared at the synthetic frames' size.
+    let side = synthetic.width;
+    let real_frames: Vec<Vec<u8>> = real.frames.iter().map(|f| resize(f, side).image).collect();
+    let synthetic_frames: Vec<Vec<u8>> = synthetic.frames.iter().map(|f| f.image.clone()).collect();
+    let js = js_distance(
+        &grey_histogram(real_frames.iter().map(Vec::as_slice)),
+        &grey_histogram(synthetic_frames.iter().map(Vec::as_slice)),
+    );
+    let ssim = cross_ssim(&real_frames, &synthetic_frames, side, args.pairs, args.seed)?;
+    let mut segmenter = match &args.perception_model {
+        Some(dir) => Segmenter::load(dir, PostSettings::default()).context("--perception-model")?,
+        None => Segmenter::builtin(PostSettings::default())?,
+    };
+    let fidelity = mask_fidelity(&mut segmenter, &synthetic.frames)?;
+    let out = serde_json::json!({
+        "real": args.real,
+        "synthetic": args.synthetic,
+        "real_frames": real.frames.len(),
+        "synthetic_frames": synthetic.frames.len(),
+        "size": side,
+        "js_distance": js,
+        "cross_ssim": ssim,
+        "ssim_pairs": args.pairs,
+        "mask_fidelity": fidelity,
+        "perception_model": args.perception_model.as_ref().map_or("built in".into(), |p| p.display().to_string()),
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `aorta bench vegan`: training iterations and generation at 128² on the CPU.
+#[derive(clap::Args)]
+pub struct VeganBenchArgs {
+    /// Frames per training batch.
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    /// Timed training iterations (after 2 warm-up ones).
+    #[arg(long, default_value_t = 10)]
+    iterations: usize,
+    /// Timed generation batches of 8 frames (after 2 warm-up ones).
+    #[arg(long, default_value_t = 10)]
+    generation_batches: usize,
+    /// Seed of the networks, frames, masks and noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// Timing statistics of `ms`, per iteration.
+fn vegan_timings(mut ms: Vec<f64>) -> serde_json::Value {
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| aorta_runtime::percentile(&ms, q).unwrap_or(f64::NAN);
+    let mean = ms.iter().sum::<f64>() / ms.len().max(1) as f64;
+    serde_json::json!({ "n": ms.len(), "median_ms": at(0.5), "p90_ms": at(0.9), "mean_ms": mean, "min_ms": ms.first() })
+}
+
+/// Runs `aorta bench vegan` (services/vegan/README.md, "Speed"): VeganConfig::cpu() at its
+/// last step (128²), α = 1, the real training iteration on `Device::flex().autodiff()` and the
+/// real generation on `Device::flex()`; prints JSON.
+pub fn vegan_bench(args: VeganBenchArgs) -> anyhow::Result<ExitCode> {
+    use aorta_vegan::bench::{GenerationBench, TrainingBench};
+    const WARM_UP: usize = 2;
+    const GENERATION_BATCH: usize = 8;
+    if !(2..=256).contains(&args.batch) {
+        anyhow::bail!("--batch must be in 2..=256");
+    }
+    if !(1..=10_000).contains(&args.iterations) || !(1..=10_000).contains(&args.generation_batches) {
+        anyhow::bail!("--iterations and --generation-batches must be in 1..=10000");
+    }
+    let config = aorta_vegan::model::VeganConfig::cpu();
+    let rayon_env = std::env::var("RAYON_NUM_THREADS").ok();
+    let cores = std::thread::available_parallelism().map(|t| t.get()).unwrap_or(1);
+    // Rayon's own rule: RAYON_NUM_THREADS when it is a positive number, else every core.
+    let threads = rayon_env.as_deref().and_then(|v| v.parse::<usize>().ok()).filter(|&t| t > 0).unwrap_or(cores);
+    let mut training = TrainingBench::new(&config, args.batch, args.seed)?;
+    let side = training.side();
+    let (g_params, d_params) = training.parameters();
+    eprintln!("bench vegan: {side}², batch {}, {threads} threads: training …", args.batch);
+    let mut iteration_ms = Vec::with_capacity(args.iterations);
+    let mut last = None;
+    for k in 0..WARM_UP + args.iterations {
+        let t = std::time::Instant::now();
+        let report = training.iteration()?;
+        if k >= WARM_UP {
+            iteration_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        last = Some(report);
+    }
+    let train_s = iteration_ms.iter().sum::<f64>() / 1e3;
+    eprintln!("bench vegan: generation …");
+    let mut generation = GenerationBench::new(&config, args.seed)?;
+    for _ in 0..WARM_UP {
+        generation.generate(GENERATION_BATCH)?;
+    }
+    let mut batch_ms = Vec::with_capacity(args.generation_batches);
+    for _ in 0..args.generation_batches {
+        let t = std::time::Instant::now();
+        generation.generate(GENERATION_BATCH)?;
+        batch_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let generation_s = batch_ms.iter().sum::<f64>() / 1e3;
+    let out = serde_json::json!({
+        "benchmark": "vegan",
+        "config": config,
+        "resolution": side,
+        "threads": threads,
+        "cores": cores,
+        "rayon_num_threads": rayon_env,
+        "parameters": { "generator": g_params, "discriminator": d_params },
+        "training": {
+            "what": "one discriminator update on detached fakes + one generator update (train::iteration), Adam, α 1, Device::flex().autodiff()",
+            "batch": args.batch,
+            "warm_up": WARM_UP,
+            "images_per_s": (args.batch * args.iterations) as f64 / train_s.max(1e-9),
+            "iteration": vegan_timings(iteration_ms),
+            "last_losses": last.map(|r| serde_json::json!({ "d": r.loss_d, "g": r.loss_g, "d_accuracy": r.d_accuracy })),
+        },
+        "generation": {
+            "what": "train::generate, α 1, Device::flex(), frames read back as 8-bit",
+            "batch": GENERATION_BATCH,
+            "warm_up": WARM_UP,
+            "frames_per_s": (GENERATION_BATCH * args.generation_batches) as f64 / generation_s.max(1e-9),
+            "batch_timing": vegan_timings(batch_ms),
+        },
     });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(ExitCode::SUCCESS)

@@ -9,13 +9,18 @@
 //!   up-sampling and before every to-output block, PixelNorm in the initial block, BatchNorm
 //!   after, fixed linear fade-in) and a progressive discriminator that sees image and mask.
 //! * [`loss`]: the relativistic average standard GAN losses (RaSGAN, §3.2).
+//! * [`metrics`]: JS distance of grey levels, SSIM across sets, mask fidelity under the
+//!   perception network.
+//! * [`bench`]: the workloads of `aorta bench vegan` (training iterations, generation).
 //! * [`train`]: progressive training with the thesis' schedule, checkpoints, sample grids and
 //!   loss curves, resumable; generation from masks with the α of the thesis' splits.
 //!
 //! Written against burn's device-generic API: the pure-Rust `flex` CPU backend by default.
 
+pub mod bench;
 pub mod dataset;
 pub mod loss;
+pub mod metrics;
 pub mod model;
 pub mod ssim;
 pub mod train;
