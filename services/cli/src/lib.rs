@@ -135,6 +135,9 @@ enum BenchCommand {
     Safety(robot::SafetyBenchArgs),
     /// One exam's DICOM export (512² best frame, 30-frame cine, SR) and its C-STORE to a PACS.
     Dicom(dicom::BenchArgs),
+    /// VEGAN at 128² on the CPU: training iterations (images/s, ms median and p90) and
+    /// generation frames/s.
+    Vegan(vegan::VeganBenchArgs),
 }
 
 fn run_bench(cmd: BenchCommand) -> anyhow::Result<std::process::ExitCode> {
@@ -147,6 +150,7 @@ fn run_bench(cmd: BenchCommand) -> anyhow::Result<std::process::ExitCode> {
         BenchCommand::Mpc(args) => mpc::bench(args),
         BenchCommand::Dicom(args) => dicom::bench(args),
         BenchCommand::Safety(args) => robot::bench_safety(args),
+        BenchCommand::Vegan(args) => vegan::vegan_bench(args),
     }
 }
 

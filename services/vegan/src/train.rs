@@ -27,7 +27,7 @@ use std::path::{Path, PathBuf};
 use aorta_perception::overlay::{Rgb, RgbCanvas};
 use aorta_sim::rng::SplitMix64;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -323,7 +323,7 @@ pub fn train(
         let epochs = s.epochs(step, frames.len());
         let lr = s.learning_rate(step);
         let batches = frames.len().div_ceil(s.batch_size);
-        let (mut optim_g, mut optim_d) = (adam().init(), adam().init());
+        let mut optimisers = Optimisers::new();
         // The run's generator, re-seeded per epoch so a resumed run draws what the whole would.
         for epoch in (if step == first_step { first_epoch } else { 1 })..=epochs {
             let started = clock();
@@ -338,26 +338,12 @@ pub fn train(
                 let done = ((epoch - 1) * batches + b + 1) as f64 / (epochs * batches) as f64;
                 alpha = if step == 0 { 1.0 } else { done.min(1.0) };
                 let (real, mask) = data.batch(batch, &device);
-                let pyramid = mask_pyramid(mask.clone(), step);
-                // The discriminator against frames the generator may not change.
-                let fake = g.forward(noise(&mut rng, batch.len(), s.config.latent, &device), &pyramid, step, alpha);
-                let real_logits = d.forward(real.clone(), mask.clone(), step, alpha);
-                let fake_logits = d.forward(fake.detach(), mask.clone(), step, alpha);
-                let accuracy = discriminator_accuracy(&values(&real_logits)?, &values(&fake_logits)?);
-                let loss_d = discriminator_loss(real_logits, fake_logits);
-                let value_d = finite(loss_d.clone().into_scalar::<f32>(), "discriminator", step, epoch)?;
-                let grads = GradientsParams::from_grads(loss_d.backward(), &d);
-                d = optim_d.step(lr, d, grads);
-                // The generator against the updated discriminator.
-                let fake = g.forward(noise(&mut rng, batch.len(), s.config.latent, &device), &pyramid, step, alpha);
-                let loss_g =
-                    generator_loss(d.forward(real, mask.clone(), step, alpha), d.forward(fake, mask, step, alpha));
-                let value_g = finite(loss_g.clone().into_scalar::<f32>(), "generator", step, epoch)?;
-                let grads = GradientsParams::from_grads(loss_g.backward(), &g);
-                g = optim_g.step(lr, g, grads);
-                sum_d += value_d;
-                sum_g += value_g;
-                sum_acc += accuracy;
+                let at = Iteration { step, epoch, alpha, learning_rate: lr };
+                let report;
+                (g, d, report) = iteration(g, d, &mut optimisers, real, mask, &mut rng, at)?;
+                sum_d += report.loss_d;
+                sum_g += report.loss_g;
+                sum_acc += report.d_accuracy;
                 counted += 1;
                 on_event(&TrainEvent::Batch { step, epoch, epochs, batch: b + 1, batches });
             }
@@ -397,6 +383,89 @@ pub fn train(
         write_samples(out, &g, &data, &sample_noise, sample_count, step, s.config.latent, &device, on_event)?;
     }
     Ok(info)
+}
+
+/// Adam's state for both networks (module doc: β₁ = 0, β₂ = 0.99, ε = 10⁻⁸), fresh at every
+/// step.
+pub struct Optimisers {
+    generator: ModuleOptimizer,
+    discriminator: ModuleOptimizer,
+}
+
+impl Optimisers {
+    /// Both optimisers with no moments yet.
+    pub fn new() -> Self {
+        Self { generator: adam().init(), discriminator: adam().init() }
+    }
+}
+
+impl Default for Optimisers {
+    /// [`Optimisers::new`].
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Where a training iteration stands in the schedule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Iteration {
+    /// Step (resolution `4·2^step`).
+    pub step: usize,
+    /// Epoch within the step, from 1 (named when a loss diverges).
+    pub epoch: usize,
+    /// Fade-in α ∈ [0, 1].
+    pub alpha: f64,
+    /// Adam's learning rate for both networks.
+    pub learning_rate: f64,
+}
+
+/// What a training iteration measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IterationReport {
+    /// The discriminator's loss, before its update.
+    pub loss_d: f64,
+    /// The generator's loss, against the updated discriminator.
+    pub loss_g: f64,
+    /// The discriminator's accuracy on the batch, before its update
+    /// ([`discriminator_accuracy`]).
+    pub d_accuracy: f64,
+}
+
+/// One training iteration of [`train`] on a batch of real frames `real` with their masks
+/// `mask` (both `[B, 1, R, R]`, R step `at.step`'s resolution, on an autodiff device): the
+/// discriminator updated against generated frames it cannot pass gradients into, then the
+/// generator updated against the updated discriminator, each from fresh noise of `rng`.
+/// Returns both networks after their updates and the losses; a non-finite loss is
+/// [`TrainError::Diverged`].
+pub fn iteration(
+    g: Generator,
+    d: Discriminator,
+    optimisers: &mut Optimisers,
+    real: Tensor<4>,
+    mask: Tensor<4>,
+    rng: &mut SplitMix64,
+    at: Iteration,
+) -> Result<(Generator, Discriminator, IterationReport), TrainError> {
+    let Iteration { step, epoch, alpha, learning_rate: lr } = at;
+    let [batch, _, _, _] = real.dims();
+    let device = real.device();
+    let pyramid = mask_pyramid(mask.clone(), step);
+    // The discriminator against frames the generator may not change.
+    let fake = g.forward(noise(rng, batch, g.latent(), &device), &pyramid, step, alpha);
+    let real_logits = d.forward(real.clone(), mask.clone(), step, alpha);
+    let fake_logits = d.forward(fake.detach(), mask.clone(), step, alpha);
+    let d_accuracy = discriminator_accuracy(&values(&real_logits)?, &values(&fake_logits)?);
+    let loss_d = discriminator_loss(real_logits, fake_logits);
+    let value_d = finite(loss_d.clone().into_scalar::<f32>(), "discriminator", step, epoch)?;
+    let grads = GradientsParams::from_grads(loss_d.backward(), &d);
+    let d = optimisers.discriminator.step(lr, d, grads);
+    // The generator against the updated discriminator.
+    let fake = g.forward(noise(rng, batch, g.latent(), &device), &pyramid, step, alpha);
+    let loss_g = generator_loss(d.forward(real, mask.clone(), step, alpha), d.forward(fake, mask, step, alpha));
+    let value_g = finite(loss_g.clone().into_scalar::<f32>(), "generator", step, epoch)?;
+    let grads = GradientsParams::from_grads(loss_g.backward(), &g);
+    let g = optimisers.generator.step(lr, g, grads);
+    Ok((g, d, IterationReport { loss_d: value_d, loss_g: value_g, d_accuracy }))
 }
 
 /// The sample grid of a finished step (module doc).
