@@ -18,7 +18,7 @@ pub enum VeganCommand {
     /// Generate frames from masks with a trained generator.
     Generate(GenerateArgs),
     /// Compare a synthetic set with a real one: JS distance of grey levels, SSIM across the
-    /// sets, mask fidelity under the perception network (JSON).
+    /// sets, mask fidelity, Fréchet distance and KID on the perception network's features (JSON).
     Metrics(MetricsArgs),
 }
 
@@ -295,7 +295,10 @@ fn generate(args: GenerateArgs) -> anyhow::Result<ExitCode> {
 fn metrics(args: MetricsArgs) -> anyhow::Result<ExitCode> {
     use aorta_perception::segment::{PostSettings, Segmenter};
     use aorta_vegan::dataset::{load, resize};
-    use aorta_vegan::metrics::{cross_ssim, grey_histogram, js_distance, mask_fidelity};
+    use aorta_vegan::metrics::{
+        cross_ssim, encoder_features, frechet_distance, grey_histogram, js_distance, kernel_inception_distance,
+        mask_fidelity, normalise_features,
+    };
     if !(1..=100_000).contains(&args.pairs) {
         anyhow::bail!("--pairs {}: must be in 1..=100000", args.pairs);
     }
@@ -318,6 +321,9 @@ fn metrics(args: MetricsArgs) -> anyhow::Result<ExitCode> {
         None => Segmenter::builtin(PostSettings::default())?,
     };
     let fidelity = mask_fidelity(&mut segmenter, &synthetic.frames)?;
+    let mut real_features = encoder_features(&mut segmenter, &real_frames, side, side)?;
+    let mut synthetic_features = encoder_features(&mut segmenter, &synthetic_frames, side, side)?;
+    normalise_features(&mut real_features, &mut synthetic_features);
     let out = serde_json::json!({
         "real": args.real,
         "synthetic": args.synthetic,
@@ -328,6 +334,8 @@ fn metrics(args: MetricsArgs) -> anyhow::Result<ExitCode> {
         "cross_ssim": ssim,
         "ssim_pairs": args.pairs,
         "mask_fidelity": fidelity,
+        "encoder_frechet_distance": frechet_distance(&real_features, &synthetic_features),
+        "encoder_kid": kernel_inception_distance(&real_features, &synthetic_features),
         "perception_model": args.perception_model.as_ref().map_or("built in".into(), |p| p.display().to_string()),
     });
     println!("{}", serde_json::to_string_pretty(&out)?);

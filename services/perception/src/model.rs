@@ -167,8 +167,8 @@ impl UNet {
         }
     }
 
-    /// Logits for a batch of frames in [0, 1].
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// The bottleneck's output and the encoder's skips, deepest last.
+    fn encode(&self, x: Tensor<4>) -> (Tensor<4>, Vec<Tensor<4>>) {
         let mut skips = Vec::with_capacity(self.encoder.len());
         // Standardise: frames are mostly mid-grey speckle on black.
         let mut x = space_to_depth((x - 0.35) * 4.0, self.stem_factor);
@@ -177,7 +177,21 @@ impl UNet {
             skips.push(f.clone());
             x = self.pool.forward(f);
         }
-        let mut x = self.bottleneck.forward(x);
+        (self.bottleneck.forward(x), skips)
+    }
+
+    /// A descriptor of each frame (in [0, 1]): the bottleneck's features averaged over the frame,
+    /// `[batch, channels]` — what the network found in it, for distances between sets of frames
+    /// (VEGAN's Fréchet distance on this encoder).
+    pub fn features(&self, x: Tensor<4>) -> Tensor<2> {
+        let (bottom, _) = self.encode(x);
+        let [b, c, _, _] = bottom.dims();
+        bottom.mean_dim(3).mean_dim(2).reshape([b, c])
+    }
+
+    /// Logits for a batch of frames in [0, 1].
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let (mut x, mut skips) = self.encode(x);
         for block in &self.decoder {
             let skip = skips.pop().unwrap_or_else(|| x.clone());
             x = block.forward(Tensor::cat(vec![self.up.forward(x), skip], 1));
@@ -316,6 +330,25 @@ mod tests {
                 let y = net.forward(Tensor::zeros([2, 1, 32, 32], &device));
                 assert_eq!(y.dims(), [2, 1, 32, 32]);
             }
+        }
+    }
+
+    #[test]
+    fn features_describe_each_frame_by_the_bottleneck_channels() {
+        let device = Device::flex();
+        let config = UNetConfig { base_channels: 4, depth: 2, stem_factor: 2 };
+        let net = UNet::seeded(config, &device, 5);
+        let (x, _) = batch(3, 32, 2, &device);
+        let f = net.features(x.clone());
+        // The bottleneck keeps the deepest level's width: base << (depth − 1).
+        assert_eq!(f.dims(), [3, 8]);
+        let v = f.into_data().try_to_vec::<f32>().unwrap();
+        assert!(v.iter().all(|x| x.is_finite()));
+        assert_ne!(v[..8], v[8..16], "two different frames, two descriptors");
+        // One frame alone gets the descriptor it had in the batch.
+        let one = net.features(x.slice([0..1])).into_data().try_to_vec::<f32>().unwrap();
+        for (a, b) in one.iter().zip(&v[..8]) {
+            assert!((a - b).abs() < 1e-5);
         }
     }
 

@@ -215,6 +215,24 @@ impl Segmenter {
         &self.net
     }
 
+    /// The network's descriptor of a `width`×`height` frame ([`UNet::features`]), computed on
+    /// the CPU with burn.
+    pub fn features(&mut self, pixels: &[u8], width: usize, height: usize) -> Result<Vec<f32>, PerceptionError> {
+        check_frame(pixels, width, height)?;
+        let n = self.info.input_size;
+        resample_into(pixels, width, height, n, &mut self.input);
+        let device = Device::flex();
+        let x = burn::tensor::Tensor::<4>::from_data(
+            burn::tensor::TensorData::new(self.input.clone(), [1, 1, n, n]),
+            &device,
+        );
+        let features = self.net.features(x).into_data().try_to_vec::<f32>();
+        match features {
+            Ok(v) if v.iter().all(|x| x.is_finite()) => Ok(v),
+            _ => Err(PerceptionError::Frame("network features are not finite".into())),
+        }
+    }
+
     /// Aorta logits (log-odds) at the network resolution for a `width`×`height` frame
     /// (resampled bilinearly to the input size).
     pub fn logits(&mut self, pixels: &[u8], width: usize, height: usize) -> Result<&[f32], PerceptionError> {

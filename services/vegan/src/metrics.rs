@@ -10,6 +10,12 @@
 //! * **Mask fidelity**: each synthetic frame segmented by the project's perception network; the
 //!   generation failed where the Dice of that segmentation with the conditioning mask is below
 //!   0.5 (the thesis reviewed such failures by hand, about 20 %).
+//! * **Fréchet distance and KID on the perception encoder's features** ([`frechet_distance`],
+//!   [`kernel_inception_distance`]): FID's and KID's formulas (Heusel et al. 2017, Bińkowski et
+//!   al. 2018) on the descriptors of the project's own segmentation network
+//!   (`aorta_perception::model::UNet::features`) instead of Inception-v3's — an ultrasound-aware
+//!   feature space, not comparable with published FIDs — scaled by the real set's RMS feature
+//!   value ([`normalise_features`]).
 
 use crate::ssim::{SsimError, ssim};
 
@@ -118,6 +124,95 @@ pub fn mask_fidelity(
     Ok(fidelity(&dices))
 }
 
+/// Mean and covariance (population) of feature vectors.
+fn moments(features: &[Vec<f64>]) -> (nalgebra::DVector<f64>, nalgebra::DMatrix<f64>) {
+    let d = features.first().map_or(0, Vec::len);
+    let n = features.len().max(1) as f64;
+    let mut mean = nalgebra::DVector::zeros(d);
+    for f in features {
+        mean += nalgebra::DVector::from_column_slice(f);
+    }
+    mean /= n;
+    let mut cov = nalgebra::DMatrix::zeros(d, d);
+    for f in features {
+        let x = nalgebra::DVector::from_column_slice(f) - &mean;
+        cov += &x * x.transpose();
+    }
+    (mean, cov / n)
+}
+
+/// The principal square root of a symmetric positive semi-definite matrix (negative rounding
+/// in its eigenvalues clipped to 0).
+fn sqrt_psd(m: &nalgebra::DMatrix<f64>) -> nalgebra::DMatrix<f64> {
+    let e = nalgebra::linalg::SymmetricEigen::new((m + m.transpose()) * 0.5);
+    let roots = e.eigenvalues.map(|v| v.max(0.0).sqrt());
+    &e.eigenvectors * nalgebra::DMatrix::from_diagonal(&roots) * e.eigenvectors.transpose()
+}
+
+/// The Fréchet distance between Gaussians fitted to two sets of feature vectors (FID's formula):
+/// `‖μ_a − μ_b‖² + tr(Σ_a + Σ_b − 2 (Σ_a^½ Σ_b Σ_a^½)^½)`, the product's root taken in its
+/// symmetric form so that it stays real.
+pub fn frechet_distance(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    let (ma, ca) = moments(a);
+    let (mb, cb) = moments(b);
+    let root_a = sqrt_psd(&ca);
+    let cross = sqrt_psd(&(&root_a * &cb * &root_a));
+    ((ma - mb).norm_squared() + ca.trace() + cb.trace() - 2.0 * cross.trace()).max(0.0)
+}
+
+/// The kernel inception distance on the same features (Bińkowski et al. 2018): the unbiased
+/// squared maximum mean discrepancy with the cubic polynomial kernel `k(x, y) = (xᵀy/d + 1)³`.
+/// Unlike the Fréchet distance it is unbiased for small sets (it can be slightly negative).
+pub fn kernel_inception_distance(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    let d = a.first().map_or(1, Vec::len).max(1) as f64;
+    let k = |x: &[f64], y: &[f64]| (x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>() / d + 1.0).powi(3);
+    let within = |s: &[Vec<f64>]| {
+        let n = s.len();
+        if n < 2 {
+            return 0.0;
+        }
+        let mut sum = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                if i != j {
+                    sum += k(&s[i], &s[j]);
+                }
+            }
+        }
+        sum / (n * (n - 1)) as f64
+    };
+    let mut across = 0.0;
+    for x in a {
+        for y in b {
+            across += k(x, y);
+        }
+    }
+    within(a) + within(b) - 2.0 * across / (a.len() * b.len()).max(1) as f64
+}
+
+/// Divides every feature vector of both sets by the root-mean-square feature value of
+/// `reference` (one number), so that distances do not depend on the network's feature scale
+/// and KID's `xᵀy/d` is of order one.
+pub fn normalise_features(reference: &mut [Vec<f64>], other: &mut [Vec<f64>]) {
+    let count = reference.iter().map(Vec::len).sum::<usize>().max(1) as f64;
+    let rms = (reference.iter().flatten().map(|v| v * v).sum::<f64>() / count).sqrt();
+    if rms > 0.0 && rms.is_finite() {
+        for v in reference.iter_mut().chain(other.iter_mut()).flatten() {
+            *v /= rms;
+        }
+    }
+}
+
+/// The perception network's descriptor of every frame (8-bit grey, `width`×`height`).
+pub fn encoder_features(
+    segmenter: &mut aorta_perception::segment::Segmenter,
+    frames: &[Vec<u8>],
+    width: usize,
+    height: usize,
+) -> Result<Vec<Vec<f64>>, aorta_perception::error::PerceptionError> {
+    frames.iter().map(|f| Ok(segmenter.features(f, width, height)?.into_iter().map(f64::from).collect())).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -148,6 +243,34 @@ mod tests {
         let other = vec![frame(2), frame(3)];
         assert!(cross_ssim(&set, &other, side, 10, 3).unwrap() < 0.2);
         assert!(cross_ssim(&set, &[vec![0u8; 4]], side, 1, 3).is_err());
+    }
+
+    /// Gaussian samples of mean `shift` in every coordinate.
+    fn samples(n: usize, d: usize, shift: f64, seed: u64) -> Vec<Vec<f64>> {
+        let mut rng = aorta_sim::rng::SplitMix64::new(seed);
+        (0..n).map(|_| (0..d).map(|_| rng.normal() + shift).collect()).collect()
+    }
+
+    #[test]
+    fn frechet_distance_matches_the_closed_form_and_grows_with_a_shift() {
+        let a = samples(400, 3, 0.0, 1);
+        assert!(frechet_distance(&a, &a) < 1e-9);
+        // Two Gaussians with the same covariance: the squared distance of the means.
+        let b: Vec<Vec<f64>> = a.iter().map(|x| x.iter().map(|v| v + 2.0).collect()).collect();
+        assert!((frechet_distance(&a, &b) - 12.0).abs() < 1e-9);
+        // Scaled by 2: ‖μ − 2μ‖² + tr(Σ + 4Σ − 2·2Σ) = ‖μ‖² + tr(Σ).
+        let c: Vec<Vec<f64>> = a.iter().map(|x| x.iter().map(|v| 2.0 * v).collect()).collect();
+        let (mean, cov) = moments(&a);
+        assert!((frechet_distance(&a, &c) - mean.norm_squared() - cov.trace()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn kid_is_near_zero_for_one_distribution_and_positive_for_a_shifted_one() {
+        let (a, b) = (samples(200, 4, 0.0, 2), samples(200, 4, 0.0, 3));
+        let same = kernel_inception_distance(&a, &b);
+        let shifted = kernel_inception_distance(&a, &samples(200, 4, 1.0, 4));
+        assert!(same.abs() < 0.1 * shifted, "{same} vs {shifted}");
+        assert!(shifted > 0.0);
     }
 
     #[test]
