@@ -346,7 +346,7 @@ mod tests {
         assert!(v.iter().all(|x| x.is_finite()));
         assert_ne!(v[..8], v[8..16], "two different frames, two descriptors");
         // One frame alone gets the descriptor it had in the batch.
-        let one = net.features(x.slice([0..1])).into_data().try_to_vec::<f32>().unwrap();
+        let one = net.features(x.slice([0..1, 0..1, 0..32, 0..32])).into_data().try_to_vec::<f32>().unwrap();
         for (a, b) in one.iter().zip(&v[..8]) {
             assert!((a - b).abs() < 1e-5);
         }
